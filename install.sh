@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# Installs mosculp and everything it needs into the active Python (3.11).
+#   bash install.sh          library + command line
+#   bash install.sh --test   also the test tools
+set -euo pipefail
+cd "$(dirname "$0")"
+PY=${PYTHON:-python3}
+extra=""
+[ "${1:-}" = "--test" ] && extra="[test]"
+# The BlazePose models ship inside this wheel; its own dependencies (jax,
+# opencv-contrib, matplotlib, ...) are not needed to read them.
+"$PY" -m pip install --quiet --no-deps "mediapipe==0.10.14"
+"$PY" -m pip install --quiet -e ".${extra}"

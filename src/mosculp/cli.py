@@ -1,0 +1,73 @@
+"""The ``mosculp`` command line: a thin shell over :mod:`mosculp.pipeline`."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .errors import MosculpError
+
+
+def _track(args) -> int:
+    from .keypoints.blazepose import DetectorConfig
+    from .keypoints.temporal import TemporalConfig
+    from .pipeline import TrackConfig, track
+
+    temporal = TemporalConfig.seed() if args.seed_hmm else TemporalConfig()
+    if args.smoothing:
+        temporal.smoothing = args.smoothing
+    if args.sigma is not None:
+        temporal.sigma_px = args.sigma
+    if args.stride is not None:
+        temporal.stride_px = args.stride
+    cfg = TrackConfig(start=args.start, end=args.end, detector=DetectorConfig(person=args.person),
+                      temporal=temporal, overlay=not args.no_overlay)
+    trk = track(args.video, args.output, cfg, progress=not args.quiet)
+    n, p = trk.num_frames, int(trk.present.sum())
+    print(f"tracked a person in {p} of {n} frames; wrote {args.output}/keypoints.npz, track.json"
+          + ("" if args.no_overlay else ", overlay.mp4"))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="mosculp", description="Motion sculptures from ordinary video.")
+    ap.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = ap.add_subparsers(dest="command", required=True)
+    t = sub.add_parser("track", help="2D keypoints over time: video in, keypoints.npz + overlay.mp4 out")
+    t.add_argument("video", help="video file (mp4, mov, avi, mkv, webm, gif) or a folder of images")
+    t.add_argument("-o", "--output", required=True, help="work folder for the artifacts")
+    t.add_argument("--start", type=int, default=0, help="first frame (0-based)")
+    t.add_argument("--end", type=int, default=None, help="stop before this frame")
+    t.add_argument("--person", type=int, default=None,
+                   help="which person to follow: K-th of the first frame's detections, left to right "
+                        "(1-based); default the largest")
+    t.add_argument("--smoothing", choices=["forward", "forward_backward", "none"], default=None,
+                   help="HMM marginal: forward (the paper), forward_backward (default), none (per-frame)")
+    t.add_argument("--seed-hmm", action="store_true", help="the paper's exact HMM: forward, sigma 3 px, no swap fix")
+    t.add_argument("--sigma", type=float, default=None, help="transition sigma in px (default: from the clip)")
+    t.add_argument("--stride", type=float, default=None, help="HMM grid spacing in px")
+    t.add_argument("--no-overlay", action="store_true", help="skip overlay.mp4")
+    t.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    t.set_defaults(func=_track)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except MosculpError as e:
+        print(f"mosculp: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mosculp: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # a bug, not bad input: still one line unless --debug
+        if args.debug:
+            raise
+        print(f"mosculp: internal error: {type(e).__name__}: {e} (run with --debug for the traceback)",
+              file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""2D keypoints over time: BlazePose detections and the temporal HMM."""

@@ -1,0 +1,221 @@
+"""BlazePose (full) person detector and landmark model, run with ai-edge-litert.
+
+The models are the ``.tflite`` files inside the ``mediapipe==0.10.14`` wheel;
+nothing is downloaded. The pipeline follows MediaPipe's pose graph: the
+detector finds the person on the first frame (and whenever tracking is lost),
+its two alignment keypoints give a rotated square ROI, the landmark model runs
+on that crop, and the next frame's ROI comes from the current landmarks.
+"""
+from __future__ import annotations
+
+import importlib.util
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import SetupError
+from .detections import CROP_SIZE, Detections
+from .skeleton import NUM_JOINTS
+
+DETECTOR_SIZE = 224
+_MODELS = {
+    "detector": "modules/pose_detection/pose_detection.tflite",
+    "landmarks": "modules/pose_landmark/pose_landmark_full.tflite",
+}
+
+
+@dataclass
+class DetectorConfig:
+    """Settings of the BlazePose stage (defaults are MediaPipe's)."""
+
+    min_detection_score: float = 0.5  # person detector's score threshold
+    min_tracking_score: float = 0.5  # pose flag below this: tracking lost, re-detect
+    nms_iou: float = 0.3
+    roi_scale: float = 1.25  # ROI side / (2 x alignment radius)
+    num_threads: int = 2
+    person: int | None = None  # 1-based, left to right on the first frame; None: the largest
+
+
+def model_path(name: str) -> str:
+    """Path of a BlazePose model (``detector`` or ``landmarks``) inside the mediapipe wheel."""
+    spec = importlib.util.find_spec("mediapipe")
+    if spec is None or spec.origin is None:
+        raise SetupError("the BlazePose models come in the mediapipe==0.10.14 wheel: run `bash install.sh` "
+                         "(or `pip install --no-deps mediapipe==0.10.14`)")
+    path = os.path.join(os.path.dirname(spec.origin), _MODELS[name])
+    if not os.path.exists(path):
+        raise SetupError(f"{path} is missing: mosculp needs mediapipe==0.10.14 (`bash install.sh`)")
+    return path
+
+
+def _interpreter(name: str, num_threads: int):
+    from ai_edge_litert.interpreter import Interpreter
+
+    it = Interpreter(model_path=model_path(name), num_threads=num_threads)
+    it.allocate_tensors()
+    return it
+
+
+def ssd_anchors() -> np.ndarray:
+    """``(2254, 2)`` anchor centres (x, y in [0, 1]) of the pose detector (fixed anchor size)."""
+    strides = (8, 16, 32, 32, 32)
+    centres = []
+    layer = 0
+    while layer < len(strides):
+        last = layer
+        per_loc = 0
+        while last < len(strides) and strides[last] == strides[layer]:
+            per_loc += 2  # aspect ratio 1.0 + the interpolated scale
+            last += 1
+        n = math.ceil(DETECTOR_SIZE / strides[layer])
+        ys, xs = np.meshgrid((np.arange(n) + 0.5) / n, (np.arange(n) + 0.5) / n, indexing="ij")
+        c = np.stack([xs, ys], -1).reshape(-1, 1, 2).repeat(per_loc, axis=1).reshape(-1, 2)
+        centres.append(c)
+        layer = last
+    return np.concatenate(centres).astype(np.float32)
+
+
+@dataclass
+class PersonROI:
+    """A rotated square in the image: centre (px), side (px), rotation (radians)."""
+
+    cx: float
+    cy: float
+    size: float
+    rotation: float
+    score: float = 1.0
+
+    def crop_to_image(self, crop: int = CROP_SIZE) -> np.ndarray:
+        """``(2, 3)`` affine: continuous crop coordinates (0..crop) to image px."""
+        c, s = math.cos(self.rotation), math.sin(self.rotation)
+        k = self.size / crop
+        a = np.array([[c * k, -s * k], [s * k, c * k]])
+        t = np.array([self.cx, self.cy]) - a @ np.array([crop / 2, crop / 2])
+        return np.concatenate([a, t[:, None]], 1)
+
+
+def roi_from_alignment(p0: np.ndarray, p1: np.ndarray, scale: float, score: float = 1.0) -> PersonROI:
+    """MediaPipe's alignment-points ROI: centre ``p0``, radius ``|p1 - p0|``, up along ``p1 - p0``."""
+    d = p1 - p0
+    rotation = math.pi / 2 - math.atan2(-d[1], d[0])
+    rotation = (rotation + math.pi) % (2 * math.pi) - math.pi
+    return PersonROI(float(p0[0]), float(p0[1]), float(2 * np.hypot(*d) * scale), rotation, score)
+
+
+def warp(image: np.ndarray, to_image: np.ndarray, size: int) -> np.ndarray:
+    """Sample ``image`` on a ``size x size`` grid whose continuous coords map to the image by ``to_image``."""
+    import cv2
+
+    # cv2 works on pixel indices (centres at integers); ours are continuous (centres at +0.5).
+    m = to_image.copy()
+    m[:, 2] += to_image[:, :2].sum(1) * 0.5 - 0.5
+    return cv2.warpAffine(image, m, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def _sigmoid(x):
+    return 1.0 / (1.0 + np.exp(-np.clip(x, -80, 80)))
+
+
+def _iou(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    x0 = np.maximum(box[0], boxes[:, 0]); y0 = np.maximum(box[1], boxes[:, 1])
+    x1 = np.minimum(box[2], boxes[:, 2]); y1 = np.minimum(box[3], boxes[:, 3])
+    inter = np.clip(x1 - x0, 0, None) * np.clip(y1 - y0, 0, None)
+    area = lambda b: (b[..., 2] - b[..., 0]) * (b[..., 3] - b[..., 1])  # noqa: E731
+    return inter / np.maximum(area(box) + area(boxes) - inter, 1e-9)
+
+
+@dataclass
+class PersonDetection:
+    """One person found by the detector: box ``(x0, y0, x1, y1)`` and 4 keypoints ``(4, 2)``, image px."""
+
+    box: np.ndarray
+    keypoints: np.ndarray
+    score: float
+
+    @property
+    def area(self) -> float:
+        return float((self.box[2] - self.box[0]) * (self.box[3] - self.box[1]))
+
+
+class BlazePose:
+    """The two BlazePose models and MediaPipe's ROI tracking, frame by frame."""
+
+    def __init__(self, config: DetectorConfig | None = None):
+        self.config = config or DetectorConfig()
+        self._det = _interpreter("detector", self.config.num_threads)
+        self._lmk = _interpreter("landmarks", self.config.num_threads)
+        self._anchors = ssd_anchors()
+        self._det_in = self._det.get_input_details()[0]["index"]
+        self._det_out = {d["name"]: d["index"] for d in self._det.get_output_details()}
+        self._lmk_in = self._lmk.get_input_details()[0]["index"]
+        self._lmk_out = {d["name"]: d["index"] for d in self._lmk.get_output_details()}
+
+    # -- person detector ------------------------------------------------------
+    def detect_people(self, image: np.ndarray) -> list[PersonDetection]:
+        """All people in an RGB frame ``(H, W, 3) uint8``, sorted left to right."""
+        h, w = image.shape[:2]
+        k = max(w, h) / DETECTOR_SIZE  # letterbox: keep aspect ratio, pad evenly
+        to_image = np.array([[k, 0, w / 2 - k * DETECTOR_SIZE / 2], [0, k, h / 2 - k * DETECTOR_SIZE / 2]])
+        x = warp(image, to_image, DETECTOR_SIZE).astype(np.float32) / 127.5 - 1.0
+        self._det.set_tensor(self._det_in, x[None])
+        self._det.invoke()
+        raw = self._det.get_tensor(self._det_out["Identity"])[0]
+        scores = _sigmoid(np.clip(self._det.get_tensor(self._det_out["Identity_1"])[0, :, 0], -100, 100))
+        keep = np.nonzero(scores >= self.config.min_detection_score)[0]
+        if keep.size == 0:
+            return []
+        raw, scores = raw[keep].astype(np.float64), scores[keep]
+        anchors = self._anchors[keep] * DETECTOR_SIZE
+        ctr = raw[:, :2] + anchors
+        half = raw[:, 2:4] / 2
+        boxes = np.concatenate([ctr - half, ctr + half], 1)
+        kps = raw[:, 4:12].reshape(-1, 4, 2) + anchors[:, None, :]
+        people = []
+        order = list(np.argsort(-scores))
+        while order:
+            i = order[0]
+            ious = _iou(boxes[i], boxes[order])
+            group = [order[j] for j in np.nonzero(ious > self.config.nms_iou)[0]]
+            wts = scores[group] / scores[group].sum()
+            box = (boxes[group] * wts[:, None]).sum(0)
+            kp = (kps[group] * wts[:, None, None]).sum(0)
+            order = [o for o in order if o not in group]
+            box_img = np.concatenate([to_image[:, :2] @ box[:2] + to_image[:, 2], to_image[:, :2] @ box[2:] + to_image[:, 2]])
+            kp_img = kp @ to_image[:, :2].T + to_image[:, 2]
+            people.append(PersonDetection(box_img, kp_img, float(scores[i])))
+        people.sort(key=lambda p: (p.box[0] + p.box[2]) / 2)
+        return people
+
+    def roi_from_detection(self, person: PersonDetection) -> PersonROI:
+        return roi_from_alignment(person.keypoints[0], person.keypoints[1], self.config.roi_scale, person.score)
+
+    # -- landmark model -------------------------------------------------------
+    def landmarks(self, image: np.ndarray, roi: PersonROI) -> dict:
+        """Run the landmark model on ``roi``.
+
+        Returns ``landmarks (39, 5)`` (x, y image px; z; visibility, presence
+        as probabilities), ``heatmaps (64, 64, 33) float16`` logits, ``mask
+        (256, 256) uint8``, ``crop_to_image (2, 3)`` and ``score`` (pose flag).
+        """
+        a = roi.crop_to_image()
+        x = warp(image, a, CROP_SIZE).astype(np.float32) * (1.0 / 255.0)
+        self._lmk.set_tensor(self._lmk_in, x[None])
+        self._lmk.invoke()
+        get = lambda n: self._lmk.get_tensor(self._lmk_out[n])[0]  # noqa: E731
+        raw = get("Identity").reshape(39, 5).astype(np.float64)
+        score = float(np.asarray(get("Identity_1")).reshape(-1)[0])
+        lm = np.empty((39, 5), np.float32)
+        lm[:, :2] = raw[:, :2] @ a[:, :2].T + a[:, 2]
+        lm[:, 2] = raw[:, 2] * roi.size / CROP_SIZE
+        lm[:, 3:] = _sigmoid(raw[:, 3:])
+        heat = get("Identity_3")[:, :, :NUM_JOINTS].astype(np.float16)
+        mask = (_sigmoid(get("Identity_2")[:, :, 0]) * 255 + 0.5).astype(np.uint8)
+        return {"landmarks": lm, "heatmaps": heat, "mask": mask, "crop_to_image": a.astype(np.float32), "score": score}
+
+    def roi_from_landmarks(self, landmarks: np.ndarray) -> PersonROI:
+        """Next frame's ROI from the auxiliary landmarks 33 (centre) and 34 (scale), as MediaPipe."""
+        return roi_from_alignment(landmarks[33, :2].astype(np.float64), landmarks[34, :2].astype(np.float64),
+                                  self.config.roi_scale)

@@ -1,0 +1,367 @@
+"""From per-frame heatmaps to temporally clean keypoints: gap filling, swap fix, HMM.
+
+``refine(detections, config)`` runs, per stretch of frames where the person
+is present:
+
+1. per-frame heatmap peaks (argmax, refined to sub-cell);
+2. joints whose heatmap has no confident peak are linearly interpolated from
+   the neighbouring frames (the seed), and their emission becomes a blob at
+   the interpolated place;
+3. left/right swap repair (beyond the seed): for each group of paired joints
+   (face, arms, legs) a two-state Viterbi over frames decides whether the
+   detector's left/right labels are swapped, from how far the joints would
+   jump between frames under each labelling; swapped frames read the other
+   side's heatmap. A per-joint HMM cannot do this itself: when the left
+   wrist's heatmap has no mass at the true place, no transition model can
+   bring the left wrist there;
+4. the per-joint HMM of :mod:`mosculp.keypoints.hmm`, forward (the seed) or
+   forward-backward, with the transition sigma given (3 px in the seed) or
+   estimated per joint from the clip's own frame-to-frame motion.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.ndimage import map_coordinates
+
+from .detections import HEATMAP_SIZE, Detections
+from .hmm import Grid, argmax_location, backward_marginals, forward, gaussian_kernel
+from .skeleton import NUM_JOINTS, SWAP_GROUPS
+
+
+@dataclass
+class TemporalConfig:
+    """Settings of the temporal stage. ``TemporalConfig.seed()`` is the paper's exact HMM."""
+
+    smoothing: str = "forward_backward"  # "forward" (the seed) | "forward_backward" | "none" (per-frame argmax)
+    sigma_px: float | None = None  # transition std in px; None: estimated per joint from the clip
+    sigma_min_px: float = 3.0  # floor of the estimated sigma (the seed's value)
+    stride_px: float | None = None  # grid spacing; None: image diagonal / 600, at least 2 px
+    truncate: float = 4.0  # transition kernel radius, in sigmas
+    prune: float = 1e-9  # drop message cells below this fraction of the maximum (0: dense, exact)
+    min_peak: float = 0.2  # heatmap peak probability below which a joint counts as missing
+    fix_swaps: bool = True
+    swap_penalty: float = 1.0  # cost of declaring a frame's labels swapped (units of squared jump / scale^2)
+    swap_scale: float = 0.05  # jump scale, as a fraction of the person's crop size
+    outside: float = 1e-9  # emission outside the detector's crop
+
+    @classmethod
+    def seed(cls) -> "TemporalConfig":
+        """Exactly the supplementary's HMM: forward marginal, sigma 3 px, no swap repair."""
+        return cls(smoothing="forward", sigma_px=3.0, fix_swaps=False)
+
+
+@dataclass
+class Track:
+    """Temporally refined 2D keypoints of one person.
+
+    - ``keypoints``: ``(T, 33, 2) float32`` image px (continuous coords), NaN where absent.
+    - ``confidence``: ``(T, 33) float32`` heatmap probability at the estimate (0..1).
+    - ``present``: ``(T,) bool``; ``interpolated``: ``(T, 33) bool`` joints filled from neighbours.
+    - ``swapped``: ``(T, 3) bool`` frames whose face / arms / legs labels were swapped back.
+    - ``sigma_px``: ``(33,)`` transition sigma used per joint.
+    """
+
+    keypoints: np.ndarray
+    confidence: np.ndarray
+    present: np.ndarray
+    interpolated: np.ndarray
+    swapped: np.ndarray
+    sigma_px: np.ndarray
+    image_size: tuple[int, int]
+    fps: float
+    start: int = 0
+    config: dict = field(default_factory=dict)
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.present.shape[0])
+
+    def save(self, path: str | Path) -> None:
+        np.savez(path, keypoints=self.keypoints, confidence=self.confidence, present=self.present,
+                 interpolated=self.interpolated, swapped=self.swapped, sigma_px=self.sigma_px,
+                 image_size=np.array(self.image_size), fps=self.fps, start=self.start,
+                 config=json.dumps(self.config))
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Track":
+        with np.load(path) as z:
+            return cls(z["keypoints"], z["confidence"], z["present"], z["interpolated"], z["swapped"],
+                       z["sigma_px"], tuple(int(v) for v in z["image_size"]), float(z["fps"]), int(z["start"]),
+                       json.loads(str(z["config"])))
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-np.clip(x.astype(np.float64), -80, 80)))
+
+
+def heatmap_peaks(det: Detections) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame heatmap maxima: ``(T, 33, 2)`` image px and ``(T, 33)`` probability.
+
+    The peak is refined to sub-cell by a parabola through the log-probability
+    (at most half a cell). NaN / 0 in absent frames.
+    """
+    t_n = det.num_frames
+    xy = np.full((t_n, NUM_JOINTS, 2), np.nan)
+    prob = np.zeros((t_n, NUM_JOINTS))
+    a = det.heatmap_to_image()
+    n = HEATMAP_SIZE
+    j = np.arange(NUM_JOINTS)
+    for t in np.nonzero(det.present)[0]:
+        logit = det.heatmaps[t].astype(np.float32)
+        r, c = np.divmod(logit.reshape(n * n, NUM_JOINTS).argmax(0), n)
+        ls = lambda rr, cc: -np.logaddexp(0.0, -logit[rr, cc, j].astype(np.float64))  # noqa: E731  log sigmoid
+        mid = ls(r, c)
+        cl, cr = np.clip(c - 1, 0, n - 1), np.clip(c + 1, 0, n - 1)
+        ru, rd = np.clip(r - 1, 0, n - 1), np.clip(r + 1, 0, n - 1)
+        dc = np.where((c > 0) & (c < n - 1), _parabola(ls(r, cl), mid, ls(r, cr)), 0.0)
+        dr = np.where((r > 0) & (r < n - 1), _parabola(ls(ru, c), mid, ls(rd, c)), 0.0)
+        hc = np.stack([c + 0.5 + dc, r + 0.5 + dr], -1)
+        xy[t] = hc @ a[t, :, :2].T + a[t, :, 2]
+        prob[t] = np.exp(mid)
+    return xy, prob
+
+
+def _parabola(lo: np.ndarray, mid: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Offset (cells, within +-0.5) of the vertex of the parabola through three samples."""
+    den = lo - 2 * mid + hi
+    with np.errstate(divide="ignore", invalid="ignore"):
+        o = np.where(den < 0, 0.5 * (lo - hi) / den, 0.0)
+    return np.clip(np.nan_to_num(o), -0.5, 0.5)
+
+
+def _segments(present: np.ndarray) -> list[tuple[int, int]]:
+    """Half-open runs ``[a, b)`` of consecutive True."""
+    p = np.concatenate([[False], present.astype(bool), [False]])
+    d = np.diff(p.astype(int))
+    return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]))
+
+
+def _interpolate(xy: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Linear interpolation over frames of ``(T, 2)`` where ``valid``; constant beyond the ends."""
+    out = xy.copy()
+    idx = np.nonzero(valid)[0]
+    if idx.size == 0:
+        return out
+    ts = np.arange(len(xy))
+    for k in range(2):
+        out[:, k] = np.interp(ts, idx, xy[idx, k])
+    return out
+
+
+def swap_viterbi(peaks: np.ndarray, valid: np.ndarray, scale: np.ndarray, pairs, penalty: float,
+                 fixed: np.ndarray | None = None) -> np.ndarray:
+    """Which frames have their left/right labels swapped, for one group of pairs.
+
+    ``peaks (T, 33, 2)`` px, ``valid (T, 33)``, ``scale (T,)`` px per frame;
+    ``fixed (T,) bool``: frames known correct (state 0). Cost of a labelling:
+    ``penalty`` per swapped frame, plus per pair and side the squared jump
+    between consecutive frames over ``scale^2``, capped at 9 (robust to a
+    single bad joint). Returns ``(T,) bool``.
+    """
+    t_n = len(peaks)
+    if t_n < 2:
+        return np.zeros(t_n, bool)
+    li = np.array([p[0] for p in pairs]); ri = np.array([p[1] for p in pairs])
+    cost = np.zeros((t_n, 2))
+    back = np.zeros((t_n, 2), int)
+    cost[0, 1] = penalty
+    unary = np.array([0.0, penalty])
+    if fixed is not None:
+        unary_t = np.where(fixed[:, None], np.array([0.0, 1e9]), unary)
+    else:
+        unary_t = np.broadcast_to(unary, (t_n, 2))
+    cost[0] = unary_t[0]
+    for t in range(1, t_n):
+        s2 = max(scale[t], 1.0) ** 2
+
+        def d(a_idx, b_idx):
+            diff = peaks[t, a_idx] - peaks[t - 1, b_idx]
+            ok = valid[t, a_idx] & valid[t - 1, b_idx]
+            return np.where(ok, np.minimum((diff ** 2).sum(-1) / s2, 9.0), 0.0).sum()
+
+        same = d(li, li) + d(ri, ri)  # labels kept (or both frames swapped)
+        cross = d(li, ri) + d(ri, li)  # labels flip between the frames
+        trans = np.array([[same, cross], [cross, same]])  # [prev state, state]
+        tot = cost[t - 1][:, None] + trans
+        back[t] = tot.argmin(0)
+        cost[t] = tot.min(0) + unary_t[t]
+    s = np.zeros(t_n, int)
+    s[-1] = int(cost[-1].argmin())
+    for t in range(t_n - 1, 0, -1):
+        s[t - 1] = back[t, s[t]]
+    return s.astype(bool)
+
+
+def estimate_sigma(peaks: np.ndarray, valid: np.ndarray, segments, floor: float) -> np.ndarray:
+    """Per-joint transition sigma (px) from the clip: the 68th percentile of per-axis
+    frame-to-frame peak motion (the sigma of a Gaussian), at least ``floor``. ``(33,)``."""
+    out = np.full(NUM_JOINTS, floor)
+    for j in range(NUM_JOINTS):
+        steps = []
+        for a, b in segments:
+            p, v = peaks[a:b, j], valid[a:b, j]
+            ok = v[1:] & v[:-1]
+            steps.append(np.abs(np.diff(p, axis=0))[ok].ravel())
+        steps = np.concatenate(steps) if steps else np.zeros(0)
+        if steps.size >= 4:
+            out[j] = max(floor, float(np.percentile(steps, 68.27)))
+    return out
+
+
+def refine(det: Detections, config: TemporalConfig | None = None,
+           clamp: dict[int, np.ndarray] | None = None, progress=None) -> Track:
+    """Temporally refined keypoints from a clip's detections.
+
+    ``clamp``: frame index (0-based, within the detections) -> ``(33, 2)``
+    image px of joints known to be right (NaN for joints not clamped): a frame
+    the user marked correct, or a joint the user dragged. Clamped joints are
+    taken as exact observations and pull the neighbouring frames.
+    ``progress(n)``: called with the number of joints finished.
+    """
+    cfg = config or TemporalConfig()
+    clamp = clamp or {}
+    t_n = det.num_frames
+    w, h = det.image_size
+    stride = cfg.stride_px or max(2.0, float(np.hypot(w, h)) / 600.0)
+    grid = Grid.over_image(w, h, stride)
+    segs = _segments(det.present)
+
+    peaks, prob = heatmap_peaks(det)
+    valid = prob >= cfg.min_peak
+    for t, kp in clamp.items():
+        ok = np.isfinite(kp).all(-1)
+        peaks[t, ok] = kp[ok]
+        valid[t, ok] = True
+    crop_px = np.linalg.norm(det.crop_to_image[:, :, 0], axis=1) * 256.0  # crop side, px
+
+    # Left/right swap repair: a channel permutation per frame.
+    channel = np.tile(np.arange(NUM_JOINTS), (t_n, 1))
+    swapped = np.zeros((t_n, len(SWAP_GROUPS)), bool)
+    if cfg.fix_swaps:
+        fixed = np.zeros(t_n, bool)
+        fixed[list(clamp)] = True
+        for g, pairs in enumerate(SWAP_GROUPS.values()):
+            for a, b in segs:
+                s = swap_viterbi(peaks[a:b], valid[a:b], cfg.swap_scale * crop_px[a:b], pairs,
+                                 cfg.swap_penalty, fixed[a:b])
+                swapped[a:b, g] = s
+            for l, r in pairs:
+                sw = swapped[:, g]
+                channel[sw, l], channel[sw, r] = r, l
+        rows = np.arange(t_n)[:, None]
+        peaks, prob, valid = peaks[rows, channel], prob[rows, channel], valid[rows, channel]
+        for t, kp in clamp.items():  # clamps name joints, not channels
+            ok = np.isfinite(kp).all(-1)
+            peaks[t, ok] = kp[ok]
+            valid[t, ok] = True
+
+    # Missing joints: interpolate from neighbours (the seed), within each present stretch.
+    filled = peaks.copy()
+    interpolated = np.zeros((t_n, NUM_JOINTS), bool)
+    for a, b in segs:
+        for j in range(NUM_JOINTS):
+            v = valid[a:b, j]
+            if v.any() and not v.all():
+                filled[a:b, j] = _interpolate(peaks[a:b, j], v)
+                interpolated[a:b, j] = ~v
+
+    sigma = np.full(NUM_JOINTS, float(cfg.sigma_px or cfg.sigma_min_px))
+    if cfg.sigma_px is None:
+        sigma = estimate_sigma(filled, np.isfinite(filled).all(-1), segs, cfg.sigma_min_px)
+
+    keypoints = np.full((t_n, NUM_JOINTS, 2), np.nan)
+    confidence = np.zeros((t_n, NUM_JOINTS))
+    to_heat = _inverse_affines(det.heatmap_to_image())
+    crop_boxes = _crop_boxes(det, grid)
+    blob_sigma = crop_px / HEATMAP_SIZE
+
+    frames = np.arange(t_n)
+    for j in range(NUM_JOINTS):
+        kernel = gaussian_kernel(sigma[j], stride, cfg.truncate)
+        prob = _sigmoid(det.heatmaps[frames, :, :, channel[:, j]]).astype(np.float32)  # (T, 64, 64)
+        for a, b in segs:
+            def emission(k, box, j=j, a=a, prob=prob):
+                t = a + k
+                if interpolated[t, j]:
+                    return _blob(grid, box, filled[t, j], blob_sigma[t], cfg.outside)
+                return _heat_emission(prob[t], to_heat[t], grid, box, cfg.outside)
+
+            if cfg.smoothing == "none":
+                keypoints[a:b, j] = filled[a:b, j]
+            else:
+                cl = {t - a: tuple(kp[j]) for t, kp in clamp.items() if a <= t < b and np.isfinite(kp[j]).all()}
+                msgs, ems = forward(emission, b - a, grid, kernel, crop_boxes[a:b], cfg.prune, cl)
+                if cfg.smoothing == "forward_backward":
+                    msgs = backward_marginals(msgs, ems, grid, kernel)
+                elif cfg.smoothing != "forward":
+                    raise ValueError(f"smoothing must be 'forward', 'forward_backward' or 'none', got {cfg.smoothing!r}")
+                for k, (v, box) in enumerate(zip(msgs.values, msgs.boxes)):
+                    x, y, _ = argmax_location(v, box, grid)
+                    keypoints[a + k, j] = (x, y)
+            for t in range(a, b):
+                confidence[t, j] = _heat_at(prob[t], to_heat[t], keypoints[t, j])
+        if progress:
+            progress(j + 1)
+
+    return Track(keypoints.astype(np.float32), confidence.astype(np.float32), det.present.copy(), interpolated,
+                 swapped, sigma.astype(np.float32), det.image_size, det.fps, det.start,
+                 {**asdict(cfg), "stride_px": stride})
+
+
+def _inverse_affines(a: np.ndarray) -> np.ndarray:
+    """``(T, 2, 3)`` inverses of ``(T, 2, 3)`` affines (NaN stays NaN)."""
+    out = np.full_like(a, np.nan)
+    for t in range(len(a)):
+        if np.isfinite(a[t]).all():
+            m = np.linalg.inv(a[t, :, :2])
+            out[t, :, :2] = m
+            out[t, :, 2] = -m @ a[t, :, 2]
+    return out
+
+
+def _crop_boxes(det: Detections, grid: Grid) -> list:
+    boxes = []
+    corners = np.array([[0, 0], [256, 0], [0, 256], [256, 256]], float)
+    for t in range(det.num_frames):
+        a = det.crop_to_image[t].astype(np.float64)
+        if not np.isfinite(a).all():
+            boxes.append(grid.full)
+            continue
+        p = corners @ a[:, :2].T + a[:, 2]
+        box = grid.box_around(p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max())
+        boxes.append(box if box[1] > box[0] and box[3] > box[2] else grid.full)
+    return boxes
+
+
+def _heat_emission(prob: np.ndarray, to_heat: np.ndarray, grid: Grid, box, outside: float) -> np.ndarray:
+    """A joint's heatmap probability ``prob (64, 64)`` on grid ``box``: ``(rows, cols)``, bilinear,
+    ``outside`` beyond the crop. Grid cells map to heatmap cells by an affine, so cv2 does it in one call."""
+    import cv2
+
+    r0, r1, c0, c1 = box
+    # box index (col, row) -> image px -> heatmap continuous -> heatmap index (- 0.5)
+    g = np.array([[grid.stride, 0, grid.x0 + c0 * grid.stride], [0, grid.stride, grid.y0 + r0 * grid.stride]])
+    m = to_heat[:, :2] @ g
+    m[:, 2] += to_heat[:, 2] - 0.5
+    e = cv2.warpAffine(prob, m, (c1 - c0, r1 - r0), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=float(outside))
+    return np.maximum(e.astype(np.float64), outside)
+
+
+def _heat_at(prob: np.ndarray, to_heat: np.ndarray, xy: np.ndarray) -> float:
+    """Bilinear heatmap probability at image point ``xy`` (0 outside the crop)."""
+    if not np.isfinite(xy).all() or not np.isfinite(to_heat).all():
+        return 0.0
+    u = to_heat[0, :2] @ xy + to_heat[0, 2] - 0.5
+    v = to_heat[1, :2] @ xy + to_heat[1, 2] - 0.5
+    return float(map_coordinates(prob, [[v], [u]], order=1, mode="constant", cval=0.0)[0])
+
+
+def _blob(grid: Grid, box, xy: np.ndarray, sigma: float, outside: float) -> np.ndarray:
+    xs, ys = grid.centres(box)
+    d2 = (xs[None, :] - xy[0]) ** 2 + (ys[:, None] - xy[1]) ** 2
+    return np.exp(-0.5 * d2 / max(sigma, 1.0) ** 2) + outside

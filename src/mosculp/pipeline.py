@@ -1,0 +1,165 @@
+"""The stages of mosculp, their artifacts on disk, and caching.
+
+Stage ``track``: video -> ``detections.npz`` (BlazePose per frame) ->
+``keypoints.npz`` (temporally refined) + ``track.json`` (summary) +
+``overlay.mp4``. A re-run with the same video and frame range reuses
+``detections.npz``, so a keypoint correction re-runs from the HMM on.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .errors import VideoError
+from .keypoints.blazepose import DetectorConfig
+from .keypoints.detections import Detections
+from .keypoints.skeleton import JOINT_NAMES
+from .keypoints.temporal import TemporalConfig, Track, refine
+from .keypoints.tracker import detect_clip
+from .overlay import draw_skeleton
+from .video import VideoInfo, VideoWriter, iter_frames, probe_video
+
+
+@dataclass
+class TrackConfig:
+    """Settings of ``mosculp track``: frame range, detector, temporal model, overlay."""
+
+    start: int = 0
+    end: int | None = None  # exclusive; None: to the end
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    temporal: TemporalConfig = field(default_factory=TemporalConfig)
+    overlay: bool = True
+
+
+class Progress:
+    """A tqdm bar per phase on stderr, or a callback ``fn(phase, done, total)``."""
+
+    def __init__(self, fn: Callable[[str, int, int], None] | bool | None = True):
+        self.fn = fn
+        self._bar = None
+
+    def phase(self, name: str, total: int):
+        self.close()
+        self._name, self._total = name, total
+        if self.fn is True:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, desc=name, unit="frame" if name != "hmm" else "joint",
+                             file=sys.stderr, dynamic_ncols=True, leave=True, mininterval=0.5)
+        return self
+
+    def __call__(self, done: int):
+        if self._bar is not None:
+            self._bar.update(min(done, self._total) - self._bar.n)
+        elif callable(self.fn):
+            self.fn(self._name, done, self._total)
+
+    def close(self):
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+
+def _fingerprint(info: VideoInfo, cfg: TrackConfig) -> str:
+    st = os.stat(info.path)
+    key = dict(path=os.path.abspath(info.path), size=st.st_size, mtime=int(st.st_mtime), start=cfg.start,
+               end=cfg.end, detector=asdict(cfg.detector))
+    return hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()
+
+
+def _warn(msg: str) -> None:
+    print(f"mosculp: warning: {msg}", file=sys.stderr)
+
+
+def track(video: str | os.PathLike, workdir: str | os.PathLike, config: TrackConfig | None = None,
+          clamp: dict[int, np.ndarray] | None = None, progress=True) -> Track:
+    """Video in, temporally clean 2D keypoints out (the ``mosculp track`` command).
+
+    Writes into ``workdir``: ``detections.npz``, ``keypoints.npz`` (see
+    :class:`~mosculp.keypoints.temporal.Track`), ``track.json`` and
+    ``overlay.mp4``. ``clamp``: frame (0-based within the range) ->
+    ``(33, 2)`` px of joints known correct (NaN elsewhere). Raises
+    :class:`~mosculp.errors.MosculpError` subclasses for bad input.
+    """
+    cfg = config or TrackConfig()
+    prog = Progress(progress)
+    info = probe_video(video)
+    out = Path(workdir)
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.start >= info.num_frames and not Path(video).is_dir():
+        n = sum(1 for _ in iter_frames(video))  # the header's count may be an estimate
+        if cfg.start >= n:
+            raise VideoError(f"{video}: has {n} frames; --start {cfg.start} is past the end")
+    times = {}
+    fp = _fingerprint(info, cfg)
+    det_path = out / "detections.npz"
+    meta_path = out / "detections.json"
+    det = None
+    if det_path.exists() and meta_path.exists():
+        if json.loads(meta_path.read_text()).get("fingerprint") == fp:
+            det = Detections.load(det_path)
+    if det is None:
+        t0 = time.perf_counter()
+        total = (min(cfg.end, info.num_frames) if cfg.end else info.num_frames) - cfg.start
+        frames = iter_frames(video, cfg.start, cfg.end, warn=_warn)
+        try:
+            det = detect_clip(frames, (info.width, info.height), info.fps, cfg.detector, cfg.start,
+                              prog.phase("detect", max(total, 1)))
+        finally:
+            prog.close()
+        det.save(det_path)
+        meta_path.write_text(json.dumps({"fingerprint": fp, "video": str(video)}))
+        times["detect_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    trk = refine(det, cfg.temporal, clamp=clamp, progress=prog.phase("hmm", len(JOINT_NAMES)))
+    prog.close()
+    times["hmm_s"] = time.perf_counter() - t0
+    trk.save(out / "keypoints.npz")
+
+    if cfg.overlay:
+        t0 = time.perf_counter()
+        write_overlay(video, trk, out / "overlay.mp4", prog.phase("overlay", trk.num_frames))
+        prog.close()
+        times["overlay_s"] = time.perf_counter() - t0
+
+    summary = track_summary(info, trk, times)
+    (out / "track.json").write_text(json.dumps(summary, indent=2))
+    return trk
+
+
+def write_overlay(video, trk: Track, path: Path, progress=None) -> None:
+    """Re-decode the tracked range and draw the keypoints on it (H.264 mp4)."""
+    with VideoWriter(path, trk.fps) as w:
+        for i, img in enumerate(iter_frames(video, trk.start, trk.start + trk.num_frames)):
+            if trk.present[i]:
+                img = draw_skeleton(img, trk.keypoints[i], trk.confidence[i])
+            w.write(img)
+            if progress:
+                progress(i + 1)
+
+
+def track_summary(info: VideoInfo, trk: Track, times: dict) -> dict:
+    """The JSON summary of a track: clip facts, how many frames have a person, per-joint confidence."""
+    present = trk.present
+    return {
+        "video": info.path,
+        "width": trk.image_size[0], "height": trk.image_size[1], "fps": trk.fps, "rotation": info.rotation,
+        "start": trk.start, "frames": trk.num_frames,
+        "frames_with_person": int(present.sum()),
+        "absent_frames": [int(i) + trk.start for i in np.nonzero(~present)[0]],
+        "swap_fixes": {g: int(n) for g, n in zip(("face", "arms", "legs"), trk.swapped.sum(0))},
+        "interpolated_joint_frames": int(trk.interpolated.sum()),
+        "mean_confidence": {n: round(float(trk.confidence[present, j].mean()), 3) if present.any() else 0.0
+                            for j, n in enumerate(JOINT_NAMES)},
+        "seconds": {k: round(v, 2) for k, v in times.items()},
+        "temporal": trk.config,
+    }
