@@ -254,10 +254,10 @@ def tune_one_euro(path: Path, seed: int, frames: int | None) -> None:
     truth, det, _ = make_clip(path, seed, frames)
     base = argmax_track(det)
     print(f"One Euro mean error (px) on {short_name(path)}, d_cutoff 1.0; rows min_cutoff Hz, columns beta 1/px")
-    betas = (0.0, 0.001, 0.003, 0.01, 0.03, 0.1)
+    betas = (0.0, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0)
     print("        " + "".join(f"{b:>8}" for b in betas))
     best = (np.inf, None)
-    for mc in (0.3, 0.5, 1.0, 2.0, 4.0, 8.0):
+    for mc in (0.5, 1.0, 2.0, 4.0, 8.0, 16.0):
         errs = [float(np.nanmean(joint_errors(one_euro(base, det.fps, mc, b, 1.0), truth))) for b in betas]
         print(f"  {mc:5.1f} " + "".join(f"{e:8.2f}" for e in errs))
         k = int(np.argmin(errs))

@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import VideoError
+from .errors import NoPersonError, VideoError
 from .keypoints.blazepose import DetectorConfig
 from .keypoints.detections import Detections
 from .keypoints.skeleton import JOINT_NAMES
@@ -113,6 +113,8 @@ def track(video: str | os.PathLike, workdir: str | os.PathLike, config: TrackCon
         try:
             det = detect_clip(frames, (info.width, info.height), info.fps, cfg.detector, cfg.start,
                               prog.phase("detect", max(total, 1)))
+        except NoPersonError as e:
+            raise NoPersonError(f"{video}: {e}") from None
         finally:
             prog.close()
         det.save(det_path)
