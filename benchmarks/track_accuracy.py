@@ -50,7 +50,7 @@ DEFAULT_MOCAP = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap
 FAST_PX = 15.0  # px/frame: "fast" joint motion at 30 fps (450 px/s)
 LOST_PX = 30.0  # px: an estimate this far off is on the wrong thing
 # One Euro settings, tuned once on the walk clip (seed 0) with ``--tune-one-euro walk``.
-ONE_EURO = {"min_cutoff": 1.0, "beta": 0.01, "d_cutoff": 1.0}
+ONE_EURO = {"min_cutoff": 1.0, "beta": 0.3, "d_cutoff": 1.0}
 SAVGOL = {"window": 9, "order": 2}
 
 
@@ -228,9 +228,9 @@ def short_name(path: Path) -> str:
     return path.stem.removesuffix("_joints")
 
 
-def make_clip(path: Path, seed: int, frames: int | None):
+def make_clip(path: Path, seed: int, frames: int | None, azimuth_deg: float = 45.0):
     """Ground truth ``(T, 33, 2)`` px and synthetic detections of one mocap file."""
-    truth = mocap_clip(path)
+    truth = mocap_clip(path, azimuth_deg=azimuth_deg)
     if frames:
         truth = truth[:frames]
     rng = np.random.default_rng([seed, sum(path.stem.encode())])  # per-clip stream, fixed by the seed
@@ -249,9 +249,9 @@ HEADER = (f"  {'method':<11}{'mean':>7}{'p95':>7}{'fast':>7}{'>30px%':>7}"
           f"{'sw_inj':>10}{'%':>7}{'sw_all':>7}{'jitter':>8}{'lag':>6}{'sec':>7}")
 
 
-def tune_one_euro(path: Path, seed: int, frames: int | None) -> None:
+def tune_one_euro(path: Path, seed: int, frames: int | None, azimuth_deg: float) -> None:
     """Grid-search One Euro's min_cutoff and beta on one clip and print the mean errors."""
-    truth, det, _ = make_clip(path, seed, frames)
+    truth, det, _ = make_clip(path, seed, frames, azimuth_deg)
     base = argmax_track(det)
     print(f"One Euro mean error (px) on {short_name(path)}, d_cutoff 1.0; rows min_cutoff Hz, columns beta 1/px")
     betas = (0.0, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0)
@@ -275,6 +275,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mocap", type=Path, default=DEFAULT_MOCAP, help="folder of joints/*.npz")
     ap.add_argument("--min-sep", type=float, default=20.0,
                     help="px: only left/right pairs at least this far apart count for swaps")
+    ap.add_argument("--azimuth", type=float, default=45.0,
+                    help="camera direction, degrees from the person's mean facing (0 front, 90 side)")
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     ap.add_argument("--tune-one-euro", metavar="CLIP", help="grid-search One Euro on one clip and exit")
     args = ap.parse_args(argv)
@@ -283,11 +285,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"no mocap folder at {args.mocap} (shared/data is not here): nothing to measure")
         return 0
     if args.tune_one_euro:
-        tune_one_euro(clip_paths(args.mocap, [args.tune_one_euro])[0], args.seed, args.frames)
+        tune_one_euro(clip_paths(args.mocap, [args.tune_one_euro])[0], args.seed, args.frames, args.azimuth)
         return 0
     paths = clip_paths(args.mocap, args.clips)
 
-    print(f"Synthetic BlazePose detections from mocap, 1280x720 at 30 fps, seed {args.seed}.")
+    print(f"Synthetic BlazePose detections from mocap, 1280x720 at 30 fps, camera {args.azimuth:g} deg "
+          f"from the person's facing, seed {args.seed}.")
     print(f"Scored joints ({len(EVAL_JOINTS)}): {', '.join(EVAL_JOINT_NAMES)}.")
     print(f"Swaps counted on pairs {', '.join(JOINT_NAMES[l][5:] for l, _ in EVAL_PAIRS)} "
           f"when the true joints are >= {args.min_sep:g} px apart.")
@@ -299,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
     per_method: dict[str, list[dict]] = {m: [] for m in args.methods}
     t_start = time.perf_counter()
     for path in paths:
-        truth, det, info = make_clip(path, args.seed, args.frames)
+        truth, det, info = make_clip(path, args.seed, args.frames, args.azimuth)
         injected = injected_pairs(info["channel"])
         gt_jit = jitter(truth)
         speed = true_speed(truth)

@@ -89,3 +89,19 @@ def test_clamped_frame_pulls_the_track():
     fwd, _ = forward(emission, 10, grid, kernel, [grid.full] * 10, prune=0.0, clamp={5: (20.5, 12.5)})
     x, y, _ = argmax_location(fwd.values[5], fwd.boxes[5], grid, subcell=False)
     assert (x, y) == (20.5, 12.5)
+
+
+def test_heavy_tailed_mixture_matches_dense_reference():
+    from mosculp.keypoints.hmm import transition
+
+    rng = np.random.default_rng(3)
+    grid = Grid(1.0, 1.0, 2.0, 10, 12)
+    e = _random_emissions(rng, 10, grid.rows, grid.cols)
+    trans = transition(3.0, 2.0, jump_fraction=0.1, jump_sigma_px=9.0)
+    assert len(trans.components) == 2
+    ref_alpha, ref_gamma = _brute_force(e, dense_transition(grid, trans))
+    emission = lambda t, b: e[t, b[0]:b[1], b[2]:b[3]]  # noqa: E731
+    fwd, ems = forward(emission, len(e), grid, trans, [grid.full] * len(e), prune=0.0)
+    assert np.abs(np.array([v.ravel() for v in fwd.values]) - ref_alpha).max() < 1e-6
+    got = np.array([v.ravel() for v in backward_marginals(fwd, ems, grid, trans).values])
+    assert np.abs(got - ref_gamma).max() < 1e-6

@@ -69,9 +69,12 @@ class Progress:
 
 
 def _fingerprint(info: VideoInfo, cfg: TrackConfig) -> str:
-    st = os.stat(info.path)
-    key = dict(path=os.path.abspath(info.path), size=st.st_size, mtime=int(st.st_mtime), start=cfg.start,
-               end=cfg.end, detector=asdict(cfg.detector))
+    """Identifies the input of the detection stage: the file(s), the range and the detector settings."""
+    p = Path(info.path)
+    files = sorted(p.iterdir()) if p.is_dir() else [p]
+    stamp = [(f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in files if f.is_file()]
+    key = dict(path=os.path.abspath(info.path), files=stamp, start=cfg.start, end=cfg.end,
+               detector=asdict(cfg.detector))
     return hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()
 
 
@@ -92,12 +95,16 @@ def track(video: str | os.PathLike, workdir: str | os.PathLike, config: TrackCon
     cfg = config or TrackConfig()
     prog = Progress(progress)
     info = probe_video(video)
-    out = Path(workdir)
-    out.mkdir(parents=True, exist_ok=True)
-    if cfg.start >= info.num_frames and not Path(video).is_dir():
+    if cfg.start < 0:
+        raise VideoError(f"{video}: the frame range starts at {cfg.start}; frames count from 0")
+    if cfg.end is not None and cfg.end <= cfg.start:
+        raise VideoError(f"{video}: empty frame range [{cfg.start}, {cfg.end})")
+    if cfg.start >= info.num_frames:
         n = sum(1 for _ in iter_frames(video))  # the header's count may be an estimate
         if cfg.start >= n:
             raise VideoError(f"{video}: has {n} frames; --start {cfg.start} is past the end")
+    out = Path(workdir)
+    out.mkdir(parents=True, exist_ok=True)
     times = {}
     fp = _fingerprint(info, cfg)
     det_path = out / "detections.npz"
@@ -138,12 +145,22 @@ def track(video: str | os.PathLike, workdir: str | os.PathLike, config: TrackCon
     return trk
 
 
-def write_overlay(video, trk: Track, path: Path, progress=None) -> None:
-    """Re-decode the tracked range and draw the keypoints on it (H.264 mp4)."""
-    with VideoWriter(path, trk.fps) as w:
+def write_overlay(video, trk: Track, path: Path, progress=None, max_side: int = 1280) -> None:
+    """Re-decode the tracked range and draw the keypoints on it (H.264 mp4).
+
+    Frames larger than ``max_side`` px are scaled down first: the overlay is
+    for checking by eye, and encoding 1080p would cost more than tracking.
+    """
+    import cv2
+
+    k = min(1.0, max_side / max(trk.image_size))
+    size = (int(round(trk.image_size[0] * k)), int(round(trk.image_size[1] * k)))
+    with VideoWriter(path, trk.fps, preset="superfast") as w:
         for i, img in enumerate(iter_frames(video, trk.start, trk.start + trk.num_frames)):
+            if k < 1.0:
+                img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
             if trk.present[i]:
-                img = draw_skeleton(img, trk.keypoints[i], trk.confidence[i])
+                img = draw_skeleton(img, trk.keypoints[i] * k, trk.confidence[i])
             w.write(img)
             if progress:
                 progress(i + 1)

@@ -53,8 +53,19 @@ def model_path(name: str) -> str:
 def _interpreter(name: str, num_threads: int):
     from ai_edge_litert.interpreter import Interpreter
 
-    it = Interpreter(model_path=model_path(name), num_threads=num_threads)
-    it.allocate_tensors()
+    path = model_path(name)
+    # LiteRT prints an INFO line on stderr (fd 2, from C++) when it makes its
+    # CPU delegate; users should see only mosculp's own messages there.
+    saved = os.dup(2)
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 2)
+        os.close(devnull)
+        it = Interpreter(model_path=path, num_threads=num_threads)
+        it.allocate_tensors()
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
     return it
 
 

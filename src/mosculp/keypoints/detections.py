@@ -69,3 +69,17 @@ class Detections:
                 mask=z["mask"], present=z["present"], score=z["score"],
                 image_size=tuple(int(v) for v in z["image_size"]), fps=float(z["fps"]), start=int(z["start"]),
             )
+
+    def person_mask(self, t: int, threshold: float = 0.5) -> np.ndarray:
+        """Frame ``t``'s segmentation as an image-sized ``(H, W) bool`` mask (all False if absent)."""
+        import cv2
+
+        w, h = self.image_size
+        a = self.crop_to_image[t].astype(np.float64)
+        if not self.present[t] or not np.isfinite(a).all():
+            return np.zeros((h, w), bool)
+        m = a.copy()  # continuous -> pixel-index convention on both sides
+        m[:, 2] += a[:, :2].sum(1) * 0.5 - 0.5
+        img = cv2.warpAffine(self.mask[t], m, (w, h), flags=cv2.INTER_LINEAR, borderValue=0)
+        return img >= threshold * 255
+

@@ -80,21 +80,52 @@ def gaussian_kernel(sigma_px: float, stride: float, truncate: float = 4.0) -> np
     return k / k.sum()
 
 
-def dense_transition(grid: Grid, kernel: np.ndarray) -> np.ndarray:
+@dataclass(frozen=True)
+class Transition:
+    """A transition kernel: a mixture of separable, isotropic Gaussians on the grid.
+
+    ``components``: ``((weight, kernel_1d), ...)``, weights summing to 1. The
+    seed's transition is one Gaussian (sigma 3 px). A second, wide component
+    with a small weight gives the heavy tail real motion has: a foot at rest
+    for a second, then a step of 50 px in two frames.
+    """
+
+    components: tuple[tuple[float, np.ndarray], ...]
+
+    @property
+    def radius(self) -> int:
+        return max(len(k) // 2 for _, k in self.components)
+
+
+def transition(sigma_px: float, stride: float, truncate: float = 4.0, jump_fraction: float = 0.0,
+               jump_sigma_px: float | None = None) -> Transition:
+    """The seed's Gaussian (``sigma_px``), mixed with weight ``jump_fraction`` with a wide one."""
+    comps = [(1.0 - jump_fraction, gaussian_kernel(sigma_px, stride, truncate))]
+    if jump_fraction > 0 and jump_sigma_px:
+        comps.append((jump_fraction, gaussian_kernel(jump_sigma_px, stride, truncate)))
+    return Transition(tuple(comps))
+
+
+def _as_transition(kernel) -> Transition:
+    return kernel if isinstance(kernel, Transition) else Transition(((1.0, np.asarray(kernel)),))
+
+
+def dense_transition(grid: Grid, kernel) -> np.ndarray:
     """``(N, N)`` transition matrix ``T[i, j] = p(y=i | y'=j)`` over all ``N = rows*cols`` cells.
 
     The reference for tests: the product of the 1-D kernels, zero beyond
     their radius, no renormalisation at the image border (as the convolution).
     """
-    r = len(kernel) // 2
     rr, cc = np.meshgrid(np.arange(grid.rows), np.arange(grid.cols), indexing="ij")
     rr, cc = rr.ravel(), cc.ravel()
     dr = rr[:, None] - rr[None, :]
     dc = cc[:, None] - cc[None, :]
-    inside = (np.abs(dr) <= r) & (np.abs(dc) <= r)
-    kr = kernel[np.clip(dr + r, 0, 2 * r)]
-    kc = kernel[np.clip(dc + r, 0, 2 * r)]
-    return np.where(inside, kr * kc, 0.0)
+    out = np.zeros((rr.size, rr.size))
+    for w, k in _as_transition(kernel).components:
+        r = len(k) // 2
+        inside = (np.abs(dr) <= r) & (np.abs(dc) <= r)
+        out += w * np.where(inside, k[np.clip(dr + r, 0, 2 * r)] * k[np.clip(dc + r, 0, 2 * r)], 0.0)
+    return out
 
 
 def _grow(box: Box, r: int, grid: Grid) -> Box:
@@ -123,15 +154,19 @@ def _band(dst0: int, dst_n: int, src0: int, src_n: int, kernel: np.ndarray) -> n
     return win[q - off - dst_n + 1:q - off + 1][::-1]
 
 
-def _blur_into(values: np.ndarray, src: Box, dst: Box, kernel: np.ndarray) -> np.ndarray:
+def _blur_into(values: np.ndarray, src: Box, dst: Box, kernel: Transition) -> np.ndarray:
     """Convolve ``values`` (on box ``src``, zero elsewhere) with the separable kernel, on box ``dst``.
 
     As two small matrix products (rows, then columns): the message is
     compact, so this costs far less than filtering a padded buffer.
     """
-    ky = _band(dst[0], dst[1] - dst[0], src[0], src[1] - src[0], kernel)
-    kx = _band(dst[2], dst[3] - dst[2], src[2], src[3] - src[2], kernel)
-    return ky @ values @ kx.T
+    out = None
+    for w, k in kernel.components:
+        ky = _band(dst[0], dst[1] - dst[0], src[0], src[1] - src[0], k)
+        kx = _band(dst[2], dst[3] - dst[2], src[2], src[3] - src[2], k)
+        part = w * (ky @ values @ kx.T)
+        out = part if out is None else out + part
+    return out
 
 
 def _prune(values: np.ndarray, box: Box, prune: float) -> tuple[np.ndarray, Box]:
@@ -155,7 +190,7 @@ class Messages:
 
 
 def forward(
-    emission: EmissionFn, num_frames: int, grid: Grid, kernel: np.ndarray, start_boxes: list[Box],
+    emission: EmissionFn, num_frames: int, grid: Grid, kernel, start_boxes: list[Box],
     prune: float = 1e-9, clamp: dict[int, tuple[float, float]] | None = None,
 ) -> tuple[Messages, list[np.ndarray]]:
     """Forward recursion (eq. 8) for one joint over ``num_frames`` frames.
@@ -168,7 +203,8 @@ def forward(
     Returns the forward messages (normalised alpha) and the emissions on the
     same boxes (for the backward pass).
     """
-    r = len(kernel) // 2
+    kernel = _as_transition(kernel)
+    r = kernel.radius
     values, boxes, ems, restarts = [], [], [], []
     loglik = 0.0
     for t in range(num_frames):
@@ -208,12 +244,13 @@ def forward(
     return Messages(values, boxes, loglik, restarts), ems
 
 
-def backward_marginals(fwd: Messages, ems: list[np.ndarray], grid: Grid, kernel: np.ndarray) -> Messages:
+def backward_marginals(fwd: Messages, ems: list[np.ndarray], grid: Grid, kernel) -> Messages:
     """Smoothed marginals ``p(y^t | x^1..x^T)`` from the forward messages (forward-backward).
 
     beta_t(y) = sum_{y''} T(y'' | y) e_{t+1}(y'') beta_{t+1}(y''), restricted
     to the forward messages' boxes; gamma_t = alpha_t * beta_t, normalised.
     """
+    kernel = _as_transition(kernel)
     n = len(fwd.values)
     out_v: list[np.ndarray] = [None] * n  # type: ignore[list-item]
     beta = np.ones_like(fwd.values[-1])

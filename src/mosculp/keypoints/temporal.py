@@ -16,7 +16,10 @@ is present:
    bring the left wrist there;
 4. the per-joint HMM of :mod:`mosculp.keypoints.hmm`, forward (the seed) or
    forward-backward, with the transition sigma given (3 px in the seed) or
-   estimated per joint from the clip's own frame-to-frame motion.
+   estimated per joint from the clip's own frame-to-frame motion, and (beyond
+   the seed) a wide second Gaussian with a small weight: real motion comes
+   in bursts, and a single 3 px Gaussian cannot follow a 50 px step -- the
+   seed's HMM stays behind for many frames.
 """
 from __future__ import annotations
 
@@ -28,7 +31,7 @@ import numpy as np
 from scipy.ndimage import map_coordinates
 
 from .detections import HEATMAP_SIZE, Detections
-from .hmm import Grid, argmax_location, backward_marginals, forward, gaussian_kernel
+from .hmm import Grid, argmax_location, backward_marginals, forward, transition
 from .skeleton import NUM_JOINTS, SWAP_GROUPS
 
 
@@ -39,7 +42,9 @@ class TemporalConfig:
     smoothing: str = "forward_backward"  # "forward" (the seed) | "forward_backward" | "none" (per-frame argmax)
     sigma_px: float | None = None  # transition std in px; None: estimated per joint from the clip
     sigma_min_px: float = 3.0  # floor of the estimated sigma (the seed's value)
-    stride_px: float | None = None  # grid spacing; None: image diagonal / 600, at least 2 px
+    jump_fraction: float | None = None  # weight of the wide "burst" component; None: from the clip; 0: off
+    jump_sigma_px: float | None = None  # its sigma in px; None: from the clip
+    stride_px: float | None = None  # grid spacing; None: the person's crop size / 160, at least 2 px
     truncate: float = 4.0  # transition kernel radius, in sigmas
     prune: float = 1e-9  # drop message cells below this fraction of the maximum (0: dense, exact)
     min_peak: float = 0.2  # heatmap peak probability below which a joint counts as missing
@@ -51,7 +56,7 @@ class TemporalConfig:
     @classmethod
     def seed(cls) -> "TemporalConfig":
         """Exactly the supplementary's HMM: forward marginal, sigma 3 px, no swap repair."""
-        return cls(smoothing="forward", sigma_px=3.0, fix_swaps=False)
+        return cls(smoothing="forward", sigma_px=3.0, jump_fraction=0.0, fix_swaps=False)
 
 
 @dataclass
@@ -62,7 +67,7 @@ class Track:
     - ``confidence``: ``(T, 33) float32`` heatmap probability at the estimate (0..1).
     - ``present``: ``(T,) bool``; ``interpolated``: ``(T, 33) bool`` joints filled from neighbours.
     - ``swapped``: ``(T, 3) bool`` frames whose face / arms / legs labels were swapped back.
-    - ``sigma_px``: ``(33,)`` transition sigma used per joint.
+    - ``sigma_px``: ``(33,)`` transition sigma used per joint (the narrow component).
     """
 
     keypoints: np.ndarray
@@ -196,10 +201,19 @@ def swap_viterbi(peaks: np.ndarray, valid: np.ndarray, scale: np.ndarray, pairs,
     return s.astype(bool)
 
 
-def estimate_sigma(peaks: np.ndarray, valid: np.ndarray, segments, floor: float) -> np.ndarray:
-    """Per-joint transition sigma (px) from the clip: the 68th percentile of per-axis
-    frame-to-frame peak motion (the sigma of a Gaussian), at least ``floor``. ``(33,)``."""
-    out = np.full(NUM_JOINTS, floor)
+def estimate_motion(peaks: np.ndarray, valid: np.ndarray, segments, floor: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-joint transition parameters from the clip's own frame-to-frame peak motion.
+
+    Returns ``(sigma, jump_fraction, jump_sigma)``, each ``(33,)``: ``sigma``
+    (px) is the 68th percentile of per-axis steps (a Gaussian's sigma), at
+    least ``floor``; the steps beyond ``3 sigma`` are the bursts (a step, a
+    swing) -- their share is ``jump_fraction`` (within [0.01, 0.3]) and their
+    RMS is ``jump_sigma``.
+    """
+    sigma = np.full(NUM_JOINTS, floor)
+    frac = np.full(NUM_JOINTS, 0.01)
+    big = np.full(NUM_JOINTS, 10 * floor)
     for j in range(NUM_JOINTS):
         steps = []
         for a, b in segments:
@@ -207,9 +221,16 @@ def estimate_sigma(peaks: np.ndarray, valid: np.ndarray, segments, floor: float)
             ok = v[1:] & v[:-1]
             steps.append(np.abs(np.diff(p, axis=0))[ok].ravel())
         steps = np.concatenate(steps) if steps else np.zeros(0)
-        if steps.size >= 4:
-            out[j] = max(floor, float(np.percentile(steps, 68.27)))
-    return out
+        if steps.size < 4:
+            continue
+        sigma[j] = max(floor, float(np.percentile(steps, 68.27)))
+        jumps = steps[steps > 3 * sigma[j]]
+        frac[j] = float(np.clip(jumps.size / steps.size, 0.01, 0.3))
+        if jumps.size:
+            big[j] = max(float(np.sqrt(np.mean(jumps ** 2))), 3 * sigma[j])
+        else:
+            big[j] = 5 * sigma[j]
+    return sigma, frac, big
 
 
 def refine(det: Detections, config: TemporalConfig | None = None,
@@ -226,9 +247,11 @@ def refine(det: Detections, config: TemporalConfig | None = None,
     clamp = clamp or {}
     t_n = det.num_frames
     w, h = det.image_size
-    stride = cfg.stride_px or max(2.0, float(np.hypot(w, h)) / 600.0)
-    grid = Grid.over_image(w, h, stride)
     segs = _segments(det.present)
+    crop_px = np.linalg.norm(det.crop_to_image[:, :, 0], axis=1) * 256.0  # crop side, px (NaN if absent)
+    # A grid finer than ~1/2.5 of a heatmap cell (crop / 64) holds no more information.
+    stride = cfg.stride_px or max(2.0, float(np.nanmedian(crop_px)) / 160.0 if det.present.any() else 2.0)
+    grid = Grid.over_image(w, h, stride)
 
     peaks, prob = heatmap_peaks(det)
     valid = prob >= cfg.min_peak
@@ -236,7 +259,6 @@ def refine(det: Detections, config: TemporalConfig | None = None,
         ok = np.isfinite(kp).all(-1)
         peaks[t, ok] = kp[ok]
         valid[t, ok] = True
-    crop_px = np.linalg.norm(det.crop_to_image[:, :, 0], axis=1) * 256.0  # crop side, px
 
     # Left/right swap repair: a channel permutation per frame.
     channel = np.tile(np.arange(NUM_JOINTS), (t_n, 1))
@@ -269,9 +291,10 @@ def refine(det: Detections, config: TemporalConfig | None = None,
                 filled[a:b, j] = _interpolate(peaks[a:b, j], v)
                 interpolated[a:b, j] = ~v
 
-    sigma = np.full(NUM_JOINTS, float(cfg.sigma_px or cfg.sigma_min_px))
-    if cfg.sigma_px is None:
-        sigma = estimate_sigma(filled, np.isfinite(filled).all(-1), segs, cfg.sigma_min_px)
+    est = estimate_motion(filled, np.isfinite(filled).all(-1), segs, cfg.sigma_min_px)
+    sigma = est[0] if cfg.sigma_px is None else np.full(NUM_JOINTS, float(cfg.sigma_px))
+    jump_frac = est[1] if cfg.jump_fraction is None else np.full(NUM_JOINTS, float(cfg.jump_fraction))
+    jump_sigma = est[2] if cfg.jump_sigma_px is None else np.full(NUM_JOINTS, float(cfg.jump_sigma_px))
 
     keypoints = np.full((t_n, NUM_JOINTS, 2), np.nan)
     confidence = np.zeros((t_n, NUM_JOINTS))
@@ -281,7 +304,7 @@ def refine(det: Detections, config: TemporalConfig | None = None,
 
     frames = np.arange(t_n)
     for j in range(NUM_JOINTS):
-        kernel = gaussian_kernel(sigma[j], stride, cfg.truncate)
+        kernel = transition(sigma[j], stride, cfg.truncate, jump_frac[j], jump_sigma[j])
         prob = _sigmoid(det.heatmaps[frames, :, :, channel[:, j]]).astype(np.float32)  # (T, 64, 64)
         for a, b in segs:
             def emission(k, box, j=j, a=a, prob=prob):

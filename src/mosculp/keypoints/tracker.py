@@ -88,3 +88,23 @@ def detect_clip(
         raise NoPersonError("no person found in any frame" if present else "no frames to look at")
     return Detections(np.stack(lm), np.stack(hm), np.stack(aff), np.stack(mk), np.array(present),
                       np.array(score, np.float32), image_size, fps, start)
+
+
+def detect_image(image: np.ndarray, model: BlazePose, refine_steps: int = 1) -> list[dict]:
+    """Every person in one RGB image: the landmark model's output per detection, left to right.
+
+    Each ROI is refined ``refine_steps`` times from the landmarks (as tracking
+    would on the next frame of a still video). Entries are
+    :meth:`BlazePose.landmarks` dicts plus ``detection``.
+    """
+    out = []
+    for person in model.detect_people(image):
+        res = model.landmarks(image, model.roi_from_detection(person))
+        for _ in range(refine_steps):
+            if res["score"] < model.config.min_tracking_score:
+                break
+            res = model.landmarks(image, model.roi_from_landmarks(res["landmarks"]))
+        res["detection"] = person
+        out.append(res)
+    return out
+

@@ -1,0 +1,99 @@
+"""The tracking stage on real footage made by others (../shared/data), asserted with numbers."""
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, shared
+from mosculp.keypoints.detections import Detections
+from mosculp.keypoints.temporal import Track
+from mosculp.pipeline import track
+
+
+def test_coco_pck_on_the_single_full_body_skier():
+    folder = shared("images", "coco")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from coco_pck import coco_pck
+
+    rows = coco_pck(folder)
+    for r in rows:
+        print(f"{r['image']} {r['box']} PCK@0.1 {r['pck']:.2f} (ROI from label {r['pck_label_roi']:.2f})")
+    skier = [r for r in rows if r["image"] == "000000000785.jpg"]
+    assert len(skier) == 1 and skier[0]["pck"] >= 0.8
+    # The landmark model on every labelled person, given its box, is good too.
+    tot = sum(r["labelled"] for r in rows)
+    assert sum(r["pck_label_roi"] * r["labelled"] for r in rows) / tot >= 0.7
+
+
+@pytest.fixture(scope="module", params=["dance_studio.mp4", "taiji.mp4"])
+def tracked(request, tmp_path_factory):
+    clip = shared("clips", request.param)
+    out = tmp_path_factory.mktemp(request.param.split(".")[0])
+    trk = track(clip, out, progress=False)
+    return clip, out, trk
+
+
+def test_person_tracked_in_most_frames_and_keypoints_inside_the_mask_box(tracked):
+    clip, out, trk = tracked
+    det = Detections.load(out / "detections.npz")
+    frac_present = trk.present.mean()
+    inside = []
+    for t in np.nonzero(trk.present)[0]:
+        m = det.person_mask(t)
+        ys, xs = np.nonzero(m)
+        if xs.size == 0:
+            inside.append(False)
+            continue
+        x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+        gx, gy = 0.05 * (x1 - x0), 0.05 * (y1 - y0)  # grown by 10% (5% a side)
+        k = trk.keypoints[t]
+        inside.append(bool(((k[:, 0] >= x0 - gx) & (k[:, 0] <= x1 + gx) & (k[:, 1] >= y0 - gy)
+                            & (k[:, 1] <= y1 + gy)).all()))
+    frac_inside = np.mean(inside) * trk.present.mean()
+    print(f"{clip.name}: person in {frac_present:.3f} of frames, all keypoints in the mask box in {frac_inside:.3f}")
+    assert frac_present >= 0.95
+    assert frac_inside >= 0.95
+
+
+def test_artifacts_are_complete(tracked):
+    clip, out, trk = tracked
+    import av
+
+    z = Track.load(out / "keypoints.npz")
+    n = trk.num_frames
+    assert z.keypoints.shape == (n, 33, 2) and z.confidence.shape == (n, 33) and z.present.shape == (n,)
+    summary = json.loads((out / "track.json").read_text())
+    assert summary["frames"] == n and summary["frames_with_person"] == int(trk.present.sum())
+    assert summary["width"] == trk.image_size[0] and summary["fps"] > 0
+    with av.open(str(out / "overlay.mp4")) as c:
+        assert sum(1 for _ in c.decode(video=0)) == n
+
+
+
+def test_temporal_model_smooths_without_losing_the_person(tracked):
+    clip, out, trk = tracked
+    from mosculp.keypoints.temporal import TemporalConfig, refine
+
+    det = Detections.load(out / "detections.npz")
+    per_frame = refine(det, TemporalConfig(smoothing="none")).keypoints
+    jitter = lambda k: float(np.nanmedian(np.linalg.norm(np.diff(k, 2, axis=0), axis=-1)))  # noqa: E731
+    lm = det.landmarks[:, :33, :2]
+    dist = float(np.nanmean(np.linalg.norm(trk.keypoints - lm, axis=-1)))
+    diag = float(np.hypot(*trk.image_size))
+    print(f"{clip.name}: jitter {jitter(trk.keypoints):.2f} px/frame^2 vs per-frame argmax {jitter(per_frame):.2f}; "
+          f"mean distance to the detector's landmarks {dist:.1f} px ({dist / diag:.3f} of the diagonal)")
+    assert jitter(trk.keypoints) < 0.6 * jitter(per_frame)
+    assert dist < 0.03 * diag
+
+
+def test_rerun_with_a_clamped_frame_reuses_detections(tracked, tmp_path):
+    clip, out, trk = tracked
+    before = (out / "detections.npz").stat().st_mtime_ns
+    t = 10
+    fixed = trk.keypoints[t].copy()
+    fixed[15] += (25.0, -10.0)  # the user drags the left wrist
+    again = track(clip, out, clamp={t: np.where(np.arange(33)[:, None] == 15, fixed, np.nan)}, progress=False)
+    assert (out / "detections.npz").stat().st_mtime_ns == before
+    assert np.linalg.norm(again.keypoints[t, 15] - fixed[15]) < 3.0  # clamped (to the grid)
+    assert np.linalg.norm(again.keypoints[t + 1, 15] - trk.keypoints[t + 1, 15]) > 0.1  # and it pulls its neighbours
