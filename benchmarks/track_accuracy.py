@@ -15,9 +15,11 @@ Methods:
 - ``argmax_raw``: the same peaks without the gap filling;
 - ``one_euro``: Casiez et al. 2012 One Euro filter on ``argmax``;
 - ``savgol``: Savitzky-Golay (window 9, order 2) on ``argmax``;
-- ``seed_fwd``: the seed's HMM (forward marginal, sigma 3 px, no swap fix);
-- ``fwd_bwd``: forward-backward, sigma 3 px, no swap fix;
-- ``ours``: ``TemporalConfig()`` (forward-backward, sigma from the clip, swap fix).
+- ``seed_fwd``: the seed's HMM, ``TemporalConfig.seed()`` (forward marginal,
+  one Gaussian of 3 px, no swap fix);
+- ``fwd_bwd``: the same model with forward-backward marginals;
+- ``ours``: ``TemporalConfig()`` (the defaults: forward-backward, transition
+  from the clip's own motion, swap fix).
 
 Metrics, per clip and pooled over clips: mean and 95th-percentile error
 (px); mean error where the joint moves faster than ``FAST_PX`` px/frame;
@@ -26,7 +28,7 @@ share of joint-frames more than ``LOST_PX`` px off; left/right swaps left
 estimate is nearer the mirrored truth), among injected swaps and in all
 frames; jitter (mean norm of the second difference, px/frame^2); lag (the
 time shift of the truth, in frames, that best fits the estimate; > 0: the
-estimate trails); seconds.
+estimate trails); seconds (the filters' include their per-frame argmax).
 
 Run: ``python3 benchmarks/track_accuracy.py [--clips walk run] [--frames N] [--seed S]``.
 """
@@ -35,6 +37,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +52,8 @@ from mosculp.keypoints.temporal import TemporalConfig, heatmap_peaks, refine  # 
 DEFAULT_MOCAP = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap" / "joints"
 FAST_PX = 15.0  # px/frame: "fast" joint motion at 30 fps (450 px/s)
 LOST_PX = 30.0  # px: an estimate this far off is on the wrong thing
-# One Euro settings, tuned once on the walk clip (seed 0) with ``--tune-one-euro walk``.
+# One Euro settings, tuned once on the walk clip (seed 0) with ``--tune-one-euro walk``: the error is
+# flat (7.45 +- 0.05 px) for min_cutoff 1-8 Hz with beta 0.1-0.3 /px; beta 0.01 lags (11.2 px).
 ONE_EURO = {"min_cutoff": 1.0, "beta": 0.3, "d_cutoff": 1.0}
 SAVGOL = {"window": 9, "order": 2}
 
@@ -107,9 +111,9 @@ METHODS = {
     "argmax": argmax_track,
     "one_euro": lambda det: one_euro(argmax_track(det), det.fps, **ONE_EURO),
     "savgol": lambda det: savgol(argmax_track(det), **SAVGOL),
-    "seed_fwd": lambda det: refine(det, TemporalConfig(smoothing="forward", sigma_px=3.0, fix_swaps=False)).keypoints,
-    "fwd_bwd": lambda det: refine(det, TemporalConfig(smoothing="forward_backward", sigma_px=3.0,
-                                                      fix_swaps=False)).keypoints,
+    "seed_fwd": lambda det: refine(det, TemporalConfig.seed()).keypoints,
+    # The seed's model (one Gaussian, 3 px, no swap fix) with smoothed instead of forward marginals.
+    "fwd_bwd": lambda det: refine(det, replace(TemporalConfig.seed(), smoothing="forward_backward")).keypoints,
     "ours": lambda det: refine(det, TemporalConfig()).keypoints,
 }
 

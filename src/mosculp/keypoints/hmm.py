@@ -151,7 +151,8 @@ def _band(dst0: int, dst_n: int, src0: int, src_n: int, kernel: np.ndarray) -> n
     rev[q - r:q + r + 1] = kernel[::-1]  # rev[q + m] = kernel[r - m]
     win = np.lib.stride_tricks.sliding_window_view(rev, src_n)
     # B[i, k] = kernel[r + off + i - k] = rev[q - off - i + k]  -> window starting at q - off - i
-    return win[q - off - dst_n + 1:q - off + 1][::-1]
+    # Contiguous, so the matrix products below go to BLAS (a strided view would not).
+    return np.ascontiguousarray(win[q - off - dst_n + 1:q - off + 1][::-1])
 
 
 def _blur_into(values: np.ndarray, src: Box, dst: Box, kernel: Transition) -> np.ndarray:
@@ -192,6 +193,7 @@ class Messages:
 def forward(
     emission: EmissionFn, num_frames: int, grid: Grid, kernel, start_boxes: list[Box],
     prune: float = 1e-9, clamp: dict[int, tuple[float, float]] | None = None,
+    support: Callable[[int], Box] | None = None,
 ) -> tuple[Messages, list[np.ndarray]]:
     """Forward recursion (eq. 8) for one joint over ``num_frames`` frames.
 
@@ -202,9 +204,16 @@ def forward(
 
     Returns the forward messages (normalised alpha) and the emissions on the
     same boxes (for the backward pass).
+
+    ``support(t)``: a box outside which frame ``t``'s emission is negligible
+    (the heatmap's blob). Given, the wide components of the transition are
+    evaluated only where they meet it: far from the blob, emission x tail is
+    below ``prune`` anyway, and the wide reach would otherwise cost most of
+    the time. Without it the recursion is exact.
     """
     kernel = _as_transition(kernel)
     r = kernel.radius
+    r_narrow = len(kernel.components[0][1]) // 2
     values, boxes, ems, restarts = [], [], [], []
     loglik = 0.0
     for t in range(num_frames):
@@ -213,6 +222,8 @@ def forward(
             prior = np.ones((box[1] - box[0], box[3] - box[2]))
         else:
             box = _grow(boxes[-1], r, grid)
+            if support is not None and r > r_narrow:
+                box = _union(_grow(boxes[-1], r_narrow, grid), _intersect(box, support(t)))
             prior = _blur_into(values[-1], boxes[-1], box, kernel)
         if clamp and t in clamp:
             e = _delta(grid, box, clamp[t])
@@ -267,6 +278,12 @@ def backward_marginals(fwd: Messages, ems: list[np.ndarray], grid: Grid, kernel)
         s = g.sum()
         out_v[t] = g / s if s > 0 else fwd.values[t]
     return Messages(out_v, list(fwd.boxes), fwd.log_likelihood, list(fwd.restarts))
+
+
+def _union(a: Box, b: Box) -> Box:
+    if b[1] <= b[0] or b[3] <= b[2]:
+        return a
+    return (min(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), max(a[3], b[3]))
 
 
 def _cell_box(grid: Grid, xy: tuple[float, float]) -> Box:

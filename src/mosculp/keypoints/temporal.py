@@ -46,7 +46,7 @@ class TemporalConfig:
     jump_sigma_px: float | None = None  # its sigma in px; None: from the clip
     stride_px: float | None = None  # grid spacing; None: the person's crop size / 160, at least 2 px
     truncate: float = 4.0  # transition kernel radius, in sigmas
-    prune: float = 1e-9  # drop message cells below this fraction of the maximum (0: dense, exact)
+    prune: float = 1e-6  # drop message cells below this fraction of the maximum (0: dense, exact)
     min_peak: float = 0.2  # heatmap peak probability below which a joint counts as missing
     fix_swaps: bool = True
     swap_penalty: float = 1.0  # cost of declaring a frame's labels swapped (units of squared jump / scale^2)
@@ -306,6 +306,7 @@ def refine(det: Detections, config: TemporalConfig | None = None,
     for j in range(NUM_JOINTS):
         kernel = transition(sigma[j], stride, cfg.truncate, jump_frac[j], jump_sigma[j])
         prob = _sigmoid(det.heatmaps[frames, :, :, channel[:, j]]).astype(np.float32)  # (T, 64, 64)
+        supports = _supports(prob, det.heatmap_to_image(), grid, interpolated[:, j], filled[:, j], blob_sigma)
         for a, b in segs:
             def emission(k, box, j=j, a=a, prob=prob):
                 t = a + k
@@ -317,7 +318,8 @@ def refine(det: Detections, config: TemporalConfig | None = None,
                 keypoints[a:b, j] = filled[a:b, j]
             else:
                 cl = {t - a: tuple(kp[j]) for t, kp in clamp.items() if a <= t < b and np.isfinite(kp[j]).all()}
-                msgs, ems = forward(emission, b - a, grid, kernel, crop_boxes[a:b], cfg.prune, cl)
+                msgs, ems = forward(emission, b - a, grid, kernel, crop_boxes[a:b], cfg.prune, cl,
+                                    support=lambda k, a=a, s=supports: s[a + k])
                 if cfg.smoothing == "forward_backward":
                     msgs = backward_marginals(msgs, ems, grid, kernel)
                 elif cfg.smoothing != "forward":
@@ -358,6 +360,29 @@ def _crop_boxes(det: Detections, grid: Grid) -> list:
         box = grid.box_around(p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max())
         boxes.append(box if box[1] > box[0] and box[3] > box[2] else grid.full)
     return boxes
+
+
+def _supports(prob: np.ndarray, to_image: np.ndarray, grid: Grid, interpolated: np.ndarray,
+              filled: np.ndarray, blob_sigma: np.ndarray, rel: float = 1e-4) -> list:
+    """Per frame, the grid box holding a joint's heatmap cells above ``rel`` x its maximum
+    (or 4 sigma around an interpolated joint's blob). ``prob (T, 64, 64)``; returns ``T`` boxes."""
+    keep = prob >= rel * prob.reshape(len(prob), -1).max(1)[:, None, None]
+    rows, cols = keep.any(2), keep.any(1)
+    out = []
+    for t in range(len(prob)):
+        if interpolated[t] and np.isfinite(filled[t]).all():
+            x, y = filled[t]
+            rad = 4 * blob_sigma[t]
+            out.append(grid.box_around(x - rad, y - rad, x + rad, y + rad))
+            continue
+        r, c = np.nonzero(rows[t])[0], np.nonzero(cols[t])[0]
+        if r.size == 0 or not np.isfinite(to_image[t]).all():
+            out.append((0, 0, 0, 0))
+            continue
+        corners = np.array([[c[0] - 1, r[0] - 1], [c[-1] + 2, r[0] - 1], [c[0] - 1, r[-1] + 2], [c[-1] + 2, r[-1] + 2]], float)
+        p = corners @ to_image[t, :, :2].T + to_image[t, :, 2]
+        out.append(grid.box_around(p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()))
+    return out
 
 
 def _heat_emission(prob: np.ndarray, to_heat: np.ndarray, grid: Grid, box, outside: float) -> np.ndarray:
