@@ -44,6 +44,7 @@ class TemporalConfig:
     sigma_min_px: float = 3.0  # floor of the estimated sigma (the seed's value)
     jump_fraction: float | None = None  # weight of the wide "burst" component; None: from the clip; 0: off
     jump_sigma_px: float | None = None  # its sigma in px; None: from the clip
+    jump_max: float = 0.06  # largest estimated burst sigma, as a fraction of the person's crop size
     stride_px: float | None = None  # grid spacing; None: the person's crop size / 160, at least 2 px
     truncate: float = 4.0  # transition kernel radius, in sigmas
     prune: float = 1e-6  # drop message cells below this fraction of the maximum (0: dense, exact)
@@ -201,19 +202,21 @@ def swap_viterbi(peaks: np.ndarray, valid: np.ndarray, scale: np.ndarray, pairs,
     return s.astype(bool)
 
 
-def estimate_motion(peaks: np.ndarray, valid: np.ndarray, segments, floor: float
+def estimate_motion(peaks: np.ndarray, valid: np.ndarray, segments, floor: float, cap: float
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-joint transition parameters from the clip's own frame-to-frame peak motion.
 
     Returns ``(sigma, jump_fraction, jump_sigma)``, each ``(33,)``: ``sigma``
     (px) is the 68th percentile of per-axis steps (a Gaussian's sigma), at
     least ``floor``; the steps beyond ``3 sigma`` are the bursts (a step, a
-    swing) -- their share is ``jump_fraction`` (within [0.01, 0.3]) and their
-    RMS is ``jump_sigma``.
+    swing): their share is ``jump_fraction`` (within [0.01, 0.3]) and their
+    RMS, at most ``cap`` px, is ``jump_sigma``. A joint whose bursts are not
+    at least twice as wide as ``sigma`` gets no burst component (fraction 0):
+    its narrow Gaussian already covers them.
     """
     sigma = np.full(NUM_JOINTS, floor)
-    frac = np.full(NUM_JOINTS, 0.01)
-    big = np.full(NUM_JOINTS, 10 * floor)
+    frac = np.zeros(NUM_JOINTS)
+    big = np.zeros(NUM_JOINTS)
     for j in range(NUM_JOINTS):
         steps = []
         for a, b in segments:
@@ -225,11 +228,10 @@ def estimate_motion(peaks: np.ndarray, valid: np.ndarray, segments, floor: float
             continue
         sigma[j] = max(floor, float(np.percentile(steps, 68.27)))
         jumps = steps[steps > 3 * sigma[j]]
-        frac[j] = float(np.clip(jumps.size / steps.size, 0.01, 0.3))
-        if jumps.size:
-            big[j] = max(float(np.sqrt(np.mean(jumps ** 2))), 3 * sigma[j])
-        else:
-            big[j] = 5 * sigma[j]
+        wide = min(float(np.sqrt(np.mean(jumps ** 2))) if jumps.size else 0.0, cap)
+        if wide >= 2 * sigma[j]:
+            frac[j] = float(np.clip(jumps.size / steps.size, 0.01, 0.3))
+            big[j] = wide
     return sigma, frac, big
 
 
@@ -291,7 +293,8 @@ def refine(det: Detections, config: TemporalConfig | None = None,
                 filled[a:b, j] = _interpolate(peaks[a:b, j], v)
                 interpolated[a:b, j] = ~v
 
-    est = estimate_motion(filled, np.isfinite(filled).all(-1), segs, cfg.sigma_min_px)
+    est = estimate_motion(filled, np.isfinite(filled).all(-1), segs, cfg.sigma_min_px,
+                          cfg.jump_max * float(np.nanmedian(crop_px)) if det.present.any() else 0.0)
     sigma = est[0] if cfg.sigma_px is None else np.full(NUM_JOINTS, float(cfg.sigma_px))
     jump_frac = est[1] if cfg.jump_fraction is None else np.full(NUM_JOINTS, float(cfg.jump_fraction))
     jump_sigma = est[2] if cfg.jump_sigma_px is None else np.full(NUM_JOINTS, float(cfg.jump_sigma_px))
