@@ -25,7 +25,7 @@ from .keypoints.skeleton import JOINT_NAMES
 from .keypoints.temporal import TemporalConfig, Track, refine
 from .keypoints.tracker import detect_clip
 from .overlay import draw_skeleton
-from .video import VideoInfo, VideoWriter, iter_frames, probe_video
+from .video import VideoInfo, VideoWriter, iter_frames, prefetch, probe_video
 
 
 @dataclass
@@ -116,7 +116,7 @@ def track(video: str | os.PathLike, workdir: str | os.PathLike, config: TrackCon
     if det is None:
         t0 = time.perf_counter()
         total = (min(cfg.end, info.num_frames) if cfg.end else info.num_frames) - cfg.start
-        frames = iter_frames(video, cfg.start, cfg.end, warn=_warn)
+        frames = prefetch(iter_frames(video, cfg.start, cfg.end, warn=_warn))
         try:
             det = detect_clip(frames, (info.width, info.height), info.fps, cfg.detector, cfg.start,
                               prog.phase("detect", max(total, 1)))
@@ -155,8 +155,8 @@ def write_overlay(video, trk: Track, path: Path, progress=None, max_side: int = 
 
     k = min(1.0, max_side / max(trk.image_size))
     size = (int(round(trk.image_size[0] * k)), int(round(trk.image_size[1] * k)))
-    with VideoWriter(path, trk.fps, preset="superfast") as w:
-        for i, img in enumerate(iter_frames(video, trk.start, trk.start + trk.num_frames)):
+    with VideoWriter(path, trk.fps, preset="ultrafast", crf=23) as w:
+        for i, img in enumerate(prefetch(iter_frames(video, trk.start, trk.start + trk.num_frames))):
             if k < 1.0:
                 img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
             if trk.present[i]:

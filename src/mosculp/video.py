@@ -412,3 +412,45 @@ class VideoWriter:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def prefetch(frames: Iterator[np.ndarray], depth: int = 8) -> Iterator[np.ndarray]:
+    """Decode ahead in a background thread (PyAV releases the GIL), ``depth`` frames at most.
+
+    Errors raised by ``frames`` are re-raised in the consumer, at the point they happened.
+    """
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    done = object()
+    stop = threading.Event()
+
+    def run():
+        try:
+            for f in frames:
+                if stop.is_set():
+                    break
+                q.put(f)
+            q.put(done)
+        except BaseException as e:  # noqa: BLE001 - handed to the consumer
+            q.put(e)
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    try:
+        while True:
+            item = q.get()
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        while th.is_alive():  # let the producer see the stop flag
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                th.join(0.01)
+

@@ -139,20 +139,11 @@ def _intersect(a: Box, b: Box) -> Box:
 
 
 def _band(dst0: int, dst_n: int, src0: int, src_n: int, kernel: np.ndarray) -> np.ndarray:
-    """``(dst_n, src_n)`` banded matrix ``B[i, k] = kernel[r + (dst0 + i) - (src0 + k)]`` (0 beyond r).
-
-    Built as a view into one padded, reversed copy of the kernel: row ``i``
-    is a contiguous window of it.
-    """
+    """``(dst_n, src_n)`` banded matrix ``B[i, k] = kernel[r + (dst0 + i) - (src0 + k)]`` (0 beyond r)."""
     r = len(kernel) // 2
-    off = dst0 - src0
-    q = abs(off) + dst_n + src_n + r  # pad so every window lies inside
-    rev = np.zeros(2 * q + 1)
-    rev[q - r:q + r + 1] = kernel[::-1]  # rev[q + m] = kernel[r - m]
-    win = np.lib.stride_tricks.sliding_window_view(rev, src_n)
-    # B[i, k] = kernel[r + off + i - k] = rev[q - off - i + k]  -> window starting at q - off - i
-    # Contiguous, so the matrix products below go to BLAS (a strided view would not).
-    return np.ascontiguousarray(win[q - off - dst_n + 1:q - off + 1][::-1])
+    padded = np.concatenate([[0.0], kernel, [0.0]])  # index 0 and 2r+2 are the zeros beyond the radius
+    d = np.subtract.outer(np.arange(dst0 - src0 + r + 1, dst0 - src0 + r + 1 + dst_n), np.arange(src_n))
+    return padded.take(np.clip(d, 0, 2 * r + 2))
 
 
 def _blur_into(values: np.ndarray, src: Box, dst: Box, kernel: Transition) -> np.ndarray:

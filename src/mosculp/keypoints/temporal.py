@@ -53,6 +53,7 @@ class TemporalConfig:
     swap_penalty: float = 1.0  # cost of declaring a frame's labels swapped (units of squared jump / scale^2)
     swap_scale: float = 0.05  # jump scale, as a fraction of the person's crop size
     outside: float = 1e-9  # emission outside the detector's crop
+    workers: int = 2  # processes over joints (1: in this process)
 
     @classmethod
     def seed(cls) -> "TemporalConfig":
@@ -305,13 +306,17 @@ def refine(det: Detections, config: TemporalConfig | None = None,
     crop_boxes = _crop_boxes(det, grid)
     blob_sigma = crop_px / HEATMAP_SIZE
 
+    if cfg.smoothing not in ("forward", "forward_backward", "none"):
+        raise ValueError(f"smoothing must be 'forward', 'forward_backward' or 'none', got {cfg.smoothing!r}")
     frames = np.arange(t_n)
-    for j in range(NUM_JOINTS):
+    hm_to_image = det.heatmap_to_image()
+
+    def one_joint(j: int) -> None:
         kernel = transition(sigma[j], stride, cfg.truncate, jump_frac[j], jump_sigma[j])
         prob = _sigmoid(det.heatmaps[frames, :, :, channel[:, j]]).astype(np.float32)  # (T, 64, 64)
-        supports = _supports(prob, det.heatmap_to_image(), grid, interpolated[:, j], filled[:, j], blob_sigma)
+        supports = _supports(prob, hm_to_image, grid, interpolated[:, j], filled[:, j], blob_sigma)
         for a, b in segs:
-            def emission(k, box, j=j, a=a, prob=prob):
+            def emission(k, box, a=a):
                 t = a + k
                 if interpolated[t, j]:
                     return _blob(grid, box, filled[t, j], blob_sigma[t], cfg.outside)
@@ -322,22 +327,62 @@ def refine(det: Detections, config: TemporalConfig | None = None,
             else:
                 cl = {t - a: tuple(kp[j]) for t, kp in clamp.items() if a <= t < b and np.isfinite(kp[j]).all()}
                 msgs, ems = forward(emission, b - a, grid, kernel, crop_boxes[a:b], cfg.prune, cl,
-                                    support=lambda k, a=a, s=supports: s[a + k])
+                                    support=lambda k, a=a: supports[a + k])
                 if cfg.smoothing == "forward_backward":
                     msgs = backward_marginals(msgs, ems, grid, kernel)
-                elif cfg.smoothing != "forward":
-                    raise ValueError(f"smoothing must be 'forward', 'forward_backward' or 'none', got {cfg.smoothing!r}")
                 for k, (v, box) in enumerate(zip(msgs.values, msgs.boxes)):
-                    x, y, _ = argmax_location(v, box, grid)
-                    keypoints[a + k, j] = (x, y)
+                    keypoints[a + k, j] = argmax_location(v, box, grid)[:2]
             for t in range(a, b):
                 confidence[t, j] = _heat_at(prob[t], to_heat[t], keypoints[t, j])
+
+    def one_joint_result(j: int):
+        one_joint(j)
+        return j, keypoints[:, j].copy(), confidence[:, j].copy()
+
+    # Joints are independent. The per-frame work is many small numpy calls, so
+    # threads serialise on the GIL; forked workers (sharing the detections
+    # copy-on-write) use both cores.
+    for n, (j, kp, cf) in enumerate(_parallel_map(one_joint_result, range(NUM_JOINTS), cfg.workers)):
+        keypoints[:, j], confidence[:, j] = kp, cf
         if progress:
-            progress(j + 1)
+            progress(n + 1)
 
     return Track(keypoints.astype(np.float32), confidence.astype(np.float32), det.present.copy(), interpolated,
                  swapped, sigma.astype(np.float32), det.image_size, det.fps, det.start,
                  {**asdict(cfg), "stride_px": stride})
+
+
+_TASK = None
+
+
+def _run_task(i):
+    return _TASK(i)
+
+
+def _parallel_map(fn, items, workers: int):
+    """``map(fn, items)`` over ``workers`` forked processes (in order); serial where fork is unavailable."""
+    import multiprocessing as mp
+
+    global _TASK
+    items = list(items)
+    if workers <= 1 or "fork" not in mp.get_all_start_methods():
+        yield from map(fn, items)
+        return
+    import cv2
+    from threadpoolctl import threadpool_limits
+
+    _TASK = fn
+    cv_threads = cv2.getNumThreads()
+    try:
+        # One BLAS / OpenCV thread per worker, or their thread pools fight over the cores. Set
+        # before the fork (the children inherit it); touching a copied thread pool after fork can hang.
+        with threadpool_limits(1):
+            cv2.setNumThreads(1)
+            with mp.get_context("fork").Pool(workers) as pool:
+                yield from pool.imap(_run_task, items)
+    finally:
+        cv2.setNumThreads(cv_threads)
+        _TASK = None
 
 
 def _inverse_affines(a: np.ndarray) -> np.ndarray:
