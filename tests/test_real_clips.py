@@ -95,5 +95,5 @@ def test_rerun_with_a_clamped_frame_reuses_detections(tracked, tmp_path):
     fixed[15] += (25.0, -10.0)  # the user drags the left wrist
     again = track(clip, out, clamp={t: np.where(np.arange(33)[:, None] == 15, fixed, np.nan)}, progress=False)
     assert (out / "detections.npz").stat().st_mtime_ns == before
-    assert np.linalg.norm(again.keypoints[t, 15] - fixed[15]) < 3.0  # clamped (to the grid)
+    assert np.linalg.norm(again.keypoints[t, 15] - fixed[15]) < 1e-3  # exactly where the user put it
     assert np.linalg.norm(again.keypoints[t + 1, 15] - trk.keypoints[t + 1, 15]) > 0.1  # and it pulls its neighbours

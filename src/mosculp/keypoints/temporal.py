@@ -271,8 +271,11 @@ def refine(det: Detections, config: TemporalConfig | None = None,
         fixed[list(clamp)] = True
         for g, pairs in enumerate(SWAP_GROUPS.values()):
             for a, b in segs:
+                # Without marks, the penalty makes the detector's labels win ties. Marked frames
+                # anchor the labelling themselves: then continuity alone decides the rest.
+                penalty = cfg.swap_penalty * (0.01 if fixed[a:b].any() else 1.0)
                 s = swap_viterbi(peaks[a:b], valid[a:b], cfg.swap_scale * crop_px[a:b], pairs,
-                                 cfg.swap_penalty, fixed[a:b])
+                                 penalty, fixed[a:b])
                 swapped[a:b, g] = s
             for l, r in pairs:
                 sw = swapped[:, g]
@@ -332,6 +335,8 @@ def refine(det: Detections, config: TemporalConfig | None = None,
                     msgs = backward_marginals(msgs, ems, grid, kernel)
                 for k, (v, box) in enumerate(zip(msgs.values, msgs.boxes)):
                     keypoints[a + k, j] = argmax_location(v, box, grid)[:2]
+                for k, xy in cl.items():  # a clamped joint is where the user put it, not on the grid
+                    keypoints[a + k, j] = xy
             for t in range(a, b):
                 confidence[t, j] = _heat_at(prob[t], to_heat[t], keypoints[t, j])
 
