@@ -394,7 +394,12 @@ class VideoWriter:
             raise ValueError(f"frame size {w}x{h} differs from the first frame's {self._size}")
         if w % 2 or h % 2:
             img = np.pad(img, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
-        frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
+        import cv2
+
+        # OpenCV's RGB -> I420 is several times faster than the encoder's own conversion.
+        # (BT.601, limited range: what the encoder assumes for yuv420p.)
+        yuv = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2YUV_I420)
+        frame = self._av.VideoFrame.from_ndarray(yuv, format="yuv420p")
         for packet in self._stream.encode(frame):
             self._container.mux(packet)
 
