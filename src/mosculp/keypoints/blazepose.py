@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import SetupError
-from .detections import CROP_SIZE, Detections
+from .detections import CROP_SIZE
 from .skeleton import NUM_JOINTS
 
 DETECTOR_SIZE = 224
