@@ -97,3 +97,22 @@ def test_rerun_with_a_clamped_frame_reuses_detections(tracked, tmp_path):
     assert (out / "detections.npz").stat().st_mtime_ns == before
     assert np.linalg.norm(again.keypoints[t, 15] - fixed[15]) < 1e-3  # exactly where the user put it
     assert np.linalg.norm(again.keypoints[t + 1, 15] - trk.keypoints[t + 1, 15]) > 0.1  # and it pulls its neighbours
+
+
+def test_person_leaving_and_coming_back_is_flagged_not_invented(tmp_path):
+    """Frames 20-39 of a real clip blanked to the empty studio: flagged absent, the rest tracked."""
+    from mosculp.video import VideoWriter, iter_frames
+
+    clip = shared("clips", "dance_studio.mp4")
+    src = tmp_path / "leaves.mp4"
+    with VideoWriter(src, 30.0) as w:
+        for i, img in enumerate(iter_frames(clip, 0, 60)):
+            if 20 <= i < 40:
+                img = np.broadcast_to(np.median(img[:100, :300].reshape(-1, 3), 0).astype(np.uint8), img.shape)
+            w.write(img)
+    trk = track(src, tmp_path / "w", progress=False)
+    summary = json.loads((tmp_path / "w" / "track.json").read_text())
+    print(f"present: {trk.present.astype(int).tolist()}")
+    assert not trk.present[20:40].any() and np.isnan(trk.keypoints[20:40]).all()
+    assert trk.present[:20].mean() >= 0.95 and trk.present[40:].mean() >= 0.9  # found again after the gap
+    assert summary["absent_frames"][:20] == list(range(20, 40))
