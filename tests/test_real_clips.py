@@ -116,3 +116,31 @@ def test_person_leaving_and_coming_back_is_flagged_not_invented(tmp_path):
     assert not trk.present[20:40].any() and np.isnan(trk.keypoints[20:40]).all()
     assert trk.present[:20].mean() >= 0.95 and trk.present[40:].mean() >= 0.9  # found again after the gap
     assert summary["absent_frames"][:20] == list(range(20, 40))
+
+
+def test_several_people_person_k_picks_either(tmp_path):
+    """Two dancers side by side (the real clip twice, the right one mirrored): --person picks either.
+
+    (BlazePose's detector is for one dominant person: in a frame with two it scores the second
+    well only when both are large; "largest by default" is covered in test_tracker.py.)"""
+    import cv2
+
+    from mosculp.keypoints.blazepose import DetectorConfig
+    from mosculp.pipeline import TrackConfig
+    from mosculp.video import VideoWriter, iter_frames
+
+    clip = shared("clips", "dance_studio.mp4")
+    src = tmp_path / "two.mp4"
+    with VideoWriter(src, 30.0) as w:
+        for img in iter_frames(clip, 0, 30):
+            bg = np.broadcast_to(np.median(img[:100, :300].reshape(-1, 3), 0).astype(np.uint8), img.shape).copy()
+            half = cv2.resize(img, (960, 540), interpolation=cv2.INTER_AREA)
+            bg[270:810, 0:960] = half
+            bg[270:810, 960:1920] = half[:, ::-1]
+            w.write(bg)
+    first = track(src, tmp_path / "a", TrackConfig(overlay=False, detector=DetectorConfig(person=1)), progress=False)
+    second = track(src, tmp_path / "b", TrackConfig(overlay=False, detector=DetectorConfig(person=2)), progress=False)
+    hips_x = lambda trk: np.nanmean(trk.keypoints[:, 23:25, 0], axis=1)  # noqa: E731
+    print(f"--person 1 follows x~{np.nanmedian(hips_x(first)):.0f}, --person 2 x~{np.nanmedian(hips_x(second)):.0f}")
+    assert np.mean(hips_x(first) < 960) >= 0.9 and first.present.mean() >= 0.9
+    assert np.mean(hips_x(second) > 960) >= 0.9 and second.present.mean() >= 0.9

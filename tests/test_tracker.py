@@ -15,7 +15,7 @@ def _person(x, size):
 
 def test_largest_by_default_and_kth_from_the_left():
     people = sorted([_person(300, 80), _person(100, 200), _person(600, 120)], key=lambda p: p.box[0])
-    assert _pick(people, None).box[0] == pytest.approx(0.0)  # the 200-px one, leftmost
+    assert _pick(people, None).box[0] == pytest.approx(0.0)  # the 200-px one (largest body circle), leftmost
     assert _pick(people, 2).box[0] == pytest.approx(260.0)
     assert _pick(people, 3).box[0] == pytest.approx(540.0)
     with pytest.raises(NoPersonError, match="asked for person 4.*shows 3"):

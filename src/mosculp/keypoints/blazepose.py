@@ -148,7 +148,11 @@ class PersonDetection:
 
     @property
     def area(self) -> float:
-        return float((self.box[2] - self.box[0]) * (self.box[3] - self.box[1]))
+        """Square px of the body circle the alignment keypoints give (hips to the radius point).
+
+        The detector's box is of little use for size: it barely changes with the person's size.
+        """
+        return float(np.pi * np.sum((self.keypoints[1] - self.keypoints[0]) ** 2))
 
 
 class BlazePose:
@@ -197,7 +201,7 @@ class BlazePose:
             box_img = np.concatenate([to_image[:, :2] @ box[:2] + to_image[:, 2], to_image[:, :2] @ box[2:] + to_image[:, 2]])
             kp_img = kp @ to_image[:, :2].T + to_image[:, 2]
             people.append(PersonDetection(box_img, kp_img, float(scores[i])))
-        people.sort(key=lambda p: (p.box[0] + p.box[2]) / 2)
+        people.sort(key=lambda p: p.keypoints[0, 0])  # left to right by the hips
         return people
 
     def roi_from_detection(self, person: PersonDetection) -> PersonROI:
