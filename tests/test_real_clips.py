@@ -144,3 +144,20 @@ def test_several_people_person_k_picks_either(tmp_path):
     print(f"--person 1 follows x~{np.nanmedian(hips_x(first)):.0f}, --person 2 x~{np.nanmedian(hips_x(second)):.0f}")
     assert np.mean(hips_x(first) < 960) >= 0.9 and first.present.mean() >= 0.9
     assert np.mean(hips_x(second) > 960) >= 0.9 and second.present.mean() >= 0.9
+
+
+def test_folder_of_images_with_its_frame_rate(tmp_path):
+    import cv2
+
+    from mosculp.pipeline import TrackConfig
+    from mosculp.video import iter_frames
+
+    clip = shared("clips", "dance_studio.mp4")
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for i, img in enumerate(iter_frames(clip, 0, 12)):
+        cv2.imwrite(str(folder / f"f{i}.jpg"), cv2.cvtColor(img[::2, ::2], cv2.COLOR_RGB2BGR))
+    trk = track(folder, tmp_path / "w", TrackConfig(image_fps=12.5), progress=False)
+    summary = json.loads((tmp_path / "w" / "track.json").read_text())
+    assert summary["fps"] == 12.5 and summary["frames"] == 12 and (summary["width"], summary["height"]) == (960, 540)
+    assert trk.present.all()

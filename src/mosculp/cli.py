@@ -20,7 +20,7 @@ def _track(args) -> int:
     if args.stride is not None:
         temporal.stride_px = args.stride
     cfg = TrackConfig(start=args.start, end=args.end, detector=DetectorConfig(person=args.person),
-                      temporal=temporal, overlay=not args.no_overlay)
+                      temporal=temporal, overlay=not args.no_overlay, image_fps=args.fps)
     trk = track(args.video, args.output, cfg, progress=not args.quiet)
     n, p = trk.num_frames, int(trk.present.sum())
     print(f"tracked a person in {p} of {n} frames; wrote {args.output}/keypoints.npz, track.json"
@@ -45,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed-hmm", action="store_true", help="the paper's exact HMM: forward, sigma 3 px, no swap fix")
     t.add_argument("--sigma", type=float, default=None, help="transition sigma in px (default: from the clip)")
     t.add_argument("--stride", type=float, default=None, help="HMM grid spacing in px")
+    t.add_argument("--fps", type=float, default=30.0, help="frame rate of a folder of images (default 30)")
     t.add_argument("--no-overlay", action="store_true", help="skip overlay.mp4")
     t.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     t.set_defaults(func=_track)

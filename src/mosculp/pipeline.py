@@ -37,6 +37,7 @@ class TrackConfig:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     temporal: TemporalConfig = field(default_factory=TemporalConfig)
     overlay: bool = True
+    image_fps: float = 30.0  # frame rate given to a folder of images
 
 
 class Progress:
@@ -94,7 +95,7 @@ def track(video: str | os.PathLike, workdir: str | os.PathLike, config: TrackCon
     """
     cfg = config or TrackConfig()
     prog = Progress(progress)
-    info = probe_video(video)
+    info = probe_video(video, image_fps=cfg.image_fps)
     if cfg.start < 0:
         raise VideoError(f"{video}: the frame range starts at {cfg.start}; frames count from 0")
     if cfg.end is not None and cfg.end <= cfg.start:
