@@ -140,6 +140,14 @@ def _parabola(lo: np.ndarray, mid: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.clip(np.nan_to_num(o), -0.5, 0.5)
 
 
+def _apply_clamp(peaks: np.ndarray, valid: np.ndarray, clamp: dict[int, np.ndarray]) -> None:
+    """In place: clamped joints' peaks ``(T, 33, 2)`` become the clamp, and count as confident."""
+    for t, kp in clamp.items():
+        ok = np.isfinite(kp).all(-1)
+        peaks[t, ok] = kp[ok]
+        valid[t, ok] = True
+
+
 def _segments(present: np.ndarray) -> list[tuple[int, int]]:
     """Half-open runs ``[a, b)`` of consecutive True."""
     p = np.concatenate([[False], present.astype(bool), [False]])
@@ -258,10 +266,7 @@ def refine(det: Detections, config: TemporalConfig | None = None,
 
     peaks, prob = heatmap_peaks(det)
     valid = prob >= cfg.min_peak
-    for t, kp in clamp.items():
-        ok = np.isfinite(kp).all(-1)
-        peaks[t, ok] = kp[ok]
-        valid[t, ok] = True
+    _apply_clamp(peaks, valid, clamp)
 
     # Left/right swap repair: a channel permutation per frame.
     channel = np.tile(np.arange(NUM_JOINTS), (t_n, 1))
@@ -282,10 +287,7 @@ def refine(det: Detections, config: TemporalConfig | None = None,
                 channel[sw, l], channel[sw, r] = r, l
         rows = np.arange(t_n)[:, None]
         peaks, prob, valid = peaks[rows, channel], prob[rows, channel], valid[rows, channel]
-        for t, kp in clamp.items():  # clamps name joints, not channels
-            ok = np.isfinite(kp).all(-1)
-            peaks[t, ok] = kp[ok]
-            valid[t, ok] = True
+        _apply_clamp(peaks, valid, clamp)  # clamps name joints, not channels
 
     # Missing joints: interpolate from neighbours (the seed), within each present stretch.
     filled = peaks.copy()
