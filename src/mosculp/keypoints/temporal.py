@@ -307,14 +307,14 @@ def refine(det: Detections, config: TemporalConfig | None = None,
 
     keypoints = np.full((t_n, NUM_JOINTS, 2), np.nan)
     confidence = np.zeros((t_n, NUM_JOINTS))
-    to_heat = _inverse_affines(det.heatmap_to_image())
+    hm_to_image = det.heatmap_to_image()
+    to_heat = _inverse_affines(hm_to_image)
     crop_boxes = _crop_boxes(det, grid)
     blob_sigma = crop_px / HEATMAP_SIZE
 
     if cfg.smoothing not in ("forward", "forward_backward", "none"):
         raise ValueError(f"smoothing must be 'forward', 'forward_backward' or 'none', got {cfg.smoothing!r}")
     frames = np.arange(t_n)
-    hm_to_image = det.heatmap_to_image()
 
     def one_joint(j: int) -> None:
         kernel = transition(sigma[j], stride, cfg.truncate, jump_frac[j], jump_sigma[j])
