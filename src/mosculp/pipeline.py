@@ -18,14 +18,14 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import NoPersonError, VideoError
+from .errors import NoPersonError
 from .keypoints.blazepose import DetectorConfig
 from .keypoints.detections import Detections
 from .keypoints.skeleton import JOINT_NAMES
 from .keypoints.temporal import TemporalConfig, Track, refine
 from .keypoints.tracker import detect_clip
 from .overlay import draw_skeleton
-from .video import VideoInfo, VideoWriter, iter_frames, prefetch, probe_video
+from .video import VideoInfo, VideoWriter, check_range, iter_frames, prefetch, probe_video
 
 
 @dataclass
@@ -96,14 +96,10 @@ def track(video: str | os.PathLike, workdir: str | os.PathLike, config: TrackCon
     cfg = config or TrackConfig()
     prog = Progress(progress)
     info = probe_video(video, image_fps=cfg.image_fps)
-    if cfg.start < 0:
-        raise VideoError(f"{video}: the frame range starts at {cfg.start}; frames count from 0")
-    if cfg.end is not None and cfg.end <= cfg.start:
-        raise VideoError(f"{video}: empty frame range [{cfg.start}, {cfg.end})")
-    if cfg.start >= info.num_frames:
-        n = sum(1 for _ in iter_frames(video))  # the header's count may be an estimate
-        if cfg.start >= n:
-            raise VideoError(f"{video}: has {n} frames; --start {cfg.start} is past the end")
+    check_range(video, cfg.start, cfg.end)
+    if cfg.start >= info.num_frames:  # before loading models or making folders; a header's count may be low
+        exact = info.num_frames if Path(video).is_dir() else sum(1 for _ in iter_frames(video))
+        check_range(video, cfg.start, cfg.end, exact)
     out = Path(workdir)
     out.mkdir(parents=True, exist_ok=True)
     times = {}

@@ -311,6 +311,17 @@ def _first_frame(container, stream, path: str):
     raise VideoError(f"{path}: contains no video frames")
 
 
+def check_range(path, start: int, end: int | None, num_frames: int | None = None) -> None:
+    """Raise :class:`VideoError` for a negative ``start``, an empty ``[start, end)``, or (given the
+    clip's ``num_frames``) a ``start`` past the last frame."""
+    if start < 0:
+        raise VideoError(f"{path}: frame range starts at {start}; the first frame is 0")
+    if end is not None and end <= start:
+        raise VideoError(f"{path}: empty frame range [{start}, {end})")
+    if num_frames is not None and start >= num_frames:
+        raise VideoError(f"{path}: has {num_frames} frames; --start {start} is past the end")
+
+
 def iter_frames(
     path: str | os.PathLike, start: int = 0, end: int | None = None, warn=None
 ) -> Iterator[np.ndarray]:
@@ -323,10 +334,7 @@ def iter_frames(
     image of another size than the first.
     """
     p = Path(path)
-    if start < 0:
-        raise VideoError(f"{path}: frame range starts at {start}; the first frame is 0")
-    if end is not None and end <= start:
-        raise VideoError(f"{path}: empty frame range [{start}, {end})")
+    check_range(path, start, end)
     if p.is_dir():
         files = _folder_images(p, path)
         if start >= len(files):
