@@ -11,3 +11,6 @@ extra=""
 # opencv-contrib, matplotlib, ...) are not needed to read them.
 "$PY" -m pip install --quiet --no-deps "mediapipe==0.10.14"
 "$PY" -m pip install --quiet -e ".${extra}"
+# Build the Anny body model's cache once per machine (about 1-2 minutes the
+# first time, instant afterwards): $ANNY_CACHE_DIR or ~/.cache/mosculp/anny.
+"$PY" -m mosculp.body.model

@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+import numpy as np
+
 from .errors import MosculpError
 
 
@@ -28,6 +30,30 @@ def _track(args) -> int:
     return 0
 
 
+def _fit(args) -> int:
+    from .body.fit import FitConfig
+    from .pipeline import fit
+
+    cfg = FitConfig(device=args.device, focal_px=args.focal)
+    if args.iters1:
+        cfg.stage1_iters = args.iters1
+    if args.iters2 is not None:
+        cfg.stage2_iters = args.iters2
+        cfg.stage2 = args.iters2 > 0
+    res = fit(args.workdir, cfg, progress=not args.quiet)
+    st = res.stats
+    rep = np.nanmedian(np.linalg.norm(res.reprojected - _tracked(args.workdir), axis=-1))
+    print(f"fitted {st['frames']} frames ({st['frames_with_data']} with keypoints) in {st['seconds']:.1f} s: "
+          f"height {st['height_m']:.2f} m, median reprojection {rep:.1f} px; "
+          f"wrote {args.workdir}/body.npz, body.glb, fit.json")
+    return 0
+
+
+def _tracked(workdir):
+    from .keypoints.temporal import Track
+    return Track.load(f"{workdir}/keypoints.npz").keypoints
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mosculp", description="Motion sculptures from ordinary video.")
     ap.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -49,6 +75,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-overlay", action="store_true", help="skip overlay.mp4")
     t.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     t.set_defaults(func=_track)
+    f = sub.add_parser("fit", help="3D body over time from the tracked keypoints: body.npz + body.glb")
+    f.add_argument("workdir", help="work folder of `mosculp track`")
+    f.add_argument("--device", default="auto", help="cpu, cuda or auto (cuda when available; default)")
+    f.add_argument("--focal", type=float, default=None, help="focal length in px (default: the image diagonal)")
+    f.add_argument("--iters1", type=int, default=None, help="stage 1 iterations (default 150)")
+    f.add_argument("--iters2", type=int, default=None, help="stage 2 iterations (default 150; 0 = skip stage 2)")
+    f.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    f.set_defaults(func=_fit)
     return ap
 
 

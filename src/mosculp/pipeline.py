@@ -53,7 +53,7 @@ class Progress:
         if self.fn is True:
             from tqdm import tqdm
 
-            self._bar = tqdm(total=total, desc=name, unit="frame" if name != "hmm" else "joint",
+            self._bar = tqdm(total=total, desc=name, unit={"hmm": "joint"}.get(name, "iter" if name.startswith("fit") else "frame"),
                              file=sys.stderr, dynamic_ncols=True, leave=True, mininterval=0.5)
         return self
 
@@ -179,3 +179,51 @@ def track_summary(info: VideoInfo, trk: Track, times: dict) -> dict:
         "seconds": {k: round(v, 2) for k, v in times.items()},
         "temporal": trk.config,
     }
+
+
+def resolve_device(device: str | None) -> str:
+    """``auto``/None -> ``cuda`` when torch sees a GPU, else ``cpu``; others as given (checked)."""
+    import torch
+
+    from .errors import MosculpError
+    if device in (None, "auto"):
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise MosculpError(f"--device {device}: torch sees no CUDA device here (use --device cpu)")
+    return device
+
+
+def fit(workdir: str | os.PathLike, config=None, progress=True):
+    """2D keypoints in, 3D body over time out (the ``mosculp fit`` command).
+
+    Reads ``workdir/keypoints.npz`` (from :func:`track`); writes ``body.npz``
+    (:class:`~mosculp.body.fit.BodyFit`), ``body.glb`` (skinned, animated glTF,
+    one key per frame) and ``fit.json`` (iterations, losses, times).
+    """
+    from .body.fit import FitConfig, fit_body
+    from .body.gltf import write_glb
+    from .body.model import Body
+    from .errors import MosculpError
+
+    cfg = config or FitConfig()
+    out = Path(workdir)
+    kp = out / "keypoints.npz"
+    if not kp.exists():
+        raise MosculpError(f"{kp} not found: run `mosculp track VIDEO -o {workdir}` first")
+    try:
+        trk = Track.load(kp)
+    except Exception as e:  # a truncated or foreign file
+        raise MosculpError(f"{kp}: not a keypoints file from `mosculp track` ({e})") from None
+    cfg.device = resolve_device(cfg.device)
+    prog = Progress(progress)
+    body = Body(cfg.device)
+    try:
+        result = fit_body(trk, cfg, progress=prog, body=body)
+    finally:
+        prog.close()
+    result.save(out / "body.npz", body)
+    t0 = time.perf_counter()
+    glb = write_glb(out / "body.glb", body, result)
+    stats = dict(result.stats, glb=glb, glb_seconds=time.perf_counter() - t0, device=cfg.device)
+    (out / "fit.json").write_text(json.dumps(stats, indent=2, default=float))
+    return result

@@ -1,0 +1,111 @@
+"""3D fit accuracy on real mocap seen by a known camera (issue 3).
+
+For each mocap clip (walk, run, dance, hop; ../shared/data/mocap/joints, resampled
+to 30 fps): the 12 limb joints are projected through a known 1280x720 camera,
+2D noise (sigma 3 px) and 5% dropped keypoints are added, and the body is
+fitted. Printed per clip and stage: MPJPE and PA-MPJPE (mm, 12 shared joints,
+pelvis-aligned / per-frame similarity-aligned), acceleration error (mm/frame^2,
+pelvis-aligned joints) and foot sliding (mm per frame, 3D motion of the fitted
+ankle while the true ankle rests on the ground).
+
+    python benchmarks/fit_accuracy.py [--clips walk,run] [--frames N]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+import mocap  # noqa: E402
+
+from mosculp.body.fit import FitConfig, fit_body  # noqa: E402
+from mosculp.body.model import Body  # noqa: E402
+
+L_HIP, R_HIP = 6, 7        # in mocap.AMP_TO_COCO order
+ANKLES = (10, 11)
+
+
+def pelvis_aligned(P: np.ndarray) -> np.ndarray:
+    return P - (P[:, L_HIP:L_HIP + 1] + P[:, R_HIP:R_HIP + 1]) / 2
+
+
+def procrustes(P: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """Per frame similarity transform of P (T, J, 3) onto G."""
+    out = np.empty_like(P)
+    for t in range(len(P)):
+        p, g = P[t] - P[t].mean(0), G[t] - G[t].mean(0)
+        U, S, Vt = np.linalg.svd(p.T @ g)
+        D = np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))])
+        R = U @ D @ Vt
+        s = (S * np.diag(D)).sum() / (p ** 2).sum()
+        out[t] = s * p @ R + G[t].mean(0)
+    return out
+
+
+def metrics(P: np.ndarray, G: np.ndarray, G_world: np.ndarray, fps: float) -> dict:
+    """P, G (T, 12, 3) camera-frame prediction / truth (m), G_world (T, 12, 3) z-up truth."""
+    pa, ga = pelvis_aligned(P), pelvis_aligned(G)
+    mpjpe = np.linalg.norm(pa - ga, axis=-1).mean() * 1000
+    pampjpe = np.linalg.norm(procrustes(P, G) - G, axis=-1).mean() * 1000
+    acc = np.linalg.norm((pa[2:] - 2 * pa[1:-1] + pa[:-2]) - (ga[2:] - 2 * ga[1:-1] + ga[:-2]), axis=-1).mean() * 1000
+    slides = []
+    for a in ANKLES:
+        h = G_world[:, a, 2]
+        v = np.linalg.norm(np.diff(G_world[:, a], axis=0), axis=-1) * fps
+        contact = (h[1:] < h.min() + 0.05) & (v < 0.3)                   # truth: foot resting
+        d = np.linalg.norm(np.diff(P[:, a], axis=0), axis=-1)[contact]
+        slides.extend(d.tolist())
+    return {"mpjpe": mpjpe, "pa_mpjpe": pampjpe, "accel": acc,
+            "foot_slide": float(np.mean(slides) * 1000) if slides else float("nan"), "contact_frames": len(slides)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--clips", default=",".join(mocap.CLIPS))
+    ap.add_argument("--frames", type=int, default=0, help="use only the first N frames of each clip")
+    args = ap.parse_args()
+    if not mocap.DATA.exists():
+        print(f"skipped: {mocap.DATA} is absent")
+        return 0
+    body = Body()
+    rows = []
+    print(f"{'clip':6} {'frames':>6} {'stage':6} {'MPJPE':>7} {'PA-MPJPE':>9} {'accel':>7} {'slide':>7}  "
+          f"{'iters':>5} {'final loss':>11} {'s':>6}")
+    for name in args.clips.split(","):
+        J, names, fps = mocap.load(name)
+        if args.frames:
+            J = J[:args.frames]
+        trk, X, _ = mocap.synthetic_track(J, names, fps, sigma=3.0, drop=0.05, seed=0)
+        ci = mocap.coco_index(names)
+        t = time.perf_counter()
+        fit = fit_body(trk, FitConfig(), body=body)
+        el = time.perf_counter() - t
+        for stage, P in (("1", fit.stage1_keypoints3d[:, ci]), ("2", fit.keypoints3d[:, ci])):
+            m = metrics(P.astype(np.float64), X, J, fps)
+            st = fit.stats["stage" + stage]
+            rows.append((name, stage, m))
+            print(f"{name:6} {len(J):6d} {stage:6} {m['mpjpe']:7.1f} {m['pa_mpjpe']:9.1f} {m['accel']:7.2f} "
+                  f"{m['foot_slide']:7.2f}  {st['iterations']:5d} {st['final_loss']:11.1f} "
+                  f"{st['seconds'] if stage == '2' else st['seconds']:6.1f}")
+        print(f"       turned around (flip heuristic): {fit.stats['stage1']['turned_around']} of "
+              f"{fit.stats['stage1']['ambiguous_frames']} ambiguous frames; total {el:.1f} s")
+    ok = True
+    print("\nstage 2 vs stage 1:")
+    for name in args.clips.split(","):
+        m1 = next(m for n, s, m in rows if n == name and s == "1")
+        m2 = next(m for n, s, m in rows if n == name and s == "2")
+        cut, pa = m1["accel"] / m2["accel"], m2["pa_mpjpe"] / m1["pa_mpjpe"]
+        good = cut >= 3 and pa <= 1.05
+        ok &= good
+        print(f"  {name:6} accel cut {cut:5.2f}x (need >= 3), PA-MPJPE x{pa:5.3f} (need <= 1.05), "
+              f"foot slide x{m2['foot_slide'] / m1['foot_slide']:5.2f}: {'PASS' if good else 'FAIL'}")
+    print("all PASS" if ok else "some FAIL")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

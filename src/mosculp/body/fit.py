@@ -1,0 +1,504 @@
+"""The space-time body fit (seed eqs. 9-13) with Anny in place of SMPL.
+
+Unknowns: one phenotype (shape) for the clip; per frame the pose of
+:data:`~mosculp.body.model.FREE_BONES` (root = global orientation) and the
+global translation T^t, all in **camera coordinates** (OpenCV: x right, y
+down, z forward, metres); a static pinhole camera at the origin.
+
+Stage 1 (per frame, all frames in one batch): Geman-McClure robust,
+confidence-weighted reprojection error + alpha1 (pose prior + interpenetration)
++ shape prior. The seed's pose-flip heuristic: where the shoulders or the hips
+are less than ``flip_px`` apart in the image, the frame is fitted facing the
+camera and facing away, and the lower pose prior wins.
+
+Stage 2 (all frames jointly): the same plus
+``alpha2 * sum_t (l1 L_global + l2 L_local + l3 L_rotation)`` exactly as eqs.
+10-13: ||T^t - T^t+1||^2, ||V(theta^t) - V(theta^t+1)||_F^2 over every vertex
+(from bone transforms and precomputed vertex moments, no skinning), and
+||[cos theta^t - cos theta^t+1; sin theta^t - sin theta^t+1]||^2 over the pose
+parameters. Solver: L-BFGS with a strong-Wolfe line search on the whole
+problem (stage 1 is block-separable, so this is the batched per-frame fit).
+
+After the fit, the floor: a plane through the foot keypoints of the frames
+where a foot rests (slow and lowest), "up" = its normal on the head's side.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+
+from ..errors import MosculpError
+from ..keypoints.temporal import Track
+from .model import BLAZEPOSE_OF_COCO23, FREE_BONES, KP, Body, height_of
+
+#: COCO-23 keypoints the fit compares with BlazePose (those BlazePose has).
+FIT_KP = np.nonzero(BLAZEPOSE_OF_COCO23 >= 0)[0]
+TORSO_KP = [KP[n] for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip")]
+FOOT_KP = [KP[n] for n in ("left_ankle", "right_ankle", "left_big_toe", "right_big_toe", "left_heel", "right_heel")]
+# Anny rest pose in camera axes facing the camera: model Z (up) -> -y, model -Y (face) -> -z.
+FACING = (math.pi / 2, 0.0, 0.0)
+
+
+@dataclass
+class Camera:
+    """Static pinhole camera at the origin (OpenCV axes). ``f`` px, principal point (cx, cy) px."""
+    f: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    @classmethod
+    def default(cls, width: int, height: int, focal_px: float | None = None) -> "Camera":
+        """Principal point at the centre; focal = the image diagonal (a 53 deg diagonal field of view,
+        a phone's main camera) unless given."""
+        f = float(focal_px) if focal_px else float(math.hypot(width, height))
+        return cls(f, width / 2.0, height / 2.0, int(width), int(height))
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.f, 0, self.cx], [0, self.f, self.cy], [0, 0, 1.0]])
+
+    def project(self, X: torch.Tensor) -> torch.Tensor:
+        """(..., 3) camera-frame points (m) -> (..., 2) px."""
+        z = X[..., 2:3].clamp_min(1e-3)
+        return X[..., :2] / z * self.f + X.new_tensor([self.cx, self.cy])
+
+
+@dataclass
+class FitConfig:
+    """Weights and solver settings of the fit (see module docstring).
+
+    Residuals are in px scaled to a 1469 px diagonal (1280x720), so the weights
+    do not depend on the video's resolution.
+    """
+    device: str = "cpu"
+    focal_px: float | None = None
+    gm_sigma_px: float = 50.0          # Geman-McClure scale
+    min_confidence: float = 0.2        # keypoints below this weigh nothing
+    interpolated_weight: float = 0.3   # weight of joints the tracker filled in
+    w_pose: float = 20.0               # alpha1: pose prior (natural + limits)
+    w_pen: float = 5.0                 # alpha1 share for interpenetration
+    w_shape: float = 10.0              # shape prior, per frame with data
+    flip_px: float = 100.0             # the seed's pose-flip threshold
+    stage1_iters: int = 150
+    stage2_iters: int = 150
+    alpha2: float = 2.0e5              # temporal weight at 30 fps (scaled by (fps/30)^2)
+    lam_global: float = 1.0            # eq. 11, m^2
+    lam_local: float = 1.0 / 13718     # eq. 12, per vertex
+    lam_rotation: float = 0.002        # eq. 13, per component (rad^2)
+    stage1_shape: bool = False         # a phenotype per frame in stage 1 (2x slower); else the mean body
+    stage2: bool = True
+
+
+@dataclass
+class BodyFit:
+    """The fitted body over time (the ``body.npz`` artifact).
+
+    - ``phenotype`` (6,) Anny phenotypes; ``pose`` (T, F, 3) anatomical rotation vectors of
+      :data:`FREE_BONES`; ``translation`` (T, 3) m, camera frame;
+    - ``keypoints3d`` (T, 23, 3) COCO-23 keypoints, camera frame (m); ``reprojected`` (T, 33, 2) px
+      (BlazePose joints the body has, NaN others);
+    - ``valid`` (T,) frames with 2D keypoints (others are filled by the temporal terms or held);
+    - ``camera``; ``floor`` (4,) plane (n, d) with n . x + d = 0 in the camera frame, n = up;
+      ``world_from_camera`` (4, 4): world = floor at z = 0, Z up;
+    - ``fps``, ``start``, ``stats`` (iterations, losses, times, chosen flips).
+    """
+    phenotype: np.ndarray
+    pose: np.ndarray
+    translation: np.ndarray
+    keypoints3d: np.ndarray
+    reprojected: np.ndarray
+    valid: np.ndarray
+    camera: Camera
+    floor: np.ndarray
+    world_from_camera: np.ndarray
+    fps: float
+    start: int = 0
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.pose.shape[0])
+
+    def save(self, path, body: Body | None = None) -> None:
+        import json
+        extra = {}
+        if body is not None:   # Anny local-ref deltas as rotation vectors, for users of anny alone
+            with torch.no_grad():
+                p = torch.as_tensor(self.pose, dtype=body.dtype, device=body.device)
+                extra["deltas_rotvec"] = body.world_rotvecs(p).cpu().numpy()
+        np.savez(path, phenotype=self.phenotype, pose=self.pose, translation=self.translation,
+                 keypoints3d=self.keypoints3d, reprojected=self.reprojected, valid=self.valid,
+                 K=self.camera.K, image_size=np.array([self.camera.width, self.camera.height]),
+                 floor=self.floor, world_from_camera=self.world_from_camera, fps=self.fps, start=self.start,
+                 free_bones=np.array(FREE_BONES), stats=json.dumps(self.stats), **extra)
+
+    @classmethod
+    def load(cls, path) -> "BodyFit":
+        import json
+        with np.load(path) as z:
+            K, (w, h) = z["K"], z["image_size"]
+            cam = Camera(float(K[0, 0]), float(K[0, 2]), float(K[1, 2]), int(w), int(h))
+            return cls(z["phenotype"], z["pose"], z["translation"], z["keypoints3d"], z["reprojected"],
+                       z["valid"], cam, z["floor"], z["world_from_camera"], float(z["fps"]), int(z["start"]),
+                       json.loads(str(z["stats"])))
+
+
+# --- loss terms (pure functions; tests check each against hand values) -----------------
+
+def geman_mcclure(residual: torch.Tensor, sigma: float) -> torch.Tensor:
+    """(..., 2) residuals -> (...) rho(e) = sigma^2 e^2 / (sigma^2 + e^2), e = |residual|."""
+    e2 = (residual ** 2).sum(-1)
+    return sigma ** 2 * e2 / (sigma ** 2 + e2)
+
+
+def data_term(projected: torch.Tensor, target: torch.Tensor, weight: torch.Tensor, sigma: float,
+              scale: float) -> torch.Tensor:
+    """(B, K, 2) projected px, (B, K, 2) target px, (B, K) weights -> (B,)
+    sum_k w_k rho((proj - target) / scale). ``scale`` = image diagonal / 1469."""
+    r = (projected - target) / scale
+    return (weight * geman_mcclure(r, sigma)).sum(-1)
+
+
+def shape_prior(phenotype: torch.Tensor, reduce: bool = True) -> torch.Tensor:
+    """(B, 6) phenotypes -> sum(((p - 0.5) / s)^2) (scalar, or (B,) with ``reduce=False``),
+    s = 0.25 (age and height: 0.1: adults; a monocular fit cannot see the absolute size)."""
+    s = phenotype.new_tensor([0.25, 0.1, 0.25, 0.25, 0.1, 0.25])
+    v = (((phenotype - 0.5) / s) ** 2).sum(-1)
+    return v.sum() if reduce else v
+
+
+def global_term(translation: torch.Tensor) -> torch.Tensor:
+    """Eq. 11: (T, 3) -> (T-1,) ||T^t - T^t+1||^2."""
+    return ((translation[1:] - translation[:-1]) ** 2).sum(-1)
+
+
+def rotation_term(pose: torch.Tensor) -> torch.Tensor:
+    """Eq. 13: (T, F, 3) pose parameters -> (T-1,)
+    sum ||[cos th^t - cos th^t+1; sin th^t - sin th^t+1]||^2 over all components."""
+    c, s = torch.cos(pose), torch.sin(pose)
+    return ((c[1:] - c[:-1]) ** 2 + (s[1:] - s[:-1]) ** 2).sum((1, 2))
+
+
+# --- setup ---------------------------------------------------------------------------------
+
+def targets_from_track(track: Track, cfg: FitConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Track -> ((T, 23, 2) px targets for the COCO-23 keypoints, (T, 23) weights)."""
+    T = track.num_frames
+    tgt = np.zeros((T, 23, 2), np.float32)
+    w = np.zeros((T, 23), np.float32)
+    bp = BLAZEPOSE_OF_COCO23
+    k = FIT_KP
+    xy = track.keypoints[:, bp[k]]
+    conf = np.nan_to_num(track.confidence[:, bp[k]]).astype(np.float32)
+    ok = np.isfinite(xy).all(-1) & (conf >= cfg.min_confidence) & track.present[:, None]
+    wk = np.where(track.interpolated[:, bp[k]], cfg.interpolated_weight, 1.0) * np.clip(conf, 0, 1)
+    tgt[:, k] = np.where(ok[..., None], xy, 0)
+    w[:, k] = np.where(ok, wk, 0)
+    return tgt, w
+
+
+def initial_guess(tgt: np.ndarray, w: np.ndarray, cam: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per frame: root rotation vector facing the camera (rolled to the image torso), the
+    translation from the torso's size in px (a 0.48 m shoulder-hip distance), and the
+    image separation of the shoulders/hips (px, signed: > 0 when the person's left is on
+    the image right, i.e. facing the camera). Returns ((T, 3), (T, 3), (T,))."""
+    from scipy.spatial.transform import Rotation
+    T = len(tgt)
+    ls, rs, lh, rh = (tgt[:, KP[n]] for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip"))
+    sh, hp = (ls + rs) / 2, (lh + rh) / 2
+    torso = np.linalg.norm(sh - hp, axis=-1)
+    good = (w[:, TORSO_KP] > 0).all(-1) & (torso > 1)
+    up = sh - hp
+    roll = np.where(good, np.arctan2(up[:, 0], -up[:, 1]), 0.0)       # 0 = upright, > 0 leaning image-right
+    z = np.where(good, cam.f * 0.48 / np.maximum(torso, 1), np.nan)
+    zmed = np.nanmedian(z) if np.isfinite(z).any() else 3.0
+    z = np.where(np.isfinite(z), z, zmed)
+    centre = np.where(good[:, None], hp, np.array([cam.cx, cam.cy]))
+    trans = np.stack([(centre[:, 0] - cam.cx) * z / cam.f, (centre[:, 1] - cam.cy) * z / cam.f, z], -1)
+    # the root sits at the pelvis, a bit above the hip keypoints (hips are at z = -0.03 in Anny)
+    base = Rotation.from_rotvec(FACING)
+    rolls = Rotation.from_rotvec(np.stack([np.zeros(T), np.zeros(T), roll], -1))
+    root = (rolls * base).as_rotvec()
+    c, s = np.cos(-roll), np.sin(-roll)
+    sep_x = lambda a, b: c * (a[:, 0] - b[:, 0]) - s * (a[:, 1] - b[:, 1])  # noqa: E731
+    sep = np.where(np.abs(sep_x(ls, rs)) > np.abs(sep_x(lh, rh)), sep_x(ls, rs), sep_x(lh, rh))
+    sep = np.where(good, sep, 0.0)
+    return root.astype(np.float32), trans.astype(np.float32), sep.astype(np.float32)
+
+
+def choose_turned(prior_a: np.ndarray, prior_b: np.ndarray, data_a: np.ndarray, data_b: np.ndarray,
+                  n_kp: np.ndarray) -> np.ndarray:
+    """The seed's pose-flip choice between two fits of the same frames (a: as initialised,
+    b: turned around): (N,) True where b wins, i.e. has the lower pose prior.
+
+    A fit whose data term is more than twice the other's plus 25 px^2 per keypoint has
+    not explained the image (it got stuck) and cannot win on its prior.
+    """
+    slack = 25.0 * n_kp
+    a_ok = data_a <= 2 * data_b + slack
+    b_ok = data_b <= 2 * data_a + slack
+    return np.where(a_ok & b_ok, prior_b < prior_a, b_ok & ~a_ok)
+
+
+def turn_around(root: np.ndarray, roll_axis_frames: np.ndarray | None = None) -> np.ndarray:
+    """(N, 3) root rotation vectors -> the same bodies turned 180 deg about their own up axis."""
+    from scipy.spatial.transform import Rotation
+    return (Rotation.from_rotvec(root) * Rotation.from_rotvec([0, 0, math.pi])).as_rotvec().astype(np.float32)
+
+
+# --- the fit -------------------------------------------------------------------------------
+
+NF = len(FREE_BONES)
+NP = 3 * NF + 3          # per frame: root + bone rotation vectors, then (x/z, y/z) * XY_SCALE, log z
+XY_SCALE = 10.0          # so that a unit step moves the image by ~150 px, like a unit rotation
+
+
+def pack(pose: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    """(B, F, 3) full pose (root first), (B, 3) translation (m) -> (B, NP) parameters."""
+    z = np.maximum(trans[:, 2:3], 1e-3)
+    return np.concatenate([pose.reshape(len(pose), -1), trans[:, :2] / z * XY_SCALE, np.log(z)], 1).astype(np.float32)
+
+
+def unpack(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, NP) -> ((B, F, 3) pose, (B, 3) translation m). Depth is exp(log z): always in front."""
+    pose = x[:, :3 * NF].reshape(-1, NF, 3)
+    z = torch.exp(x[:, 3 * NF + 2:3 * NF + 3])
+    return pose, torch.cat([x[:, 3 * NF:3 * NF + 2] * (z / XY_SCALE), z], 1)
+
+
+class _Terms:
+    """The fit's loss terms for a batch of frames (shapes in :meth:`__call__`)."""
+
+    def __init__(self, body: Body, cam: Camera, cfg: FitConfig):
+        self.body, self.cam, self.cfg = body, cam, cfg
+        self.scale = math.hypot(cam.width, cam.height) / 1469.0
+
+    def __call__(self, pose, trans, phenotype, tgt, w) -> dict:
+        """(B, F, 3), (B, 3), (B or 1, 6), (B, 23, 2), (B, 23) -> per-frame terms (B,) and
+        ``_X`` (B, 23, 3) camera-frame keypoints, ``_proj`` (B, 23, 2) px, ``_out`` PoseOut."""
+        b, cfg = self.body, self.cfg
+        out = b.forward(pose, phenotype)
+        X = out.keypoints + trans[:, None]
+        proj = self.cam.project(X)
+        return {"data": data_term(proj, tgt, w, cfg.gm_sigma_px, self.scale),
+                "pose": cfg.w_pose * b.pose_prior(pose),
+                "pen": cfg.w_pen * b.interpenetration(out.heads),
+                "_X": X, "_proj": proj, "_out": out}
+
+
+def _total(terms: dict) -> torch.Tensor:
+    return sum(v for k, v in terms.items() if not k.startswith("_"))
+
+
+def fit_body(track: Track, config: FitConfig | None = None, progress=None, body: Body | None = None) -> BodyFit:
+    """Track (2D keypoints over time) -> :class:`BodyFit` (stage 1, then stage 2).
+
+    ``progress``: an object with ``phase(name, total) -> callable(i)`` and ``close()``
+    (:class:`mosculp.pipeline.Progress`), or None.
+    """
+    from .optim import lbfgs
+
+    cfg = config or FitConfig()
+    dev = torch.device(cfg.device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise MosculpError("--device cuda: no CUDA device is available here (use --device cpu)")
+    body = body or Body(dev)
+    dt = body.dtype
+    tt = lambda x: torch.as_tensor(np.asarray(x), dtype=dt, device=body.device)  # noqa: E731
+    cam = Camera.default(*track.image_size, cfg.focal_px)
+    terms_of = _Terms(body, cam, cfg)
+    tgt, w = targets_from_track(track, cfg)
+    T = len(tgt)
+    valid = (w[:, TORSO_KP] > 0).sum(-1) >= 3
+    if valid.sum() == 0:
+        raise MosculpError("no frame has the shoulders and hips tracked: nothing to fit a body to")
+    stats: dict = {"frames": int(T), "frames_with_data": int(valid.sum()), "camera_f_px": cam.f}
+    t0 = time.perf_counter()
+
+    # ---- stage 1: every valid frame on its own (own phenotype), ambiguous ones twice
+    root0, trans0, sep = initial_guess(tgt, w, cam)
+    root0 = np.where((sep < 0)[:, None], turn_around(root0), root0)
+    idx = np.nonzero(valid)[0]
+    amb = np.nonzero(valid & (np.abs(sep) < cfg.flip_px))[0]
+    rows = np.concatenate([idx, amb])
+    n = len(idx)
+    pose0 = np.zeros((len(rows), NF, 3), np.float32)
+    pose0[:, 0] = np.concatenate([root0[idx], turn_around(root0[amb])])
+    x0 = np.concatenate([pack(pose0, trans0[rows]), np.zeros((len(rows), 6), np.float32)], 1)
+    tg, wg = tt(tgt[rows]), tt(w[rows])
+    torso = torch.zeros_like(wg)
+    torso[:, TORSO_KP] = 1
+
+    mean_body = torch.full((1, 6), 0.5, dtype=dt, device=body.device)
+
+    def stage1_loss(x, weights):
+        pose, trans = unpack(x[:, :NP])
+        if not cfg.stage1_shape:
+            return _total(terms_of(pose, trans, mean_body, tg, weights))
+        ph = torch.sigmoid(x[:, NP:])
+        return _total(terms_of(pose, trans, ph, tg, weights)) + cfg.w_shape * shape_prior(ph, reduce=False)
+
+    phase = progress.phase("fit stage 1", cfg.stage1_iters + 20) if progress else None
+    # 1a: global orientation and translation on the torso keypoints only
+    glob = torch.zeros(x0.shape[1], dtype=torch.bool, device=body.device)
+    glob[:3] = True
+    glob[3 * NF:NP] = True
+    x = tt(x0)
+    if not cfg.stage1_shape:    # the mean body; one shared phenotype is fitted in stage 2
+        x, glob = x[:, :NP], glob[:NP]
+    xg, _ = lbfgs(lambda z: stage1_loss(torch.where(glob, z, x), wg * torso), x, 20, progress=phase)
+    x = torch.where(glob, xg, x)
+    x, s1 = lbfgs(lambda z: stage1_loss(z, wg), x, cfg.stage1_iters,
+                  progress=(lambda i: phase(20 + i)) if phase else None)
+    if progress:
+        progress.close()
+    with torch.no_grad():
+        pose, trans = unpack(x[:, :NP])
+        ph = torch.sigmoid(x[:, NP:]) if cfg.stage1_shape else mean_body
+        tm = terms_of(pose, trans, ph, tg, wg)
+        prior = tm["pose"].cpu().numpy()
+        data = tm["data"].cpu().numpy()
+        per_frame = s1["final_losses"].cpu().numpy()
+    # the seed's flip heuristic: keep the facing direction with the lower pose prior
+    pos = np.searchsorted(idx, amb)
+    turned = choose_turned(prior[pos], prior[n:], data[pos], data[n:], (w[amb] > 0).sum(-1))
+    sel = np.arange(n)
+    sel[pos[turned]] = n + np.nonzero(turned)[0]
+    xs = x[torch.as_tensor(sel, device=body.device)].detach()
+    stats["stage1"] = {k: v for k, v in s1.items() if k not in ("loss_history", "final_losses")}
+    stats["stage1"].update(seconds=time.perf_counter() - t0, ambiguous_frames=int(len(amb)),
+                           turned_around=int(turned.sum()), per_frame_loss_mean=float(per_frame[sel].mean()))
+    # frames without data start from the nearest frame with data
+    ar = np.arange(T)
+    j = np.clip(np.searchsorted(idx, ar), 0, n - 1)
+    jp = np.clip(j - 1, 0, n - 1)
+    row = np.where(np.abs(idx[jp] - ar) < np.abs(idx[j] - ar), jp, j)
+    xf = xs[torch.as_tensor(row, device=body.device), :NP]
+    shape_u = (xs[:, NP:].median(0).values[None] if cfg.stage1_shape
+               else torch.zeros(1, 6, dtype=dt, device=body.device))   # one phenotype for the clip
+    stage1_X = tm["_X"].cpu().numpy()[sel][row]                          # (T, 23, 3), for comparisons
+
+    # ---- stage 2: all frames jointly with the temporal terms (eqs. 10-13)
+    wv = tt(w * valid[:, None])
+    tgv = tt(tgt)
+    nvalid = int(valid.sum())
+    k_temporal = cfg.alpha2 * (track.fps / 30.0) ** 2
+    moments = body.vertex_moments(torch.sigmoid(shape_u))
+
+    def stage2_terms(z):
+        pose, trans = unpack(z[0, :T * NP].reshape(T, NP))
+        ph = torch.sigmoid(z[:, T * NP:])
+        terms = terms_of(pose, trans, ph, tgv, wv)
+        out = {k: v.sum() if not k.startswith("_") else v for k, v in terms.items()}
+        out["shape"] = cfg.w_shape * nvalid * shape_prior(ph)
+        if T > 1:
+            out["global"] = k_temporal * cfg.lam_global * global_term(trans).sum()
+            out["local"] = k_temporal * cfg.lam_local * body.local_vertex_loss(
+                terms["_out"].transforms, moments, body.skin_bones).sum()
+            out["rotation"] = k_temporal * cfg.lam_rotation * rotation_term(pose).sum()
+        return out
+
+    z = torch.cat([xf.reshape(1, -1), shape_u], 1)
+    if cfg.stage2 and T > 1:
+        t1 = time.perf_counter()
+        phase = progress.phase("fit stage 2", cfg.stage2_iters) if progress else None
+        z, s2 = lbfgs(lambda v: _total(stage2_terms(v))[None], z, cfg.stage2_iters, history=20, tol=1e-9,
+                      progress=phase)
+        if progress:
+            progress.close()
+        with torch.no_grad():
+            fin = stage2_terms(z)
+        stats["stage2"] = {k: v for k, v in s2.items() if k not in ("loss_history", "final_losses")}
+        stats["stage2"].update(seconds=time.perf_counter() - t1,
+                               terms={k: float(v) for k, v in fin.items() if not k.startswith("_")})
+    with torch.no_grad():
+        fin = stage2_terms(z)
+        X = fin["_X"].cpu().numpy().astype(np.float64)
+        proj = fin["_proj"].cpu().numpy()
+        ph = torch.sigmoid(z[:, T * NP:])
+        stats["height_m"] = float(height_of(body, ph))
+        pose, trans = (v.cpu().numpy() for v in unpack(z[0, :T * NP].reshape(T, NP)))
+        ph = ph[0].cpu().numpy()
+    reproj = np.full((T, 33, 2), np.nan, np.float32)
+    reproj[:, BLAZEPOSE_OF_COCO23[FIT_KP]] = proj[:, FIT_KP]
+    floor, wfc, contact = fit_floor(X, track.fps)
+    stats["contact_frames"] = int(contact.any(-1).sum())
+    stats["seconds"] = time.perf_counter() - t0
+    fit = BodyFit(ph.astype(np.float32), pose.astype(np.float32), trans.astype(np.float32), X.astype(np.float32),
+                  reproj, valid, cam, floor, wfc, float(track.fps), int(track.start), stats)
+    fit.stage1_keypoints3d = stage1_X
+    return fit
+
+
+# --- floor ---------------------------------------------------------------------------------
+
+def fit_floor(X: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(T, 23, 3) camera-frame keypoints -> floor plane (4,), world_from_camera (4, 4),
+    contact (T, 2) bool (left/right foot resting).
+
+    "Up" starts as the mean hip-to-shoulder direction; a foot rests where its lowest
+    point is within 5 cm of the lowest foot point of the clip's window (1 s) and moves
+    less than 0.5 m/s; the plane is a least-squares fit (2 rounds, outliers beyond 5 cm
+    dropped) to those lowest points, oriented so that up points to the head.
+    """
+    T = len(X)
+    sh = (X[:, KP["left_shoulder"]] + X[:, KP["right_shoulder"]]) / 2
+    hp = (X[:, KP["left_hip"]] + X[:, KP["right_hip"]]) / 2
+    up = (sh - hp).mean(0)
+    up /= np.linalg.norm(up)
+    feet = {0: [KP["left_ankle"], KP["left_big_toe"], KP["left_heel"]],
+            1: [KP["right_ankle"], KP["right_big_toe"], KP["right_heel"]]}
+    low = np.zeros((T, 2, 3))
+    for s, ks in feet.items():
+        P = X[:, ks]                                                   # (T, 3, 3)
+        h = P @ up
+        low[:, s] = P[np.arange(T), h.argmin(1)]
+    for _ in range(2):
+        hgt = low @ up                                                 # (T, 2)
+        win = max(1, int(round(fps)))
+        ref = np.array([hgt[max(0, t - win):t + win + 1].min() for t in range(T)])
+        speed = np.zeros((T, 2))
+        if T > 1:
+            v = np.linalg.norm(np.diff(low, axis=0), axis=-1) * fps
+            speed[1:] = v
+            speed[0] = v[0]
+        contact = (hgt - ref[:, None] < 0.05) & (speed < 0.5)
+        pts = low[contact]
+        if len(pts) < 3:
+            pts = low.reshape(-1, 3)[np.argsort((low @ up).ravel())[:max(3, T // 10)]]
+        n, d = _plane(pts, up)
+        res = pts @ n + d
+        keep = np.abs(res) < 0.05
+        if keep.sum() >= 3:
+            n, d = _plane(pts[keep], up)
+        up = n
+    floor = np.array([*n, d])
+    # world: origin under the first frame's pelvis, Z = up, X = camera x on the floor
+    o = hp[0] - (hp[0] @ n + d) * n
+    x = np.array([1.0, 0, 0]) - n[0] * n
+    x /= np.linalg.norm(x)
+    y = np.cross(n, x)
+    Rwc = np.stack([x, y, n])                                          # rows: world axes in camera coords
+    wfc = np.eye(4)
+    wfc[:3, :3] = Rwc
+    wfc[:3, 3] = -Rwc @ o
+    return floor, wfc, contact
+
+
+def _plane(pts: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, float]:
+    c = pts.mean(0)
+    _, _, vt = np.linalg.svd(pts - c)
+    n = vt[-1]
+    if n @ up < 0:
+        n = -n
+    return n, float(-n @ c)
+
+
+__all__ = ["Camera", "FitConfig", "BodyFit", "fit_body", "fit_floor", "geman_mcclure", "data_term",
+           "shape_prior", "global_term", "rotation_term", "asdict"]

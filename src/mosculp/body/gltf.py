@@ -1,0 +1,198 @@
+"""The fitted body as a skinned, animated glTF 2.0 binary (``body.glb``).
+
+One mesh (Anny's rest mesh for the fitted phenotype, 4 skin influences per
+vertex as three.js reads them), a skin over Anny's 104 bones as a node tree,
+one animation (rotation + translation of every bone, one key per video frame)
+and the video's camera. Axes: glTF's (Y up, metres); the floor recovered by the
+fit is the plane y = 0.
+"""
+from __future__ import annotations
+
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from .fit import BodyFit
+from .model import Body
+
+# world (Z up) -> glTF (Y up)
+Z_UP_TO_Y_UP = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1.0]])
+OPENCV_TO_GLTF_CAMERA = np.diag([1.0, -1, -1, 1])
+
+
+def bone_world_poses(body: Body, fit: BodyFit) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """-> ((T, 104, 4, 4) posed bone poses in glTF scene axes, (104, 4, 4) rest poses
+    (bind pose, Anny model axes), (1, 13718, 3) rest vertices)."""
+    with torch.no_grad():
+        dt, dev = body.dtype, body.device
+        ph = torch.as_tensor(fit.phenotype[None], dtype=dt, device=dev)
+        c = body.coefficients(ph)
+        rest = body.rest_bones(c)
+        P = torch.as_tensor(fit.pose, dtype=dt, device=dev)
+        _, W = body.m.get_bone_transforms(body.deltas(P), rest)
+        rv = body.rest_vertices(ph)
+    W = W.cpu().numpy().astype(np.float64)
+    W[:, :, :3, 3] += fit.translation[:, None].astype(np.float64)          # camera frame
+    scene = Z_UP_TO_Y_UP @ fit.world_from_camera
+    return np.einsum("ij,tbjk->tbik", scene, W), rest[0].cpu().numpy().astype(np.float64), rv[0].cpu().numpy()
+
+
+def _rigid_parts(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(..., 4, 4) rigid transforms -> ((..., 4) quaternions xyzw, (..., 3) translations)."""
+    q = Rotation.from_matrix(M[..., :3, :3].reshape(-1, 3, 3)).as_quat().reshape(*M.shape[:-2], 4)
+    return q, M[..., :3, 3]
+
+
+def write_glb(path: str | Path, body: Body, fit: BodyFit) -> dict:
+    """Write ``body.glb``; returns a small summary (frames, vertices, bones, influences error)."""
+    G, rest, verts = bone_world_poses(body, fit)
+    T, J = G.shape[:2]
+    parents = body.parents
+    local = np.empty_like(G)
+    for j in range(J):
+        p = parents[j]
+        local[:, j] = G[:, j] if p < 0 else np.linalg.inv(G[:, p]) @ G[:, j]
+    quat, trans = _rigid_parts(local)
+    # keep rotations continuous for interpolation
+    for t in range(1, T):
+        flip = (quat[t] * quat[t - 1]).sum(-1) < 0
+        quat[t, flip] *= -1
+    ibm = np.linalg.inv(rest)                                              # (J, 4, 4)
+    # the 4 largest skin weights per vertex (three.js reads JOINTS_0/WEIGHTS_0 only)
+    wi = body.m.vertex_bone_indices.cpu().numpy()
+    ww = body.m.vertex_bone_weights.cpu().numpy().astype(np.float64)
+    order = np.argsort(-ww, axis=1)[:, :4]
+    j4 = np.take_along_axis(wi, order, 1).astype(np.uint16)
+    w4 = np.take_along_axis(ww, order, 1)
+    lost = 1 - w4.sum(1)
+    w4 = (w4 / w4.sum(1, keepdims=True)).astype(np.float32)
+    faces = body.m.faces.cpu().numpy().astype(np.uint32)
+
+    blob = bytearray()
+    views, accessors = [], []
+
+    def add(arr: np.ndarray, comp: int, typ: str, target: int | None = None, minmax: bool = False) -> int:
+        while len(blob) % 4:
+            blob.append(0)
+        data = np.ascontiguousarray(arr).tobytes()
+        view = {"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)}
+        if target:
+            view["target"] = target
+        views.append(view)
+        blob.extend(data)
+        n = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}[typ]
+        acc = {"bufferView": len(views) - 1, "componentType": comp, "count": int(arr.size // n), "type": typ}
+        if minmax:
+            a = arr.reshape(-1, n)
+            acc["min"], acc["max"] = a.min(0).tolist(), a.max(0).tolist()
+        accessors.append(acc)
+        return len(accessors) - 1
+
+    F32, U16, U32 = 5126, 5123, 5125
+    pos = add(verts.astype(np.float32), F32, "VEC3", 34962, minmax=True)
+    jnt = add(j4, U16, "VEC4", 34962)
+    wgt = add(w4, F32, "VEC4", 34962)
+    idx = add(faces.reshape(-1), U32, "SCALAR", 34963)
+    ibm_acc = add(np.transpose(ibm, (0, 2, 1)).astype(np.float32), F32, "MAT4")   # column-major
+    times = add((np.arange(T) / fit.fps).astype(np.float32), F32, "SCALAR", minmax=True)
+
+    nodes = [{"name": lab} for lab in body.labels]
+    for j, p in enumerate(parents):
+        if p >= 0:
+            nodes[p].setdefault("children", []).append(j)
+        q, t = quat[0, j], trans[0, j]
+        nodes[j]["rotation"], nodes[j]["translation"] = q.tolist(), t.tolist()
+    mesh_node = len(nodes)
+    nodes.append({"name": "body", "mesh": 0, "skin": 0})
+    # the video's camera, in the same scene
+    cam_pose = Z_UP_TO_Y_UP @ fit.world_from_camera
+    cam_world = np.linalg.inv(fit.world_from_camera)
+    cam_node_M = Z_UP_TO_Y_UP @ cam_world @ OPENCV_TO_GLTF_CAMERA
+    cq, ct = _rigid_parts(cam_node_M)
+    cam_node = len(nodes)
+    nodes.append({"name": "video camera", "camera": 0, "rotation": cq.tolist(), "translation": ct.tolist()})
+    del cam_pose
+    channels, samplers = [], []
+    for j in range(J):
+        for path_, arr, typ in (("rotation", quat[:, j], "VEC4"), ("translation", trans[:, j], "VEC3")):
+            out = add(arr.astype(np.float32), F32, typ)
+            samplers.append({"input": times, "output": out, "interpolation": "LINEAR"})
+            channels.append({"sampler": len(samplers) - 1, "target": {"node": j, "path": path_}})
+    cam = fit.camera
+    gltf = {
+        "asset": {"version": "2.0", "generator": "mosculp"},
+        "scene": 0,
+        "scenes": [{"nodes": [0, mesh_node, cam_node]}],
+        "nodes": nodes,
+        "meshes": [{"name": "anny", "primitives": [{"attributes": {"POSITION": pos, "JOINTS_0": jnt,
+                                                                    "WEIGHTS_0": wgt},
+                                                     "indices": idx, "material": 0}]}],
+        "materials": [{"name": "skin", "pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.62, 0.5, 1.0],
+                                                                 "metallicFactor": 0.0, "roughnessFactor": 0.7},
+                       "doubleSided": False}],
+        "skins": [{"joints": list(range(J)), "inverseBindMatrices": ibm_acc, "skeleton": 0}],
+        "animations": [{"name": "fit", "channels": channels, "samplers": samplers}],
+        "cameras": [{"type": "perspective", "perspective": {
+            "yfov": float(2 * np.arctan(cam.height / (2 * cam.f))), "aspectRatio": cam.width / cam.height,
+            "znear": 0.05, "zfar": 200.0}}],
+        "accessors": accessors,
+        "bufferViews": views,
+        "buffers": [{"byteLength": len(blob)}],
+    }
+    js = json.dumps(gltf, separators=(",", ":")).encode()
+    js += b" " * (-len(js) % 4)
+    while len(blob) % 4:
+        blob.append(0)
+    out = struct.pack("<III", 0x46546C67, 2, 12 + 8 + len(js) + 8 + len(blob))
+    out += struct.pack("<II", len(js), 0x4E4F534A) + js + struct.pack("<II", len(blob), 0x004E4942) + bytes(blob)
+    Path(path).write_bytes(out)
+    return {"frames": T, "vertices": int(len(verts)), "bones": J, "max_dropped_skin_weight": float(lost.max())}
+
+
+def skin_from_glb(path: str | Path, frame: int) -> np.ndarray:
+    """Read ``body.glb`` back and skin its mesh at animation key ``frame`` (numpy only):
+    (V, 3) vertices in glTF scene axes. For checking the file, not for speed."""
+    raw = Path(path).read_bytes()
+    jl = struct.unpack_from("<I", raw, 12)[0]
+    g = json.loads(raw[20:20 + jl])
+    bin_ = raw[20 + jl + 8:]
+
+    def acc(i):
+        a = g["accessors"][i]
+        v = g["bufferViews"][a["bufferView"]]
+        dt = {5126: np.float32, 5123: np.uint16, 5125: np.uint32}[a["componentType"]]
+        n = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}[a["type"]]
+        return np.frombuffer(bin_, dt, a["count"] * n, v["byteOffset"]).reshape(a["count"], n)
+
+    nodes = g["nodes"]
+    anim = g["animations"][0]
+    local = {}
+    for ch in anim["channels"]:
+        out = acc(anim["samplers"][ch["sampler"]]["output"])[frame]
+        local.setdefault(ch["target"]["node"], {})[ch["target"]["path"]] = out
+    parent = {c: i for i, n in enumerate(nodes) for c in n.get("children", [])}
+    skin = g["skins"][0]
+    joints = skin["joints"]
+    glob: dict[int, np.ndarray] = {}
+
+    def world(j):
+        if j in glob:
+            return glob[j]
+        M = np.eye(4)
+        M[:3, :3] = Rotation.from_quat(local[j]["rotation"]).as_matrix()
+        M[:3, 3] = local[j]["translation"]
+        glob[j] = (world(parent[j]) @ M) if j in parent else M
+        return glob[j]
+
+    ibm = acc(skin["inverseBindMatrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)
+    Jm = np.stack([world(j) @ ibm[k] for k, j in enumerate(joints)])
+    prim = g["meshes"][0]["primitives"][0]["attributes"]
+    v = acc(prim["POSITION"]).astype(np.float64)
+    jt, wt = acc(prim["JOINTS_0"]).astype(int), acc(prim["WEIGHTS_0"]).astype(np.float64)
+    vh = np.concatenate([v, np.ones((len(v), 1))], 1)
+    M = (Jm[jt] * wt[..., None, None]).sum(1)                              # (V, 4, 4)
+    return np.einsum("vij,vj->vi", M, vh)[:, :3]

@@ -1,0 +1,424 @@
+"""The Anny body model (``anny==0.6.2``) as the 3D fit needs it.
+
+Axes and units are Anny's: metres, Z up, +X = the model's left, the face looks
+down -Y. Poses are Anny's ``local-ref`` deltas (rotation of each bone about its
+own head in world-aligned axes); only :data:`FREE_BONES` move, fingers, toes,
+eyes and the twist bones stay at the reference pose.
+
+What is here:
+
+- :func:`load_anny`: the model, with its cache in a stable folder
+  (``$ANNY_CACHE_DIR``, default ``~/.cache/mosculp/anny``), built once per
+  machine; the two large intermediate cache files are deleted afterwards (only
+  the 51 MB compact file is read again).
+- :class:`Body`: pose from per-bone anatomical rotation vectors, the 23 COCO
+  keypoints of Anny's regressor **without skinning the 13,718 vertices**
+  (keypoints and skinning are linear, so the regressor is contracted with the
+  skin weights and blendshapes once; exact to float rounding), bone heads, the
+  full mesh when it is wanted, and the second moments that give
+  ``sum_v ||V_t,v - V_t+1,v||^2`` over every vertex from bone transforms alone.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..errors import SetupError
+from ..keypoints.skeleton import JOINT
+
+ANNY_VERSION = "0.6.2"
+
+#: The 23 keypoints of ``anny.KeypointsRegressor.coco`` in order, and the
+#: BlazePose joint each one is compared with (-1: BlazePose has none).
+COCO23 = ("nose", "left_eye", "right_eye", "left_ear", "right_ear", "left_shoulder", "right_shoulder",
+          "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_hip", "right_hip", "left_knee",
+          "right_knee", "left_ankle", "right_ankle", "left_big_toe", "right_big_toe", "left_small_toe",
+          "right_small_toe", "left_heel", "right_heel")
+BLAZEPOSE_OF_COCO23 = np.array(
+    [JOINT.get(n, -1) for n in COCO23[:17]]
+    + [JOINT["left_foot_index"], JOINT["right_foot_index"], -1, -1, JOINT["left_heel"], JOINT["right_heel"]])
+KP = {n: i for i, n in enumerate(COCO23)}
+
+#: Bones that move (Anny labels). The root's rotation is the global orientation.
+FREE_BONES = ("root", "spine05", "spine03", "spine01", "neck01", "head",
+              "clavicle.L", "upperarm01.L", "lowerarm01.L",
+              "clavicle.R", "upperarm01.R", "lowerarm01.R",
+              "upperleg01.L", "lowerleg01.L", "foot.L",
+              "upperleg01.R", "lowerleg01.R", "foot.R")
+
+# Anatomical limits of each free bone's rotation vector in its anatomical frame
+# (radians, components: flexion axis, abduction axis, twist about the bone),
+# relative to Anny's reference pose (A-pose, elbows bent 42 deg, legs straight).
+# Signs: flexion > 0 bends a knee backwards / an elbow closed / the spine
+# forwards; < 0 swings a thigh or an upper arm forwards. Abduction > 0 moves a
+# limb away from the midline (mirrored for the right side), for the spine it
+# bends towards the model's left. Frames: see Body._frames.
+LIMITS = {
+    "spine05": ((-0.30, 0.50), (-0.30, 0.30), (-0.35, 0.35)),
+    "spine03": ((-0.30, 0.50), (-0.30, 0.30), (-0.35, 0.35)),
+    "spine01": ((-0.30, 0.50), (-0.30, 0.30), (-0.35, 0.35)),
+    "neck01": ((-0.60, 0.70), (-0.45, 0.45), (-0.70, 0.70)),
+    "head": ((-0.45, 0.45), (-0.35, 0.35), (-0.50, 0.50)),
+    "clavicle": ((-0.35, 0.35), (-0.30, 0.45), (-0.25, 0.25)),
+    "upperarm01": ((-3.00, 0.90), (-1.00, 2.40), (-1.40, 1.40)),
+    "lowerarm01": ((-0.80, 2.25), (-0.20, 0.20), (-0.60, 0.60)),
+    "upperleg01": ((-2.20, 0.50), (-0.50, 1.20), (-0.70, 0.70)),
+    "lowerleg01": ((-0.05, 2.50), (-0.12, 0.12), (-0.30, 0.30)),
+    "foot": ((-0.70, 0.90), (-0.35, 0.35), (-0.40, 0.40)),
+}
+# Spread of natural poses around the reference (radians, per component): the
+# quadratic part of the pose prior. Hinges and the trunk are stiff, shoulders
+# and hips loose.
+SPREAD = {
+    "spine05": (0.25, 0.15, 0.20), "spine03": (0.25, 0.15, 0.20), "spine01": (0.25, 0.15, 0.20),
+    "neck01": (0.35, 0.25, 0.40), "head": (0.30, 0.25, 0.35), "clavicle": (0.15, 0.15, 0.10),
+    "upperarm01": (1.00, 0.90, 0.60), "lowerarm01": (1.00, 0.10, 0.30),
+    "upperleg01": (0.80, 0.35, 0.30), "lowerleg01": (0.90, 0.06, 0.12), "foot": (0.40, 0.15, 0.20),
+}
+
+# Collision spheres for the interpenetration penalty: (bone, child bone,
+# fractions along the segment, radius in metres for a 1.625 m body).
+SPHERES = {
+    "torso": [("spine05", "spine03", (0.0, 0.5), 0.11), ("spine03", "spine01", (0.0, 0.6), 0.11),
+              ("neck01", "head", (1.0,), 0.09)],
+    "arm.L": [("upperarm01.L", "lowerarm01.L", (0.55, 0.9), 0.045), ("lowerarm01.L", "wrist.L", (0.3, 0.7, 1.0), 0.04)],
+    "arm.R": [("upperarm01.R", "lowerarm01.R", (0.55, 0.9), 0.045), ("lowerarm01.R", "wrist.R", (0.3, 0.7, 1.0), 0.04)],
+    "leg.L": [("upperleg01.L", "lowerleg01.L", (0.35, 0.7), 0.07), ("lowerleg01.L", "foot.L", (0.3, 0.7, 1.0), 0.05)],
+    "leg.R": [("upperleg01.R", "lowerleg01.R", (0.35, 0.7), 0.07), ("lowerleg01.R", "foot.R", (0.3, 0.7, 1.0), 0.05)],
+}
+COLLIDING = (("arm.L", "torso"), ("arm.R", "torso"), ("leg.L", "leg.R"), ("arm.L", "arm.R"))
+
+
+def cache_dir() -> Path:
+    """Where Anny keeps its built model: ``$ANNY_CACHE_DIR`` or ``~/.cache/mosculp/anny``."""
+    d = os.environ.get("ANNY_CACHE_DIR") or str(Path.home() / ".cache" / "mosculp" / "anny")
+    os.environ["ANNY_CACHE_DIR"] = d
+    return Path(d)
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Warp prints a CUDA banner on stdout at import; keep the CLI's output clean."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+_MODELS: dict = {}
+
+
+def load_anny(device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32):
+    """The Anny model (``anny.Anny()`` defaults) on ``device`` in ``dtype``, one per process.
+
+    The first call on a machine builds the cache (about 1-2 minutes); later
+    processes load it in under a second.
+    """
+    key = (str(device), dtype)
+    if key in _MODELS:
+        return _MODELS[key]
+    d = cache_dir()
+    fresh = not any(d.glob("v*/build_compact_model_data_*.safetensors"))
+    try:
+        with _quiet_stdout():
+            import anny
+            from importlib.metadata import version
+            if version("anny") != ANNY_VERSION:
+                raise SetupError(f"mosculp needs anny=={ANNY_VERSION}, found {version('anny')}; run: bash install.sh")
+            if fresh:
+                print(f"mosculp: building the Anny body model cache in {d} (once per machine, ~1-2 min)",
+                      file=sys.stderr)
+            m = anny.Anny()
+    except ImportError as e:
+        raise SetupError(f"the Anny body model is not installed ({e}); run: bash install.sh") from e
+    if fresh:   # only the compact file is read once it exists (docs/anny-findings.md)
+        for f in list(d.glob("v*/load_data_*.safetensors")) + list(d.glob("v*/build_model_data_*.safetensors")):
+            f.unlink(missing_ok=True)
+    m = m.to(device=device, dtype=dtype)
+    _MODELS[key] = m
+    return m
+
+
+def rotvec_to_rotmat(r: torch.Tensor) -> torch.Tensor:
+    """(..., 3) rotation vectors (rad) -> (..., 3, 3) matrices (Rodrigues, smooth at 0)."""
+    theta2 = (r * r).sum(-1, keepdim=True)[..., None]
+    theta = torch.sqrt(theta2 + 1e-12)
+    small = theta2 < 1e-8
+    a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / (theta2 + 1e-12))
+    x, y, z = r.unbind(-1)
+    zero = torch.zeros_like(x)
+    K = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(*r.shape[:-1], 3, 3)
+    eye = torch.eye(3, dtype=r.dtype, device=r.device)
+    return eye + a * K + b * (K @ K)
+
+
+def rotmat_to_rotvec(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) -> (..., 3) rotation vectors (numpy, via scipy)."""
+    from scipy.spatial.transform import Rotation
+    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(*R.shape[:-2], 3)
+
+
+def _kind(label: str) -> str:
+    return label.split(".")[0]
+
+
+@dataclass
+class PoseOut:
+    """What :meth:`Body.forward` returns for a batch of B bodies (model axes, metres).
+
+    - ``keypoints``: (B, 23, 3) COCO-23 keypoints; ``heads``: (B, 104, 3) bone heads;
+    - ``transforms``: (B, 104, 3, 4) skinning transforms T_j (x_posed = T_j [x_rest; 1]),
+      without the global translation.
+    """
+    keypoints: torch.Tensor
+    heads: torch.Tensor
+    transforms: torch.Tensor
+
+
+class Body:
+    """Anny restricted to what the fit moves, with fast keypoints.
+
+    Parameters of a batch of B bodies:
+
+    - ``pose``: (B, F, 3) rotation vectors of :data:`FREE_BONES` (rad). Entry 0
+      (root) is in world axes; the others in each bone's anatomical frame
+      (flexion, abduction, twist), see :data:`LIMITS`.
+    - ``phenotype``: (B, 6) or (1, 6) Anny phenotypes in [0, 1] (gender, age,
+      muscle, weight, height, proportions).
+    - ``translation``: added by the caller; nothing here translates.
+    """
+
+    def __init__(self, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32):
+        import anny
+        from anny.skinning.skinning import apply_linear_blendshape
+        import roma
+
+        self._roma, self._blend = roma, apply_linear_blendshape
+        self.device, self.dtype = torch.device(device), dtype
+        m = self.m = load_anny(device, dtype)
+        kr = anny.KeypointsRegressor.coco(m)
+        assert tuple(kr.labels) == COCO23, kr.labels
+        self.labels = list(m.bone_labels)
+        self.parents = list(m.bone_parents)
+        self.free = torch.tensor([self.labels.index(b) for b in FREE_BONES], device=self.device)
+        n = m.bone_count
+        with torch.no_grad():
+            W = kr.regression_weights.to(device=self.device, dtype=torch.float64)        # (K, V)
+            Wd = torch.zeros(m.template_vertices.shape[0], n, dtype=torch.float64, device=self.device)
+            Wd.scatter_add_(1, m.vertex_bone_indices, m.vertex_bone_weights.to(torch.float64))
+            KJ = torch.einsum("kv,vj->kjv", W, Wd)
+            tv = m.template_vertices.to(torch.float64)
+            A0 = torch.cat([torch.einsum("kjv,vd->kjd", KJ, tv), KJ.sum(-1, keepdim=True)], -1)
+            Ab = torch.einsum("kjv,cvd->ckjd", KJ, m.blendshapes.to(torch.float64))
+            self.kp_bones = (A0[..., 3].abs() > 0).any(0).nonzero().squeeze(1)
+            self.A0 = A0[:, self.kp_bones].to(dtype)                                     # (K, Jk, 4)
+            self.Ab = Ab[:, :, self.kp_bones].to(dtype)                                  # (C, K, Jk, 3)
+            self.skin_dense = Wd                                                         # (V, 104) float64
+            self.skin_bones = (Wd > 0).any(0).nonzero().squeeze(1)
+            self._frames = self._anatomical_frames().to(dtype)                           # (F, 3, 3)
+        self.lo, self.hi, self.spread = self._limit_tables()
+        self._spheres = self._sphere_table()
+
+    # --- parameters -> Anny pose -------------------------------------------------
+    def _anatomical_frames(self) -> torch.Tensor:
+        """(F, 3, 3): columns = the flexion, abduction and twist axes (world, reference pose).
+
+        Right-side frames are the mirror images (-M F_L, M = diag(-1, 1, 1)) of
+        the left ones, so equal parameters give mirror-symmetric poses.
+        """
+        m = self.m
+        P = torch.eye(4, dtype=m.dtype, device=self.device).repeat(1, m.bone_count, 1, 1)
+        ph = torch.full((1, 6), 0.5, dtype=m.dtype, device=self.device)
+        out = m(pose_parameters=P, phenotype_kwargs=ph)
+        heads = out["bone_poses"][0, :, :3, 3].to(torch.float64)
+        L = self.labels
+
+        def h(b):
+            return heads[L.index(b)]
+
+        def frame(flex, twist):
+            t = twist / twist.norm()
+            f = flex - (flex @ t) * t
+            f = f / f.norm()
+            return torch.stack([f, torch.linalg.cross(t, f), t], 1)
+
+        X = torch.tensor([1.0, 0, 0], dtype=torch.float64, device=self.device)
+        Z = torch.tensor([0, 0, 1.0], dtype=torch.float64, device=self.device)
+        left = {
+            "spine05": frame(X, Z), "spine03": frame(X, Z), "spine01": frame(X, Z),
+            "neck01": frame(X, Z), "head": frame(X, Z),
+            "clavicle.L": frame(Z, h("upperarm01.L") - h("clavicle.L")),
+            "upperarm01.L": frame(X, h("lowerarm01.L") - h("upperarm01.L")),
+            "lowerarm01.L": frame(torch.linalg.cross(h("lowerarm01.L") - h("upperarm01.L"),
+                                                     h("wrist.L") - h("lowerarm01.L")),
+                                  h("wrist.L") - h("lowerarm01.L")),
+            "upperleg01.L": frame(X, h("lowerleg01.L") - h("upperleg01.L")),
+            "lowerleg01.L": frame(X, h("foot.L") - h("lowerleg01.L")),
+            "foot.L": frame(X, torch.stack([h(f"toe{i}-1.L") for i in range(1, 6)]).mean(0) - h("foot.L")),
+        }
+        # Abduction must move a left limb towards +X (away from the midline).
+        for b in ("upperarm01.L", "upperleg01.L", "clavicle.L"):
+            F = left[b]
+            probe = rotvec_to_rotmat((F[:, 1] * 0.3)[None].float()).double()[0] @ F[:, 2]
+            if probe[0] < F[0, 2]:
+                left[b] = torch.stack([F[:, 0], -F[:, 1], F[:, 2]], 1)
+        Mr = torch.diag(torch.tensor([-1.0, 1, 1], dtype=torch.float64, device=self.device))
+        frames = []
+        for b in FREE_BONES:
+            if b == "root":
+                frames.append(torch.eye(3, dtype=torch.float64, device=self.device))
+            elif b.endswith(".R"):
+                frames.append(-Mr @ left[b[:-2] + ".L"])
+            else:
+                frames.append(left[b])
+        return torch.stack(frames)
+
+    def _limit_tables(self):
+        lo, hi, sp = [], [], []
+        for b in FREE_BONES:
+            if b == "root":
+                lo.append((-1e9,) * 3), hi.append((1e9,) * 3), sp.append((1e9,) * 3)
+                continue
+            lim = LIMITS[_kind(b)]
+            lo.append(tuple(a for a, _ in lim)), hi.append(tuple(z for _, z in lim)), sp.append(SPREAD[_kind(b)])
+        t = lambda x: torch.tensor(x, dtype=self.dtype, device=self.device)  # noqa: E731
+        return t(lo), t(hi), t(sp)
+
+    def _sphere_table(self):
+        parts = {}
+        for part, segs in SPHERES.items():
+            a, b, f, r = [], [], [], []
+            for bone, child, fracs, rad in segs:
+                for x in fracs:
+                    a.append(self.labels.index(bone)), b.append(self.labels.index(child)), f.append(x), r.append(rad)
+            parts[part] = (torch.tensor(a, device=self.device), torch.tensor(b, device=self.device),
+                           torch.tensor(f, dtype=self.dtype, device=self.device),
+                           torch.tensor(r, dtype=self.dtype, device=self.device))
+        return parts
+
+    def world_rotvecs(self, pose: torch.Tensor) -> torch.Tensor:
+        """(B, F, 3) anatomical rotation vectors -> (B, F, 3) world-aligned ones (local-ref)."""
+        return torch.einsum("fij,bfj->bfi", self._frames, pose)
+
+    def deltas(self, pose: torch.Tensor) -> torch.Tensor:
+        """(B, F, 3) parameters -> (B, 104, 4, 4) Anny local-ref deltas (no translation)."""
+        B = pose.shape[0]
+        R = rotvec_to_rotmat(self.world_rotvecs(pose))                                  # (B, F, 3, 3)
+        eye = torch.eye(4, dtype=self.dtype, device=self.device)
+        D = eye.repeat(B, self.m.bone_count, 1, 1)
+        Rf = torch.cat([torch.cat([R, torch.zeros_like(R[..., :1])], -1),
+                        eye[3:].expand(B, len(FREE_BONES), 1, 4)], -2)
+        return D.index_copy(1, self.free, Rf)
+
+    def coefficients(self, phenotype: torch.Tensor) -> torch.Tensor:
+        """(B, 6) phenotypes -> (B, 136) blendshape coefficients (Anny private API; anny pinned)."""
+        z = phenotype.new_zeros(len(phenotype), 0)
+        return self.m._get_phenotype_blendshape_coefficients(phenotype, z, z)
+
+    def rest_bones(self, coeffs: torch.Tensor) -> torch.Tensor:
+        """(B, 136) coefficients -> (B, 104, 4, 4) rest bone poses (no vertices needed)."""
+        m = self.m
+        heads = self._blend(m.template_bone_heads, m.bone_heads_blendshapes, coeffs)
+        M = m.bone_template_orientation_matrices[None] + torch.einsum("ba,akij->bkij", coeffs,
+                                                                      m.bone_orientation_blendshapes)
+        return self._roma.Rigid(linear=self._roma.special_procrustes(M), translation=heads).to_homogeneous()
+
+    def forward(self, pose: torch.Tensor, phenotype: torch.Tensor) -> PoseOut:
+        """Keypoints, bone heads and skinning transforms of B bodies (see :class:`PoseOut`)."""
+        c = self.coefficients(phenotype)
+        T, W = self.m.get_bone_transforms(self.deltas(pose), self.rest_bones(c))
+        B = T.shape[0]
+        Axyz = self.A0[None, ..., :3] + torch.einsum("bc,ckjd->bkjd", c, self.Ab)
+        A = torch.cat([Axyz, self.A0[None, ..., 3:].expand(len(c), -1, -1, -1)], -1)
+        A = A.expand(B, -1, -1, -1)
+        kp = torch.einsum("bjde,bkje->bkd", T[:, self.kp_bones, :3, :], A)
+        return PoseOut(kp, W[..., :3, 3], T[..., :3, :])
+
+    def vertices(self, pose: torch.Tensor, phenotype: torch.Tensor) -> torch.Tensor:
+        """(B, 13718, 3) skinned mesh vertices (full Anny forward; no translation)."""
+        out = self.m(pose_parameters=self.deltas(pose), phenotype_kwargs=phenotype)
+        return out["vertices"]
+
+    def rest_vertices(self, phenotype: torch.Tensor) -> torch.Tensor:
+        """(1, 13718, 3) rest-pose vertices of one phenotype (1, 6)."""
+        return self.m.get_rest_vertices(self.coefficients(phenotype))
+
+    # --- priors -------------------------------------------------------------------
+    def pose_prior(self, pose: torch.Tensor) -> torch.Tensor:
+        """(B, F, 3) -> (B,) pose prior: natural-pose quadratic + anatomical limits.
+
+        ``sum((r / spread)^2) + 100 * sum(relu(r - hi)^2 + relu(lo - r)^2) / 0.1^2``
+        over the non-root bones: leaving a limit by 0.1 rad costs 100, as much
+        as a pose 10 spreads from the reference.
+        """
+        r = pose[:, 1:]
+        natural = ((r / self.spread[1:]) ** 2).sum((1, 2))
+        out = torch.relu(r - self.hi[1:]) + torch.relu(self.lo[1:] - r)
+        return natural + 1e4 * (out ** 2).sum((1, 2))
+
+    def sphere_centres(self, heads: torch.Tensor, height: torch.Tensor | float = 1.625):
+        """Collision spheres per part: {part: ((B, S, 3) centres, (S,) or (B, S) radii)}."""
+        out = {}
+        for part, (a, b, f, r) in self._spheres.items():
+            c = heads[:, a] + f[:, None] * (heads[:, b] - heads[:, a])
+            out[part] = (c, r * (height / 1.625 if not torch.is_tensor(height) else (height / 1.625)[..., None]))
+        return out
+
+    def interpenetration(self, heads: torch.Tensor, height: torch.Tensor | float = 1.625) -> torch.Tensor:
+        """(B, 104, 3) bone heads -> (B,) sum of squared sphere overlaps (m^2) between
+        the part pairs of :data:`COLLIDING`, divided by (1 cm)^2."""
+        s = self.sphere_centres(heads, height)
+        total = heads.new_zeros(heads.shape[0])
+        for p, q in COLLIDING:
+            (ca, ra), (cb, rb) = s[p], s[q]
+            d = torch.sqrt(((ca[:, :, None] - cb[:, None]) ** 2).sum(-1) + 1e-12)
+            rr = ra[..., :, None] + rb[..., None, :]
+            total = total + (torch.relu(rr - d) ** 2).sum((1, 2))
+        return total / 1e-4
+
+    # --- L_local over every vertex from bone transforms ---------------------------
+    def vertex_moments(self, phenotype: torch.Tensor) -> torch.Tensor:
+        """(4J, 4J) matrix M with ``sum_v ||sum_j w_vj (T_j - S_j) xbar_v||^2 =
+        sum_jk tr(dT_j M_jk dT_k^T)`` for the skinned bones J (:attr:`skin_bones`),
+        xbar_v = rest vertex of ``phenotype`` (1, 6) in homogeneous coordinates."""
+        with torch.no_grad():
+            x = self.rest_vertices(phenotype)[0].to(torch.float64)
+            xb = torch.cat([x, torch.ones_like(x[:, :1])], 1)                            # (V, 4)
+            w = self.skin_dense[:, self.skin_bones]                                      # (V, J)
+            Y = (w[:, :, None] * xb[:, None, :]).reshape(len(x), -1)                     # (V, 4J)
+            return (Y.T @ Y).to(self.dtype)
+
+    @staticmethod
+    def local_vertex_loss(transforms: torch.Tensor, moments: torch.Tensor, bones: torch.Tensor) -> torch.Tensor:
+        """(B, 104, 3, 4) transforms -> (B-1,) ``||V(theta_t) - V(theta_t+1)||_F^2`` (m^2), every vertex."""
+        dT = (transforms[1:, bones] - transforms[:-1, bones])                            # (B-1, J, 3, 4)
+        X = dT.permute(0, 2, 1, 3).reshape(dT.shape[0], 3, -1)                           # (B-1, 3, 4J)
+        return ((X @ moments) * X).sum((1, 2))
+
+
+def height_of(body: Body, phenotype: torch.Tensor) -> torch.Tensor:
+    """Standing height (m) of the rest mesh of (1, 6) phenotypes."""
+    v = body.rest_vertices(phenotype)
+    return v[..., 2].amax(-1) - v[..., 2].amin(-1)
+
+
+
+
+if __name__ == "__main__":   # python -m mosculp.body.model: build (or check) the cache
+    import time as _time
+    _t = _time.perf_counter()
+    load_anny()
+    print(f"Anny body model ready ({cache_dir()}, {_time.perf_counter() - _t:.1f} s)", file=sys.stderr)
