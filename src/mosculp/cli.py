@@ -79,8 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("workdir", help="work folder of `mosculp track`")
     f.add_argument("--device", default="auto", help="cpu, cuda or auto (cuda when available; default)")
     f.add_argument("--focal", type=float, default=None, help="focal length in px (default: the image diagonal)")
-    f.add_argument("--iters1", type=int, default=None, help="stage 1 iterations (default 150)")
-    f.add_argument("--iters2", type=int, default=None, help="stage 2 iterations (default 150; 0 = skip stage 2)")
+    f.add_argument("--iters1", type=int, default=None, help="stage 1 iterations (default 120)")
+    f.add_argument("--iters2", type=int, default=None, help="stage 2 iterations (default 200; 0 = skip stage 2)")
     f.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     f.set_defaults(func=_fit)
     return ap

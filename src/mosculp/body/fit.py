@@ -85,8 +85,8 @@ class FitConfig:
     w_pen: float = 5.0                 # alpha1 share for interpenetration
     w_shape: float = 10.0              # shape prior, per frame with data
     flip_px: float = 100.0             # the seed's pose-flip threshold
-    stage1_iters: int = 150
-    stage2_iters: int = 150
+    stage1_iters: int = 120
+    stage2_iters: int = 200
     alpha2: float = 2.0e5              # temporal weight at 30 fps (scaled by (fps/30)^2)
     lam_global: float = 1.0            # eq. 11, m^2
     lam_local: float = 1.0 / 13718     # eq. 12, per vertex
@@ -390,6 +390,7 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     nvalid = int(valid.sum())
     k_temporal = cfg.alpha2 * (track.fps / 30.0) ** 2
     moments = body.vertex_moments(torch.sigmoid(shape_u))
+    stature0 = float(body.stature(mean_body)[0])
 
     def stage2_terms(z):
         pose, trans = unpack(z[0, :T * NP].reshape(T, NP))
@@ -398,8 +399,10 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
         out = {k: v.sum() if not k.startswith("_") else v for k, v in terms.items()}
         out["shape"] = cfg.w_shape * nvalid * shape_prior(ph)
         if T > 1:
-            out["global"] = k_temporal * cfg.lam_global * global_term(trans).sum()
-            out["local"] = k_temporal * cfg.lam_local * body.local_vertex_loss(
+            # in units of the body's size: a smaller body must not make the motion cheaper
+            size2 = (body.stature(ph)[0] / stature0) ** 2
+            out["global"] = k_temporal * cfg.lam_global * global_term(trans).sum() / size2
+            out["local"] = k_temporal * cfg.lam_local / size2 * body.local_vertex_loss(
                 terms["_out"].transforms, moments, body.skin_bones).sum()
             out["rotation"] = k_temporal * cfg.lam_rotation * rotation_term(pose).sum()
         return out
@@ -433,6 +436,8 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     fit = BodyFit(ph.astype(np.float32), pose.astype(np.float32), trans.astype(np.float32), X.astype(np.float32),
                   reproj, valid, cam, floor, wfc, float(track.fps), int(track.start), stats)
     fit.stage1_keypoints3d = stage1_X
+    fit.flips = {"frames": amb, "prior": np.stack([prior[pos], prior[n:]], 1),
+                 "data": np.stack([data[pos], data[n:]], 1), "turned": turned}
     return fit
 
 

@@ -117,6 +117,21 @@ def _quiet_stdout():
         os.close(saved)
 
 
+@contextlib.contextmanager
+def _quiet_stderr():
+    """Warp's CUDA warning goes to the C-level stderr."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 2)
+            yield
+    finally:
+        sys.stderr.flush()
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 _MODELS: dict = {}
 
 
@@ -131,15 +146,14 @@ def load_anny(device: str | torch.device = "cpu", dtype: torch.dtype = torch.flo
         return _MODELS[key]
     d = cache_dir()
     fresh = not any(d.glob("v*/build_compact_model_data_*.safetensors"))
+    if fresh:
+        print(f"mosculp: building the Anny body model cache in {d} (once per machine, ~1-2 min)", file=sys.stderr)
     try:
-        with _quiet_stdout():
+        with _quiet_stdout(), _quiet_stderr():
             import anny
             from importlib.metadata import version
             if version("anny") != ANNY_VERSION:
                 raise SetupError(f"mosculp needs anny=={ANNY_VERSION}, found {version('anny')}; run: bash install.sh")
-            if fresh:
-                print(f"mosculp: building the Anny body model cache in {d} (once per machine, ~1-2 min)",
-                      file=sys.stderr)
             m = anny.Anny()
     except ImportError as e:
         raise SetupError(f"the Anny body model is not installed ({e}); run: bash install.sh") from e
@@ -147,8 +161,22 @@ def load_anny(device: str | torch.device = "cpu", dtype: torch.dtype = torch.flo
         for f in list(d.glob("v*/load_data_*.safetensors")) + list(d.glob("v*/build_model_data_*.safetensors")):
             f.unlink(missing_ok=True)
     m = m.to(device=device, dtype=dtype)
+    _fast_kinematics()
     _MODELS[key] = m
     return m
+
+
+def _fast_kinematics() -> None:
+    """Anny 0.6.2 multiplies the 4x4s of its kinematic chain by broadcasting and summing;
+    ``torch.matmul`` gives bit-identical results (tests/test_body.py) in 60% of the time
+    (fit_speed.py). Patched once, on anny's private helpers (anny is pinned)."""
+    import anny.utils.kinematics as kin
+    if getattr(kin, "_mosculp_fast", False):
+        return
+    kin._mosculp_orig = (kin._mm, kin._apply)
+    kin._mm = lambda a, b: torch.matmul(a, b)
+    kin._apply = lambda r, v: torch.matmul(r, v[..., None])[..., 0]
+    kin._mosculp_fast = True
 
 
 def rotvec_to_rotmat(r: torch.Tensor) -> torch.Tensor:
@@ -242,7 +270,8 @@ class Body:
         m = self.m
         P = torch.eye(4, dtype=m.dtype, device=self.device).repeat(1, m.bone_count, 1, 1)
         ph = torch.full((1, 6), 0.5, dtype=m.dtype, device=self.device)
-        out = m(pose_parameters=P, phenotype_kwargs=ph)
+        with _quiet_stdout():
+            out = m(pose_parameters=P, phenotype_kwargs=ph)
         heads = out["bone_poses"][0, :, :3, 3].to(torch.float64)
         L = self.labels
 
@@ -336,6 +365,13 @@ class Body:
                                                                       m.bone_orientation_blendshapes)
         return self._roma.Rigid(linear=self._roma.special_procrustes(M), translation=heads).to_homogeneous()
 
+    def stature(self, phenotype: torch.Tensor) -> torch.Tensor:
+        """(B, 6) phenotypes -> (B,) head-to-heel bone span (m) of the rest skeleton (a height proxy)."""
+        heads = self._blend(self.m.template_bone_heads, self.m.bone_heads_blendshapes, self.coefficients(phenotype))
+        L = self.labels
+        feet = (heads[:, L.index("foot.L"), 2] + heads[:, L.index("foot.R"), 2]) / 2
+        return heads[:, L.index("head"), 2] - feet
+
     def forward(self, pose: torch.Tensor, phenotype: torch.Tensor) -> PoseOut:
         """Keypoints, bone heads and skinning transforms of B bodies (see :class:`PoseOut`)."""
         c = self.coefficients(phenotype)
@@ -349,7 +385,8 @@ class Body:
 
     def vertices(self, pose: torch.Tensor, phenotype: torch.Tensor) -> torch.Tensor:
         """(B, 13718, 3) skinned mesh vertices (full Anny forward; no translation)."""
-        out = self.m(pose_parameters=self.deltas(pose), phenotype_kwargs=phenotype)
+        with _quiet_stdout():
+            out = self.m(pose_parameters=self.deltas(pose), phenotype_kwargs=phenotype)
         return out["vertices"]
 
     def rest_vertices(self, phenotype: torch.Tensor) -> torch.Tensor:

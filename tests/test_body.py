@@ -1,0 +1,260 @@
+"""The 3D body fit: loss terms by hand, the fast paths against Anny's own forward,
+the flip heuristic on a constructed side view, and the fit on a real clip."""
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from mosculp.body import fit as F
+from mosculp.body.model import COCO23, FREE_BONES, KP, SPHERES, COLLIDING, Body
+from mosculp.keypoints.skeleton import JOINT
+from mosculp.keypoints.temporal import Track
+
+from conftest import ROOT, shared
+
+
+@pytest.fixture(scope="module")
+def body():
+    return Body()
+
+
+def test_geman_mcclure_and_data_term_by_hand():
+    r = torch.tensor([[3.0, 4.0]])                       # |r| = 5
+    assert F.geman_mcclure(r, 5.0).item() == pytest.approx(25 * 25 / (25 + 25))
+    proj = torch.tensor([[[10.0, 0.0], [0.0, 0.0]]])
+    tgt = torch.tensor([[[4.0, 8.0], [0.0, 0.0]]])        # residual (6, -8): |r| = 10; scale 2 -> 5
+    w = torch.tensor([[0.5, 1.0]])
+    assert F.data_term(proj, tgt, w, 5.0, 2.0).item() == pytest.approx(0.5 * 12.5)
+
+
+def test_shape_global_and_rotation_terms_by_hand():
+    ph = torch.tensor([[0.75, 0.6, 0.5, 0.5, 0.4, 0.5]])
+    assert F.shape_prior(ph).item() == pytest.approx(1.0 + 1.0 + 1.0)
+    tr = torch.tensor([[0.0, 0, 3], [0.1, 0, 3], [0.1, 0.2, 3.2]])
+    assert F.global_term(tr).numpy() == pytest.approx([0.01, 0.08])
+    pose = torch.zeros(2, 2, 3)
+    pose[1, 0, 0] = math.pi / 2                           # cos 1 -> 0, sin 0 -> 1: 1 + 1
+    pose[1, 1, 2] = math.pi                               # cos 1 -> -1: 4, sin 0 -> 0
+    assert F.rotation_term(pose).item() == pytest.approx(2.0 + 4.0, abs=1e-6)
+
+
+def test_pose_prior_by_hand_and_anatomical_limits(body):
+    p = torch.zeros(1, len(FREE_BONES), 3)
+    assert body.pose_prior(p).item() == 0
+    knee = FREE_BONES.index("lowerleg01.L")
+    p[0, knee, 0] = 0.45                                  # flexion within limits: (0.45 / 0.9)^2
+    assert body.pose_prior(p).item() == pytest.approx(0.25, rel=1e-5)
+    p[0, knee, 0] = -0.45                                 # hyperextension: 0.4 rad past the limit
+    assert body.pose_prior(p).item() == pytest.approx(0.25 + 1e4 * 0.4 ** 2, rel=1e-5)
+    # the signs mean what the table says: knee flexion sends the ankle backwards (+Y), elbow flexion
+    # brings the wrist up, hip flexion sends the knee forwards (-Y)
+    ph = torch.full((1, 6), 0.5)
+
+    def moved(bone, comp, ang, kp):
+        q = torch.zeros(1, len(FREE_BONES), 3)
+        q[0, FREE_BONES.index(bone), comp] = ang
+        return (body.forward(q, ph).keypoints - body.forward(torch.zeros_like(q), ph).keypoints)[0, KP[kp]]
+    assert moved("lowerleg01.R", 0, 1.0, "right_ankle")[1] > 0.2
+    assert moved("lowerarm01.L", 0, 1.0, "left_wrist")[2] > 0.1
+    assert moved("upperleg01.L", 0, -1.0, "left_knee")[1] < -0.2
+    assert moved("upperleg01.R", 1, 0.5, "right_ankle")[0] < -0.2        # abduction: away from the midline
+
+
+def test_fast_keypoints_and_bone_heads_equal_annys_full_forward(body):
+    import anny
+    torch.manual_seed(0)
+    pose = torch.randn(3, len(FREE_BONES), 3) * 0.3
+    ph = torch.rand(3, 6)
+    o = body.forward(pose, ph)
+    out = body.m(pose_parameters=body.deltas(pose), phenotype_kwargs=ph)
+    kp = anny.KeypointsRegressor.coco(body.m)(out)
+    assert (kp - o.keypoints).abs().max().item() < 1e-5
+    assert (out["bone_poses"][..., :3, 3] - o.heads).abs().max().item() < 1e-5
+    assert tuple(COCO23) == tuple(anny.KeypointsRegressor.coco(body.m).labels)
+
+
+def test_local_vertex_term_equals_the_sum_over_every_skinned_vertex(body):
+    torch.manual_seed(1)
+    pose = torch.randn(4, len(FREE_BONES), 3) * 0.3
+    ph = torch.full((1, 6), 0.5)
+    M = body.vertex_moments(ph)
+    got = body.local_vertex_loss(body.forward(pose, ph).transforms, M, body.skin_bones)
+    V = body.vertices(pose, ph.expand(4, 6)).double()
+    ref = ((V[1:] - V[:-1]) ** 2).sum((1, 2))
+    assert got.double().numpy() == pytest.approx(ref.numpy(), rel=1e-3)
+
+
+def test_interpenetration_by_hand_when_all_spheres_coincide(body):
+    heads = torch.zeros(1, len(body.labels), 3)
+    radii = {p: [r for _, _, fr, r in segs for _ in fr] for p, segs in SPHERES.items()}
+    ref = sum((ra + rb) ** 2 for p, q in COLLIDING for ra in radii[p] for rb in radii[q]) / 1e-4
+    assert body.interpenetration(heads).item() == pytest.approx(ref, rel=1e-4)
+    # the reference pose does not collide; an arm swung through the chest does
+    ph = torch.full((1, 6), 0.5)
+    p = torch.zeros(1, len(FREE_BONES), 3)
+    assert body.interpenetration(body.forward(p, ph).heads).item() == 0
+    p[0, FREE_BONES.index("upperarm01.L"), 1] = -1.0     # arm adducted into the side of the trunk
+    assert body.interpenetration(body.forward(p, ph).heads).item() > 10
+
+
+def _side_view_track(body, frames=6):
+    """An Anny body seen from its left side (profile), knees and hips bent, 1280x720."""
+    from scipy.spatial.transform import Rotation
+    cam = F.Camera.default(1280, 720)
+    T = frames
+    pose = torch.zeros(T, len(FREE_BONES), 3)
+    facing_right = Rotation.from_rotvec([0, -math.pi / 2, 0]) * Rotation.from_rotvec(F.FACING)
+    pose[:, 0] = torch.tensor(facing_right.as_rotvec(), dtype=torch.float32)
+    for t in range(T):
+        k = 0.1 * t
+        for s in (".L", ".R"):
+            pose[t, FREE_BONES.index("lowerleg01" + s), 0] = 0.9 + k
+            pose[t, FREE_BONES.index("upperleg01" + s), 0] = -0.7 - k
+            pose[t, FREE_BONES.index("lowerarm01" + s), 0] = 1.0
+    with torch.no_grad():
+        X = body.forward(pose, torch.full((1, 6), 0.5)).keypoints + torch.tensor([0.0, 0.1, 4.0])
+        uv = cam.project(X).numpy()
+    kp = np.full((T, 33, 2), np.nan, np.float32)
+    conf = np.zeros((T, 33), np.float32)
+    for i, n in enumerate(COCO23):
+        j = F.BLAZEPOSE_OF_COCO23[i]
+        if j >= 0:
+            kp[:, j], conf[:, j] = uv[:, i], 1.0
+    trk = Track(kp, conf, np.ones(T, bool), np.zeros((T, 33), bool), np.zeros((T, 3), bool),
+                np.full(33, 3.0, np.float32), (1280, 720), 30.0)
+    return trk, X.numpy(), pose
+
+
+def test_flip_heuristic_keeps_the_lower_prior_direction_on_a_side_view(body):
+    trk, X, pose = _side_view_track(body)
+    sh = np.linalg.norm(trk.keypoints[:, JOINT["left_shoulder"]] - trk.keypoints[:, JOINT["right_shoulder"]], axis=-1)
+    assert (sh < 100).all()                               # a side view: every frame is ambiguous
+    fit = F.fit_body(trk, F.FitConfig(stage1_iters=80, stage2=False), body=body)
+    fl = fit.flips
+    assert len(fl["frames"]) == trk.num_frames
+    data_ok = (fl["data"] <= 2 * fl["data"][:, ::-1] + 25 * 19).all(1)
+    lower = fl["prior"][:, 1] < fl["prior"][:, 0]
+    assert (fl["turned"][data_ok] == lower[data_ok]).all()
+    # and the kept direction is the true one: the body faces image-right (+x), as constructed
+    nose_ahead = fit.keypoints3d[:, KP["nose"], 0] - (fit.keypoints3d[:, KP["left_hip"], 0]
+                                                       + fit.keypoints3d[:, KP["right_hip"], 0]) / 2
+    toes_ahead = fit.keypoints3d[:, KP["left_big_toe"], 0] - fit.keypoints3d[:, KP["left_heel"], 0]
+    assert (toes_ahead > 0).sum() >= trk.num_frames - 1
+    assert (nose_ahead > 0).sum() >= trk.num_frames - 1
+    rep = np.linalg.norm(fit.reprojected - trk.keypoints, axis=-1)
+    assert np.nanmedian(rep) < 3.0
+
+
+def test_choose_turned_rule():
+    turned = F.choose_turned(np.array([5.0, 5, 5]), np.array([3.0, 8, 3]), np.array([100.0, 100, 100]),
+                             np.array([110.0, 100, 5000]), np.array([10, 10, 10]))
+    assert turned.tolist() == [True, False, False]       # lower prior wins unless its data term blew up
+
+
+def test_stage2_smooths_mocap_without_losing_accuracy(body):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import mocap
+    import fit_accuracy as FA
+    shared("mocap", "joints", "amp_humanoid_walk_joints.npz")
+    J, names, fps = mocap.load("walk")
+    J = J[:40]
+    trk, X, _ = mocap.synthetic_track(J, names, fps, sigma=3.0, drop=0.05, seed=1)
+    ci = mocap.coco_index(names)
+    fit = F.fit_body(trk, F.FitConfig(), body=body)
+    m1 = FA.metrics(fit.stage1_keypoints3d[:, ci].astype(float), X, J, fps)
+    m2 = FA.metrics(fit.keypoints3d[:, ci].astype(float), X, J, fps)
+    assert m1["accel"] / m2["accel"] > 2.5
+    assert m2["pa_mpjpe"] < 1.05 * m1["pa_mpjpe"]
+    assert m2["pa_mpjpe"] < 90
+
+
+@pytest.fixture(scope="module")
+def dance_fit(tmp_path_factory):
+    clip = shared("clips", "dance_studio.mp4")
+    wd = tmp_path_factory.mktemp("dance_fit")
+    env_run = lambda *a: subprocess.run([sys.executable, "-m", "mosculp.cli", *a], capture_output=True,  # noqa: E731
+                                        text=True, timeout=1800)
+    r = env_run("track", str(clip), "-o", str(wd), "--no-overlay", "-q")
+    assert r.returncode == 0, r.stderr
+    r = env_run("fit", str(wd), "-q")
+    assert r.returncode == 0, r.stderr
+    return wd, r
+
+
+def test_dance_fit_reprojects_onto_the_tracked_keypoints(dance_fit):
+    wd, r = dance_fit
+    fit = F.BodyFit.load(wd / "body.npz")
+    trk = Track.load(wd / "keypoints.npz")
+    assert fit.num_frames == trk.num_frames == 300
+    err = np.linalg.norm(fit.reprojected - trk.keypoints, axis=-1)
+    assert np.nanmedian(err) < 15.0
+    assert "median reprojection" in r.stdout
+    st = json.loads((wd / "fit.json").read_text())
+    assert st["stage2"]["final_loss"] < st["stage2"]["initial_loss"]
+    assert 1.3 < st["height_m"] < 2.1
+
+
+def test_dance_feet_stay_near_the_recovered_floor_when_standing(dance_fit):
+    wd, _ = dance_fit
+    fit = F.BodyFit.load(wd / "body.npz")
+    X = fit.keypoints3d.astype(np.float64)
+    n, d = fit.floor[:3], fit.floor[3]
+    feet = [KP[k] for k in ("left_heel", "right_heel", "left_big_toe", "right_big_toe", "left_ankle", "right_ankle")]
+    lowest = (X[:, feet] @ n + d).min(1)                  # height of the lowest foot point above the floor (m)
+    hips = (X[:, KP["left_hip"]] + X[:, KP["right_hip"]]) / 2
+    speed = np.r_[0, np.linalg.norm(np.diff(hips, axis=0), axis=-1) * fit.fps]
+    standing = speed < np.percentile(speed, 50)
+    assert standing.sum() > 50
+    assert np.median(np.abs(lowest[standing])) < 0.05
+    assert np.percentile(np.abs(lowest[standing]), 90) < 0.15
+    # up points from the feet to the head
+    head = X[:, KP["nose"]] @ n + d
+    assert np.median(head) > 1.0
+
+
+def test_dance_body_glb_loads_with_one_animation_of_every_frame(dance_fit, body):
+    import pygltflib
+    from mosculp.body.gltf import Z_UP_TO_Y_UP, skin_from_glb
+    wd, _ = dance_fit
+    g = pygltflib.GLTF2().load(str(wd / "body.glb"))
+    assert len(g.animations) == 1 and len(g.skins) == 1 and len(g.meshes) == 1
+    counts = {g.accessors[s.input].count for s in g.animations[0].samplers}
+    assert counts == {300}
+    assert len(g.skins[0].joints) == 104
+    # skinning the file's mesh gives Anny's own mesh at that frame (4 of 9 influences kept)
+    fit = F.BodyFit.load(wd / "body.npz")
+    t = 150
+    v = skin_from_glb(wd / "body.glb", t)
+    with torch.no_grad():
+        ref = body.vertices(torch.as_tensor(fit.pose[t:t + 1]), torch.as_tensor(fit.phenotype[None]))[0].numpy()
+    ref = ref + fit.translation[t]
+    ref = (Z_UP_TO_Y_UP @ fit.world_from_camera @ np.c_[ref, np.ones(len(ref))].T).T[:, :3]
+    err = np.linalg.norm(v - ref, axis=-1)
+    assert np.median(err) < 0.002 and err.max() < 0.03
+
+
+def test_fit_without_keypoints_is_a_clear_error(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "mosculp.cli", "fit", str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode == 2 and "mosculp track" in r.stderr and "Traceback" not in r.stderr
+    (tmp_path / "keypoints.npz").write_bytes(b"not a numpy file")
+    r = subprocess.run([sys.executable, "-m", "mosculp.cli", "fit", str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode == 2 and "keypoints.npz" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_matmul_kinematics_patch_is_exact(body):
+    import anny.utils.kinematics as kin
+    torch.manual_seed(2)
+    pose = torch.randn(5, len(FREE_BONES), 3) * 0.4
+    ph = torch.rand(5, 6)
+    fast = body.forward(pose, ph).keypoints
+    patched = kin._mm, kin._apply
+    kin._mm, kin._apply = kin._mosculp_orig
+    try:
+        slow = body.forward(pose, ph).keypoints
+    finally:
+        kin._mm, kin._apply = patched
+    assert (fast - slow).abs().max().item() < 1e-6
