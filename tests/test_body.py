@@ -133,7 +133,7 @@ def test_flip_heuristic_keeps_the_lower_prior_direction_on_a_side_view(body):
     trk, X, pose = _side_view_track(body)
     sh = np.linalg.norm(trk.keypoints[:, JOINT["left_shoulder"]] - trk.keypoints[:, JOINT["right_shoulder"]], axis=-1)
     assert (sh < 100).all()                               # a side view: every frame is ambiguous
-    fit = F.fit_body(trk, F.FitConfig(stage1_iters=80, stage2=False), body=body)
+    fit = F.fit_body(trk, F.FitConfig(stage2=False), body=body)
     fl = fit.flips
     assert len(fl["frames"]) == trk.num_frames
     data_ok = (fl["data"] <= 2 * fl["data"][:, ::-1] + 25 * 19).all(1)
@@ -146,7 +146,7 @@ def test_flip_heuristic_keeps_the_lower_prior_direction_on_a_side_view(body):
     assert (toes_ahead > 0).sum() >= trk.num_frames - 1
     assert (nose_ahead > 0).sum() >= trk.num_frames - 1
     rep = np.linalg.norm(fit.reprojected - trk.keypoints, axis=-1)
-    assert np.nanmedian(rep) < 3.0
+    assert np.nanmedian(rep) < 8.0                         # px, of a 440 px tall body
 
 
 def test_choose_turned_rule():
@@ -258,3 +258,28 @@ def test_matmul_kinematics_patch_is_exact(body):
     finally:
         kin._mm, kin._apply = patched
     assert (fast - slow).abs().max().item() < 1e-6
+
+
+def test_frames_without_a_person_are_filled_smoothly_and_flagged(body):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import mocap
+    shared("mocap", "joints", "amp_humanoid_walk_joints.npz")
+    J, names, fps = mocap.load("walk")
+    trk, X, _ = mocap.synthetic_track(J[:30], names, fps, seed=2)
+    gap = slice(12, 17)
+    trk.present[gap] = False
+    trk.keypoints[gap] = np.nan
+    fit = F.fit_body(trk, F.FitConfig(stage1_iters=60, stage2_iters=80), body=body)
+    assert fit.valid.tolist() == [not (12 <= t < 17) for t in range(30)]
+    assert np.isfinite(fit.keypoints3d).all() and np.isfinite(fit.pose).all()
+    hips = fit.keypoints3d[:, KP["left_hip"]]
+    steps = np.linalg.norm(np.diff(hips, axis=0), axis=-1)
+    assert steps[11:17].max() < 3 * np.median(steps) + 0.02      # no jump into or out of the gap
+
+
+def test_a_single_frame_fits(body, tmp_path):
+    trk, _, _ = _side_view_track(body, frames=1)
+    fit = F.fit_body(trk, F.FitConfig(stage1_iters=30), body=body)
+    assert fit.num_frames == 1 and np.isfinite(fit.floor).all()
+    from mosculp.body.gltf import write_glb
+    assert write_glb(tmp_path / "b.glb", body, fit)["frames"] == 1

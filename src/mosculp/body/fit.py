@@ -87,6 +87,8 @@ class FitConfig:
     flip_px: float = 100.0             # the seed's pose-flip threshold
     stage1_iters: int = 120
     stage2_iters: int = 200
+    history1: int = 20                 # L-BFGS pairs kept per frame (stage 1) / for the clip (stage 2)
+    history2: int = 100
     alpha2: float = 2.0e5              # temporal weight at 30 fps (scaled by (fps/30)^2)
     lam_global: float = 1.0            # eq. 11, m^2
     lam_local: float = 1.0 / 13718     # eq. 12, per vertex
@@ -354,7 +356,7 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
         x, glob = x[:, :NP], glob[:NP]
     xg, _ = lbfgs(lambda z: stage1_loss(torch.where(glob, z, x), wg * torso), x, 20, progress=phase)
     x = torch.where(glob, xg, x)
-    x, s1 = lbfgs(lambda z: stage1_loss(z, wg), x, cfg.stage1_iters,
+    x, s1 = lbfgs(lambda z: stage1_loss(z, wg), x, cfg.stage1_iters, history=cfg.history1,
                   progress=(lambda i: phase(20 + i)) if phase else None)
     if progress:
         progress.close()
@@ -411,7 +413,7 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     if cfg.stage2 and T > 1:
         t1 = time.perf_counter()
         phase = progress.phase("fit stage 2", cfg.stage2_iters) if progress else None
-        z, s2 = lbfgs(lambda v: _total(stage2_terms(v))[None], z, cfg.stage2_iters, history=20, tol=1e-9,
+        z, s2 = lbfgs(lambda v: _total(stage2_terms(v))[None], z, cfg.stage2_iters, history=cfg.history2, tol=1e-9,
                       progress=phase)
         if progress:
             progress.close()
@@ -477,6 +479,9 @@ def fit_floor(X: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray, np.nda
         pts = low[contact]
         if len(pts) < 3:
             pts = low.reshape(-1, 3)[np.argsort((low @ up).ravel())[:max(3, T // 10)]]
+        if len(pts) < 3:           # one frame: the floor under the lowest foot point, square to the body
+            n, d = up, float(-(low.reshape(-1, 3) @ up).min())
+            break
         n, d = _plane(pts, up)
         res = pts @ n + d
         keep = np.abs(res) < 0.05
