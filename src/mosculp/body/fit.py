@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -248,7 +248,7 @@ def choose_turned(prior_a: np.ndarray, prior_b: np.ndarray, data_a: np.ndarray, 
     return np.where(a_ok & b_ok, prior_b < prior_a, b_ok & ~a_ok)
 
 
-def turn_around(root: np.ndarray, roll_axis_frames: np.ndarray | None = None) -> np.ndarray:
+def turn_around(root: np.ndarray) -> np.ndarray:
     """(N, 3) root rotation vectors -> the same bodies turned 180 deg about their own up axis."""
     from scipy.spatial.transform import Rotation
     return (Rotation.from_rotvec(root) * Rotation.from_rotvec([0, 0, math.pi])).as_rotvec().astype(np.float32)
@@ -511,4 +511,4 @@ def _plane(pts: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 __all__ = ["Camera", "FitConfig", "BodyFit", "fit_body", "fit_floor", "geman_mcclure", "data_term",
-           "shape_prior", "global_term", "rotation_term", "asdict"]
+           "shape_prior", "global_term", "rotation_term"]
