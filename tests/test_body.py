@@ -283,3 +283,12 @@ def test_a_single_frame_fits(body, tmp_path):
     assert fit.num_frames == 1 and np.isfinite(fit.floor).all()
     from mosculp.body.gltf import write_glb
     assert write_glb(tmp_path / "b.glb", body, fit)["frames"] == 1
+
+
+def test_fit_on_cuda_without_a_gpu_is_a_clear_error(tmp_path):
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    np.savez(tmp_path / "keypoints.npz", x=1)
+    r = subprocess.run([sys.executable, "-m", "mosculp.cli", "fit", str(tmp_path), "--device", "cuda"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "CUDA" in r.stderr and "Traceback" not in r.stderr

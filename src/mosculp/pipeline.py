@@ -181,18 +181,6 @@ def track_summary(info: VideoInfo, trk: Track, times: dict) -> dict:
     }
 
 
-def resolve_device(device: str | None) -> str:
-    """``auto``/None -> ``cuda`` when torch sees a GPU, else ``cpu``; others as given (checked)."""
-    import torch
-
-    from .errors import MosculpError
-    if device in (None, "auto"):
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise MosculpError(f"--device {device}: torch sees no CUDA device here (use --device cpu)")
-    return device
-
-
 def fit(workdir: str | os.PathLike, config=None, progress=True):
     """2D keypoints in, 3D body over time out (the ``mosculp fit`` command).
 
@@ -200,12 +188,13 @@ def fit(workdir: str | os.PathLike, config=None, progress=True):
     (:class:`~mosculp.body.fit.BodyFit`), ``body.glb`` (skinned, animated glTF,
     one key per frame) and ``fit.json`` (iterations, losses, times).
     """
-    from .body.fit import FitConfig, fit_body
+    from .body.fit import FitConfig, fit_body, resolve_device
     from .body.gltf import write_glb
     from .body.model import Body
     from .errors import MosculpError
 
     cfg = config or FitConfig()
+    cfg.device = resolve_device(cfg.device)
     out = Path(workdir)
     kp = out / "keypoints.npz"
     if not kp.exists():
@@ -214,7 +203,6 @@ def fit(workdir: str | os.PathLike, config=None, progress=True):
         trk = Track.load(kp)
     except Exception as e:  # a truncated or foreign file
         raise MosculpError(f"{kp}: not a keypoints file from `mosculp track` ({e})") from None
-    cfg.device = resolve_device(cfg.device)
     prog = Progress(progress)
     body = Body(cfg.device)
     try:

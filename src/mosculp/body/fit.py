@@ -76,7 +76,7 @@ class FitConfig:
     Residuals are in px scaled to a 1469 px diagonal (1280x720), so the weights
     do not depend on the video's resolution.
     """
-    device: str = "cpu"
+    device: str = "auto"               # cpu, cuda, or auto (cuda when torch sees one)
     focal_px: float | None = None
     gm_sigma_px: float = 50.0          # Geman-McClure scale
     min_confidence: float = 0.2        # keypoints below this weigh nothing
@@ -254,6 +254,15 @@ def turn_around(root: np.ndarray) -> np.ndarray:
     return (Rotation.from_rotvec(root) * Rotation.from_rotvec([0, 0, math.pi])).as_rotvec().astype(np.float32)
 
 
+def resolve_device(device: str | None) -> str:
+    """``auto``/None -> ``cuda`` when torch sees a GPU, else ``cpu``; others as given (checked)."""
+    if device in (None, "auto"):
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if str(device).startswith("cuda") and not torch.cuda.is_available():
+        raise MosculpError(f"--device {device}: torch sees no CUDA device here (use --device cpu)")
+    return str(device)
+
+
 # --- the fit -------------------------------------------------------------------------------
 
 NF = len(FREE_BONES)
@@ -307,10 +316,7 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     from .optim import lbfgs
 
     cfg = config or FitConfig()
-    dev = torch.device(cfg.device)
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise MosculpError("--device cuda: no CUDA device is available here (use --device cpu)")
-    body = body or Body(dev)
+    body = body or Body(resolve_device(cfg.device))
     dt = body.dtype
     tt = lambda x: torch.as_tensor(np.asarray(x), dtype=dt, device=body.device)  # noqa: E731
     cam = Camera.default(*track.image_size, cfg.focal_px)
