@@ -20,3 +20,30 @@ def blazepose():
     from mosculp.keypoints.blazepose import BlazePose
 
     return BlazePose()
+
+
+@pytest.fixture(scope="session")
+def body():
+    """The Anny body model (built once per machine by install.sh)."""
+    from mosculp.body.model import Body
+
+    return Body()
+
+
+@pytest.fixture(scope="session")
+def dance_fit(tmp_path_factory):
+    """dance_studio.mp4 tracked and fitted with the real command line: (workdir, fit's CompletedProcess)."""
+    import subprocess
+    import sys
+
+    clip = shared("clips", "dance_studio.mp4")
+    wd = tmp_path_factory.mktemp("dance_fit")
+
+    def cli(*a):
+        return subprocess.run([sys.executable, "-m", "mosculp.cli", *a], capture_output=True, text=True,
+                              timeout=1800)
+    r = cli("track", str(clip), "-o", str(wd), "--no-overlay", "-q")
+    assert r.returncode == 0, r.stderr
+    r = cli("fit", str(wd), "-q")
+    assert r.returncode == 0, r.stderr
+    return wd, r

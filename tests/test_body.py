@@ -10,16 +10,11 @@ import pytest
 import torch
 
 from mosculp.body import fit as F
-from mosculp.body.model import COCO23, FREE_BONES, KP, SPHERES, COLLIDING, Body
+from mosculp.body.model import COCO23, FREE_BONES, KP, SPHERES, COLLIDING
 from mosculp.keypoints.skeleton import JOINT
 from mosculp.keypoints.temporal import Track
 
 from conftest import ROOT, shared
-
-
-@pytest.fixture(scope="module")
-def body():
-    return Body()
 
 
 def test_geman_mcclure_and_data_term_by_hand():
@@ -170,19 +165,6 @@ def test_stage2_smooths_mocap_without_losing_accuracy(body):
     assert m1["accel"] / m2["accel"] > 2.5
     assert m2["pa_mpjpe"] < 1.05 * m1["pa_mpjpe"]
     assert m2["pa_mpjpe"] < 90
-
-
-@pytest.fixture(scope="module")
-def dance_fit(tmp_path_factory):
-    clip = shared("clips", "dance_studio.mp4")
-    wd = tmp_path_factory.mktemp("dance_fit")
-    env_run = lambda *a: subprocess.run([sys.executable, "-m", "mosculp.cli", *a], capture_output=True,  # noqa: E731
-                                        text=True, timeout=1800)
-    r = env_run("track", str(clip), "-o", str(wd), "--no-overlay", "-q")
-    assert r.returncode == 0, r.stderr
-    r = env_run("fit", str(wd), "-q")
-    assert r.returncode == 0, r.stderr
-    return wd, r
 
 
 def test_dance_fit_reprojects_onto_the_tracked_keypoints(dance_fit):

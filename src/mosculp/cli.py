@@ -49,6 +49,46 @@ def _fit(args) -> int:
     return 0
 
 
+def _span_value(text: str | None, fps: float) -> float | None:
+    """'120' (frame) or '4.5s' (seconds) -> frame position."""
+    if text is None:
+        return None
+    t = text.strip().lower()
+    try:
+        return float(t[:-1]) * fps if t.endswith("s") else float(t)
+    except ValueError:
+        from .errors import MosculpError
+        raise MosculpError(f"--from/--to: {text!r} is neither a frame number nor seconds like 2.5s") from None
+
+
+def _sculpt(args) -> int:
+    from pathlib import Path
+
+    from .body.fit import BodyFit
+    from .errors import MosculpError
+    from .sculpture.build import SculptConfig, sculpt
+
+    bp = Path(args.workdir) / "body.npz"
+    if not bp.exists():
+        raise MosculpError(f"{bp} not found: run `mosculp fit {args.workdir}` first")
+    fps = BodyFit.load(bp).fps
+    cfg = SculptConfig(parts=args.parts, start=_span_value(args.from_, fps), end=_span_value(args.to, fps),
+                       tol=args.tol / 100, detail=args.detail / 1000, method=args.method, smooth=args.smooth,
+                       print_size=args.print_size / 100, base=args.base,
+                       formats=tuple(f.strip() for f in args.format.split(",") if f.strip()),
+                       collection=args.collection)
+    st = sculpt(args.workdir, cfg, progress=not args.quiet)
+    pr = st["print"]
+    print(f"swept {', '.join(st['parts'])} over frames {st['frames'][0]:g}-{st['frames'][1]:g}: {st['samples']} "
+          f"samples, largest vertex step {st['max_step_m'] * 100:.2f} cm (tolerance {cfg.tol * 100:g} cm); "
+          f"print {pr['longest_side_mm']:.0f} mm, {'watertight' if pr['watertight'] else 'NOT watertight'}, "
+          f"{pr['volume_mm3'] / 1000:.0f} cm^3, {pr['pieces']} piece(s)")
+    for w in st["warnings"]:
+        print(f"mosculp: warning: {w}", file=sys.stderr)
+    print("wrote " + ", ".join(Path(p).name for p in st["files"].values()) + f" in {args.workdir}/sculpture/")
+    return 0
+
+
 def _tracked(workdir):
     from .keypoints.temporal import Track
     return Track.load(f"{workdir}/keypoints.npz").keypoints
@@ -83,6 +123,23 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--iters2", type=int, default=None, help="stage 2 iterations (default 200; 0 = skip stage 2)")
     f.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     f.set_defaults(func=_fit)
+    s = sub.add_parser("sculpt", help="the motion sculpture from the fitted body: print and view files")
+    s.add_argument("workdir", help="work folder of `mosculp fit`")
+    s.add_argument("--parts", default="all",
+                   help="comma-separated parts or groups: all, body, arms, legs, upper_arm.L/R, lower_arm.L/R, "
+                        "upper_leg.L/R, lower_leg.L/R, torso, head, hand.L/R, foot.L/R, ... (default all)")
+    s.add_argument("--from", dest="from_", default=None, help="start: frame number or seconds (e.g. 2.5s)")
+    s.add_argument("--to", default=None, help="end (inclusive): frame number or seconds")
+    s.add_argument("--tol", type=float, default=1.0, help="largest vertex step between samples, cm (default 1)")
+    s.add_argument("--detail", type=float, default=5.0, help="voxel size, mm at body scale (default 5)")
+    s.add_argument("--method", choices=["voxel", "manifold"], default="voxel", help="union method")
+    s.add_argument("--smooth", type=float, default=0.0, help="extra smoothing of the surface, voxels")
+    s.add_argument("--print-size", type=float, default=30.0, help="longest side of the print, cm (default 30)")
+    s.add_argument("--base", action="store_true", help="add a base plate joined to the sculpture")
+    s.add_argument("--format", default="stl,3mf,glb", help="stl, 3mf, obj, ply, glb (comma-separated)")
+    s.add_argument("--collection", type=int, default=8, help="bodies in collection.glb (0: none)")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    s.set_defaults(func=_sculpt)
     return ap
 
 

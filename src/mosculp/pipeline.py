@@ -53,7 +53,8 @@ class Progress:
         if self.fn is True:
             from tqdm import tqdm
 
-            self._bar = tqdm(total=total, desc=name, unit={"hmm": "joint"}.get(name, "iter" if name.startswith("fit") else "frame"),
+            self._bar = tqdm(total=total, desc=name, unit={"hmm": "joint"}.get(name, "iter" if name.startswith("fit") else
+                                                       "part" if name.startswith("sculpt") else "frame"),
                              file=sys.stderr, dynamic_ncols=True, leave=True, mininterval=0.5)
         return self
 

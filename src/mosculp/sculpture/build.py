@@ -1,0 +1,336 @@
+"""The motion sculpture: display meshes and a print-ready volume (``mosculp sculpt``).
+
+Input: the fitted body (``body.npz``). Steps: the chosen parts as closed
+surfaces (:mod:`.parts`); the span densified so no vertex of those parts steps
+more than ``tol`` (:mod:`.sweep`); the union over all samples by voxel
+occupancy (:mod:`.voxel`, ``method="voxel"``) or by manifold3d's exact boolean
+union (``method="manifold"``); marching cubes; scaled to the print size,
+optionally on a base plate; checked and written.
+
+World frame: the fit's (floor z = 0, Z up, metres). Print files are in
+millimetres, Z up; viewing files (GLB) in glTF axes (Y up, metres).
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import MosculpError
+from .parts import ATOMIC_NAMES, COLOURS, PartSet, resolve
+from .sweep import densify
+from .voxel import Grid, Union, surface, thin_spots
+
+PRINT_FORMATS = ("stl", "3mf")
+VIEW_FORMATS = ("obj", "ply", "glb")
+
+
+@dataclass
+class SculptConfig:
+    """What to sweep and how to build it.
+
+    - ``parts``: part names or groups (``all``, ``body``, ``lower_arm.R``, ``arms``, ...);
+    - ``start``/``end``: span in fit frames (inclusive; None = the whole clip);
+    - ``tol``: largest vertex step between samples (m); ``detail``: voxel size (m, body scale);
+    - ``method``: ``voxel`` or ``manifold``; ``smooth``: blur of the occupancy (voxels);
+    - ``print_size``: longest side of the print (m); ``base``: add a base plate
+      (``base_mm`` thick) joined to the sculpture; ``min_wall_mm``: thinnest printable wall;
+    - ``formats``: files to write; ``collection``: bodies in the "collection of humans".
+    """
+    parts: str = "all"
+    start: float | None = None
+    end: float | None = None
+    tol: float = 0.01
+    detail: float = 0.005
+    method: str = "voxel"
+    smooth: float = 0.0
+    print_size: float = 0.30
+    base: bool = False
+    base_mm: float = 4.0
+    min_wall_mm: float = 1.5
+    formats: tuple[str, ...] = ("stl", "3mf", "glb")
+    collection: int = 8
+    stats: dict = field(default_factory=dict)
+
+
+def _to_gltf(v: np.ndarray) -> np.ndarray:
+    """World (Z up) -> glTF (Y up)."""
+    return np.stack([v[:, 0], v[:, 2], -v[:, 1]], 1)
+
+
+def union_manifold(meshes: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Exact boolean union of closed meshes [(vertices, faces)] with manifold3d."""
+    import manifold3d as m3d
+    ms = [m3d.Manifold(m3d.Mesh(vert_properties=np.ascontiguousarray(v, np.float32),
+                                tri_verts=np.ascontiguousarray(f, np.uint32))) for v, f in meshes]
+    out = m3d.Manifold.batch_boolean(ms, m3d.OpType.Add).to_mesh()
+    return np.asarray(out.vert_properties)[:, :3].astype(np.float64), np.asarray(out.tri_verts).astype(np.int64)
+
+
+def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None) -> dict:
+    """Build and write the sculpture files into ``workdir/sculpture/``; returns the summary
+    (also written as ``sculpture.json``)."""
+    import trimesh
+
+    from ..body.fit import BodyFit
+    from ..body.model import Body
+
+    from ..pipeline import Progress
+
+    cfg = config or SculptConfig()
+    prog = Progress(progress)
+    wd = Path(workdir)
+    bp = wd / "body.npz"
+    if not bp.exists():
+        raise MosculpError(f"{bp} not found: run `mosculp fit {workdir}` first")
+    fit = BodyFit.load(bp)
+    try:
+        atomic = resolve(cfg.parts)
+    except KeyError as e:
+        raise MosculpError(f"unknown body part {e}; parts: {', '.join(ATOMIC_NAMES)}; groups: all, body, "
+                           "arms, legs, upper_arm.L/R, lower_arm.L/R, upper_leg.L/R, lower_leg.L/R") from None
+    for f in cfg.formats:
+        if f not in PRINT_FORMATS + VIEW_FORMATS:
+            raise MosculpError(f"unknown format {f!r}; choose from {', '.join(PRINT_FORMATS + VIEW_FORMATS)}")
+    if cfg.method not in ("voxel", "manifold"):
+        raise MosculpError(f"unknown union method {cfg.method!r} (voxel or manifold)")
+    body = body or Body("cpu")
+    ps = PartSet.from_body(body)
+    whole = ps.part(list(atomic))
+    out = wd / "sculpture"
+    out.mkdir(exist_ok=True)
+    st: dict = {"parts": list(atomic), "method": cfg.method, "tol_m": cfg.tol, "detail_m": cfg.detail}
+    times: dict = {}
+
+    t0 = time.perf_counter()
+    start = 0 if cfg.start is None else cfg.start
+    end = fit.num_frames - 1 if cfg.end is None else cfg.end
+    if not (0 <= start <= end <= fit.num_frames - 1):
+        raise MosculpError(f"span [{start}, {end}] is outside the clip's frames 0..{fit.num_frames - 1}")
+    sw = densify(fit, body, whole.vertices, start, end, cfg.tol)
+    times["densify_s"] = time.perf_counter() - t0
+    st.update(samples=int(len(sw.times)), frames=[float(start), float(end)], max_step_m=sw.max_step)
+    lookup = np.full(body.m.template_vertices.shape[0], -1)
+    lookup[sw.index] = np.arange(len(sw.index))
+
+    def posed(part, V):             # (S, |index|, 3) sweep vertices -> (S, n + caps, 3) of a part
+        return _subset(V, lookup, part)
+
+    # ---- one occupancy per atomic part, each from just enough of the samples for its own motion
+    t0 = time.perf_counter()
+    P_all = posed(whole, sw.vertices)                                       # (S, n, 3), for the volumes
+    lo, hi = P_all.reshape(-1, 3).min(0), P_all.reshape(-1, 3).max(0)
+    base_m = 0.0
+    if cfg.base:
+        base_m = cfg.base_mm / 1000 * float((hi - lo).max()) / cfg.print_size   # world m of base_mm printed
+        lo = lo.copy()
+        lo[2] = min(lo[2], 0.0) - base_m
+    grid = Grid.around(lo, hi, cfg.detail)
+    part_occ = {}
+    used = 0
+    prog.phase("sculpt: union", len(atomic))
+    for n_done, a in enumerate(atomic):
+        pm = ps.part(a)
+        P = posed(pm, sw.vertices)
+        keep = thin_samples(P[:, :len(pm.vertices)], cfg.tol)
+        P = P[keep]
+        used += len(P) * len(pm.faces)
+        plo, phi = P.reshape(-1, 3).min(0), P.reshape(-1, 3).max(0)
+        i0 = np.maximum(np.floor((plo - grid.origin) / grid.h).astype(int) - 2, 0)
+        i1 = np.minimum(np.ceil((phi - grid.origin) / grid.h).astype(int) + 2, np.array(grid.shape) - 1)
+        g = Grid(grid.origin + i0 * grid.h, grid.h, tuple(int(x) for x in i1 - i0 + 1))
+        if cfg.method == "voxel":
+            u = Union(g)
+            for s in range(0, len(P), 64):
+                u.add(P[s:s + 64], pm.faces)
+        else:
+            vm, fm = union_manifold([(Q, pm.faces) for Q in P])
+            u = Union(g)
+            u.add(vm[None], fm)
+        part_occ[a] = (i0, u.occupancy())
+        prog(n_done + 1)
+    prog.close()
+    occ = np.zeros(grid.shape, bool)
+    for i0, o in part_occ.values():
+        sl = tuple(slice(int(i0[k]), int(i0[k]) + o.shape[k]) for k in range(3))
+        occ[sl] |= o
+    occ, st["islands_dropped"] = _clean(occ)
+    if cfg.base:
+        occ = _add_base(occ, grid, base_m)
+    v, f = surface(occ, grid, max(cfg.smooth, 0.8))
+    times["union_s"] = time.perf_counter() - t0
+    st["triangles_swept"] = int(used)
+    mesh = trimesh.Trimesh(v, f, process=False)
+    ext = float(mesh.extents.max())
+    scale = cfg.print_size / ext if ext > 0 else 1.0
+    printed = mesh.copy()
+    printed.apply_translation(-printed.bounds[0])
+    printed.apply_scale(scale * 1000.0)                                    # millimetres
+    written = {}
+    for fmt in PRINT_FORMATS:
+        if fmt in cfg.formats:
+            p = out / f"sculpture.{fmt}"
+            printed.export(p)
+            written[fmt] = str(p)
+    # checks on what was written (read back)
+    back = trimesh.load(written.get("stl") or written.get("3mf"), force="mesh") if written else printed
+    from scipy.ndimage import label
+    n_pieces = int(label(occ)[1])                                          # solid pieces (face-connected voxels)
+    st["print"] = {"longest_side_mm": float(back.extents.max()), "watertight": bool(back.is_watertight),
+                   "winding_consistent": bool(back.is_winding_consistent), "volume_mm3": float(back.volume),
+                   "pieces": n_pieces, "shells": int(back.body_count), "triangles": int(len(back.faces)),
+                   "scale": scale}
+    st["volume_m3"] = float(mesh.volume)
+    n_thin, where = thin_spots(occ, grid, cfg.min_wall_mm / 1000 / scale)
+    st["print"]["thin_spots"] = n_thin
+    st["print"]["thinnest_at_m"] = None if where is None else [float(x) for x in where]
+    warnings = []
+    if n_pieces > 1:
+        warnings.append(f"the printable sculpture has {n_pieces} separate pieces")
+    if n_thin:
+        warnings.append(f"{n_thin} spots thinner than {cfg.min_wall_mm} mm at print size, the thinnest near "
+                        f"({where[0]:.2f}, {where[1]:.2f}, {where[2]:.2f}) m in the world frame")
+    if not back.is_watertight or back.volume <= 0:
+        warnings.append("the printable mesh is not a closed volume")
+    st["warnings"] = warnings
+    vols = closed_volumes(P_all, whole.faces)
+    st["sample_volume_max_m3"], st["sample_volume_sum_m3"] = float(vols.max()), float(vols.sum())
+
+    # ---- display: per atomic part surfaces with a part id per triangle, and the collection of humans
+    t0 = time.perf_counter()
+    parts_v, parts_f, parts_id = [], [], []
+    off = 0
+    prog.phase("sculpt: display", len(part_occ))
+    for n_done, (a, (i0, o)) in enumerate(part_occ.items()):
+        prog(n_done)
+        g = Grid(grid.origin + i0 * grid.h, grid.h, o.shape)
+        va, fa = surface(o, g, max(cfg.smooth, 0.6))
+        parts_v.append(va), parts_f.append(fa + off), parts_id.append(np.full(len(fa), ATOMIC_NAMES.index(a)))
+        off += len(va)
+    prog.close()
+    dv, df, dpid = np.concatenate(parts_v), np.concatenate(parts_f), np.concatenate(parts_id)
+    np.savez_compressed(out / "display.npz", vertices=dv.astype(np.float32), faces=df.astype(np.int32),
+                        part_id=dpid.astype(np.int16), part_names=np.array(ATOMIC_NAMES))
+    times["display_s"] = time.perf_counter() - t0
+    for fmt in VIEW_FORMATS:
+        if fmt in cfg.formats:
+            scene = trimesh.Scene()
+            for a in atomic:
+                k = ATOMIC_NAMES.index(a)
+                sel = dpid == k
+                if not sel.any():
+                    continue
+                fk = df[sel]
+                used, inv = np.unique(fk, return_inverse=True)
+                col = (np.array(COLOURS[a] + (1.0,)) * 255).astype(np.uint8)
+                mk = trimesh.Trimesh(_to_gltf(dv[used]), inv.reshape(-1, 3), process=False,
+                                     face_colors=np.tile(col, (len(fk), 1)))
+                if fmt == "glb":
+                    mk.visual = trimesh.visual.TextureVisuals(material=trimesh.visual.material.PBRMaterial(
+                        name=a, baseColorFactor=col, metallicFactor=0.0, roughnessFactor=0.6))
+                scene.add_geometry(mk, node_name=a, geom_name=a)
+            p = out / f"sculpture.{fmt}"
+            if fmt == "glb":
+                scene.export(p)
+            else:
+                trimesh.util.concatenate(list(scene.geometry.values())).export(p)
+            written[fmt] = str(p)
+    # collection of humans: the whole body at K evenly spaced frames
+    if cfg.collection > 0 and "glb" in cfg.formats:
+        from .sweep import interpolate, world_vertices
+        K = min(cfg.collection, fit.num_frames)
+        ts = np.linspace(start, end, K)
+        allp = ps.part("all")
+        Vc = world_vertices(fit, body, *interpolate(fit, body, ts), allp.vertices)
+        scene = trimesh.Scene()
+        for i, t in enumerate(ts):
+            scene.add_geometry(trimesh.Trimesh(_to_gltf(_posed_direct(allp, Vc[i])), allp.faces, process=False),
+                               node_name=f"frame {t:.1f}")
+        scene.export(out / "collection.glb")
+        written["collection"] = str(out / "collection.glb")
+    st["files"] = written
+    st["seconds"] = times
+    (out / "sculpture.json").write_text(json.dumps({**st, "config": {k: v for k, v in asdict(cfg).items()
+                                                                      if k != "stats"}}, indent=2, default=float))
+    return st
+
+
+def thin_samples(P: np.ndarray, tol: float) -> np.ndarray:
+    """(S, n, 3) -> indices of a subset of samples, first and last kept, such that no vertex moves
+    more than ``tol`` between kept samples (greedy; consecutive input samples are within ``tol``)."""
+    keep = [0]
+    last = P[0]
+    for i in range(1, len(P)):
+        if np.abs(P[i] - last).max() > tol / 2 and np.linalg.norm(P[i] - last, axis=-1).max() > tol:
+            keep.append(i - 1 if keep[-1] != i - 1 else i)
+            last = P[keep[-1]]
+    if keep[-1] != len(P) - 1:
+        keep.append(len(P) - 1)
+    return np.unique(np.array(keep))
+
+
+def closed_volumes(P: np.ndarray, F: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """(S, n, 3) vertices of closed meshes with faces F -> (S,) enclosed volumes (m^3)."""
+    out = np.empty(len(P))
+    for s in range(0, len(P), chunk):
+        a, b, c = (P[s:s + chunk, F[:, k]].astype(np.float64) for k in range(3))
+        out[s:s + chunk] = np.einsum("smi,smi->sm", a, np.cross(b, c)).sum(1) / 6
+    return out
+
+
+def _subset(V: np.ndarray, lookup: np.ndarray, part) -> np.ndarray:
+    """Sweep vertices (S, |index|, 3) -> the part's closed surface vertices (S, n + caps, 3)."""
+    cols = lookup[part.vertices]
+    P = V[:, cols]
+    if not part.loops:
+        return P
+    caps = np.stack([P[:, lp].mean(1) for lp in part.loops], 1)
+    return np.concatenate([P, caps], 1)
+
+
+def _posed_direct(part, Vrow: np.ndarray) -> np.ndarray:
+    """(n, 3) vertices in the order of part.vertices -> closed surface vertices."""
+    if not part.loops:
+        return Vrow
+    return np.concatenate([Vrow, np.stack([Vrow[lp].mean(0) for lp in part.loops])])
+
+
+def _clean(occ: np.ndarray, keep_fraction: float = 0.01) -> tuple[np.ndarray, int]:
+    """Fill sealed cavities, drop islands smaller than ``keep_fraction`` of the largest piece
+    (voxel crumbs of fingers thinner than a voxel). Returns (occupancy, islands dropped)."""
+    from scipy.ndimage import binary_fill_holes, label
+    occ = binary_fill_holes(occ)
+    lab, n = label(occ)
+    if n <= 1:
+        return occ, 0
+    size = np.bincount(lab.ravel())
+    size[0] = 0
+    small = size < keep_fraction * size.max()
+    small[0] = True
+    return ~small[lab], int(small[1:].sum())
+
+
+def _add_base(occ: np.ndarray, grid: Grid, thickness: float) -> np.ndarray:
+    """A plate under the sculpture's footprint (+1 cm margin), ``thickness`` m below the floor
+    (z = 0), joined by a post to the lowest point when the sculpture does not reach the floor."""
+    occ = occ.copy()
+    z = grid.origin[2] + np.arange(grid.shape[2]) * grid.h
+    plate = (z >= -thickness) & (z <= 0)
+    if not plate.any():
+        plate[np.argmin(np.abs(z))] = True
+    foot = occ.any(2)
+    ii, jj = np.nonzero(foot)
+    m = max(1, int(round(0.01 / grid.h)))
+    i0, i1 = max(ii.min() - m, 0), min(ii.max() + m, grid.shape[0] - 1)
+    j0, j1 = max(jj.min() - m, 0), min(jj.max() + m, grid.shape[1] - 1)
+    occ[i0:i1 + 1, j0:j1 + 1][:, :, plate] = True
+    kp = np.nonzero(plate)[0].max()
+    lowest = np.argwhere(occ[..., kp + 1:])
+    if len(lowest) and lowest[:, 2].min() > 0:      # floating: a post from the lowest point down
+        i, j, k = lowest[np.argmin(lowest[:, 2])]
+        r = max(1, int(round(0.015 / grid.h)))
+        occ[max(i - r, 0):i + r + 1, max(j - r, 0):j + r + 1, kp:kp + 1 + k + 1] = True
+    return occ

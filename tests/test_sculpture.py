@@ -1,0 +1,131 @@
+"""The motion sculpture: closed parts, densification, the printable union, exports."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from mosculp.body.fit import BodyFit, Camera
+from mosculp.body.model import FREE_BONES
+from mosculp.sculpture.build import SculptConfig, closed_volumes, sculpt
+from mosculp.sculpture.parts import ATOMIC_NAMES, NINE, PartSet
+from mosculp.sculpture.voxel import Grid, Union, surface
+
+
+@pytest.fixture(scope="module")
+def parts(body):
+    return PartSet.from_body(body)
+
+
+def _rest(body):
+    with torch.no_grad():
+        return body.vertices(torch.zeros(1, len(FREE_BONES), 3), torch.full((1, 6), 0.5))[0].numpy()
+
+
+def test_every_part_is_closed_and_the_nine_add_up_to_the_body(body, parts):
+    V = _rest(body)
+    total = 0.0
+    for name in NINE + ("head", "hand.L", "hand.R", "foot.L", "foot.R", "torso"):
+        pm = parts.part(name)
+        m = trimesh.Trimesh(pm.posed(V), pm.faces, process=False)
+        assert m.is_watertight and m.is_winding_consistent and m.volume > 0, name
+        if name in NINE:
+            total += m.volume
+    whole = parts.part("all")
+    vol = trimesh.Trimesh(whole.posed(V), whole.faces, process=False).volume
+    assert total == pytest.approx(vol, rel=0.01)           # the caps close the cuts, nothing lost or doubled
+    assert set(np.unique(whole.part_id)) == set(range(len(ATOMIC_NAMES)))
+
+
+def test_voxel_union_of_one_body_has_its_volume(body, parts):
+    pm = parts.part("all")
+    P = pm.posed(_rest(body))[None]
+    g = Grid.around(P[0].min(0), P[0].max(0), 0.004)
+    u = Union(g)
+    u.add(P, pm.faces)
+    occ = u.occupancy()
+    ref = closed_volumes(P, pm.faces)[0]
+    assert occ.sum() * 0.004 ** 3 == pytest.approx(ref, rel=0.02)
+    v, f = surface(occ, g)
+    m = trimesh.Trimesh(v, f, process=False)
+    assert m.is_watertight and m.volume == pytest.approx(ref, rel=0.03)
+
+
+def _moving_fit(T=5, metres=1.0):
+    """A body standing still while translated ``metres`` along x over T frames."""
+    tr = np.zeros((T, 3), np.float32)
+    tr[:, 0] = np.linspace(0, metres, T)
+    tr[:, 2] = 4.0
+    pose = np.zeros((T, len(FREE_BONES), 3), np.float32)
+    pose[:, 0] = (np.pi / 2, 0, 0)                          # upright in camera axes
+    wfc = np.eye(4)
+    wfc[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]         # world Z up = camera -y
+    return BodyFit(np.full(6, 0.5, np.float32), pose, tr, np.zeros((T, 23, 3), np.float32),
+                   np.zeros((T, 33, 2), np.float32), np.ones(T, bool), Camera.default(1280, 720),
+                   np.array([0, -1.0, 0, 0]), wfc, 30.0)
+
+
+@pytest.mark.parametrize("tol,one_piece", [(0.01, True), (0.2, False)])
+def test_densification_closes_the_gap_of_a_fast_move(tmp_path, body, tol, one_piece):
+    fit = _moving_fit()
+    fit.save(tmp_path / "body.npz")
+    st = sculpt(tmp_path, SculptConfig(parts="lower_arm.R", tol=tol, formats=("stl",), collection=0), body=body)
+    assert st["max_step_m"] <= tol + 1e-6
+    pr = st["print"]
+    assert pr["watertight"] and pr["volume_mm3"] > 0
+    if one_piece:     # 0.25 m a frame, a 1 cm tolerance: ~100 samples, one swept bar
+        assert st["samples"] >= 100 and pr["pieces"] == 1 and not st["warnings"]
+    else:             # 20 cm steps past an 8 cm thick forearm: separate forearms, the gaps stay open
+        assert st["samples"] < 20 and pr["pieces"] >= 5
+
+
+def test_print_size_base_and_formats(tmp_path, body):
+    fit = _moving_fit(T=3, metres=0.3)
+    fit.save(tmp_path / "body.npz")
+    st = sculpt(tmp_path, SculptConfig(parts="all", print_size=0.12, base=True, detail=0.008,
+                                       formats=("stl", "3mf", "glb", "obj", "ply"), collection=3), body=body)
+    stl = trimesh.load(st["files"]["stl"], force="mesh")
+    assert max(stl.extents) == pytest.approx(120.0, rel=0.01)          # mm
+    assert stl.is_watertight and stl.volume > 0
+    assert st["print"]["pieces"] == 1                                  # the plate is joined
+    m3 = trimesh.load(st["files"]["3mf"], force="mesh")
+    assert m3.is_watertight and m3.volume == pytest.approx(stl.volume, rel=0.01)
+    glb = trimesh.load(st["files"]["glb"])
+    assert isinstance(glb, trimesh.Scene) and len(glb.geometry) == len(ATOMIC_NAMES)
+    colours = {tuple(np.round(g.visual.material.baseColorFactor[:3])) for g in glb.geometry.values()}
+    assert len(colours) == len(ATOMIC_NAMES)                            # a colour per part
+    col = trimesh.load(tmp_path / "sculpture" / "collection.glb")
+    assert len(col.geometry) == 3
+
+
+def test_dance_right_lower_arm_and_whole_body_print_files(dance_fit):
+    wd, _ = dance_fit
+    for parts, span in (("lower_arm.R", []), ("all", ["--from", "0", "--to", "4s"])):
+        r = subprocess.run([sys.executable, "-m", "mosculp.cli", "sculpt", str(wd), "--parts", parts,
+                            "--format", "stl,3mf,glb", "-q", *span], capture_output=True, text=True, timeout=1800)
+        assert r.returncode == 0, r.stderr
+        assert "largest vertex step" in r.stdout
+        st = json.loads((wd / "sculpture" / "sculpture.json").read_text())
+        assert st["max_step_m"] <= st["tol_m"] + 1e-6
+        scale3 = (st["print"]["scale"] * 1000) ** 3
+        for fmt in ("stl", "3mf"):
+            m = trimesh.load(wd / "sculpture" / f"sculpture.{fmt}", force="mesh")
+            assert m.is_watertight and m.volume > 0, (parts, fmt)
+            vol = m.volume / scale3                                     # back to body-scale m^3
+            assert st["sample_volume_max_m3"] < vol < st["sample_volume_sum_m3"], (parts, fmt, vol)
+
+
+def test_sculpt_bad_requests_are_clear_errors(tmp_path):
+    def cli(*a):
+        return subprocess.run([sys.executable, "-m", "mosculp.cli", "sculpt", str(tmp_path), *a],
+                              capture_output=True, text=True)
+    r = cli()
+    assert r.returncode == 2 and "mosculp fit" in r.stderr
+    _moving_fit().save(tmp_path / "body.npz")
+    for args, word in ((["--parts", "tail"], "unknown body part"), (["--from", "3", "--to", "99"], "outside"),
+                       (["--format", "dwg"], "unknown format"), (["--from", "abc"], "seconds")):
+        r = cli(*args)
+        assert r.returncode == 2 and word in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
