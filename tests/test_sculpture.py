@@ -54,6 +54,19 @@ def test_voxel_union_of_one_body_has_its_volume(body, parts):
     assert m.is_watertight and m.volume == pytest.approx(ref, rel=0.03)
 
 
+def test_compiled_union_equals_the_numpy_one(body, parts):
+    pm = parts.part("lower_arm.L")
+    torch.manual_seed(3)
+    with torch.no_grad():
+        V = body.vertices(torch.randn(4, len(FREE_BONES), 3) * 0.3, torch.full((4, 6), 0.5)).numpy()
+    P = np.stack([pm.posed(v) for v in V])
+    g = Grid.around(P.reshape(-1, 3).min(0), P.reshape(-1, 3).max(0), 0.004)
+    a, b = Union(g), Union(g)
+    a.add_numpy(P, pm.faces)
+    b.add(P, pm.faces)
+    assert (a.occupancy() == b.occupancy()).all() and a.occupancy().sum() > 1000
+
+
 def _moving_fit(T=5, metres=1.0):
     """A body standing still while translated ``metres`` along x over T frames."""
     tr = np.zeros((T, 3), np.float32)

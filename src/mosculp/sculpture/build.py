@@ -169,6 +169,7 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
     printed = mesh.copy()
     printed.apply_translation(-printed.bounds[0])
     printed.apply_scale(scale * 1000.0)                                    # millimetres
+    t0 = time.perf_counter()
     written = {}
     for fmt in PRINT_FORMATS:
         if fmt in cfg.formats:
@@ -198,6 +199,7 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
     st["warnings"] = warnings
     vols = closed_volumes(P_all, whole.faces)
     st["sample_volume_max_m3"], st["sample_volume_sum_m3"] = float(vols.max()), float(vols.sum())
+    times["print_files_and_checks_s"] = time.perf_counter() - t0
 
     # ---- display: per atomic part surfaces with a part id per triangle, and the collection of humans
     t0 = time.perf_counter()
