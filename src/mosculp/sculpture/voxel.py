@@ -33,7 +33,6 @@ class Grid:
 def column_crossings(V: np.ndarray, F: np.ndarray, grid: Grid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(S, n, 3) vertices of S closed meshes sharing faces F (m, 3) -> crossings of the
     z-rays through voxel column centres: (sample (N,), column (N,) = i * ny + j, z (N,) m)."""
-    S = V.shape[0]
     h, o = grid.h, grid.origin
     nx, ny, _ = grid.shape
     # a tiny irrational shift of the ray positions: no ray passes exactly through an edge
