@@ -132,32 +132,38 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
     part_occ = {}
     used = 0
     prog.phase("sculpt: union", len(atomic))
-    for n_done, a in enumerate(atomic):
+
+    def one_part(a):                # the numba kernel releases the GIL: two parts at a time
         pm = ps.part(a)
         P = posed(pm, sw.vertices)
-        keep = thin_samples(P[:, :len(pm.vertices)], cfg.tol)
-        P = P[keep]
-        used += len(P) * len(pm.faces)
+        P = P[thin_samples(P[:, :len(pm.vertices)], cfg.tol)]
         plo, phi = P.reshape(-1, 3).min(0), P.reshape(-1, 3).max(0)
         i0 = np.maximum(np.floor((plo - grid.origin) / grid.h).astype(int) - 2, 0)
         i1 = np.minimum(np.ceil((phi - grid.origin) / grid.h).astype(int) + 2, np.array(grid.shape) - 1)
         g = Grid(grid.origin + i0 * grid.h, grid.h, tuple(int(x) for x in i1 - i0 + 1))
+        u = Union(g)
         if cfg.method == "voxel":
-            u = Union(g)
             for s in range(0, len(P), 64):
                 u.add(P[s:s + 64], pm.faces)
         else:
             vm, fm = union_manifold([(Q, pm.faces) for Q in P])
-            u = Union(g)
             u.add(vm[None], fm)
-        part_occ[a] = (i0, u.occupancy())
-        prog(n_done + 1)
+        return a, i0, u.occupancy(), len(P) * len(pm.faces)
+
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(max_workers=2 if cfg.method == "voxel" else 1) as ex:
+        for n_done, (a, i0, o, ntri) in enumerate(ex.map(one_part, atomic)):
+            part_occ[a] = (i0, o)
+            used += ntri
+            prog(n_done + 1)
     prog.close()
+    times["union_parts_s"] = time.perf_counter() - t0
     occ = np.zeros(grid.shape, bool)
     for i0, o in part_occ.values():
         sl = tuple(slice(int(i0[k]), int(i0[k]) + o.shape[k]) for k in range(3))
         occ[sl] |= o
     occ, st["islands_dropped"] = _clean(occ)
+    times["union_clean_s"] = time.perf_counter() - t0 - times["union_parts_s"]
     if cfg.base:
         occ = _add_base(occ, grid, base_m)
     v, f = surface(occ, grid, max(cfg.smooth, 0.8))
@@ -214,7 +220,7 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
         off += len(va)
     prog.close()
     dv, df, dpid = np.concatenate(parts_v), np.concatenate(parts_f), np.concatenate(parts_id)
-    np.savez_compressed(out / "display.npz", vertices=dv.astype(np.float32), faces=df.astype(np.int32),
+    np.savez(out / "display.npz", vertices=dv.astype(np.float32), faces=df.astype(np.int32),
                         part_id=dpid.astype(np.int16), part_names=np.array(ATOMIC_NAMES))
     times["display_s"] = time.perf_counter() - t0
     for fmt in VIEW_FORMATS:
@@ -262,15 +268,21 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
 
 def thin_samples(P: np.ndarray, tol: float) -> np.ndarray:
     """(S, n, 3) -> indices of a subset of samples, first and last kept, such that no vertex moves
-    more than ``tol`` between kept samples (greedy; consecutive input samples are within ``tol``)."""
-    keep = [0]
-    last = P[0]
-    for i in range(1, len(P)):
-        if np.abs(P[i] - last).max() > tol / 2 and np.linalg.norm(P[i] - last, axis=-1).max() > tol:
-            keep.append(i - 1 if keep[-1] != i - 1 else i)
-            last = P[keep[-1]]
-    if keep[-1] != len(P) - 1:
-        keep.append(len(P) - 1)
+    more than ``tol`` between kept samples: a sample is dropped while the summed largest steps
+    since the last kept one stay within ``tol`` (the triangle inequality bounds the true move)."""
+    if len(P) < 3:
+        return np.arange(len(P))
+    from .sweep import max_steps
+    step = max_steps(P)                                                    # (S-1,)
+    keep, acc = [0], 0.0
+    for i, d in enumerate(step.tolist()):
+        if acc + d > tol:
+            if keep[-1] != i:
+                keep.append(i)
+            acc = d
+        else:
+            acc += d
+    keep.append(len(P) - 1)
     return np.unique(np.array(keep))
 
 
@@ -279,7 +291,10 @@ def closed_volumes(P: np.ndarray, F: np.ndarray, chunk: int = 256) -> np.ndarray
     out = np.empty(len(P))
     for s in range(0, len(P), chunk):
         a, b, c = (P[s:s + chunk, F[:, k]].astype(np.float64) for k in range(3))
-        out[s:s + chunk] = np.einsum("smi,smi->sm", a, np.cross(b, c)).sum(1) / 6
+        det = (a[..., 0] * (b[..., 1] * c[..., 2] - b[..., 2] * c[..., 1])
+               + a[..., 1] * (b[..., 2] * c[..., 0] - b[..., 0] * c[..., 2])
+               + a[..., 2] * (b[..., 0] * c[..., 1] - b[..., 1] * c[..., 0]))
+        out[s:s + chunk] = det.sum(1) / 6
     return out
 
 

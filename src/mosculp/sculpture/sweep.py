@@ -65,9 +65,19 @@ def world_vertices(fit: BodyFit, body: Body, pose: np.ndarray, trans: np.ndarray
     with torch.no_grad():
         for s in range(0, len(pose), chunk):
             p = torch.as_tensor(pose[s:s + chunk], dtype=body.dtype, device=body.device)
-            V = body.vertices(p, ph.expand(len(p), 6))[:, idx].cpu().numpy().astype(np.float64)
-            V += trans[s:s + chunk, None]
-            out[s:s + chunk] = V @ R.T + t
+            V = body.vertices(p, ph)[:, idx]                                    # phenotype broadcast
+            V = V + torch.as_tensor(trans[s:s + chunk, None], dtype=V.dtype, device=V.device)
+            Rt = torch.as_tensor(R.T, dtype=V.dtype, device=V.device)
+            out[s:s + chunk] = (V @ Rt + torch.as_tensor(t, dtype=V.dtype, device=V.device)).cpu().numpy()
+    return out
+
+
+def max_steps(V: np.ndarray, chunk: int = 128) -> np.ndarray:
+    """(S, n, 3) -> (S-1,) largest vertex displacement between consecutive samples (m)."""
+    out = np.empty(max(len(V) - 1, 0))
+    for s in range(0, len(V) - 1, chunk):
+        d = V[s + 1:s + chunk + 1] - V[s:s + chunk][:len(V[s + 1:s + chunk + 1])]
+        out[s:s + len(d)] = np.sqrt(np.einsum("snk,snk->sn", d, d).max(1))
     return out
 
 
@@ -86,7 +96,7 @@ def densify(fit: BodyFit, body: Body, index: np.ndarray, start: float = 0, end: 
     for _ in range(max_rounds):
         if len(times) < 2:
             break
-        step = np.linalg.norm(np.diff(V, axis=0), axis=-1).max(1)           # (S-1,)
+        step = max_steps(V)                                                 # (S-1,)
         if step.max() <= tol:
             break
         n = np.maximum(1, np.ceil(step / tol * 1.05)).astype(int)
@@ -102,5 +112,5 @@ def densify(fit: BodyFit, body: Body, index: np.ndarray, start: float = 0, end: 
         times, V = new_times, Vn
         if progress:
             progress(len(times))
-    step = np.linalg.norm(np.diff(V, axis=0), axis=-1).max() if len(times) > 1 else 0.0
+    step = float(max_steps(V).max()) if len(times) > 1 else 0.0
     return Sweep(times, V, np.asarray(index), float(step), tol)

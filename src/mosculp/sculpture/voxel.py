@@ -168,6 +168,10 @@ def _parity_kernel():
         cap = 1 << 16
         cols = np.empty(cap, np.int64)
         zs = np.empty(cap, np.float64)
+        head = np.full(nx * ny, -1, np.int64)
+        touched = np.empty(nx * ny, np.int64)
+        buf = np.empty(4096, np.float64)
+        nxt = np.empty(cap, np.int64)
         odd = 0
         for s in range(S):
             n = 0
@@ -198,29 +202,47 @@ def _parity_kernel():
                                 cols2[:n] = cols
                                 zs2[:n] = zs
                                 cols, zs = cols2, zs2
+                                nxt = np.empty(2 * n, np.int64)
                             cols[n] = i * ny + j
                             zs[n] = l1 * a2 + l2 * b2 + l3 * c2
                             n += 1
             if n == 0:
                 continue
-            order = np.argsort(cols[:n] * 1.0e7 + (zs[:n] - oz) / (h * nz + h) * 1.0e6, kind="mergesort")
-            k = 0
-            while k < n:
-                c = cols[order[k]]
-                e = k
-                while e < n and cols[order[e]] == c:
-                    e += 1
-                if (e - k) % 2 == 1:
+            # bucket the crossings by column (linked lists), then sort each column's few heights
+            ntouch = 0
+            for q in range(n):
+                c = cols[q]
+                if head[c] < 0:
+                    touched[ntouch] = c
+                    ntouch += 1
+                nxt[q] = head[c]
+                head[c] = q
+            for r in range(ntouch):
+                c = touched[r]
+                cnt = 0
+                q = head[c]
+                while q >= 0:
+                    if cnt < buf.shape[0]:
+                        buf[cnt] = zs[q]
+                    cnt += 1
+                    q = nxt[q]
+                head[c] = -1
+                if cnt % 2 == 1 or cnt > buf.shape[0]:
                     odd += 1
-                else:
-                    for q in range(k, e, 2):
-                        zi, zo = zs[order[q]], zs[order[q + 1]]
-                        k0 = min(max(int(np.ceil((zi - oz) / h)), 0), nz)
-                        k1 = min(max(int(np.floor((zo - oz) / h)) + 1, 0), nz)
-                        if k1 > k0:
-                            diff[c * (nz + 1) + k0] += 1
-                            diff[c * (nz + 1) + k1] -= 1
-                k = e
+                    continue
+                for x in range(1, cnt):                       # insertion sort: a handful of values
+                    v = buf[x]
+                    y = x - 1
+                    while y >= 0 and buf[y] > v:
+                        buf[y + 1] = buf[y]
+                        y -= 1
+                    buf[y + 1] = v
+                for x in range(0, cnt, 2):
+                    k0 = min(max(int(np.ceil((buf[x] - oz) / h)), 0), nz)
+                    k1 = min(max(int(np.floor((buf[x + 1] - oz) / h)) + 1, 0), nz)
+                    if k1 > k0:
+                        diff[c * (nz + 1) + k0] += 1
+                        diff[c * (nz + 1) + k1] -= 1
         return odd
 
     return kernel
@@ -236,6 +258,6 @@ def add_compiled(u: "Union", V: np.ndarray, F: np.ndarray) -> None:
         _KERNEL = _parity_kernel()
     g = u.grid
     nx, ny, nz = g.shape
-    u.odd_columns += int(_KERNEL(np.ascontiguousarray(V, np.float64), np.ascontiguousarray(F, np.int64),
+    u.odd_columns += int(_KERNEL(np.ascontiguousarray(V, np.float32), np.ascontiguousarray(F, np.int64),
                                  float(g.origin[0]), float(g.origin[1]), float(g.origin[2]), float(g.h),
                                  nx, ny, nz, 1.234567e-4 * g.h, 7.654321e-5 * g.h, u.diff))
