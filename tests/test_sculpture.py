@@ -142,3 +142,15 @@ def test_sculpt_bad_requests_are_clear_errors(tmp_path):
                        (["--format", "dwg"], "unknown format"), (["--from", "abc"], "seconds")):
         r = cli(*args)
         assert r.returncode == 2 and word in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
+
+
+def test_thin_spots_are_found_where_the_wall_is_thin():
+    from mosculp.sculpture.voxel import thin_spots
+    g = Grid(np.zeros(3), 0.001, (60, 60, 60))
+    occ = np.zeros(g.shape, bool)
+    occ[5:25, 5:55, 5:55] = True          # a 20 mm block
+    occ[40:42, 5:55, 5:55] = True         # a 2 mm wall, 35 mm further along x
+    n, where = thin_spots(occ, g, 0.004)  # walls under 4 mm
+    assert n > 0 and 0.039 <= where[0] <= 0.042
+    n, _ = thin_spots(occ[:30], Grid(np.zeros(3), 0.001, (30, 60, 60)), 0.004)
+    assert n == 0                          # the block alone is thick everywhere
