@@ -103,33 +103,25 @@ def cache_dir() -> Path:
 
 
 @contextlib.contextmanager
+def _quiet(*fds: int):
+    """Silence C-level output on these file descriptors (warp prints a CUDA banner on stdout and a
+    warning on stderr at import, and module-load lines on stdout): keeps the CLI's output clean."""
+    sys.stdout.flush(), sys.stderr.flush()
+    saved = [os.dup(fd) for fd in fds]
+    try:
+        with open(os.devnull, "w") as devnull:
+            for fd in fds:
+                os.dup2(devnull.fileno(), fd)
+            yield
+    finally:
+        sys.stdout.flush(), sys.stderr.flush()
+        for fd, sv in zip(fds, saved):
+            os.dup2(sv, fd)
+            os.close(sv)
+
+
 def _quiet_stdout():
-    """Warp prints a CUDA banner on stdout at import; keep the CLI's output clean."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), 1)
-            yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
-
-
-@contextlib.contextmanager
-def _quiet_stderr():
-    """Warp's CUDA warning goes to the C-level stderr."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    try:
-        with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), 2)
-            yield
-    finally:
-        sys.stderr.flush()
-        os.dup2(saved, 2)
-        os.close(saved)
+    return _quiet(1)
 
 
 _MODELS: dict = {}
@@ -149,7 +141,7 @@ def load_anny(device: str | torch.device = "cpu", dtype: torch.dtype = torch.flo
     if fresh:
         print(f"mosculp: building the Anny body model cache in {d} (once per machine, ~1-2 min)", file=sys.stderr)
     try:
-        with _quiet_stdout(), _quiet_stderr():
+        with _quiet(1, 2):
             import anny
             from importlib.metadata import version
             if version("anny") != ANNY_VERSION:

@@ -117,7 +117,7 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
     lookup[sw.index] = np.arange(len(sw.index))
 
     def posed(part, V):             # (S, |index|, 3) sweep vertices -> (S, n + caps, 3) of a part
-        return _subset(V, lookup, part)
+        return part.close(V[:, lookup[part.vertices]])
 
     # ---- one occupancy per atomic part, each from just enough of the samples for its own motion
     t0 = time.perf_counter()
@@ -255,7 +255,7 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
         Vc = world_vertices(fit, body, *interpolate(fit, body, ts), allp.vertices)
         scene = trimesh.Scene()
         for i, t in enumerate(ts):
-            scene.add_geometry(trimesh.Trimesh(_to_gltf(_posed_direct(allp, Vc[i])), allp.faces, process=False),
+            scene.add_geometry(trimesh.Trimesh(_to_gltf(allp.close(Vc[i])), allp.faces, process=False),
                                node_name=f"frame {t:.1f}")
         scene.export(out / "collection.glb")
         written["collection"] = str(out / "collection.glb")
@@ -296,23 +296,6 @@ def closed_volumes(P: np.ndarray, F: np.ndarray, chunk: int = 256) -> np.ndarray
                + a[..., 2] * (b[..., 0] * c[..., 1] - b[..., 1] * c[..., 0]))
         out[s:s + chunk] = det.sum(1) / 6
     return out
-
-
-def _subset(V: np.ndarray, lookup: np.ndarray, part) -> np.ndarray:
-    """Sweep vertices (S, |index|, 3) -> the part's closed surface vertices (S, n + caps, 3)."""
-    cols = lookup[part.vertices]
-    P = V[:, cols]
-    if not part.loops:
-        return P
-    caps = np.stack([P[:, lp].mean(1) for lp in part.loops], 1)
-    return np.concatenate([P, caps], 1)
-
-
-def _posed_direct(part, Vrow: np.ndarray) -> np.ndarray:
-    """(n, 3) vertices in the order of part.vertices -> closed surface vertices."""
-    if not part.loops:
-        return Vrow
-    return np.concatenate([Vrow, np.stack([Vrow[lp].mean(0) for lp in part.loops])])
 
 
 def _clean(occ: np.ndarray, keep_fraction: float = 0.01) -> tuple[np.ndarray, int]:

@@ -88,7 +88,11 @@ class PartMesh:
 
     def posed(self, V: np.ndarray) -> np.ndarray:
         """(..., 13718, 3) mesh vertices -> (..., n + caps, 3) this part's closed-surface vertices."""
-        P = V[..., self.vertices, :]
+        return self.close(V[..., self.vertices, :])
+
+    def close(self, P: np.ndarray) -> np.ndarray:
+        """(..., n, 3) this part's own vertices (in ``vertices`` order) -> (..., n + caps, 3): the cap
+        centroids appended."""
         if not self.loops:
             return P
         caps = np.stack([P[..., lp, :].mean(-2) for lp in self.loops], -2)
