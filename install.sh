@@ -11,6 +11,17 @@ extra=""
 # opencv-contrib, matplotlib, ...) are not needed to read them.
 "$PY" -m pip install --quiet --no-deps "mediapipe==0.10.14"
 "$PY" -m pip install --quiet -e ".${extra}"
+# three.js for the browser viewer (and the tests that open our GLB files with it), from npm
+# into web/node_modules; node/npm come from Debian when missing and we may install packages.
+if ! command -v npm >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+  (apt-get install -y -qq nodejs npm >/dev/null 2>&1 || { apt-get update -qq >/dev/null 2>&1 &&
+    apt-get install -y -qq nodejs npm >/dev/null 2>&1; }) || echo "install.sh: could not install node/npm"
+fi
+if command -v npm >/dev/null 2>&1; then
+  npm install --prefix web --no-audit --no-fund --silent >/dev/null || echo "install.sh: npm install failed"
+else
+  echo "install.sh: no npm: the 3D viewer needs three.js (web/node_modules); GLB tests with three.js skip"
+fi
 # Build the Anny body model's cache once per machine (about 1-2 minutes the
 # first time, instant afterwards): $ANNY_CACHE_DIR or ~/.cache/mosculp/anny.
 "$PY" -m mosculp.body.model

@@ -1,7 +1,9 @@
 """The motion sculpture: closed parts, densification, the printable union, exports."""
 import json
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,8 +13,28 @@ import trimesh
 from mosculp.body.fit import BodyFit, Camera
 from mosculp.body.model import FREE_BONES
 from mosculp.sculpture.build import SculptConfig, closed_volumes, sculpt
-from mosculp.sculpture.parts import ATOMIC_NAMES, NINE, PartSet
+from mosculp.sculpture.parts import ATOMIC_NAMES, COLOURS, NINE, PartSet
 from mosculp.sculpture.voxel import Grid, Union, surface
+
+
+ROOT = Path(__file__).resolve().parents[1]
+THREE = (ROOT / "web" / "node_modules" / "three") if shutil.which("node") else None
+THREE = THREE if THREE is not None and THREE.exists() else None
+
+
+def _three_meshes(path):
+    """The meshes three.js's GLTFLoader makes of a GLB (web/load_glb.mjs, under node)."""
+    r = subprocess.run(["node", str(ROOT / "web" / "load_glb.mjs"), str(path)], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+@pytest.mark.skipif(THREE is None, reason="node or web/node_modules/three missing (install.sh installs them)")
+def test_three_js_opens_the_body_glb(dance_fit):
+    wd, _ = dance_fit
+    (m,) = _three_meshes(wd / "body.glb")
+    assert m["skinned"] and m["triangles"] == 27420
 
 
 @pytest.fixture(scope="module")
@@ -112,6 +134,28 @@ def test_print_size_base_and_formats(tmp_path, body):
     assert len(colours) == len(ATOMIC_NAMES)                            # a colour per part
     col = trimesh.load(tmp_path / "sculpture" / "collection.glb")
     assert len(col.geometry) == 3
+    n_view = sum(len(g.faces) for g in glb.geometry.values())
+    for fmt in ("obj", "ply"):                                          # one mesh, colour per face
+        m = trimesh.load(st["files"][fmt], force="mesh", process=False)
+        assert len(m.faces) == n_view, fmt
+        fc = m.visual.face_colors
+        assert len(np.unique(fc[:, :3], axis=0)) == len(ATOMIC_NAMES), fmt
+
+
+def test_simplify_and_smooth_keep_a_closed_volume(tmp_path, body):
+    fit = _moving_fit(T=3, metres=0.3)
+    fit.save(tmp_path / "body.npz")
+    st = {}
+    for name, kw in (("raw", dict(simplify_mm=0)), ("simplified", dict(simplify_mm=0.1)),
+                     ("smoothed", dict(simplify_mm=0.1, smooth=1.5))):
+        st[name] = sculpt(tmp_path, SculptConfig(parts="all", formats=("stl",), collection=0, **kw), body=body)
+        m = trimesh.load(st[name]["files"]["stl"], force="mesh")
+        assert m.is_watertight and m.is_winding_consistent and m.body_count == 1, name
+        assert len(m.faces) == st[name]["print"]["triangles"]
+    raw, simp, smooth = (st[k]["print"] for k in ("raw", "simplified", "smoothed"))
+    assert simp["triangles"] < 0.7 * raw["triangles"]                   # fewer triangles ...
+    assert simp["volume_mm3"] == pytest.approx(raw["volume_mm3"], rel=0.005)   # ... the same solid
+    assert smooth["volume_mm3"] == pytest.approx(raw["volume_mm3"], rel=0.10)
 
 
 def test_dance_right_lower_arm_and_whole_body_print_files(dance_fit):
@@ -129,6 +173,17 @@ def test_dance_right_lower_arm_and_whole_body_print_files(dance_fit):
             assert m.is_watertight and m.volume > 0, (parts, fmt)
             vol = m.volume / scale3                                     # back to body-scale m^3
             assert st["sample_volume_max_m3"] < vol < st["sample_volume_sum_m3"], (parts, fmt, vol)
+        assert st["print"]["shells"] == 1 and st["print"]["pieces"] == 1, parts
+        glb = trimesh.load(wd / "sculpture" / "sculpture.glb")
+        assert len(glb.geometry) == len(st["parts"])
+        if THREE is None:
+            continue
+        meshes = _three_meshes(wd / "sculpture" / "sculpture.glb")
+        assert sorted(m["name"] for m in meshes) == sorted(p.replace(".", "") for p in st["parts"])
+        for m in meshes:                   # three.js sees the part's colour, and every triangle trimesh sees
+            name = next(p for p in st["parts"] if p.replace(".", "") == m["name"])
+            assert np.allclose(m["color"], np.round(np.array(COLOURS[name]) * 255) / 255, atol=1e-3), name
+            assert m["triangles"] == len(glb.geometry[name].faces)
 
 
 def test_sculpt_bad_requests_are_clear_errors(tmp_path):

@@ -74,6 +74,7 @@ def _sculpt(args) -> int:
     fps = BodyFit.load(bp).fps
     cfg = SculptConfig(parts=args.parts, start=_span_value(args.from_, fps), end=_span_value(args.to, fps),
                        tol=args.tol / 100, detail=args.detail / 1000, method=args.method, smooth=args.smooth,
+                       simplify_mm=args.simplify,
                        print_size=args.print_size / 100, base=args.base,
                        formats=tuple(f.strip() for f in args.format.split(",") if f.strip()),
                        collection=args.collection)
@@ -82,7 +83,8 @@ def _sculpt(args) -> int:
     print(f"swept {', '.join(st['parts'])} over frames {st['frames'][0]:g}-{st['frames'][1]:g}: {st['samples']} "
           f"samples, largest vertex step {st['max_step_m'] * 100:.2f} cm (tolerance {cfg.tol * 100:g} cm); "
           f"print {pr['longest_side_mm']:.0f} mm, {'watertight' if pr['watertight'] else 'NOT watertight'}, "
-          f"{pr['volume_mm3'] / 1000:.0f} cm^3, {pr['pieces']} piece(s)")
+          f"{pr['volume_mm3'] / 1000:.0f} cm^3, {pr['pieces']} piece(s), {pr['shells']} shell(s), "
+          f"{pr['triangles']:,} triangles")
     for w in st["warnings"]:
         print(f"mosculp: warning: {w}", file=sys.stderr)
     print("wrote " + ", ".join(Path(p).name for p in st["files"].values()) + f" in {args.workdir}/sculpture/")
@@ -134,6 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--detail", type=float, default=5.0, help="voxel size, mm at body scale (default 5)")
     s.add_argument("--method", choices=["voxel", "manifold"], default="voxel", help="union method")
     s.add_argument("--smooth", type=float, default=0.0, help="extra smoothing of the surface, voxels")
+    s.add_argument("--simplify", type=float, default=0.1,
+                   help="simplify the print mesh while no point moves more than this, mm at print size "
+                        "(default 0.1; 0: off)")
     s.add_argument("--print-size", type=float, default=30.0, help="longest side of the print, cm (default 30)")
     s.add_argument("--base", action="store_true", help="add a base plate joined to the sculpture")
     s.add_argument("--format", default="stl,3mf,glb", help="stl, 3mf, obj, ply, glb (comma-separated)")

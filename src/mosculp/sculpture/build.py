@@ -36,6 +36,8 @@ class SculptConfig:
     - ``start``/``end``: span in fit frames (inclusive; None = the whole clip);
     - ``tol``: largest vertex step between samples (m); ``detail``: voxel size (m, body scale);
     - ``method``: ``voxel`` or ``manifold``; ``smooth``: blur of the occupancy (voxels);
+    - ``simplify_mm``: the print mesh is simplified (manifold3d, stays a closed manifold) as long
+      as no point moves more than this at print size (0 = keep every marching-cubes triangle);
     - ``print_size``: longest side of the print (m); ``base``: add a base plate
       (``base_mm`` thick) joined to the sculpture; ``min_wall_mm``: thinnest printable wall;
     - ``formats``: files to write; ``collection``: bodies in the "collection of humans".
@@ -47,6 +49,7 @@ class SculptConfig:
     detail: float = 0.005
     method: str = "voxel"
     smooth: float = 0.0
+    simplify_mm: float = 0.1
     print_size: float = 0.30
     base: bool = False
     base_mm: float = 4.0
@@ -59,6 +62,45 @@ class SculptConfig:
 def _to_gltf(v: np.ndarray) -> np.ndarray:
     """World (Z up) -> glTF (Y up)."""
     return np.stack([v[:, 0], v[:, 2], -v[:, 1]], 1)
+
+
+def simplify(v: np.ndarray, f: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Closed mesh (vertices (n, 3), faces (m, 3)) -> the same volume with fewer triangles:
+    manifold3d collapses edges while no point moves more than ``tol`` (vertex units).
+
+    manifold3d may bring two sheets together so that distinct vertices coincide; a file format
+    that stores positions only (STL) then merges them into an edge of four triangles. Such a
+    result is rejected and the tolerance halved (down to tol / 8, then the input is kept)."""
+    import manifold3d as m3d
+    m = m3d.Manifold(m3d.Mesh(vert_properties=np.ascontiguousarray(v, np.float32),
+                              tri_verts=np.ascontiguousarray(f, np.uint32)))
+    if m.status() != m3d.Error.NoError:
+        return v, f
+    for t in (tol, tol / 2, tol / 4, tol / 8):
+        out = m.simplify(t).to_mesh()
+        sv = np.asarray(out.vert_properties)[:, :3].astype(np.float64)
+        sf = np.asarray(out.tri_verts).astype(np.int64)
+        if closed_by_position(sv, sf):
+            return sv, sf
+    return v, f
+
+
+def closed_by_position(v: np.ndarray, f: np.ndarray) -> bool:
+    """Whether the mesh stays closed and manifold once vertices at equal float32 positions are
+    merged (as an STL reader does): every edge in exactly two triangles, in opposite directions."""
+    v32 = np.ascontiguousarray(v, np.float32)
+    _, inv = np.unique(v32.view(np.dtype((np.void, 12))).ravel(), return_inverse=True)
+    g = inv.reshape(-1)[f]
+    if (g[:, 0] == g[:, 1]).any() or (g[:, 1] == g[:, 2]).any() or (g[:, 0] == g[:, 2]).any():
+        return False
+    n = np.int64(g.max()) + 1
+    a, b = g.ravel(), g[:, [1, 2, 0]].ravel()
+    directed = np.sort(a * n + b)
+    if (np.diff(directed) == 0).any():
+        return False                                   # a directed edge twice: four triangles or a flip
+    rev = b * n + a
+    i = np.minimum(np.searchsorted(directed, rev), len(directed) - 1)
+    return bool((directed[i] == rev).all())
 
 
 def union_manifold(meshes: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
@@ -176,14 +218,23 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
     printed.apply_translation(-printed.bounds[0])
     printed.apply_scale(scale * 1000.0)                                    # millimetres
     t0 = time.perf_counter()
+    st["triangles_marching_cubes"] = int(len(printed.faces))
+    if cfg.simplify_mm > 0:
+        printed = trimesh.Trimesh(*simplify(printed.vertices, printed.faces, cfg.simplify_mm), process=False)
+    times["simplify_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     written = {}
     for fmt in PRINT_FORMATS:
         if fmt in cfg.formats:
             p = out / f"sculpture.{fmt}"
+            t1 = time.perf_counter()
             printed.export(p)
             written[fmt] = str(p)
+            times[f"write_{fmt}_s"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     # checks on what was written (read back)
     back = trimesh.load(written.get("stl") or written.get("3mf"), force="mesh") if written else printed
+    times["read_back_s"] = time.perf_counter() - t1
     from scipy.ndimage import label
     n_pieces = int(label(occ)[1])                                          # solid pieces (face-connected voxels)
     st["print"] = {"longest_side_mm": float(back.extents.max()), "watertight": bool(back.is_watertight),
@@ -191,7 +242,9 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
                    "pieces": n_pieces, "shells": int(back.body_count), "triangles": int(len(back.faces)),
                    "scale": scale}
     st["volume_m3"] = float(mesh.volume)
+    t1 = time.perf_counter()
     n_thin, where = thin_spots(occ, grid, cfg.min_wall_mm / 1000 / scale)
+    times["thin_spots_s"] = time.perf_counter() - t1
     st["print"]["thin_spots"] = n_thin
     st["print"]["thinnest_at_m"] = None if where is None else [float(x) for x in where]
     warnings = []
@@ -212,12 +265,19 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
     parts_v, parts_f, parts_id = [], [], []
     off = 0
     prog.phase("sculpt: display", len(part_occ))
-    for n_done, (a, (i0, o)) in enumerate(part_occ.items()):
-        prog(n_done)
-        g = Grid(grid.origin + i0 * grid.h, grid.h, o.shape)
-        va, fa = surface(o, g, max(cfg.smooth, 0.6))
-        parts_v.append(va), parts_f.append(fa + off), parts_id.append(np.full(len(fa), ATOMIC_NAMES.index(a)))
-        off += len(va)
+
+    def display_part(item):
+        a, (i0, o) = item
+        va, fa = surface(o, Grid(grid.origin + i0 * grid.h, grid.h, o.shape), max(cfg.smooth, 0.6))
+        if cfg.simplify_mm > 0 and len(fa):
+            va, fa = simplify(va, fa, cfg.detail / 5)                       # 1 mm at the default detail
+        return a, va, fa
+
+    with ThreadPoolExecutor(max_workers=2) as ex:
+        for n_done, (a, va, fa) in enumerate(ex.map(display_part, part_occ.items())):
+            parts_v.append(va), parts_f.append(fa + off), parts_id.append(np.full(len(fa), ATOMIC_NAMES.index(a)))
+            off += len(va)
+            prog(n_done + 1)
     prog.close()
     dv, df, dpid = np.concatenate(parts_v), np.concatenate(parts_f), np.concatenate(parts_id)
     np.savez(out / "display.npz", vertices=dv.astype(np.float32), faces=df.astype(np.int32),
@@ -233,7 +293,7 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
                     continue
                 fk = df[sel]
                 used, inv = np.unique(fk, return_inverse=True)
-                col = (np.array(COLOURS[a] + (1.0,)) * 255).astype(np.uint8)
+                col = np.round(np.array(COLOURS[a] + (1.0,)) * 255).astype(np.uint8)
                 mk = trimesh.Trimesh(_to_gltf(dv[used]), inv.reshape(-1, 3), process=False,
                                      face_colors=np.tile(col, (len(fk), 1)))
                 if fmt == "glb":
@@ -286,16 +346,34 @@ def thin_samples(P: np.ndarray, tol: float) -> np.ndarray:
     return np.unique(np.array(keep))
 
 
-def closed_volumes(P: np.ndarray, F: np.ndarray, chunk: int = 256) -> np.ndarray:
-    """(S, n, 3) vertices of closed meshes with faces F -> (S,) enclosed volumes (m^3)."""
-    out = np.empty(len(P))
-    for s in range(0, len(P), chunk):
-        a, b, c = (P[s:s + chunk, F[:, k]].astype(np.float64) for k in range(3))
-        det = (a[..., 0] * (b[..., 1] * c[..., 2] - b[..., 2] * c[..., 1])
-               + a[..., 1] * (b[..., 2] * c[..., 0] - b[..., 0] * c[..., 2])
-               + a[..., 2] * (b[..., 0] * c[..., 1] - b[..., 1] * c[..., 0]))
-        out[s:s + chunk] = det.sum(1) / 6
-    return out
+def closed_volumes(P: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(S, n, 3) vertices of closed meshes with faces F (m, 3) -> (S,) enclosed volumes (m^3):
+    the sum of signed tetrahedra (origin, a, b, c) / 6, accumulated in float64 (compiled)."""
+    return _volume_kernel()(np.ascontiguousarray(P, np.float32), np.ascontiguousarray(F, np.int64))
+
+
+_VOLUME_KERNEL = None
+
+
+def _volume_kernel():
+    global _VOLUME_KERNEL
+    if _VOLUME_KERNEL is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def kernel(P, F):                                                  # pragma: no cover - compiled
+            out = np.zeros(P.shape[0])
+            for s in range(P.shape[0]):
+                acc = 0.0
+                for t in range(F.shape[0]):
+                    a, b, c = P[s, F[t, 0]], P[s, F[t, 1]], P[s, F[t, 2]]
+                    acc += (float(a[0]) * (float(b[1]) * c[2] - float(b[2]) * c[1])
+                            + float(a[1]) * (float(b[2]) * c[0] - float(b[0]) * c[2])
+                            + float(a[2]) * (float(b[0]) * c[1] - float(b[1]) * c[0]))
+                out[s] = acc / 6.0
+            return out
+        _VOLUME_KERNEL = kernel
+    return _VOLUME_KERNEL
 
 
 def _clean(occ: np.ndarray, keep_fraction: float = 0.01) -> tuple[np.ndarray, int]:

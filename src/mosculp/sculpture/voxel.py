@@ -127,12 +127,17 @@ class Union:
 
 def surface(occ: np.ndarray, grid: Grid, smooth: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Occupancy -> (vertices (n, 3) m, faces (m, 3)) closed, outward-oriented surface
-    (marching cubes at 0.5; ``smooth`` > 0: Gaussian blur of the occupancy, in voxels, first)."""
+    (marching cubes at 0.5; ``smooth`` > 0: Gaussian blur of the occupancy, in voxels, first).
+
+    Blurring can seal a narrow channel to the outside and leave an enclosed void; such voids
+    are filled before marching cubes, so the surface is one outer shell per solid piece."""
     from skimage.measure import marching_cubes
     vol = np.pad(occ.astype(np.float32), 1)
     if smooth > 0:
-        from scipy.ndimage import gaussian_filter
+        from scipy.ndimage import binary_fill_holes, gaussian_filter
         vol = gaussian_filter(vol, smooth)
+        inside = vol > 0.5
+        vol[binary_fill_holes(inside) & ~inside] = 1.0
     if vol.max() <= 0.5:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
     v, f, _, _ = marching_cubes(vol, 0.5, gradient_direction="ascent", allow_degenerate=False)
