@@ -9,6 +9,12 @@ extra=""
 [ "${1:-}" = "--test" ] && extra="[test]"
 # The BlazePose models ship inside this wheel; its own dependencies (jax,
 # opencv-contrib, matplotlib, ...) are not needed to read them.
+# Rendering needs EGL + Mesa (software OpenGL on CPU); Debian packages when missing and we are root.
+if ! ldconfig -p 2>/dev/null | grep -q "libEGL_mesa.so" && command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+  pk="libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libglx-mesa0 libgles2"
+  (apt-get install -y -qq $pk >/dev/null 2>&1 || { apt-get update -qq >/dev/null 2>&1 &&
+    apt-get install -y -qq $pk >/dev/null 2>&1; }) || echo "install.sh: could not install the EGL/Mesa libraries"
+fi
 "$PY" -m pip install --quiet --no-deps "mediapipe==0.10.14"
 "$PY" -m pip install --quiet -e ".${extra}"
 # three.js for the browser viewer (and the tests that open our GLB files with it), from npm

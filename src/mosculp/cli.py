@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 import numpy as np
@@ -66,18 +67,13 @@ def _sculpt(args) -> int:
 
     from .body.fit import BodyFit
     from .errors import MosculpError
-    from .sculpture.build import SculptConfig, sculpt
+    from .sculpture.build import sculpt
 
     bp = Path(args.workdir) / "body.npz"
     if not bp.exists():
         raise MosculpError(f"{bp} not found: run `mosculp fit {args.workdir}` first")
     fps = BodyFit.load(bp).fps
-    cfg = SculptConfig(parts=args.parts, start=_span_value(args.from_, fps), end=_span_value(args.to, fps),
-                       tol=args.tol / 100, detail=args.detail / 1000, method=args.method, smooth=args.smooth,
-                       simplify_mm=args.simplify,
-                       print_size=args.print_size / 100, base=args.base,
-                       formats=tuple(f.strip() for f in args.format.split(",") if f.strip()),
-                       collection=args.collection)
+    cfg = _sculpt_config(args, fps)
     st = sculpt(args.workdir, cfg, progress=not args.quiet)
     pr = st["print"]
     print(f"swept {', '.join(st['parts'])} over frames {st['frames'][0]:g}-{st['frames'][1]:g}: {st['samples']} "
@@ -89,6 +85,109 @@ def _sculpt(args) -> int:
         print(f"mosculp: warning: {w}", file=sys.stderr)
     print("wrote " + ", ".join(Path(p).name for p in st["files"].values()) + f" in {args.workdir}/sculpture/")
     return 0
+
+
+def _sculpt_config(args, fps):
+    from .sculpture.build import SculptConfig
+    return SculptConfig(parts=args.parts, start=_span_value(args.from_, fps), end=_span_value(args.to, fps),
+                        tol=args.tol / 100, detail=args.detail / 1000, method=args.method, smooth=args.smooth,
+                        simplify_mm=args.simplify, print_size=args.print_size / 100, base=args.base,
+                        formats=tuple(f.strip() for f in args.format.split(",") if f.strip()),
+                        collection=args.collection)
+
+
+def _render_config(args):
+    from .render.stage import RenderConfig
+    return RenderConfig(materials=args.material, lights=args.lights, specular=not args.no_specular,
+                        shadows=not args.no_shadows, transparency=args.transparency, keyframes=args.keyframes,
+                        size=args.size, outputs=tuple(o.strip() for o in args.outputs.split(",") if o.strip()),
+                        device=args.render_device)
+
+
+def _render(args) -> int:
+    from pathlib import Path
+
+    from .render.stage import render
+    st = render(args.workdir, _render_config(args), progress=not args.quiet)
+    _report_render(Path(args.workdir), st)
+    return 0
+
+
+def _report_render(wd, st) -> None:
+    names = {"still": "still.png", "video": "growing.mp4", "scene": "scene.png", "turntable": "turntable.mp4"}
+    made = [names[k] for k in names if k in st]
+    if "video" in st:
+        v = st["video"]
+        print(f"person depth vs mask: IoU {v['person_iou_refined']:.3f} refined ({v['person_iou_raw']:.3f} raw body)")
+    print(f"wrote {', '.join(made)} in {wd}/render/")
+
+
+def _run(args) -> int:
+    from pathlib import Path
+
+    from .body.fit import FitConfig
+    from .pipeline import TrackConfig, run
+    from .video import probe_video
+
+    fps = probe_video(args.video).fps
+    tc = TrackConfig(start=getattr(args, "start", 0), end=getattr(args, "end", None))
+    times = run(args.video, args.output, tc, FitConfig(device=args.device), _sculpt_config(args, fps),
+                _render_config(args), progress=not args.quiet, log=(lambda m: None) if args.quiet else print)
+    st = json.loads((Path(args.output) / "render" / "render.json").read_text())
+    _report_render(Path(args.output), st)
+    pr = json.loads((Path(args.output) / "sculpture" / "sculpture.json").read_text())["print"]
+    print(f"printable: {args.output}/sculpture/sculpture.stl ({pr['longest_side_mm']:.0f} mm, "
+          f"{'watertight' if pr['watertight'] else 'NOT watertight'}); stages run: "
+          + (", ".join(f"{k} {v:.0f} s" for k, v in times.items()) or "none (all up to date)"))
+    return 0
+
+
+def _demo(args) -> int:
+    from pathlib import Path
+
+    from .demo import make_demo_clip
+    out = Path(args.output)
+    clip = out / "demo_clip.mp4"
+    if not clip.exists():
+        if not args.quiet:
+            print(f"mosculp demo: rendering the input clip {clip} (Anny dancing)", file=sys.stderr)
+        make_demo_clip(clip, device=args.render_device)
+    args.video = str(clip)
+    return _run(args)
+
+
+def _add_sculpt_args(s, parts_default="all"):
+    s.add_argument("--parts", default=parts_default,
+                   help="comma-separated parts or groups: all, body, arms, legs, upper_arm.L/R, lower_arm.L/R, "
+                        f"upper_leg.L/R, lower_leg.L/R, torso, head, hand.L/R, foot.L/R, ... (default {parts_default})")
+    s.add_argument("--from", dest="from_", default=None, help="start: frame number or seconds (e.g. 2.5s)")
+    s.add_argument("--to", default=None, help="end (inclusive): frame number or seconds")
+    s.add_argument("--tol", type=float, default=1.0, help="largest vertex step between samples, cm (default 1)")
+    s.add_argument("--detail", type=float, default=5.0, help="voxel size, mm at body scale (default 5)")
+    s.add_argument("--method", choices=["voxel", "manifold"], default="voxel", help="union method")
+    s.add_argument("--smooth", type=float, default=0.0, help="extra smoothing of the surface, voxels")
+    s.add_argument("--simplify", type=float, default=0.1,
+                   help="simplify the print mesh while no point moves more than this, mm at print size "
+                        "(default 0.1; 0: off)")
+    s.add_argument("--print-size", type=float, default=30.0, help="longest side of the print, cm (default 30)")
+    s.add_argument("--base", action="store_true", help="add a base plate joined to the sculpture")
+    s.add_argument("--format", default="stl,3mf,glb", help="stl, 3mf, obj, ply, glb (comma-separated)")
+    s.add_argument("--collection", type=int, default=8, help="bodies in collection.glb (0: none)")
+
+
+def _add_render_args(r):
+    r.add_argument("--material", default="marble",
+                   help="leather, tarp, wood, marble, metal, glass, original, plain; per part: "
+                        "'marble,arms=metal,torso=wood' (default marble)")
+    r.add_argument("--lights", default="left,right,top", help="any of left, right, top (default all three)")
+    r.add_argument("--no-specular", action="store_true", help="matte surfaces")
+    r.add_argument("--no-shadows", action="store_true", help="no shadows")
+    r.add_argument("--transparency", type=float, default=0.0, help="sculpture transparency 0-0.8 (default 0)")
+    r.add_argument("--keyframes", type=int, default=4, help="copies of the person in the still (default 4)")
+    r.add_argument("--size", type=int, default=1280, help="longest side of the images and video, px")
+    r.add_argument("--outputs", default="still,video,scene,turntable",
+                   help="any of still, video, scene, turntable (default all)")
+    r.add_argument("--render-device", default="auto", help="OpenGL over EGL: auto (GPU if any), cpu")
 
 
 def _tracked(workdir):
@@ -127,24 +226,29 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(func=_fit)
     s = sub.add_parser("sculpt", help="the motion sculpture from the fitted body: print and view files")
     s.add_argument("workdir", help="work folder of `mosculp fit`")
-    s.add_argument("--parts", default="all",
-                   help="comma-separated parts or groups: all, body, arms, legs, upper_arm.L/R, lower_arm.L/R, "
-                        "upper_leg.L/R, lower_leg.L/R, torso, head, hand.L/R, foot.L/R, ... (default all)")
-    s.add_argument("--from", dest="from_", default=None, help="start: frame number or seconds (e.g. 2.5s)")
-    s.add_argument("--to", default=None, help="end (inclusive): frame number or seconds")
-    s.add_argument("--tol", type=float, default=1.0, help="largest vertex step between samples, cm (default 1)")
-    s.add_argument("--detail", type=float, default=5.0, help="voxel size, mm at body scale (default 5)")
-    s.add_argument("--method", choices=["voxel", "manifold"], default="voxel", help="union method")
-    s.add_argument("--smooth", type=float, default=0.0, help="extra smoothing of the surface, voxels")
-    s.add_argument("--simplify", type=float, default=0.1,
-                   help="simplify the print mesh while no point moves more than this, mm at print size "
-                        "(default 0.1; 0: off)")
-    s.add_argument("--print-size", type=float, default=30.0, help="longest side of the print, cm (default 30)")
-    s.add_argument("--base", action="store_true", help="add a base plate joined to the sculpture")
-    s.add_argument("--format", default="stl,3mf,glb", help="stl, 3mf, obj, ply, glb (comma-separated)")
-    s.add_argument("--collection", type=int, default=8, help="bodies in collection.glb (0: none)")
+    _add_sculpt_args(s)
     s.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     s.set_defaults(func=_sculpt)
+    r = sub.add_parser("render", help="the sculpture in the video, in a synthetic scene and on a turntable")
+    r.add_argument("workdir", help="work folder of `mosculp sculpt`")
+    _add_render_args(r)
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    r.set_defaults(func=_render)
+    for name, helptext in (("run", "the whole job on a video: track, fit, sculpt, render (cached stages)"),
+                           ("demo", "render a built-in clip of Anny dancing, then run the whole job on it")):
+        p = sub.add_parser(name, help=helptext)
+        if name == "run":
+            p.add_argument("video", help="video file or folder of images")
+            p.add_argument("-o", "--output", required=True, help="work folder")
+            p.add_argument("--start", type=int, default=0, help="first frame of the video (0-based)")
+            p.add_argument("--end", type=int, default=None, help="stop before this frame")
+        else:
+            p.add_argument("-o", "--output", default="mosculp-demo", help="work folder (default ./mosculp-demo)")
+        p.add_argument("--device", default="auto", help="fit device: cpu, cuda or auto")
+        _add_sculpt_args(p, "arms" if name == "demo" else "all")
+        _add_render_args(p)
+        p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+        p.set_defaults(func=_run if name == "run" else _demo)
     return ap
 
 

@@ -168,7 +168,7 @@ def track_summary(info: VideoInfo, trk: Track, times: dict) -> dict:
     """The JSON summary of a track: clip facts, how many frames have a person, per-joint confidence."""
     present = trk.present
     return {
-        "video": info.path,
+        "video": str(Path(info.path).resolve()) if Path(info.path).exists() else info.path,
         "width": trk.image_size[0], "height": trk.image_size[1], "fps": trk.fps, "rotation": info.rotation,
         "start": trk.start, "frames": trk.num_frames,
         "frames_with_person": int(present.sum()),
@@ -216,3 +216,70 @@ def fit(workdir: str | os.PathLike, config=None, progress=True):
     stats = dict(result.stats, glb=glb, glb_seconds=time.perf_counter() - t0, device=cfg.device)
     (out / "fit.json").write_text(json.dumps(stats, indent=2, default=float))
     return result
+
+
+def _key(obj) -> str:
+    """A stable text key of a stage's inputs (configs as dicts, paths with size and mtime)."""
+    from dataclasses import asdict, is_dataclass
+
+    def norm(o):
+        if is_dataclass(o):
+            return norm(asdict(o))
+        if isinstance(o, dict):
+            return {str(k): norm(v) for k, v in sorted(o.items(), key=lambda kv: str(kv[0]))}
+        if isinstance(o, (list, tuple)):
+            return [norm(v) for v in o]
+        if isinstance(o, Path):
+            st = o.stat() if o.exists() else None
+            return [str(o.resolve()), st.st_size if st else None, st.st_mtime_ns if st else None]
+        return o if isinstance(o, (int, float, str, bool, type(None))) else repr(o)
+    return json.dumps(norm(obj), sort_keys=True)
+
+
+def run(video, workdir, track_config=None, fit_config=None, sculpt_config=None, render_config=None,
+        progress=True, log=print) -> dict:
+    """The whole job (``mosculp run``): track, fit, sculpt and render, each stage skipped when
+    its artifact is there and its inputs and settings are those it was made from (recorded in
+    ``workdir/run.json``), so a re-run with another style only re-renders. A stage that fails
+    leaves the earlier stages' artifacts in place."""
+    from .body.fit import FitConfig
+    from .render.stage import RenderConfig, render
+    from .sculpture.build import SculptConfig, sculpt
+
+    wd = Path(workdir)
+    wd.mkdir(parents=True, exist_ok=True)
+    rec_path = wd / "run.json"
+    try:
+        rec = json.loads(rec_path.read_text()) if rec_path.exists() else {}
+    except ValueError:
+        rec = {}
+    tc, fc = track_config or TrackConfig(), fit_config or FitConfig()
+    sc, rc = sculpt_config or SculptConfig(), render_config or RenderConfig()
+    tc.overlay = False
+    keys = {"track": _key([Path(video), tc])}
+    keys["fit"] = _key([keys["track"], fc])
+    keys["sculpt"] = _key([keys["fit"], {k: v for k, v in asdict(sc).items() if k != "stats"}])
+    keys["render"] = _key([keys["sculpt"], rc])
+    done = {"track": wd / "keypoints.npz", "fit": wd / "body.npz", "sculpt": wd / "sculpture" / "sculpture.json",
+            "render": wd / "render" / "render.json"}
+    stale = False
+    times = {}
+    for stage in ("track", "fit", "sculpt", "render"):
+        if not stale and rec.get(stage) == keys[stage] and done[stage].exists():
+            log(f"mosculp: {stage}: up to date ({done[stage].name})")
+            continue
+        stale = True
+        t0 = time.perf_counter()
+        if stage == "track":
+            track(video, wd, tc, progress=progress)
+        elif stage == "fit":
+            fit(wd, fc, progress=progress)
+        elif stage == "sculpt":
+            sculpt(wd, sc, progress=progress)
+        else:
+            render(wd, rc, progress=progress)
+        times[stage] = time.perf_counter() - t0
+        rec[stage] = keys[stage]
+        rec_path.write_text(json.dumps(rec, indent=1))
+    return times
+

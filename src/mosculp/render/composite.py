@@ -1,0 +1,130 @@
+"""3D-aware compositing: the person's depth refined to the mask, front/behind by a Potts MRF,
+a clean background plate, and the layers put together. Pure numpy/scipy on image arrays.
+
+Images are ``(H, W, 3) float32`` sRGB 0-1; depths ``(H, W) float32`` metres along the
+optical axis with ``inf`` where a layer is absent; masks ``(H, W) bool``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import binary_erosion, distance_transform_edt
+
+
+def refine_depth(body_depth: np.ndarray, mask: np.ndarray, max_fill_px: float) -> np.ndarray:
+    """The fitted body's depth carried to the person mask: inside the mask every pixel within
+    ``max_fill_px`` of the body's silhouette takes the depth of the nearest body pixel (hair,
+    clothes, a body slightly off); body pixels outside the mask are dropped (background seen
+    past a limb). Mask pixels farther than that from the body (other objects the segmenter
+    took for the person) stay empty. Returns (H, W) depth, inf = not the person."""
+    body = np.isfinite(body_depth)
+    out = np.full(body_depth.shape, np.inf, np.float32)
+    if not body.any() or not mask.any():
+        return out
+    dist, (iy, ix) = distance_transform_edt(~body, return_indices=True)
+    take = mask & (dist <= max_fill_px)
+    out[take] = body_depth[iy[take], ix[take]]
+    return out
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two masks (1.0 when both are empty)."""
+    u = np.logical_or(a, b).sum()
+    return 1.0 if u == 0 else float(np.logical_and(a, b).sum() / u)
+
+
+def front_mrf(front_depth: np.ndarray, back_depth: np.ndarray, sigma: float = 0.03, beta: float = 1.5,
+              iters: int = 6) -> np.ndarray:
+    """Where layer A (``front_depth``) is in front of layer B: a binary MRF over the pixels where
+    both are present, unary cost from the depth difference (logistic, ``sigma`` m), Potts
+    pairwise cost ``beta`` per 4-neighbour with another label, minimised by checkerboard ICM.
+    Where only one layer is present the answer is that layer. Returns (H, W) bool: A wins."""
+    a, b = np.isfinite(front_depth), np.isfinite(back_depth)
+    win = a & ~b
+    both = a & b
+    if not both.any():
+        return win
+    ys, xs = np.nonzero(both)
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    with np.errstate(invalid="ignore"):
+        d = (back_depth[y0:y1, x0:x1] - front_depth[y0:y1, x0:x1]) / sigma  # > 0: A nearer
+    d = np.where(np.isfinite(d), d, 0.0)
+    d = np.clip(d, -50, 50)
+    cost_a = np.logaddexp(0, -d)                                            # -log sigmoid(d)
+    cost_b = np.logaddexp(0, d)
+    m = both[y0:y1, x0:x1]
+    from scipy.ndimage import uniform_filter
+    lab = uniform_filter(np.where(m, d, 0.0), 5) > 0                       # start from the locally averaged vote
+    fixed_a = (a & ~b)[y0:y1, x0:x1]                                        # neighbours outside the overlap
+    H, W = lab.shape
+    yy, xx = np.mgrid[0:H, 0:W]
+    for _ in range(iters):
+        for parity in (0, 1):
+            la = np.where(m, lab, fixed_a).astype(np.float32)
+            valid = (m | fixed_a | (~np.isfinite(front_depth[y0:y1, x0:x1]) & np.isfinite(back_depth[y0:y1, x0:x1])))
+            n_a = np.zeros((H, W), np.float32)
+            n_all = np.zeros((H, W), np.float32)
+            for sl_dst, sl_src in (((slice(1, None), slice(None)), (slice(None, -1), slice(None))),
+                                   ((slice(None, -1), slice(None)), (slice(1, None), slice(None))),
+                                   ((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
+                                   ((slice(None), slice(None, -1)), (slice(None), slice(1, None)))):
+                n_a[sl_dst] += la[sl_src] * valid[sl_src]
+                n_all[sl_dst] += valid[sl_src]
+            e_a = cost_a + beta * (n_all - n_a)
+            e_b = cost_b + beta * n_a
+            upd = m & ((yy + xx) % 2 == parity)
+            lab = np.where(upd, e_a < e_b, lab)
+    win = win.copy()
+    win[y0:y1, x0:x1] |= m & lab
+    return win
+
+
+def background_plate(frames: np.ndarray, masks: np.ndarray, dilate_px: int = 9) -> np.ndarray:
+    """(N, H, W, 3) frames and (N, H, W) person masks -> (H, W, 3) clean background: the per-pixel
+    temporal median of the frames where the (dilated) person is absent; pixels the person never
+    leaves are inpainted from their surroundings."""
+    import cv2
+    N, H, W, _ = frames.shape
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1))
+    free = np.stack([~cv2.dilate(m.astype(np.uint8), k).astype(bool) for m in masks])      # (N, H, W)
+    data = np.where(free[..., None], frames.astype(np.float32), np.nan)
+    with np.errstate(all="ignore"):
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            plate = np.nanmedian(data, axis=0)
+    hole = ~free.any(0)
+    plate = np.where(np.isfinite(plate), plate, 0).astype(np.uint8 if frames.dtype == np.uint8 else np.float32)
+    if hole.any():
+        u8 = plate if plate.dtype == np.uint8 else np.clip(plate * 255, 0, 255).astype(np.uint8)
+        u8 = cv2.inpaint(np.ascontiguousarray(u8), hole.astype(np.uint8) * 255, 5, cv2.INPAINT_TELEA)
+        plate = u8 if frames.dtype == np.uint8 else u8.astype(np.float32) / 255
+    return plate
+
+
+def vertex_colours_from_image(P_cam: np.ndarray, K: np.ndarray, image: np.ndarray, depth: np.ndarray,
+                              mask: np.ndarray, erode_px: int = 4, tol: float = 0.05) -> np.ndarray:
+    """The "original texture": (n, 3) camera-frame vertices -> (n, 3) colours (0-1) cast from the
+    image. A vertex takes the pixel it projects to when it is visible there (its depth within
+    ``tol`` m of the rendered body depth) and the pixel is inside the eroded person mask;
+    otherwise the colour of the nearest pixel inside that mask."""
+    H, W = mask.shape
+    img = image.astype(np.float32) / (255.0 if image.dtype == np.uint8 else 1.0)
+    z = np.maximum(P_cam[:, 2], 1e-3)
+    u = np.clip(np.rint(P_cam[:, 0] / z * K[0, 0] + K[0, 2]), 0, W - 1).astype(int)
+    v = np.clip(np.rint(P_cam[:, 1] / z * K[1, 1] + K[1, 2]), 0, H - 1).astype(int)
+    inner = binary_erosion(mask, iterations=erode_px) if erode_px else mask
+    if not inner.any():
+        inner = mask
+    if not inner.any():
+        return np.full((len(P_cam), 3), 0.6, np.float32)
+    _, (iy, ix) = distance_transform_edt(~inner, return_indices=True)
+    visible = inner[v, u] & (np.abs(depth[v, u] - P_cam[:, 2]) < tol)
+    vv = np.where(visible, v, iy[v, u])
+    uu = np.where(visible, u, ix[v, u])
+    return img[vv, uu]
+
+
+def over(base: np.ndarray, top: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """``top`` over ``base`` with per-pixel opacity (H, W)."""
+    a = alpha[..., None]
+    return base * (1 - a) + top * a

@@ -1,0 +1,91 @@
+"""Checks of the compositing against a known body (the demo clip, clips rendered from mocap)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def truth_person_depth(truth, body, ts, K: np.ndarray, width: int, height: int, renderer=None) -> np.ndarray:
+    """The known body's depth (H, W) m, nearest over fit frames ``ts`` (inf off the body).
+    ``truth`` is a BodyFit of the true motion; depth is along the optical axis, so the world
+    frames of truth and fit need not agree."""
+    from ..sculpture.parts import PartSet
+    from ..sculpture.sweep import world_vertices
+    from .gl import LightRig, Mesh, Renderer
+    from .materials import MATERIALS
+    whole = PartSet.from_body(body).part("all")
+    ts = np.asarray(ts, int)
+    V = whole.close(world_vertices(truth, body, truth.pose[ts], truth.translation[ts], whole.vertices))
+    r = renderer or Renderer(width, height)
+    out = np.full((height, width), np.inf, np.float32)
+    rig = LightRig.around(V.reshape(-1, 3).mean(0), 1.0, truth.world_from_camera, ("top",))
+    for v in V:
+        r.begin(K, truth.world_from_camera, rig, [MATERIALS["plain"]], shadows=False)
+        r.draw(Mesh(v, whole.faces, np.zeros(len(v))), cast_shadows=False)
+        out = np.minimum(out, r.read().depth)
+    if renderer is None:
+        r.release()
+    return out
+
+
+def truth_sculpture_depth(truth, body, parts: list[str], span, K: np.ndarray, width: int, height: int,
+                          tol: float = 0.02) -> np.ndarray:
+    """Depth (H, W) of the sculpture the known motion sweeps (the same parts and span): the
+    nearest surface over its densified closed part meshes, accumulated in one depth buffer."""
+    from ..sculpture.parts import PartSet
+    from ..sculpture.sweep import densify
+    from .gl import LightRig, Mesh, Renderer
+    from .materials import MATERIALS
+    sel = PartSet.from_body(body).part(list(parts))
+    sw = densify(truth, body, sel.vertices, span[0], span[1], tol)
+    lookup = np.full(int(sel.vertices.max()) + 1, -1)
+    lookup[sw.index] = np.arange(len(sw.index))
+    P = sel.close(sw.vertices[:, lookup[sel.vertices]])
+    r = Renderer(width, height)
+    rig = LightRig.around(P.reshape(-1, 3).mean(0), 1.0, truth.world_from_camera, ("top",))
+    r.begin(K, truth.world_from_camera, rig, [MATERIALS["plain"]], shadows=False)
+    for p in P:
+        r.draw(Mesh(p, sel.faces, np.zeros(len(p))), cast_shadows=False)
+    d = r.read().depth
+    r.release()
+    return d
+
+
+def still_depth_order(workdir, truth, body, margin: float = 0.03) -> dict:
+    """Front/behind decisions of ``render/still.png`` against the known body: over the pixels where
+    both the sculpture and the true person are, the share where "sculpture shown" equals
+    "sculpture nearer than the true person"; and how well the still's pixels follow the decision
+    (sculpture colour where it is shown, the person's where it is not)."""
+    import cv2
+    import json
+    wd = Path(workdir)
+    L = np.load(wd / "render" / "still_layers.npz")
+    st = json.loads((wd / "render" / "render.json").read_text())
+    H, W = L["sculpture_depth"].shape
+    sj = json.loads((wd / "sculpture" / "sculpture.json").read_text())
+    gt = truth_person_depth(truth, body, st["still"]["keyframes"], L["K"], W, H)
+    gt_s = truth_sculpture_depth(truth, body, sj["parts"], sj["frames"], L["K"], W, H)
+    s_depth = L["sculpture_depth"].astype(np.float32)
+    front = L["sculpture_front"] & np.isfinite(s_depth)
+    with np.errstate(invalid="ignore"):                        # where the true layers overlap, apart from ties
+        both = np.isfinite(gt_s) & np.isfinite(gt) & (np.abs(gt_s - gt) > margin)
+    true_front = gt_s < gt
+    still = cv2.cvtColor(cv2.imread(str(wd / "render" / "still.png")), cv2.COLOR_BGR2RGB).astype(int)
+    ours = np.isfinite(s_depth) & np.isfinite(L["person_depth"].astype(np.float32))
+    shown_s = ours & front
+    shown_p = ours & ~front
+    mp = np.isfinite(L["person_depth"].astype(np.float32)) & np.isfinite(gt)
+    near = lambda a, b: np.abs(a - b).max(-1) <= 3       # noqa: E731  (8-bit rounding and PNG)
+    pd = L["person_depth"].astype(np.float32)
+    with np.errstate(invalid="ignore"):                  # our own layers: nearer by more than the margin
+        s_nearer = ours & (s_depth < pd - margin)
+        p_nearer = ours & (pd < s_depth - margin)
+    return {"pixels": int(both.sum()), "agreement": float((front[both] == true_front[both]).mean()) if both.any() else 1.0,
+            "sculpture_front_true": int((both & true_front).sum()), "person_front_true": int((both & ~true_front).sum()),
+            "still_shows_sculpture": float(near(still, L["sculpture_rgb"].astype(int))[shown_s].mean()),
+            "still_shows_person": float(near(still, L["person_rgb"].astype(int))[shown_p].mean()),
+            "sculpture_nearer_shows_sculpture": float(near(still, L["sculpture_rgb"].astype(int))[s_nearer].mean()),
+            "person_nearer_shows_person": float(near(still, L["person_rgb"].astype(int))[p_nearer].mean()),
+            "sculpture_nearer_pixels": int(s_nearer.sum()), "person_nearer_pixels": int(p_nearer.sum()),
+            "person_depth_error_m": float(np.median(np.abs(pd[mp] - gt[mp]))) if mp.any() else float("nan")}

@@ -1,0 +1,437 @@
+"""Headless OpenGL rendering with moderngl over EGL (Mesa llvmpipe on CPU, NVIDIA EGL on GPU).
+
+One pass gives three buffers from a pinhole camera: shaded RGB (+ opacity), camera-frame depth
+(metres along the optical axis, ``inf`` where nothing is drawn) and the part id under each
+pixel (``-1`` where nothing is drawn). Shadow maps are rendered from each enabled light.
+
+Frames: meshes are in the world frame of the fit (metres, Z up, floor z = 0); the camera is
+given as intrinsics ``K`` (3, 3) px and ``world_from_camera`` (4, 4) with OpenCV axes.
+Images come back top row first, ``(H, W, ...)``.
+
+Drawing without clearing accumulates: a growing sculpture adds only its new samples each
+frame, so its video costs time linear in the number of frames.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import MosculpError
+from .materials import GLASS, Material
+
+MAX_PARTS = 24
+SHADOW_CATCHER = 8           # pattern codes beyond the materials'
+FLOOR = 9
+WALL = 10
+ID_FLOOR, ID_WALL = MAX_PARTS - 2, MAX_PARTS - 1
+
+
+def create_context(device: str = "auto"):
+    """A standalone OpenGL 3.3 context over EGL. ``device``: ``auto`` (the GPU when the EGL
+    vendor library finds one), ``cpu`` (Mesa's software rasteriser) or ``cuda``."""
+    import moderngl
+    mesa = "/usr/share/glvnd/egl_vendor.d/50_mesa.json"
+    if device == "cpu" and os.path.exists(mesa):
+        os.environ["__EGL_VENDOR_LIBRARY_FILENAMES"] = mesa
+    try:
+        return moderngl.create_standalone_context(backend="egl", require=330)
+    except Exception as e:                                   # no EGL library / no display device
+        raise MosculpError(f"cannot create an OpenGL context over EGL ({e}); install.sh installs Mesa's "
+                           "EGL libraries (libegl1 libegl-mesa0 libgl1-mesa-dri)") from None
+
+
+def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(n, 3) vertices, (m, 3) faces -> (n, 3) unit area-weighted vertex normals."""
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.zeros((len(v), 3))
+    idx = f.ravel()
+    for c in range(3):
+        n[:, c] = np.bincount(idx, weights=np.repeat(fn[:, c], 3), minlength=len(v))
+    return (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)).astype(np.float32)
+
+
+@dataclass
+class Mesh:
+    """``vertices`` (n, 3) m world; ``faces`` (m, 3); ``part`` (n,) int material slot;
+    ``colours`` (n, 3) linear RGB 0-1 for the "original texture" material (or None)."""
+    vertices: np.ndarray
+    faces: np.ndarray
+    part: np.ndarray
+    colours: np.ndarray | None = None
+    normals: np.ndarray | None = None
+
+    def interleaved(self) -> np.ndarray:
+        n = self.normals if self.normals is not None else vertex_normals(self.vertices, self.faces)
+        c = self.colours if self.colours is not None else np.full((len(self.vertices), 3), 0.6, np.float32)
+        return np.hstack([self.vertices.astype(np.float32), n.astype(np.float32), c.astype(np.float32),
+                          self.part.reshape(-1, 1).astype(np.float32)])
+
+
+@dataclass
+class Buffers:
+    """A rendered frame: ``rgb`` (H, W, 3) float32 0-1 (display sRGB), ``alpha`` (H, W) opacity,
+    ``depth`` (H, W) m (inf: empty), ``part`` (H, W) int16 (-1: empty)."""
+    rgb: np.ndarray
+    alpha: np.ndarray
+    depth: np.ndarray
+    part: np.ndarray
+
+
+def projection(K: np.ndarray, width: int, height: int, near: float, far: float) -> np.ndarray:
+    """OpenCV intrinsics -> OpenGL clip matrix (4, 4) for a view in OpenGL camera axes."""
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    return np.array([[2 * fx / width, 0, 1 - 2 * cx / width, 0],
+                     [0, 2 * fy / height, 2 * cy / height - 1, 0],
+                     [0, 0, -(far + near) / (far - near), -2 * far * near / (far - near)],
+                     [0, 0, -1, 0]])
+
+
+def gl_view(world_from_camera: np.ndarray) -> np.ndarray:
+    """World -> OpenGL camera (x right, y up, looking down -z)."""
+    return np.diag([1.0, -1, -1, 1]) @ np.linalg.inv(world_from_camera)
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """(4, 4) world -> OpenGL camera for a camera at ``eye`` looking at ``target``."""
+    f = target - eye
+    f = f / np.linalg.norm(f)
+    up = np.asarray(up, float)
+    if abs(f @ up) > 0.99:
+        up = np.array([0.0, 1.0, 0.0])
+    s = np.cross(f, up)
+    s /= np.linalg.norm(s)
+    u = np.cross(s, f)
+    M = np.eye(4)
+    M[0, :3], M[1, :3], M[2, :3] = s, u, -f
+    M[:3, 3] = -M[:3, :3] @ eye
+    return M
+
+
+@dataclass
+class LightRig:
+    """Positions (world, m), colours (linear RGB) and softness (shadow blur, texels) of the
+    enabled lights, and their shadow cameras (4, 4 view-projection)."""
+    positions: np.ndarray
+    colours: np.ndarray
+    softness: np.ndarray
+    view_proj: np.ndarray
+
+    @classmethod
+    def around(cls, centre: np.ndarray, radius: float, world_from_camera: np.ndarray,
+               which: tuple[str, ...] = ("left", "right", "top")) -> "LightRig":
+        """Left and right area lights in front of the scene at the camera's sides, a point light
+        above it, sized to a scene of ``radius`` m around ``centre``."""
+        right = world_from_camera[:3, 0].astype(float)
+        up = np.array([0.0, 0, 1])
+        right = right - (right @ up) * up
+        right /= max(np.linalg.norm(right), 1e-9)
+        toward = world_from_camera[:3, 3] - centre
+        toward = toward - (toward @ up) * up
+        toward /= max(np.linalg.norm(toward), 1e-9)
+        spec = {"left": (-1.8 * right + 1.6 * up + 1.4 * toward, (1.0, 0.93, 0.85), 1.00, 3.0),
+                "right": (1.8 * right + 1.6 * up + 1.4 * toward, (0.80, 0.88, 1.0), 0.80, 3.0),
+                "top": (3.2 * up + 0.5 * toward, (1.0, 1.0, 1.0), 0.90, 1.0)}
+        pos, col, soft, vps = [], [], [], []
+        for w in which:
+            d, c, k, s = spec[w]
+            p = centre + d * radius * 1.5
+            dist = np.linalg.norm(p - centre)
+            fov = 2 * np.arctan(radius * 1.25 / dist)
+            near, far = max(dist - 2 * radius, 0.05), dist + 2.5 * radius
+            P = np.zeros((4, 4))
+            t = 1 / np.tan(fov / 2)
+            P[0, 0] = P[1, 1] = t
+            P[2, 2], P[2, 3], P[3, 2] = -(far + near) / (far - near), -2 * far * near / (far - near), -1
+            pos.append(p), col.append(np.array(c) * k), soft.append(s), vps.append(P @ look_at(p, centre))
+        return cls(np.array(pos), np.array(col), np.array(soft), np.array(vps))
+
+
+_VS = """
+#version 330
+uniform mat4 u_mvp;
+uniform mat4 u_view;
+in vec3 in_pos; in vec3 in_normal; in vec3 in_color; in float in_part;
+out vec3 v_pos; out vec3 v_normal; out vec3 v_color; flat out int v_part; out float v_depth;
+void main() {
+    v_pos = in_pos; v_normal = in_normal; v_color = in_color; v_part = int(in_part + 0.5);
+    v_depth = -(u_view * vec4(in_pos, 1.0)).z;
+    gl_Position = u_mvp * vec4(in_pos, 1.0);
+}
+"""
+
+_FS = """
+#version 330
+uniform vec3 u_eye;
+uniform int u_nlights;
+uniform vec3 u_light_pos[3];
+uniform vec3 u_light_col[3];
+uniform float u_light_soft[3];
+uniform mat4 u_light_vp[3];
+uniform sampler2DShadow u_shadow0;
+uniform sampler2DShadow u_shadow1;
+uniform sampler2DShadow u_shadow2;
+uniform int u_shadows;
+uniform vec3 u_base[24];
+uniform int u_pattern[24];
+uniform float u_spec[24];
+uniform float u_shin[24];
+uniform float u_alpha[24];
+uniform int u_specular_on;
+uniform float u_mirror;
+in vec3 v_pos; in vec3 v_normal; in vec3 v_color; flat in int v_part; in float v_depth;
+layout(location = 0) out vec4 f_color;
+layout(location = 1) out vec4 f_info;
+
+float hash(vec3 p) { p = fract(p * 0.3183099 + 0.1); p *= 17.0; return fract(p.x * p.y * p.z * (p.x + p.y + p.z)); }
+float noise(vec3 x) {
+    vec3 i = floor(x); vec3 f = fract(x); f = f * f * (3.0 - 2.0 * f);
+    return mix(mix(mix(hash(i), hash(i + vec3(1,0,0)), f.x), mix(hash(i + vec3(0,1,0)), hash(i + vec3(1,1,0)), f.x), f.y),
+               mix(mix(hash(i + vec3(0,0,1)), hash(i + vec3(1,0,1)), f.x), mix(hash(i + vec3(0,1,1)), hash(i + vec3(1,1,1)), f.x), f.y), f.z);
+}
+float fbm(vec3 p) { float a = 0.5, s = 0.0; for (int i = 0; i < 5; i++) { s += a * noise(p); p *= 2.03; a *= 0.5; } return s; }
+vec3 sky(vec3 d) { float t = clamp(d.z * 0.5 + 0.5, 0.0, 1.0); return mix(vec3(0.25, 0.22, 0.2), vec3(0.9, 0.95, 1.0), t)
+                   + vec3(3.0) * pow(max(dot(d, normalize(vec3(0.3, -0.4, 0.85))), 0.0), 60.0); }
+
+float shadow_at(int i, vec3 p, vec3 n) {
+    vec4 q = u_light_vp[i] * vec4(p + n * 0.004, 1.0);
+    vec3 c = q.xyz / q.w * 0.5 + 0.5;
+    if (c.x < 0.0 || c.x > 1.0 || c.y < 0.0 || c.y > 1.0 || c.z > 1.0) return 1.0;
+    float s = 0.0; float r = u_light_soft[i];
+    vec2 texel = 1.0 / vec2(textureSize(u_shadow0, 0));
+    for (int x = -2; x <= 2; x++) for (int y = -2; y <= 2; y++) {
+        vec3 uvz = vec3(c.xy + vec2(x, y) * texel * r, c.z - 0.0015);
+        if (i == 0) s += texture(u_shadow0, uvz); else if (i == 1) s += texture(u_shadow1, uvz); else s += texture(u_shadow2, uvz);
+    }
+    return s / 25.0;
+}
+
+void main() {
+    int k = v_part;
+    int pat = u_pattern[k];
+    vec3 p = v_pos;
+    vec3 N = normalize(v_normal);
+    vec3 V = normalize(u_eye - p);
+    if (dot(N, V) < 0.0) N = -N;
+    vec3 albedo = u_base[k];
+    float spec = u_spec[k], shin = u_shin[k], alpha = u_alpha[k], env = 0.0;
+    if (pat == 1) {            // wood: growth rings around the vertical axis, grain along it
+        float r = length(p.xy) * 55.0 + fbm(p * vec3(4.0, 4.0, 14.0)) * 5.0;
+        float ring = pow(0.5 + 0.5 * sin(r * 6.2832), 3.0);
+        albedo *= mix(1.35, 0.55, ring) * (0.9 + 0.2 * noise(p * vec3(300.0, 300.0, 25.0)));
+    } else if (pat == 2) {     // marble: turbulent veins
+        float t = p.x * 7.0 + p.z * 4.0 + fbm(p * 5.0) * 7.0;
+        float vein = pow(1.0 - abs(sin(t * 3.1416)), 10.0);
+        albedo = mix(albedo, vec3(0.28, 0.30, 0.34), vein * 0.85) * (0.96 + 0.06 * noise(p * 60.0));
+    } else if (pat == 3) {     // leather: pebbled grain bumps the normal
+        float g = fbm(p * 220.0);
+        vec3 e = vec3(0.002, 0.0, 0.0);
+        vec3 grad = vec3(fbm((p + e.xyy) * 220.0) - g, fbm((p + e.yxy) * 220.0) - g, fbm((p + e.yyx) * 220.0) - g);
+        N = normalize(N - grad * 2.5);
+        albedo *= 0.75 + 0.5 * g;
+        spec *= 0.6 + 0.8 * g;
+    } else if (pat == 4) {     // tarp: woven coated fabric
+        float w = 0.5 + 0.25 * (sin(p.x * 1100.0) + sin((p.y + p.z) * 1100.0));
+        albedo *= (0.85 + 0.25 * w) * (0.9 + 0.2 * fbm(p * 20.0));
+    } else if (pat == 5) {     // polished metal: mirror of a studio sky
+        env = 1.0;
+    } else if (pat == 6) {     // glass: Fresnel-weighted reflection, mostly see-through
+        float fr = 0.04 + 0.96 * pow(1.0 - max(dot(N, V), 0.0), 5.0);
+        alpha = clamp(alpha + fr * 0.6, 0.0, 1.0);
+        env = 0.35 + fr;
+    } else if (pat == 7) {     // original texture: colours taken from the video
+        albedo = v_color;
+    } else if (pat == 9) {     // floor: polished light wood boards
+        float b = floor(p.x * 6.0);
+        albedo *= 0.85 + 0.2 * hash(vec3(b, 1.0, 2.0)) + 0.08 * fbm(p * vec3(2.0, 40.0, 1.0));
+    } else if (pat == 10) {    // wall: lightly textured plaster
+        albedo *= 0.93 + 0.1 * fbm(p * 12.0);
+    }
+    vec3 col = albedo * (0.22 + 0.12 * N.z);                    // sky/ground ambient
+    float lit = 0.0, total = 0.0;
+    for (int i = 0; i < u_nlights; i++) {
+        vec3 L = u_light_pos[i] - p; float d = length(L); L /= d;
+        float vis = u_shadows == 1 ? shadow_at(i, p, N) : 1.0;
+        float ndl = max(dot(N, L), 0.0);
+        vec3 H = normalize(L + V);
+        float s = u_specular_on == 1 ? spec * pow(max(dot(N, H), 0.0), shin) * (shin + 8.0) / 25.0 : 0.0;
+        col += vis * u_light_col[i] * (albedo * ndl * 0.85 + s * ndl);
+        lit += vis * length(u_light_col[i]); total += length(u_light_col[i]);
+    }
+    if (env > 0.0) {
+        vec3 R = reflect(-V, N);
+        col = mix(col, u_base[k] * sky(R) * (0.5 + 0.5 * lit / max(total, 1e-3)), env * 0.75);
+    }
+    if (pat == 8) {            // shadow catcher: only the darkening, as opacity
+        f_color = vec4(0.0, 0.0, 0.0, 0.55 * (1.0 - lit / max(total, 1e-3)));
+        f_info = vec4(v_depth, float(k), 1.0, 0.0);
+        return;
+    }
+    col = col / (1.0 + 0.25 * col);                             // soft shoulder
+    f_color = vec4(pow(clamp(col, 0.0, 1.0), vec3(1.0 / 2.2)), alpha);
+    f_info = vec4(v_depth, float(k), 1.0, 0.0);
+}
+"""
+
+_SHADOW_VS = """
+#version 330
+uniform mat4 u_mvp;
+in vec3 in_pos;
+void main() { gl_Position = u_mvp * vec4(in_pos, 1.0); }
+"""
+_SHADOW_FS = """
+#version 330
+void main() { }
+"""
+
+
+class Renderer:
+    """Renders :class:`Mesh` lists to :class:`Buffers` at ``width`` x ``height`` px.
+
+    Usage: ``begin(K, world_from_camera, rig, materials)``, ``draw(mesh)`` any number of
+    times (accumulating), ``read()``; or ``render(...)`` for all three at once."""
+
+    def __init__(self, width: int, height: int, device: str = "auto", shadow_size: int = 2048, ctx=None):
+        import moderngl
+        self.ctx = ctx or create_context(device)
+        self.width, self.height = int(width), int(height)
+        c = self.ctx
+        self.prog = c.program(vertex_shader=_VS, fragment_shader=_FS)
+        self.shadow_prog = c.program(vertex_shader=_SHADOW_VS, fragment_shader=_SHADOW_FS)
+        self.color = c.texture((self.width, self.height), 4, dtype="f1")
+        self.info = c.texture((self.width, self.height), 4, dtype="f4")
+        self.depth = c.depth_renderbuffer((self.width, self.height))
+        self.fbo = c.framebuffer([self.color, self.info], self.depth)
+        self.shadow_tex, self.shadow_fbo = [], []
+        for _ in range(3):
+            t = c.depth_texture((shadow_size, shadow_size))
+            t.compare_func = "<="
+            t.repeat_x = t.repeat_y = False
+            self.shadow_tex.append(t)
+            self.shadow_fbo.append(c.framebuffer(depth_attachment=t))
+        self._moderngl = moderngl
+        self.rig = None
+
+    def release(self) -> None:
+        self.ctx.release()
+
+    def begin(self, K: np.ndarray, world_from_camera: np.ndarray, rig: LightRig, materials: list[Material],
+              base_colours: list[tuple] | None = None, specular: bool = True, shadows: bool = True,
+              near: float = 0.05, far: float = 100.0, mirror: bool = False) -> None:
+        """Clears the buffers and shadow maps and sets camera, lights and the material slots
+        (``materials[i]`` for vertices with ``part == i``; ``base_colours[i]`` overrides the
+        colour, e.g. the part colour for the plain material)."""
+        self.view = gl_view(world_from_camera)
+        if mirror:                                      # reflection in the floor z = 0
+            self.view = self.view @ np.diag([1.0, 1, -1, 1])
+        self.mvp = projection(K, self.width, self.height, near, far) @ self.view
+        self.eye = world_from_camera[:3, 3]
+        self.rig, self.shadows, self.mirror = rig, shadows, mirror
+        p = self.prog
+        p["u_mvp"].write(self.mvp.T.astype("f4").tobytes())
+        p["u_view"].write(self.view.T.astype("f4").tobytes())
+        eye = self.eye * np.array([1, 1, -1]) if mirror else self.eye
+        p["u_eye"].value = tuple(float(x) for x in eye)
+        n = len(rig.positions)
+        p["u_nlights"].value = n
+        pad = lambda a, k: np.concatenate([a, np.zeros((3 - len(a),) + a.shape[1:])]) if len(a) < 3 else a  # noqa: E731
+        p["u_light_pos"].write(pad(rig.positions, 3).astype("f4").tobytes())
+        p["u_light_col"].write(pad(rig.colours, 3).astype("f4").tobytes())
+        p["u_light_soft"].write(pad(rig.softness, 3).astype("f4").tobytes())
+        p["u_light_vp"].write(np.stack([m.T for m in pad(rig.view_proj, 3)]).astype("f4").tobytes())
+        for i in range(3):
+            p[f"u_shadow{i}"].value = i
+        p["u_shadows"].value = int(shadows)
+        p["u_specular_on"].value = int(specular)
+        mats = list(materials) + [materials[-1]] * (MAX_PARTS - len(materials))
+        base = [(base_colours[i] if base_colours and i < len(base_colours) and base_colours[i] is not None
+                 else m.colour) for i, m in enumerate(mats)]
+        p["u_base"].write(np.array(base, "f4").tobytes())
+        p["u_pattern"].write(np.array([m.pattern for m in mats], "i4").tobytes())
+        p["u_spec"].write(np.array([m.specular for m in mats], "f4").tobytes())
+        p["u_shin"].write(np.array([m.shininess for m in mats], "f4").tobytes())
+        p["u_alpha"].write(np.array([m.alpha for m in mats], "f4").tobytes())
+        self.fbo.use()
+        self.fbo.clear(0, 0, 0, 0, depth=1.0)
+        self.info.write(np.full((self.height, self.width, 4), [np.inf, -1, 0, 0], "f4").tobytes())
+        for f in self.shadow_fbo:
+            f.clear(depth=1.0)
+
+    def _vao(self, prog, data: np.ndarray, faces: np.ndarray, attrs):
+        vbo = self.ctx.buffer(np.ascontiguousarray(data, "f4").tobytes())
+        ibo = self.ctx.buffer(np.ascontiguousarray(faces, "i4").tobytes())
+        fmt = "3f 3f 3f 1f" if len(attrs) == 4 else "3f"     # (padded strides are 100x slower on llvmpipe)
+        return self.ctx.vertex_array(prog, [(vbo, fmt, *attrs)], ibo), vbo, ibo
+
+    def draw(self, mesh: Mesh, cast_shadows: bool = True, shade: bool = True, data=None) -> None:
+        """Adds a mesh to the shadow maps (if it casts shadows) and to the frame (if ``shade``)."""
+        if len(mesh.faces) == 0:
+            return
+        mgl = self._moderngl
+        data = mesh.interleaved() if data is None else data
+        if self.shadows and cast_shadows:
+            vao, vbo, ibo = self._vao(self.shadow_prog, data[:, :3], mesh.faces, ["in_pos"])
+            self.ctx.enable(mgl.DEPTH_TEST)
+            self.ctx.disable(mgl.CULL_FACE)
+            for i, vp in enumerate(self.rig.view_proj):
+                self.shadow_fbo[i].use()
+                self.ctx.viewport = (0, 0, *self.shadow_fbo[i].size)
+                self.shadow_prog["u_mvp"].write(vp.T.astype("f4").tobytes())
+                vao.render()
+            for o in (vao, vbo, ibo):
+                o.release()
+        if not shade:
+            return
+        vao, vbo, ibo = self._vao(self.prog, data, mesh.faces, ["in_pos", "in_normal", "in_color", "in_part"])
+        self.fbo.use()
+        self.ctx.viewport = (0, 0, self.width, self.height)
+        self.ctx.enable(mgl.DEPTH_TEST)
+        self.ctx.disable(mgl.CULL_FACE)
+        self.ctx.disable(mgl.BLEND)
+        for i, t in enumerate(self.shadow_tex):
+            t.use(location=i)
+        vao.render()
+        for o in (vao, vbo, ibo):
+            o.release()
+
+    def read(self) -> Buffers:
+        """The accumulated frame, top row first."""
+        rgba = np.frombuffer(self.color.read(), np.uint8).reshape(self.height, self.width, 4)[::-1]
+        info = np.frombuffer(self.info.read(), np.float32).reshape(self.height, self.width, 4)[::-1]
+        part = np.where(np.isfinite(info[..., 0]), np.rint(info[..., 1]), -1).astype(np.int16)
+        return Buffers(rgba[..., :3].astype(np.float32) / 255, rgba[..., 3].astype(np.float32) / 255,
+                       np.ascontiguousarray(info[..., 0]), part)
+
+    def render(self, meshes: list[Mesh], K, world_from_camera, rig, materials, **kw) -> Buffers:
+        """All meshes cast shadows on all (shadow maps first), then a depth-only pass so that
+        the shading pass shades each pixel once (the sculpture's layers overdraw heavily)."""
+        self.begin(K, world_from_camera, rig, materials, **kw)
+        mgl = self._moderngl
+        data = [m.interleaved() for m in meshes]
+        for m, d in zip(meshes, data):
+            self.draw(m, shade=False, data=d)
+        self.fbo.use()
+        self.ctx.viewport = (0, 0, self.width, self.height)
+        self.ctx.enable(mgl.DEPTH_TEST)
+        self.ctx.disable(mgl.CULL_FACE)
+        self.fbo.color_mask = ((False,) * 4, (False,) * 4)
+        self.shadow_prog["u_mvp"].write(self.mvp.T.astype("f4").tobytes())
+        for m, d in zip(meshes, data):
+            if len(m.faces):
+                vao, vbo, ibo = self._vao(self.shadow_prog, d[:, :3], m.faces, ["in_pos"])
+                vao.render()
+                for o in (vao, vbo, ibo):
+                    o.release()
+        self.fbo.color_mask = ((True,) * 4, (True,) * 4)
+        self.ctx.depth_func = "<="
+        try:
+            for m, d in zip(meshes, data):
+                self.draw(m, cast_shadows=False, data=d)
+        finally:
+            self.ctx.depth_func = "<"
+        return self.read()
+
+
+def is_glass(m: Material) -> bool:
+    return m.pattern == GLASS

@@ -1,0 +1,147 @@
+"""Rendering and 3D-aware compositing: buffers, depth refinement, the MRF, and the demo's still."""
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+import trimesh
+
+from mosculp.render.composite import front_mrf, iou, refine_depth
+from mosculp.render.gl import LightRig, Mesh, Renderer
+from mosculp.render.materials import MATERIALS
+
+W, H = 320, 240
+K = np.array([[300.0, 0, W / 2], [0, 300.0, H / 2], [0, 0, 1]])
+WFC = np.eye(4)                                   # the camera frame is the world frame
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    r = Renderer(W, H, device="cpu", shadow_size=512)
+    yield r
+    r.release()
+
+
+def _sphere(centre, radius, part=0):
+    s = trimesh.creation.icosphere(4, radius)
+    return Mesh(np.asarray(s.vertices + centre, np.float32), np.asarray(s.faces), np.full(len(s.vertices), part))
+
+
+def _rig():
+    return LightRig.around(np.array([0, 0, 3.0]), 1.0, WFC)
+
+
+def test_depth_and_part_buffers_of_spheres(renderer):
+    b = renderer.render([_sphere([0, 0, 3.0], 0.5, 0), _sphere([0.9, 0, 2.0], 0.2, 1)], K, WFC, _rig(),
+                        [MATERIALS["marble"], MATERIALS["metal"]])
+    assert b.depth[H // 2, W // 2] == pytest.approx(2.5, abs=0.005)           # the near pole
+    u = int(round(0.9 / 2.0 * 300 + W / 2))
+    c = np.array([0.9, 0, 2.0])                                               # the ray through the centre
+    assert b.part[H // 2, u] == 1
+    assert b.depth[H // 2, u] == pytest.approx((np.linalg.norm(c) - 0.2) * 2.0 / np.linalg.norm(c), abs=0.005)
+    area = (b.part == 0).sum()
+    r_px = 300 * 0.5 / np.sqrt(3.0 ** 2 - 0.5 ** 2)                           # silhouette radius of a sphere
+    assert area == pytest.approx(np.pi * r_px ** 2, rel=0.03)
+    assert (b.part == -1).sum() > 0 and np.isinf(b.depth[b.part == -1]).all()
+    assert b.rgb[b.part == 0].mean() > 0.2                                     # lit
+
+
+def test_accumulated_draws_equal_one_render(renderer):
+    a, c = _sphere([0, 0, 3.0], 0.5), _sphere([0.3, 0.1, 2.8], 0.4, 1)
+    one = renderer.render([a, c], K, WFC, _rig(), [MATERIALS["wood"]] * 2, shadows=False)
+    renderer.begin(K, WFC, _rig(), [MATERIALS["wood"]] * 2, shadows=False)
+    renderer.draw(a)
+    renderer.draw(c)
+    acc = renderer.read()
+    assert (one.part == acc.part).mean() > 0.999
+    both = np.isfinite(one.depth)
+    assert np.abs(one.depth[both] - acc.depth[both]).max() < 1e-4
+
+
+def test_refined_depth_follows_the_mask_within_reach():
+    yy, xx = np.mgrid[0:200, 0:200]
+    body = np.where((yy - 100) ** 2 + (xx - 100) ** 2 < 40 ** 2, 3.0 + xx / 1000, np.inf).astype(np.float32)
+    mask = (yy - 100) ** 2 + (xx - 100) ** 2 < 50 ** 2                        # hair and clothes: 10 px wider
+    mask |= (yy < 10) & (xx < 10)                                              # a far blob the segmenter added
+    out = refine_depth(body, mask, max_fill_px=20)
+    sup = np.isfinite(out)
+    assert iou(np.isfinite(body), mask) < 0.7
+    assert iou(sup, mask) > 0.98 and not sup[:10, :10].any()
+    assert out[100, 145] == pytest.approx(body[100, 139], abs=1e-3)           # nearest body depth
+
+
+def test_front_mrf_follows_depth_and_removes_speckle():
+    rng = np.random.default_rng(0)
+    a = np.full((80, 80), 3.0, np.float32)
+    b = np.full((80, 80), 3.0, np.float32)
+    b[:, :40] -= 0.2                                                           # B clearly nearer on the left
+    b[:, 40:] += 0.2
+    noisy = a + rng.normal(0, 0.02, a.shape).astype(np.float32)
+    noisy[60, 60] = 3.25                                                       # one pixel wrongly far
+    win = front_mrf(noisy, b, sigma=0.03, beta=1.5)
+    assert not win[:, :38].any() and win[:, 42:].all()
+    b2 = np.full((80, 80), 3.0, np.float32)                                   # equal depths: noise decides
+    raw = (b2 - noisy) > 0
+    smooth = front_mrf(noisy, b2, sigma=0.03, beta=1.5)
+    flips = lambda m: (m[1:] != m[:-1]).sum() + (m[:, 1:] != m[:, :-1]).sum()  # noqa: E731
+    assert flips(smooth) < 0.3 * flips(raw)
+
+
+def test_bad_render_requests_are_clear_errors(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "mosculp.cli", "render", str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode == 2 and "mosculp fit" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    """`mosculp demo` as a user runs it: renders its clip, then track, fit, sculpt, render."""
+    wd = tmp_path_factory.mktemp("demo")
+    r = subprocess.run([sys.executable, "-m", "mosculp.cli", "demo", "-o", str(wd), "-q"], capture_output=True,
+                       text=True, timeout=3000)
+    assert r.returncode == 0, r.stderr
+    return wd, r
+
+
+def test_demo_makes_a_still_a_video_and_a_printable_mesh(demo):
+    wd, r = demo
+    assert "watertight" in r.stdout
+    for f in ("render/still.png", "render/growing.mp4", "render/scene.png", "render/turntable.mp4",
+              "sculpture/sculpture.stl", "sculpture/sculpture.3mf", "sculpture/sculpture.glb"):
+        assert (wd / f).stat().st_size > 1000, f
+    m = trimesh.load(wd / "sculpture" / "sculpture.stl", force="mesh")
+    assert m.is_watertight and m.volume > 0
+    import av
+    with av.open(str(wd / "render" / "growing.mp4")) as c:
+        n = sum(1 for _ in c.decode(video=0))
+    assert n == 90                                                        # one frame per input frame
+    still = cv2.imread(str(wd / "render" / "still.png"))
+    assert still.shape[:2] == (720, 1280)
+
+
+def test_demo_still_shows_what_is_nearer(demo, body):
+    """Pixels where the sculpture is nearer than the person show the sculpture, and the reverse;
+    and the front/behind decision against the known (rendered) body's depth order."""
+    from mosculp.body.fit import BodyFit
+    from mosculp.render.evaluate import still_depth_order
+    wd, _ = demo
+    ev = still_depth_order(wd, BodyFit.load(wd / "demo_truth.npz"), body)
+    print(json.dumps(ev))
+    assert ev["sculpture_nearer_pixels"] > 2000 and ev["person_nearer_pixels"] > 2000
+    assert ev["sculpture_nearer_shows_sculpture"] >= 0.99
+    assert ev["person_nearer_shows_person"] >= 0.99
+    # against the truth: limited by the fit's depth error (about 0.2 m on this clip), see docs/render.md
+    assert ev["agreement"] >= 0.6 and ev["person_depth_error_m"] < 0.35
+
+
+def test_rerun_with_another_style_only_renders(demo):
+    wd, _ = demo
+    r = subprocess.run([sys.executable, "-m", "mosculp.cli", "demo", "-o", str(wd), "--material", "wood",
+                        "--outputs", "still"], capture_output=True, text=True, timeout=1200)
+    assert r.returncode == 0, r.stderr
+    for stage in ("track", "fit", "sculpt"):
+        assert f"{stage}: up to date" in r.stdout
+    assert "stages run: render" in r.stdout
+    st = json.loads((wd / "render" / "render.json").read_text())
+    assert set(st["materials"].values()) == {"wood"}
