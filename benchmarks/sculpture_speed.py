@@ -65,10 +65,12 @@ def main() -> int:
             continue
         st = json.loads((wd / "sculpture" / "sculpture.json").read_text())
         s = st["seconds"]
-        printable = s["densify_s"] + s["union_s"]
+        printable = s["densify_s"] + s["union_s"] + s.get("simplify_s", 0.0)
         rows.append((method, printable, peak_gib))
         print(f"{method:9s} samples {st['samples']}, triangles swept {st['triangles_swept'] / 1e6:.1f} M: densify "
-              f"{s['densify_s']:.1f} s, union + surface {s['union_s']:.1f} s (printable {printable:.1f} s), display "
+              f"{s['densify_s']:.1f} s, union + surface {s['union_s']:.1f} s, simplify {s.get('simplify_s', 0):.1f} s "
+              f"({st.get('triangles_marching_cubes', 0):,} -> {st['print']['triangles']:,} triangles; printable "
+              f"{printable:.1f} s), print files + checks {s.get('print_files_and_checks_s', 0):.1f} s, display "
               f"{s['display_s']:.1f} s, whole command {wall:.1f} s, peak {peak_gib:.2f} GiB; print watertight "
               f"{st['print']['watertight']}, {st['print']['pieces']} piece(s), {st['print']['triangles']} triangles")
     for method, printable, peak in rows:

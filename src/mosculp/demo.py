@@ -71,6 +71,23 @@ def make_demo_clip(path, frames: int = 90, width: int = 1280, height: int = 720,
                    device: str = "auto", body=None) -> Path:
     """Renders the demo dance to ``path`` (mp4) and the known body to ``demo_truth.npz`` beside it."""
     from .body.model import Body
+
+    body = body or Body("cpu")
+    cam = Camera.default(width, height)
+    wfc = np.eye(4)
+    wfc[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]          # camera y down = world -Z
+    pose, trans = demo_motion(frames, fps)
+    truth = BodyFit(np.array([0.5, 0.5, 0.5, 0.5, 0.55, 0.5], np.float32), pose, trans,
+                    np.zeros((frames, 23, 3), np.float32), np.zeros((frames, 33, 2), np.float32),
+                    np.ones(frames, bool), cam, np.array([0, -1.0, 0, 0]), wfc, fps)
+    return render_body_clip(truth, path, body, device, align_floor=True)
+
+
+def render_body_clip(truth: BodyFit, path, body, device: str = "auto", align_floor: bool = False) -> Path:
+    """Renders a known body over time (a BodyFit: pose, camera-frame translation, camera,
+    world_from_camera with the floor at z = 0) textured by part, in a room of floor and wall,
+    to ``path`` (mp4); writes the truth to ``demo_truth.npz`` beside it. ``align_floor``
+    first lifts the world so the lowest foot over the clip touches the floor."""
     from .render.gl import FLOOR, ID_FLOOR, ID_WALL, MAX_PARTS, WALL, LightRig, Mesh, Renderer
     from .render.materials import MATERIALS, Material
     from .sculpture.parts import PartSet
@@ -79,39 +96,43 @@ def make_demo_clip(path, frames: int = 90, width: int = 1280, height: int = 720,
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    body = body or Body("cpu")
     parts = PartSet.from_body(body)
     whole = parts.part("all")
-    cam = Camera.default(width, height)
-    wfc = np.eye(4)
-    wfc[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]          # camera y down = world -Z
-    pose, trans = demo_motion(frames, fps)
-    truth = BodyFit(np.array([0.5, 0.5, 0.5, 0.5, 0.55, 0.5], np.float32), pose, trans,
-                    np.zeros((frames, 23, 3), np.float32), np.zeros((frames, 33, 2), np.float32),
-                    np.ones(frames, bool), cam, np.array([0, -1.0, 0, 0]), wfc, fps)
-    V = world_vertices(truth, body, pose, trans, whole.vertices)                # (T, n, 3)
-    lowest = float(V[..., 2].min())
-    wfc[2, 3] = -lowest                                        # the lowest foot touches the floor z = 0
-    truth.world_from_camera = wfc
-    truth.floor = np.array([0, -1.0, 0, -lowest])
-    V[..., 2] -= lowest
+    cam, wfc = truth.camera, truth.world_from_camera.copy()
+    V = world_vertices(truth, body, truth.pose, truth.translation, whole.vertices)     # (T, n, 3)
+    if align_floor:
+        lowest = float(V[..., 2].min())
+        wfc[2, 3] -= lowest                                    # the lowest foot touches the floor z = 0
+        V[..., 2] -= lowest
+        truth.world_from_camera = wfc
+        n_up = np.linalg.inv(wfc)[:3, :3] @ np.array([0, 0, 1.0])       # world up in camera axes
+        truth.floor = np.r_[n_up, -(n_up @ np.linalg.inv(wfc)[:3, 3])]
     V = whole.close(V)
     colours = _vertex_colours(body, parts)[: V.shape[1]]
     slots = [MATERIALS["original"]] * MAX_PARTS
-    slots = list(slots)
     slots[ID_FLOOR] = Material((0.50, 0.40, 0.30), FLOOR, 0.3, 60.0)
     slots[ID_WALL] = Material((0.72, 0.74, 0.70), WALL, 0.02, 4.0)
-    centre = np.array([0, 4.6, 0.9])
-    rig = LightRig.around(centre, 1.6, wfc, ("left", "top"))
+    lo, hi = V.reshape(-1, 3).min(0), V.reshape(-1, 3).max(0)
+    centre, radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
+    rig = LightRig.around(centre, max(radius, 1.0), wfc, ("left", "top"))
+    eye = wfc[:3, 3]
+    fwd = centre - eye
+    fwd[2] = 0
+    fwd /= max(np.linalg.norm(fwd), 1e-9)
+    side = np.cross(fwd, [0, 0, 1.0])
+    back = centre + fwd * (radius + 2.0)
+    back[2] = 0
+    big = 30.0
     up = np.array([0, 0, 1.0])
-    floor = Mesh(np.array([[-8, 1, 0], [8, 1, 0], [8, 8, 0], [-8, 8, 0]], np.float32), np.array([[0, 1, 2], [0, 2, 3]]),
-                 np.full(4, ID_FLOOR), normals=np.tile(up, (4, 1)))
-    wall = Mesh(np.array([[-8, 7.5, 0], [8, 7.5, 0], [8, 7.5, 6], [-8, 7.5, 6]], np.float32),
-                np.array([[0, 1, 2], [0, 2, 3]]), np.full(4, ID_WALL), normals=np.tile([0, -1.0, 0], (4, 1)))
-    r = Renderer(width, height, device)
+    floor = Mesh(np.array([eye - side * big, eye + side * big, back + side * big, back - side * big], np.float32)
+                 * [1, 1, 0], np.array([[0, 1, 2], [0, 2, 3]]), np.full(4, ID_FLOOR), normals=np.tile(up, (4, 1)))
+    wall = Mesh(np.array([back - side * big, back + side * big, back + side * big + up * 8, back - side * big + up * 8],
+                         np.float32), np.array([[0, 1, 2], [0, 2, 3]]), np.full(4, ID_WALL),
+                normals=np.tile(-fwd, (4, 1)))
+    r = Renderer(cam.width, cam.height, device)
     try:
-        with VideoWriter(path, fps, crf=18) as vw:
-            for i in range(frames):
+        with VideoWriter(path, truth.fps, crf=18) as vw:
+            for i in range(len(V)):
                 b = r.render([Mesh(V[i], whole.faces, np.zeros(len(V[i])), colours), floor, wall], cam.K, wfc, rig,
                              slots, specular=True, shadows=True)
                 vw.write((np.clip(b.rgb, 0, 1) * 255).astype(np.uint8))

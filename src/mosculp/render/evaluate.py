@@ -6,6 +6,11 @@ from pathlib import Path
 import numpy as np
 
 
+def _share(ok: np.ndarray, where: np.ndarray) -> float:
+    """Share of ``where`` pixels that are ``ok`` (nan when there are none)."""
+    return float(ok[where].mean()) if where.any() else float("nan")
+
+
 def truth_person_depth(truth, body, ts, K: np.ndarray, width: int, height: int, renderer=None) -> np.ndarray:
     """The known body's depth (H, W) m, nearest over fit frames ``ts`` (inf off the body).
     ``truth`` is a BodyFit of the true motion; depth is along the optical axis, so the world
@@ -83,9 +88,9 @@ def still_depth_order(workdir, truth, body, margin: float = 0.03) -> dict:
         p_nearer = ours & (pd < s_depth - margin)
     return {"pixels": int(both.sum()), "agreement": float((front[both] == true_front[both]).mean()) if both.any() else 1.0,
             "sculpture_front_true": int((both & true_front).sum()), "person_front_true": int((both & ~true_front).sum()),
-            "still_shows_sculpture": float(near(still, L["sculpture_rgb"].astype(int))[shown_s].mean()),
-            "still_shows_person": float(near(still, L["person_rgb"].astype(int))[shown_p].mean()),
-            "sculpture_nearer_shows_sculpture": float(near(still, L["sculpture_rgb"].astype(int))[s_nearer].mean()),
-            "person_nearer_shows_person": float(near(still, L["person_rgb"].astype(int))[p_nearer].mean()),
+            "still_shows_sculpture": _share(near(still, L["sculpture_rgb"].astype(int)), shown_s),
+            "still_shows_person": _share(near(still, L["person_rgb"].astype(int)), shown_p),
+            "sculpture_nearer_shows_sculpture": _share(near(still, L["sculpture_rgb"].astype(int)), s_nearer),
+            "person_nearer_shows_person": _share(near(still, L["person_rgb"].astype(int)), p_nearer),
             "sculpture_nearer_pixels": int(s_nearer.sum()), "person_nearer_pixels": int(p_nearer.sum()),
             "person_depth_error_m": float(np.median(np.abs(pd[mp] - gt[mp]))) if mp.any() else float("nan")}

@@ -152,12 +152,16 @@ _VS = """
 #version 330
 uniform mat4 u_mvp;
 uniform mat4 u_view;
+uniform int u_pattern[24];
 in vec3 in_pos; in vec3 in_normal; in vec3 in_color; in float in_part;
 out vec3 v_pos; out vec3 v_normal; out vec3 v_color; flat out int v_part; out float v_depth;
 void main() {
     v_pos = in_pos; v_normal = in_normal; v_color = in_color; v_part = int(in_part + 0.5);
     v_depth = -(u_view * vec4(in_pos, 1.0)).z;
     gl_Position = u_mvp * vec4(in_pos, 1.0);
+    // a shadow catcher (the estimated floor) sits at the far plane: it takes shadows where
+    // nothing else is drawn but never hides the sculpture (a floor estimate can be wrong)
+    if (u_pattern[v_part] == 8) gl_Position.z = gl_Position.w * 0.999999;
 }
 """
 
@@ -348,7 +352,8 @@ class Renderer:
         base = [(base_colours[i] if base_colours and i < len(base_colours) and base_colours[i] is not None
                  else m.colour) for i, m in enumerate(mats)]
         p["u_base"].write(np.array(base, "f4").tobytes())
-        p["u_pattern"].write(np.array([m.pattern for m in mats], "i4").tobytes())
+        self._patterns = np.array([m.pattern for m in mats], "i4")
+        p["u_pattern"].write(self._patterns.tobytes())
         p["u_spec"].write(np.array([m.specular for m in mats], "f4").tobytes())
         p["u_shin"].write(np.array([m.shininess for m in mats], "f4").tobytes())
         p["u_alpha"].write(np.array([m.alpha for m in mats], "f4").tobytes())
@@ -409,16 +414,19 @@ class Renderer:
         self.begin(K, world_from_camera, rig, materials, **kw)
         mgl = self._moderngl
         data = [m.interleaved() for m in meshes]
-        for m, d in zip(meshes, data):
-            self.draw(m, shade=False, data=d)
+        catcher = [bool(len(m.part)) and bool((self._patterns[np.asarray(m.part, int)] == SHADOW_CATCHER).all())
+                   for m in meshes]                     # takes shadows, casts none, hides nothing
+        for m, d, c in zip(meshes, data, catcher):
+            if not c:
+                self.draw(m, shade=False, data=d)
         self.fbo.use()
         self.ctx.viewport = (0, 0, self.width, self.height)
         self.ctx.enable(mgl.DEPTH_TEST)
         self.ctx.disable(mgl.CULL_FACE)
         self.fbo.color_mask = ((False,) * 4, (False,) * 4)
         self.shadow_prog["u_mvp"].write(self.mvp.T.astype("f4").tobytes())
-        for m, d in zip(meshes, data):
-            if len(m.faces):
+        for m, d, c in zip(meshes, data, catcher):
+            if len(m.faces) and not c:
                 vao, vbo, ibo = self._vao(self.shadow_prog, d[:, :3], m.faces, ["in_pos"])
                 vao.render()
                 for o in (vao, vbo, ibo):

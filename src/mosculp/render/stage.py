@@ -220,11 +220,16 @@ def still(sc: Scene, times: dict, progress=None) -> dict:
     plate_ts = np.unique(np.linspace(a, b, n_plate).round().astype(int))
     K_ts = np.unique(np.linspace(a, b, cfg.keyframes).round().astype(int)) if cfg.keyframes > 0 else np.zeros(0, int)
     key = {"video": str(sc.track.get("video")), "frames": [int(x) for x in plate_ts], "size": [sc.W, sc.H]}
+    (sc.wd / "render").mkdir(exist_ok=True)
     cached = _cached_plate(sc, key)
-    want = K_ts if cached is not None else np.union1d(plate_ts, K_ts)
-    imgs, masks = {}, {}
-    for t, img in sc.frames(want):
-        imgs[t], masks[t] = img, sc.mask(t)
+    kkey = dict(key, frames=[int(x) for x in K_ts])
+    imgs = _cached_keyframes(sc, kkey) if cached is not None else None
+    if imgs is None:
+        want = K_ts if cached is not None else np.union1d(plate_ts, K_ts)
+        imgs = dict(sc.frames(want))
+        np.savez(sc.wd / "render" / "keyframes.npz", **{str(t): imgs[t] for t in K_ts})
+        (sc.wd / "render" / "keyframes.json").write_text(json.dumps(kkey))
+    masks = {t: sc.mask(t) for t in imgs}
     plate = cached if cached is not None else _plate(sc, key, plate_ts, imgs, masks)
     times["plate_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -273,6 +278,15 @@ def _cached_plate(sc: Scene, key: dict):
     return None
 
 
+def _cached_keyframes(sc: Scene, key: dict):
+    """The keyframes' video frames from an earlier render ({t: (H, W, 3) uint8}), or None."""
+    p, meta = sc.wd / "render" / "keyframes.npz", sc.wd / "render" / "keyframes.json"
+    if p.exists() and meta.exists() and json.loads(meta.read_text()) == key:
+        with np.load(p) as z:
+            return {int(k): z[k] for k in z.files}
+    return None
+
+
 def _plate(sc: Scene, key: dict, ts, imgs, masks) -> np.ndarray:
     """Temporal-median background plate (H, W, 3) uint8, written to render/plate.png."""
     import cv2
@@ -313,7 +327,7 @@ def growing(sc: Scene, times: dict, progress=None) -> dict:
     # the accumulated sculpture lives in its own renderer; person depths use the scene's
     acc = Renderer(sc.W, sc.H, ctx=r.ctx)
     acc.begin(lo, sc.wfc, sc.rig, sc.slots, base_colours=sc.base, specular=cfg.specular, shadows=cfg.shadows)
-    acc.draw(sc.floor_quad(), cast_shadows=False)
+    acc.draw(sc.floor_quad(), cast_shadows=False)       # a shadow catcher: at the far plane, see gl.py
     with VideoWriter(path, sc.fit.fps) as vw:
         for t, img in sc.frames(range(a, b + 1)):
             m = sc.mask(t)

@@ -270,7 +270,7 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
         a, (i0, o) = item
         va, fa = surface(o, Grid(grid.origin + i0 * grid.h, grid.h, o.shape), max(cfg.smooth, 0.6))
         if cfg.simplify_mm > 0 and len(fa):
-            va, fa = simplify(va, fa, cfg.detail / 5)                       # 1 mm at the default detail
+            va, fa = simplify(va, fa, cfg.detail / 2)    # 2.5 mm at the default detail: under a pixel at 720p
         return a, va, fa
 
     with ThreadPoolExecutor(max_workers=2) as ex:

@@ -1,0 +1,105 @@
+"""The whole pipeline from pixels on clips the project renders from a known body (issue 5):
+MPJPE, PA-MPJPE and acceleration error of the fitted joints against the known body's, the
+depth error of the root, and the share of the still's pixels whose front/behind decision
+matches the true depth order (the true sculpture vs the true person, ties within 3 cm left out).
+
+Clips: Anny retargeted to the real mocap in ../shared/data/mocap (walk, run, dance, hop;
+benchmarks/mocap_clips.py), seen by a known camera, rendered textured in a room; and the
+built-in demo (authored dance, `mosculp demo`'s input). Each is rendered into a temporary
+folder, then `mosculp run` goes from its pixels to the still.
+
+    python benchmarks/end_to_end.py [--clips demo,walk,run,dance,hop] [--frames 90] [--parts arms]
+"""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fit_accuracy import procrustes  # noqa: E402
+
+L_HIP, R_HIP = 11, 12                   # COCO order
+
+
+def joints(fit, body) -> np.ndarray:
+    """(T, 17, 3) camera-frame COCO body joints (m) of a BodyFit."""
+    with torch.no_grad():
+        kp = body.forward(torch.as_tensor(fit.pose, dtype=body.dtype),
+                          torch.as_tensor(fit.phenotype[None], dtype=body.dtype).expand(len(fit.pose), -1)).keypoints
+    return kp.numpy()[:, :17] + fit.translation[:, None]
+
+
+def evaluate(name, wd, truth, body) -> dict:
+    from mosculp.body.fit import BodyFit
+    from mosculp.render.evaluate import still_depth_order
+    fit = BodyFit.load(wd / "body.npz")
+    n = min(len(fit.pose), len(truth.pose))
+    G, P = joints(truth, body)[:n], joints(fit, body)[:n]
+    pel = lambda X: X - (X[:, L_HIP:L_HIP + 1] + X[:, R_HIP:R_HIP + 1]) / 2  # noqa: E731
+    pa, ga = pel(P), pel(G)
+    root = (P[:, L_HIP] + P[:, R_HIP]) / 2 - (G[:, L_HIP] + G[:, R_HIP]) / 2
+    ev = still_depth_order(wd, truth, body)
+    return {"clip": name, "frames": n, "mpjpe": np.linalg.norm(pa - ga, axis=-1).mean() * 1000,
+            "pa_mpjpe": np.linalg.norm(procrustes(P, G) - G, axis=-1).mean() * 1000,
+            "accel": np.linalg.norm((pa[2:] - 2 * pa[1:-1] + pa[:-2]) - (ga[2:] - 2 * ga[1:-1] + ga[:-2]),
+                                    axis=-1).mean() * 1000,
+            "root_depth_mm": np.abs(root[:, 2]).mean() * 1000, **ev}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--clips", default="demo,walk,run,dance,hop")
+    ap.add_argument("--frames", type=int, default=90, help="frames per mocap clip (30 fps)")
+    ap.add_argument("--parts", default="arms")
+    ap.add_argument("--workdir", default=None, help="parent folder for the clips' work folders")
+    a = ap.parse_args()
+    from mosculp.body.model import Body
+    from mosculp.demo import make_demo_clip, render_body_clip
+    from mocap_clips import mocap_truth
+
+    root_dir = Path(a.workdir) if a.workdir else Path(tempfile.mkdtemp(prefix="e2e_"))
+    body = Body("cpu")
+    rows = []
+    for name in a.clips.split(","):
+        wd = root_dir / name
+        t0 = time.perf_counter()
+        if name == "demo":
+            clip = make_demo_clip(wd / "clip.mp4", body=body)
+            err = 0.0
+        else:
+            truth, err = mocap_truth(name, body, a.frames)
+            clip = render_body_clip(truth, wd / "clip.mp4", body)
+        t1 = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "mosculp.cli", "run", str(clip), "-o", str(wd), "--parts", a.parts,
+                            "-q", "--outputs", "still"], capture_output=True, text=True)
+        if r.returncode:
+            print(f"{name}: mosculp run failed: {r.stderr.strip()[-400:]}")
+            continue
+        from mosculp.body.fit import BodyFit
+        row = evaluate(name, wd, BodyFit.load(wd / "demo_truth.npz"), body)
+        row.update(retarget_mm=err, render_s=t1 - t0, run_s=time.perf_counter() - t1)
+        rows.append(row)
+        print(f"{name}: clip rendered in {row['render_s']:.0f} s, `mosculp run` {row['run_s']:.0f} s "
+              f"(retarget error {err:.0f} mm; {wd})", flush=True)
+    print(f"\n{'clip':6} {'frames':>6} {'MPJPE':>7} {'PA-MPJPE':>9} {'accel':>7} {'root z err':>10} "
+          f"{'front/behind':>13} {'overlap px':>10} {'shows nearer':>13}")
+    for m in rows:
+        print(f"{m['clip']:6} {m['frames']:6d} {m['mpjpe']:7.1f} {m['pa_mpjpe']:9.1f} {m['accel']:7.2f} "
+              f"{m['root_depth_mm']:7.0f} mm {m['agreement']:13.3f} {m['pixels']:10d} "
+              f"{min(m['sculpture_nearer_shows_sculpture'], m['person_nearer_shows_person']):13.4f}")
+    print("MPJPE / PA-MPJPE: mm (pelvis-aligned / similarity-aligned per frame); accel: mm/frame^2; root z err:"
+          " mean |depth error| of the pelvis; front/behind: share of the still's overlap pixels whose decision"
+          " matches the true order (target >= 0.98); shows nearer: share of pixels showing the nearer of our"
+          " own layers (margin 3 cm)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
