@@ -58,7 +58,7 @@ def main() -> int:
         print(f"  {label:26s} {total:6.2f} s   " + ", ".join(f"{k[:-2]} {v:.2f}" for k, v in times.items()))
     print("growing video (frames, seconds, s/frame, ratio to the first):")
     first = None
-    for n in (int(x) for x in a.frames.split(",")):
+    for n in (int(x) for x in a.frames.split(",") if x.strip()):
         sc = Scene(wd, RenderConfig(outputs=("video",)))
         n = min(n, sc.fit.num_frames)
         sc.frames_span = (0, n - 1)

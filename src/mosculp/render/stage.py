@@ -77,6 +77,7 @@ class Scene:
         self.sculpt = json.loads((wd / "sculpture" / "sculpture.json").read_text())
         d = np.load(wd / "sculpture" / "display.npz")
         self.dv, self.df, self.dpid = d["vertices"], d["faces"].astype(np.int64), d["part_id"].astype(np.int64)
+        self.dn = d["normals"] if "normals" in d.files else None
         self.body = body or Body("cpu")
         self.parts = PartSet.from_body(self.body)
         self.whole = self.parts.part("all")
@@ -175,7 +176,7 @@ class Scene:
         part_v = np.zeros(len(self.dv), np.int64)
         for k in range(3):
             part_v[self.df[:, k]] = self.dpid
-        return Mesh(self.dv, self.df, part_v, colours)
+        return Mesh(self.dv, self.df, part_v, colours, normals=self.dn)
 
     def uses_original(self) -> bool:
         return any(self.material_of[a] == "original" for a in self.atomic)

@@ -64,13 +64,14 @@ def _to_gltf(v: np.ndarray) -> np.ndarray:
     return np.stack([v[:, 0], v[:, 2], -v[:, 1]], 1)
 
 
-def simplify(v: np.ndarray, f: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+def simplify(v: np.ndarray, f: np.ndarray, tol: float, for_files: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Closed mesh (vertices (n, 3), faces (m, 3)) -> the same volume with fewer triangles:
     manifold3d collapses edges while no point moves more than ``tol`` (vertex units).
 
     manifold3d may bring two sheets together so that distinct vertices coincide; a file format
     that stores positions only (STL) then merges them into an edge of four triangles. Such a
-    result is rejected and the tolerance halved (down to tol / 8, then the input is kept)."""
+    result is rejected and the tolerance halved (down to tol / 8, then the input is kept).
+    ``for_files=False`` (meshes only rendered, never written as STL) skips that check."""
     import manifold3d as m3d
     m = m3d.Manifold(m3d.Mesh(vert_properties=np.ascontiguousarray(v, np.float32),
                               tri_verts=np.ascontiguousarray(f, np.uint32)))
@@ -80,7 +81,7 @@ def simplify(v: np.ndarray, f: np.ndarray, tol: float) -> tuple[np.ndarray, np.n
         out = m.simplify(t).to_mesh()
         sv = np.asarray(out.vert_properties)[:, :3].astype(np.float64)
         sf = np.asarray(out.tri_verts).astype(np.int64)
-        if closed_by_position(sv, sf):
+        if not for_files or closed_by_position(sv, sf):
             return sv, sf
     return v, f
 
@@ -270,7 +271,7 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
         a, (i0, o) = item
         va, fa = surface(o, Grid(grid.origin + i0 * grid.h, grid.h, o.shape), max(cfg.smooth, 0.6))
         if cfg.simplify_mm > 0 and len(fa):
-            va, fa = simplify(va, fa, cfg.detail / 2)    # 2.5 mm at the default detail: under a pixel at 720p
+            va, fa = simplify(va, fa, cfg.detail / 2, for_files=False)   # 2.5 mm: under a pixel at 720p
         return a, va, fa
 
     with ThreadPoolExecutor(max_workers=2) as ex:
@@ -280,7 +281,9 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
             prog(n_done + 1)
     prog.close()
     dv, df, dpid = np.concatenate(parts_v), np.concatenate(parts_f), np.concatenate(parts_id)
+    from ..render.gl import vertex_normals
     np.savez(out / "display.npz", vertices=dv.astype(np.float32), faces=df.astype(np.int32),
+             normals=vertex_normals(dv.astype(np.float32), df),
                         part_id=dpid.astype(np.int16), part_names=np.array(ATOMIC_NAMES))
     times["display_s"] = time.perf_counter() - t0
     for fmt in VIEW_FORMATS:
