@@ -22,7 +22,7 @@ from mosculp.body.fit import BodyFit, Camera  # noqa: E402
 from mosculp.body.model import FREE_BONES, KP  # noqa: E402
 
 
-def retarget(X: np.ndarray, names: list[str], body, fps: float, iters: int = 300) -> tuple[np.ndarray, np.ndarray]:
+def retarget(X: np.ndarray, names: list[str], body, iters: int = 300) -> tuple[np.ndarray, np.ndarray]:
     """(T, 12, 3) camera-frame joints -> ((T, F, 3) pose, (T, 3) translation) of Anny."""
     from scipy.spatial.transform import Rotation as R
     T = len(X)
@@ -73,7 +73,7 @@ def mocap_truth(name: str, body, frames: int | None = None, fps: float = 30.0) -
     J = J[:frames] if frames else J
     Rm, C, f = mocap.camera_for(J)
     X = (J - C) @ Rm.T
-    pose, trans = retarget(X, names, body, fps)
+    pose, trans = retarget(X, names, body)
     with torch.no_grad():
         kp = body.forward(torch.as_tensor(pose), torch.full((len(pose), 6), 0.5)).keypoints.numpy()
     err = np.linalg.norm(kp[:, [KP[n] for n in names]] + trans[:, None] - X, axis=-1).mean() * 1000

@@ -60,8 +60,7 @@ def _vertex_colours(body, parts) -> np.ndarray:
     for k, name in enumerate(ATOMIC_NAMES):
         key = name.split(".")[0]
         face_col[whole.part_id == k] = CLOTHES.get(key, SKIN)
-    n = len(whole.vertices) + sum(len(lp) for lp in whole.loops) + len(whole.loops)
-    col = np.zeros((max(n, int(whole.faces.max()) + 1), 3))
+    col = np.zeros((int(whole.faces.max()) + 1, 3))
     for k in range(3):
         col[whole.faces[:, k]] = face_col
     return (col ** 2.2).astype(np.float32)

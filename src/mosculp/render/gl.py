@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import MosculpError
-from .materials import GLASS, Material
+from .materials import Material
 
 MAX_PARTS = 24
 SHADOW_CATCHER = 8           # pattern codes beyond the materials'
@@ -183,7 +183,6 @@ uniform float u_spec[24];
 uniform float u_shin[24];
 uniform float u_alpha[24];
 uniform int u_specular_on;
-uniform float u_mirror;
 in vec3 v_pos; in vec3 v_normal; in vec3 v_color; flat in int v_part; in float v_depth;
 layout(location = 0) out vec4 f_color;
 layout(location = 1) out vec4 f_info;
@@ -439,7 +438,3 @@ class Renderer:
         finally:
             self.ctx.depth_func = "<"
         return self.read()
-
-
-def is_glass(m: Material) -> bool:
-    return m.pattern == GLASS

@@ -82,7 +82,6 @@ class Scene:
         self.parts = PartSet.from_body(self.body)
         self.whole = self.parts.part("all")
         self.atomic = tuple(self.sculpt["parts"])
-        self.names = ATOMIC_NAMES
         mats = part_materials(cfg.materials, ATOMIC_NAMES)
         self.material_of = mats
         self.slots: list[Material] = [MATERIALS[mats[a]] for a in ATOMIC_NAMES]
@@ -109,7 +108,7 @@ class Scene:
         self.rig = LightRig.around(self.centre, self.radius, self.wfc, self.lights)
         self.frames_span = (int(round(self.sculpt["frames"][0])), int(round(self.sculpt["frames"][1])))
         self.renderer = Renderer(self.W, self.H, cfg.device)
-        self._body_vertices = {}
+        self._colours = None
 
     # ---- inputs per frame
     def video_path(self) -> str:
@@ -181,6 +180,13 @@ class Scene:
     def uses_original(self) -> bool:
         return any(self.material_of[a] == "original" for a in self.atomic)
 
+    def sculpture_mesh(self) -> Mesh:
+        """The display sculpture, with original-texture colours when a part uses them (cast once
+        per Scene and shared by the still, the scene and the turntable)."""
+        if self.uses_original() and self._colours is None:
+            self._colours = _display_colours(self)
+        return self.display_mesh(self._colours if self.uses_original() else None)
+
     def sculpture_buffers(self, meshes: list[Mesh]):
         r = self.renderer
         kw = dict(base_colours=self.base, specular=self.cfg.specular, shadows=self.cfg.shadows)
@@ -193,7 +199,7 @@ class Scene:
         return np.where(is_s, b.depth, np.inf), np.where(b.part == ID_FLOOR, b.alpha, 0.0)
 
 
-def _display_colours(sc: Scene, progress) -> np.ndarray:
+def _display_colours(sc: Scene) -> np.ndarray:
     """Original-texture colours of the display mesh: each vertex takes the colour of the nearest
     body vertex over (up to 100 of) the span's frames, cast from those frames."""
     from scipy.spatial import cKDTree
@@ -245,10 +251,10 @@ def still(sc: Scene, times: dict, progress=None) -> dict:
             person_rgb[near] = imgs[t][near].astype(np.float32) / 255
     times["keyframes_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    colours = _display_colours(sc, progress) if sc.uses_original() else None
+    mesh = sc.sculpture_mesh()
     times["original_texture_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    buf = sc.sculpture_buffers([sc.display_mesh(colours)])
+    buf = sc.sculpture_buffers([mesh])
     times["sculpture_render_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     s_depth, shadow = sc.split(buf)
@@ -315,8 +321,6 @@ def growing(sc: Scene, times: dict, progress=None) -> dict:
     for k in range(3):
         part_v[sel.faces[:, k]] = sel.part_id
     times["video_densify_s"] = time.perf_counter() - t0
-    r = sc.renderer
-    lo = sc.K
     ious_raw, ious = [], []
     n_drawn = 0
     path = sc.wd / "render" / "growing.mp4"
@@ -326,8 +330,8 @@ def growing(sc: Scene, times: dict, progress=None) -> dict:
     Vb_all = sc.body_vertices(np.arange(a, b + 1))
     in_whole = np.searchsorted(sc.whole.vertices, sel.vertices)         # part vertex -> whole-body row
     # the accumulated sculpture lives in its own renderer; person depths use the scene's
-    acc = Renderer(sc.W, sc.H, ctx=r.ctx)
-    acc.begin(lo, sc.wfc, sc.rig, sc.slots, base_colours=sc.base, specular=cfg.specular, shadows=cfg.shadows)
+    acc = Renderer(sc.W, sc.H, ctx=sc.renderer.ctx)
+    acc.begin(sc.K, sc.wfc, sc.rig, sc.slots, base_colours=sc.base, specular=cfg.specular, shadows=cfg.shadows)
     acc.draw(sc.floor_quad(), cast_shadows=False)       # a shadow catcher: at the far plane, see gl.py
     with VideoWriter(path, sc.fit.fps) as vw:
         for t, img in sc.frames(range(a, b + 1)):
@@ -371,7 +375,7 @@ def scene(sc: Scene, times: dict, progress=None) -> dict:
     t0 = time.perf_counter()
     a, b = sc.frames_span
     K_ts = np.unique(np.linspace(a, b, max(cfg.keyframes, 0)).round().astype(int)) if cfg.keyframes else []
-    meshes = [sc.display_mesh(_display_colours(sc, progress) if sc.uses_original() else None)]
+    meshes = [sc.sculpture_mesh()]
     slots = list(sc.slots)
     base = list(sc.base)
     skin = MAX_PARTS - 3
@@ -421,7 +425,7 @@ def turntable(sc: Scene, times: dict, progress=None) -> dict:
     t0 = time.perf_counter()
     S = cfg.turntable_size // 2 * 2
     rnd = Renderer(S, S, ctx=sc.renderer.ctx)
-    mesh = sc.display_mesh(_display_colours(sc, progress) if sc.uses_original() else None)
+    mesh = sc.sculpture_mesh()
     c, r = sc.centre, sc.radius
     f = S / (2 * np.tan(np.radians(20)))
     K = np.array([[f, 0, S / 2], [0, f, S / 2], [0, 0, 1.0]])

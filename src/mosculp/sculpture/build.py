@@ -64,6 +64,13 @@ def _to_gltf(v: np.ndarray) -> np.ndarray:
     return np.stack([v[:, 0], v[:, 2], -v[:, 1]], 1)
 
 
+def _manifold(v: np.ndarray, f: np.ndarray):
+    """(n, 3) vertices, (m, 3) faces -> a manifold3d Manifold (float32, as it stores them)."""
+    import manifold3d as m3d
+    return m3d.Manifold(m3d.Mesh(vert_properties=np.ascontiguousarray(v, np.float32),
+                                 tri_verts=np.ascontiguousarray(f, np.uint32)))
+
+
 def simplify(v: np.ndarray, f: np.ndarray, tol: float, for_files: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Closed mesh (vertices (n, 3), faces (m, 3)) -> the same volume with fewer triangles:
     manifold3d collapses edges while no point moves more than ``tol`` (vertex units).
@@ -73,8 +80,7 @@ def simplify(v: np.ndarray, f: np.ndarray, tol: float, for_files: bool = True) -
     result is rejected and the tolerance halved (down to tol / 8, then the input is kept).
     ``for_files=False`` (meshes only rendered, never written as STL) skips that check."""
     import manifold3d as m3d
-    m = m3d.Manifold(m3d.Mesh(vert_properties=np.ascontiguousarray(v, np.float32),
-                              tri_verts=np.ascontiguousarray(f, np.uint32)))
+    m = _manifold(v, f)
     if m.status() != m3d.Error.NoError:
         return v, f
     for t in (tol, tol / 2, tol / 4, tol / 8):
@@ -107,8 +113,7 @@ def closed_by_position(v: np.ndarray, f: np.ndarray) -> bool:
 def union_manifold(meshes: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
     """Exact boolean union of closed meshes [(vertices, faces)] with manifold3d."""
     import manifold3d as m3d
-    ms = [m3d.Manifold(m3d.Mesh(vert_properties=np.ascontiguousarray(v, np.float32),
-                                tri_verts=np.ascontiguousarray(f, np.uint32))) for v, f in meshes]
+    ms = [_manifold(v, f) for v, f in meshes]
     out = m3d.Manifold.batch_boolean(ms, m3d.OpType.Add).to_mesh()
     return np.asarray(out.vert_properties)[:, :3].astype(np.float64), np.asarray(out.tri_verts).astype(np.int64)
 
