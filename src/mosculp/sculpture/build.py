@@ -21,8 +21,8 @@ import numpy as np
 
 from ..errors import MosculpError
 from .parts import ATOMIC_NAMES, COLOURS, PartSet, resolve
-from .sweep import densify
-from .voxel import Grid, Union, surface, thin_spots
+from .sweep import densify, max_steps
+from .voxel import Grid, Union, fill_voids, surface, thin_spots
 
 PRINT_FORMATS = ("stl", "3mf")
 VIEW_FORMATS = ("obj", "ply", "glb")
@@ -169,8 +169,7 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
 
     # ---- one occupancy per atomic part, each from just enough of the samples for its own motion
     t0 = time.perf_counter()
-    P_all = posed(whole, sw.vertices)                                       # (S, n, 3), for the volumes
-    lo, hi = P_all.reshape(-1, 3).min(0), P_all.reshape(-1, 3).max(0)
+    lo, hi = _bounds(sw.vertices)                            # caps lie inside their boundary loops
     base_m = 0.0
     if cfg.base:
         base_m = cfg.base_mm / 1000 * float((hi - lo).max()) / cfg.print_size   # world m of base_mm printed
@@ -181,10 +180,12 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
     used = 0
     prog.phase("sculpt: union", len(atomic))
 
+    # each part's own samples: no vertex of the part steps more than tol between them
+    keeps = {a: thin_steps(max_steps(sw.vertices, lookup[ps.part(a).vertices]), cfg.tol) for a in atomic}
+
     def one_part(a):                # the numba kernel releases the GIL: two parts at a time
         pm = ps.part(a)
-        P = posed(pm, sw.vertices)
-        P = P[thin_samples(P[:, :len(pm.vertices)], cfg.tol)]
+        P = pm.close(sw.vertices[np.ix_(keeps[a], lookup[pm.vertices])])  # (kept, n + caps, 3)
         plo, phi = P.reshape(-1, 3).min(0), P.reshape(-1, 3).max(0)
         i0 = np.maximum(np.floor((plo - grid.origin) / grid.h).astype(int) - 2, 0)
         i1 = np.minimum(np.ceil((phi - grid.origin) / grid.h).astype(int) + 2, np.array(grid.shape) - 1)
@@ -200,7 +201,9 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
 
     from concurrent.futures import ThreadPoolExecutor
     with ThreadPoolExecutor(max_workers=2 if cfg.method == "voxel" else 1) as ex:
-        for n_done, (a, i0, o, ntri) in enumerate(ex.map(one_part, atomic)):
+        # largest first, so the two workers finish together
+        order = sorted(atomic, key=lambda a: -len(ps.part(a).faces) * len(keeps[a]))
+        for n_done, (a, i0, o, ntri) in enumerate(ex.map(one_part, order)):
             part_occ[a] = (i0, o)
             used += ntri
             prog(n_done + 1)
@@ -262,7 +265,8 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
     if not back.is_watertight or back.volume <= 0:
         warnings.append("the printable mesh is not a closed volume")
     st["warnings"] = warnings
-    vols = closed_volumes(P_all, whole.faces)
+    vols = np.concatenate([closed_volumes(posed(whole, sw.vertices[s:s + 256]), whole.faces)
+                           for s in range(0, len(sw.vertices), 256)])
     st["sample_volume_max_m3"], st["sample_volume_sum_m3"] = float(vols.max()), float(vols.sum())
     times["print_files_and_checks_s"] = time.perf_counter() - t0
 
@@ -334,14 +338,13 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
     return st
 
 
-def thin_samples(P: np.ndarray, tol: float) -> np.ndarray:
-    """(S, n, 3) -> indices of a subset of samples, first and last kept, such that no vertex moves
-    more than ``tol`` between kept samples: a sample is dropped while the summed largest steps
-    since the last kept one stay within ``tol`` (the triangle inequality bounds the true move)."""
-    if len(P) < 3:
-        return np.arange(len(P))
-    from .sweep import max_steps
-    step = max_steps(P)                                                    # (S-1,)
+def thin_steps(step: np.ndarray, tol: float) -> np.ndarray:
+    """(S-1,) largest vertex steps between consecutive samples -> indices of a subset of the S
+    samples, first and last kept, such that no vertex moves more than ``tol`` between kept
+    samples: a sample is dropped while the summed largest steps since the last kept one stay
+    within ``tol`` (the triangle inequality bounds the true move)."""
+    if len(step) < 2:
+        return np.arange(len(step) + 1)
     keep, acc = [0], 0.0
     for i, d in enumerate(step.tolist()):
         if acc + d > tol:
@@ -350,8 +353,41 @@ def thin_samples(P: np.ndarray, tol: float) -> np.ndarray:
             acc = d
         else:
             acc += d
-    keep.append(len(P) - 1)
+    keep.append(len(step))
     return np.unique(np.array(keep))
+
+
+def _bounds(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(S, n, 3) -> ((3,) min, (3,) max) over all samples and vertices (compiled: numpy's
+    reduction over the middle axis of a 1 GB array takes seconds)."""
+    global _BOUNDS_KERNEL
+    if _BOUNDS_KERNEL is None:
+        import numba
+
+        @numba.njit(parallel=True, cache=True, nogil=True)
+        def kernel(V):                                                     # pragma: no cover - compiled
+            S = V.shape[0]
+            lo = np.full((S, 3), np.inf)
+            hi = np.full((S, 3), -np.inf)
+            for s in numba.prange(S):
+                for q in range(V.shape[1]):
+                    for k in range(3):
+                        x = V[s, q, k]
+                        if x < lo[s, k]:
+                            lo[s, k] = x
+                        if x > hi[s, k]:
+                            hi[s, k] = x
+            out_lo = np.empty(3)
+            out_hi = np.empty(3)
+            for k in range(3):
+                out_lo[k] = lo[:, k].min()
+                out_hi[k] = hi[:, k].max()
+            return out_lo, out_hi
+        _BOUNDS_KERNEL = kernel
+    return _BOUNDS_KERNEL(np.ascontiguousarray(V, np.float32))
+
+
+_BOUNDS_KERNEL = None
 
 
 def closed_volumes(P: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -387,8 +423,8 @@ def _volume_kernel():
 def _clean(occ: np.ndarray, keep_fraction: float = 0.01) -> tuple[np.ndarray, int]:
     """Fill sealed cavities, drop islands smaller than ``keep_fraction`` of the largest piece
     (voxel crumbs of fingers thinner than a voxel). Returns (occupancy, islands dropped)."""
-    from scipy.ndimage import binary_fill_holes, label
-    occ = binary_fill_holes(occ)
+    from scipy.ndimage import label
+    occ = fill_voids(occ)
     lab, n = label(occ)
     if n <= 1:
         return occ, 0

@@ -55,30 +55,106 @@ def interpolate(fit: BodyFit, body: Body, times: np.ndarray) -> tuple[np.ndarray
 
 
 def world_vertices(fit: BodyFit, body: Body, pose: np.ndarray, trans: np.ndarray, index: np.ndarray,
-                   chunk: int = 64) -> np.ndarray:
-    """(S, F, 3) pose, (S, 3) camera-frame translation -> (S, len(index), 3) float32 world vertices."""
-    ph = torch.as_tensor(fit.phenotype[None], dtype=body.dtype, device=body.device)
-    R = fit.world_from_camera[:3, :3]
-    t = fit.world_from_camera[:3, 3]
+                   chunk: int = 256) -> np.ndarray:
+    """(S, F, 3) pose, (S, 3) camera-frame translation -> (S, len(index), 3) float32 world vertices.
+
+    The rest mesh and rest bones of the fit's phenotype are built once; per chunk of samples
+    only the bone transforms are computed (Anny's kinematics), and the selected vertices are
+    skinned (linear blend, Anny's weights) straight into world coordinates: on CPU by a
+    compiled kernel over the non-zero weights, elsewhere by Anny's own skinning."""
+    m = body.m
     out = np.empty((len(pose), len(index), 3), np.float32)
-    idx = torch.as_tensor(index, device=body.device)
+    if len(pose) == 0:
+        return out
+    R = torch.as_tensor(fit.world_from_camera[:3, :3], dtype=torch.float64, device=body.device)
+    t = torch.as_tensor(fit.world_from_camera[:3, 3], dtype=torch.float64, device=body.device)
+    idx = torch.as_tensor(np.asarray(index), device=body.device)
     with torch.no_grad():
+        ph = torch.as_tensor(fit.phenotype[None], dtype=body.dtype, device=body.device)
+        rest = m.get_rest_model(body.coefficients(ph))
+        rv = rest["rest_vertices"][0, idx]                                      # (n, 3)
+        compiled = body.device.type == "cpu"
+        if compiled:
+            w = m.vertex_bone_weights[idx].float().cpu().numpy()
+            bi = m.vertex_bone_indices[idx].cpu().numpy().astype(np.int32)
+            rv_np = rv.float().cpu().numpy()
         for s in range(0, len(pose), chunk):
             p = torch.as_tensor(pose[s:s + chunk], dtype=body.dtype, device=body.device)
-            V = body.vertices(p, ph)[:, idx]                                    # phenotype broadcast
-            V = V + torch.as_tensor(trans[s:s + chunk, None], dtype=V.dtype, device=V.device)
-            Rt = torch.as_tensor(R.T, dtype=V.dtype, device=V.device)
-            out[s:s + chunk] = (V @ Rt + torch.as_tensor(t, dtype=V.dtype, device=V.device)).cpu().numpy()
+            T, _ = m.get_bone_transforms(body.deltas(p), rest["rest_bone_poses"])   # (B, 104, 4, 4)
+            tr = torch.as_tensor(trans[s:s + chunk], dtype=torch.float64, device=body.device)
+            if compiled:                               # world = R (T v + trans) + t, folded per bone
+                T = T.double()
+                lin = R @ T[..., :3, :3]
+                off = (T[..., :3, 3] + tr[:, None]) @ R.T + t
+                W = torch.cat([lin, off[..., None]], -1).float().cpu().numpy()      # (B, 104, 3, 4)
+                _skin_kernel()(W, rv_np, w, bi, out[s:s + chunk])
+            else:
+                V = m.get_skinned_vertices(rv[None].expand(len(p), -1, -1), T).double() + tr[:, None]
+                out[s:s + chunk] = (V @ R.T + t).float().cpu().numpy()
     return out
 
 
-def max_steps(V: np.ndarray, chunk: int = 128) -> np.ndarray:
-    """(S, n, 3) -> (S-1,) largest vertex displacement between consecutive samples (m)."""
-    out = np.empty(max(len(V) - 1, 0))
-    for s in range(0, len(V) - 1, chunk):
-        d = V[s + 1:s + chunk + 1] - V[s:s + chunk][:len(V[s + 1:s + chunk + 1])]
-        out[s:s + len(d)] = np.sqrt(np.einsum("snk,snk->sn", d, d).max(1))
-    return out
+_SKIN = None
+
+
+def _skin_kernel():
+    """Compiled linear blend skinning: (B, J, 3, 4) transforms, (n, 3) rest vertices, (n, K)
+    weights and bone indices -> writes (B, n, 3) into ``out`` (zero weights skipped)."""
+    global _SKIN
+    if _SKIN is None:
+        import numba
+
+        @numba.njit(parallel=True, cache=True, nogil=True)
+        def kernel(W, rv, w, bi, out):                                      # pragma: no cover - compiled
+            for b in numba.prange(W.shape[0]):
+                for v in range(rv.shape[0]):
+                    x, y, z = rv[v, 0], rv[v, 1], rv[v, 2]
+                    o0 = o1 = o2 = np.float32(0.0)
+                    for k in range(w.shape[1]):
+                        wk = w[v, k]
+                        if wk == 0:
+                            continue
+                        M = W[b, bi[v, k]]
+                        o0 += wk * (M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3])
+                        o1 += wk * (M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3])
+                        o2 += wk * (M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3])
+                    out[b, v, 0], out[b, v, 1], out[b, v, 2] = o0, o1, o2
+        _SKIN = kernel
+    return _SKIN
+
+
+def max_steps(V: np.ndarray, index: np.ndarray | None = None, parallel: bool = True) -> np.ndarray:
+    """(S, n, 3) -> (S-1,) largest displacement between consecutive samples (m) over the
+    vertices ``index`` (default: all). ``parallel=False`` when called from several threads."""
+    if len(V) < 2:
+        return np.zeros(0)
+    index = np.arange(V.shape[1]) if index is None else np.asarray(index)
+    return np.sqrt(_steps_kernel(parallel)(np.ascontiguousarray(V, np.float32), index.astype(np.int64)))
+
+
+_STEPS: dict = {}
+
+
+def _steps_kernel(parallel: bool):
+    if parallel not in _STEPS:
+        import numba
+
+        def kernel(V, index):                                               # pragma: no cover - compiled
+            out = np.zeros(V.shape[0] - 1)
+            for s in numba.prange(V.shape[0] - 1):
+                best = 0.0
+                for q in range(index.shape[0]):
+                    v = index[q]
+                    d0 = V[s + 1, v, 0] - V[s, v, 0]
+                    d1 = V[s + 1, v, 1] - V[s, v, 1]
+                    d2 = V[s + 1, v, 2] - V[s, v, 2]
+                    d = float(d0 * d0 + d1 * d1 + d2 * d2)
+                    if d > best:
+                        best = d
+                out[s] = best
+            return out
+        _STEPS[parallel] = numba.njit(parallel=parallel, cache=True, nogil=True)(kernel)
+    return _STEPS[parallel]
 
 
 def densify(fit: BodyFit, body: Body, index: np.ndarray, start: float = 0, end: float | None = None,
@@ -104,12 +180,13 @@ def densify(fit: BodyFit, body: Body, index: np.ndarray, start: float = 0, end: 
                                 for i in range(len(times) - 1)])
         new_times = np.concatenate([times, inner])
         order = np.argsort(new_times, kind="stable")
+        where = np.empty(len(order), np.int64)
+        where[order] = np.arange(len(order))                               # sorted position of each
         Vn = np.empty((len(new_times),) + V.shape[1:], np.float32)
-        Vn[:len(times)] = V
+        Vn[where[:len(times)]] = V
         if len(inner):
-            Vn[len(times):] = world_vertices(fit, body, *interpolate(fit, body, inner), index)
-        new_times, Vn = new_times[order], Vn[order]
-        times, V = new_times, Vn
+            Vn[where[len(times):]] = world_vertices(fit, body, *interpolate(fit, body, inner), index)
+        times, V = new_times[order], Vn
         if progress:
             progress(len(times))
     step = float(max_steps(V).max()) if len(times) > 1 else 0.0

@@ -134,10 +134,9 @@ def surface(occ: np.ndarray, grid: Grid, smooth: float = 0.0) -> tuple[np.ndarra
     from skimage.measure import marching_cubes
     vol = np.pad(occ.astype(np.float32), 1)
     if smooth > 0:
-        from scipy.ndimage import binary_fill_holes, gaussian_filter
-        vol = gaussian_filter(vol, smooth)
+        vol = blur(vol, smooth)
         inside = vol > 0.5
-        vol[binary_fill_holes(inside) & ~inside] = 1.0
+        vol[fill_voids(inside) & ~inside] = 1.0
     if vol.max() <= 0.5:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
     v, f, _, _ = marching_cubes(vol, 0.5, gradient_direction="ascent", allow_degenerate=False)
@@ -145,12 +144,45 @@ def surface(occ: np.ndarray, grid: Grid, smooth: float = 0.0) -> tuple[np.ndarra
     return v, f.astype(np.int64)
 
 
+def blur(vol: np.ndarray, sigma: float, workers: int = 2) -> np.ndarray:
+    """Gaussian blur (scipy's, truncated at 4 sigma) of a 3D array, computed in ``workers`` slabs
+    along the first axis on threads (scipy releases the GIL); identical to one call."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from scipy.ndimage import gaussian_filter
+    halo = int(4.0 * sigma + 0.5) + 1
+    cuts = np.linspace(0, vol.shape[0], workers + 1).astype(int)
+    out = np.empty_like(vol)
+
+    def slab(k):
+        a, b = cuts[k], cuts[k + 1]
+        lo, hi = max(a - halo, 0), min(b + halo, vol.shape[0])
+        out[a:b] = gaussian_filter(vol[lo:hi], sigma)[a - lo:a - lo + b - a]
+
+    with ThreadPoolExecutor(workers) as ex:
+        list(ex.map(slab, range(workers)))
+    return out
+
+
+def fill_voids(occ: np.ndarray) -> np.ndarray:
+    """(nx, ny, nz) bool -> the same with every enclosed empty region filled: empty voxels not
+    face-connected to the grid's border become solid (scipy's ``binary_fill_holes``, by one
+    labelling of the empty space instead of repeated dilations: ~3x faster)."""
+    from scipy.ndimage import label
+    lab, n = label(~occ)
+    outside = np.zeros(n + 1, bool)
+    for face in (lab[0], lab[-1], lab[:, 0], lab[:, -1], lab[:, :, 0], lab[:, :, -1]):
+        outside[np.unique(face)] = True
+    outside[0] = True                                     # label 0: the solid itself
+    return occ | ~outside[lab]
+
+
 def thin_spots(occ: np.ndarray, grid: Grid, min_wall: float) -> tuple[int, np.ndarray | None]:
     """Voxels on the medial ridge of the solid whose local thickness (2 x distance to the
     outside) is below ``min_wall`` m: (count, (3,) world position of the thinnest, or None)."""
     from scipy.ndimage import distance_transform_edt, maximum_filter
-    if not occ.any():
-        return 0, None
+    if not occ.any() or min_wall <= 2 * grid.h:
+        return 0, None            # every solid voxel is >= 1 voxel from the outside: >= 2 h thick
     dist = distance_transform_edt(np.pad(occ, 1))[1:-1, 1:-1, 1:-1] * grid.h
     ridge = occ & (dist >= maximum_filter(dist, size=3))
     thick = 2 * dist
@@ -163,88 +195,82 @@ def thin_spots(occ: np.ndarray, grid: Grid, min_wall: float) -> tuple[int, np.nd
 
 
 def _parity_kernel():
-    """The union's inner loop, compiled with numba (same rule as :func:`column_crossings`)."""
+    """The union's inner loop, compiled with numba (same rule as :func:`column_crossings`).
+
+    Per sample, each column's crossing heights go into a fixed slot array (``K`` per column);
+    afterwards only the touched columns are sorted and turned into spans. A column crossed more
+    than ``K`` times by one sample counts as odd (dropped for that sample), like an odd count."""
     import numba
 
     @numba.njit(cache=True, nogil=True)
     def kernel(V, F, ox, oy, oz, h, nx, ny, nz, ex, ey, diff):      # pragma: no cover - compiled
         S = V.shape[0]
         m = F.shape[0]
-        cap = 1 << 16
-        cols = np.empty(cap, np.int64)
-        zs = np.empty(cap, np.float64)
-        head = np.full(nx * ny, -1, np.int64)
+        n = V.shape[1]
+        K = 16
+        cnt = np.zeros(nx * ny, np.int32)
+        zb = np.empty(nx * ny * K, np.float32)
         touched = np.empty(nx * ny, np.int64)
-        buf = np.empty(4096, np.float64)
-        nxt = np.empty(cap, np.int64)
+        buf = np.empty(K, np.float32)
+        U = np.empty(n)
+        W = np.empty(n)
+        ih = 1.0 / h
         odd = 0
         for s in range(S):
-            n = 0
+            for q in range(n):                     # column coordinates of the vertices, once per sample
+                U[q] = (np.float64(V[s, q, 0]) - ox - ex) * ih
+                W[q] = (np.float64(V[s, q, 1]) - oy - ey) * ih
+            ntouch = 0
             for t in range(m):
-                a0, a1, a2 = V[s, F[t, 0], 0], V[s, F[t, 0], 1], V[s, F[t, 0], 2]
-                b0, b1, b2 = V[s, F[t, 1], 0], V[s, F[t, 1], 1], V[s, F[t, 1], 2]
-                c0, c1, c2 = V[s, F[t, 2], 0], V[s, F[t, 2], 1], V[s, F[t, 2], 2]
-                i0 = int(np.ceil((min(a0, b0, c0) - ox - ex) / h))
-                i1 = int(np.floor((max(a0, b0, c0) - ox - ex) / h))
-                j0 = int(np.ceil((min(a1, b1, c1) - oy - ey) / h))
-                j1 = int(np.floor((max(a1, b1, c1) - oy - ey) / h))
-                if i1 < i0 or j1 < j0:
+                fa, fb, fc = F[t, 0], F[t, 1], F[t, 2]
+                a0, b0, c0 = U[fa], U[fb], U[fc]
+                i0 = int(np.ceil(min(a0, b0, c0)))
+                i1 = int(np.floor(max(a0, b0, c0)))
+                if i1 < i0:
+                    continue
+                a1, b1, c1 = W[fa], W[fb], W[fc]
+                j0 = int(np.ceil(min(a1, b1, c1)))
+                j1 = int(np.floor(max(a1, b1, c1)))
+                if j1 < j0:
                     continue
                 d = (b1 - c1) * (a0 - c0) + (c0 - b0) * (a1 - c1)
-                if abs(d) <= 1e-18:
+                if abs(d) <= 1e-12:
                     continue
+                inv = 1.0 / d
+                a2, b2, c2 = V[s, fa, 2], V[s, fb, 2], V[s, fc, 2]
                 for i in range(max(i0, 0), min(i1, nx - 1) + 1):
-                    px = ox + ex + i * h
                     for j in range(max(j0, 0), min(j1, ny - 1) + 1):
-                        py = oy + ey + j * h
-                        l1 = ((b1 - c1) * (px - c0) + (c0 - b0) * (py - c1)) / d
-                        l2 = ((c1 - a1) * (px - c0) + (a0 - c0) * (py - c1)) / d
+                        l1 = ((b1 - c1) * (i - c0) + (c0 - b0) * (j - c1)) * inv
+                        l2 = ((c1 - a1) * (i - c0) + (a0 - c0) * (j - c1)) * inv
                         l3 = 1.0 - l1 - l2
                         if l1 >= 0 and l2 >= 0 and l3 >= 0:
-                            if n == cols.shape[0]:
-                                cols2 = np.empty(2 * n, np.int64)
-                                zs2 = np.empty(2 * n, np.float64)
-                                cols2[:n] = cols
-                                zs2[:n] = zs
-                                cols, zs = cols2, zs2
-                                nxt = np.empty(2 * n, np.int64)
-                            cols[n] = i * ny + j
-                            zs[n] = l1 * a2 + l2 * b2 + l3 * c2
-                            n += 1
-            if n == 0:
-                continue
-            # bucket the crossings by column (linked lists), then sort each column's few heights
-            ntouch = 0
-            for q in range(n):
-                c = cols[q]
-                if head[c] < 0:
-                    touched[ntouch] = c
-                    ntouch += 1
-                nxt[q] = head[c]
-                head[c] = q
+                            c = i * ny + j
+                            k = cnt[c]
+                            if k == 0:
+                                touched[ntouch] = c
+                                ntouch += 1
+                            if k < K:
+                                zb[c * K + k] = l1 * a2 + l2 * b2 + l3 * c2
+                            cnt[c] = k + 1
             for r in range(ntouch):
                 c = touched[r]
-                cnt = 0
-                q = head[c]
-                while q >= 0:
-                    if cnt < buf.shape[0]:
-                        buf[cnt] = zs[q]
-                    cnt += 1
-                    q = nxt[q]
-                head[c] = -1
-                if cnt % 2 == 1 or cnt > buf.shape[0]:
+                k = cnt[c]
+                cnt[c] = 0
+                if k % 2 == 1 or k > K:
                     odd += 1
                     continue
-                for x in range(1, cnt):                       # insertion sort: a handful of values
+                for x in range(k):
+                    buf[x] = zb[c * K + x]
+                for x in range(1, k):                          # insertion sort: a handful of values
                     v = buf[x]
                     y = x - 1
                     while y >= 0 and buf[y] > v:
                         buf[y + 1] = buf[y]
                         y -= 1
                     buf[y + 1] = v
-                for x in range(0, cnt, 2):
-                    k0 = min(max(int(np.ceil((buf[x] - oz) / h)), 0), nz)
-                    k1 = min(max(int(np.floor((buf[x + 1] - oz) / h)) + 1, 0), nz)
+                for x in range(0, k, 2):
+                    k0 = min(max(int(np.ceil((buf[x] - oz) * ih)), 0), nz)
+                    k1 = min(max(int(np.floor((buf[x + 1] - oz) * ih)) + 1, 0), nz)
                     if k1 > k0:
                         diff[c * (nz + 1) + k0] += 1
                         diff[c * (nz + 1) + k1] -= 1
