@@ -7,6 +7,7 @@ Stage ``track``: video -> ``detections.npz`` (BlazePose per frame) ->
 """
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import os
@@ -38,6 +39,7 @@ class TrackConfig:
     temporal: TemporalConfig = field(default_factory=TemporalConfig)
     overlay: bool = True
     image_fps: float = 30.0  # frame rate given to a folder of images
+    max_side: int = 3840  # larger frames (8K) are processed scaled down to this longest side, px
 
 
 class Progress:
@@ -68,6 +70,22 @@ class Progress:
         if self._bar is not None:
             self._bar.close()
             self._bar = None
+
+
+def processing_size(width: int, height: int, max_side: int) -> tuple[int, int]:
+    """(width, height) px the frames are processed at: the same, or scaled so the longest side is
+    ``max_side`` (even sizes)."""
+    k = max_side / max(width, height)
+    if k >= 1.0:
+        return width, height
+    return max(2, int(round(width * k / 2)) * 2), max(2, int(round(height * k / 2)) * 2)
+
+
+def _scaled(frames, size: tuple[int, int]):
+    """Frames resized to ``size`` (width, height) px, area-averaged."""
+    import cv2
+    for img in frames:
+        yield cv2.resize(img, size, interpolation=cv2.INTER_AREA)
 
 
 def _fingerprint(info: VideoInfo, cfg: TrackConfig) -> str:
@@ -114,9 +132,14 @@ def track(video: str | os.PathLike, workdir: str | os.PathLike, config: TrackCon
     if det is None:
         t0 = time.perf_counter()
         total = (min(cfg.end, info.num_frames) if cfg.end else info.num_frames) - cfg.start
-        frames = prefetch(iter_frames(video, cfg.start, cfg.end, warn=_warn))
+        frames = iter_frames(video, cfg.start, cfg.end, warn=_warn)
+        size = processing_size(info.width, info.height, cfg.max_side)
+        if size != (info.width, info.height):
+            _warn(f"{video}: frames are {info.width}x{info.height}; processing them at {size[0]}x{size[1]} "
+                  f"(longest side {cfg.max_side} px)")
+            frames = _scaled(frames, size)
         try:
-            det = detect_clip(frames, (info.width, info.height), info.fps, cfg.detector, cfg.start,
+            det = detect_clip(prefetch(frames), size, info.fps, cfg.detector, cfg.start,
                               prog.phase("detect", max(total, 1)))
         except NoPersonError as e:
             raise NoPersonError(f"{video}: {e}") from None
@@ -155,7 +178,7 @@ def write_overlay(video, trk: Track, path: Path, progress=None, max_side: int = 
     size = (int(round(trk.image_size[0] * k)), int(round(trk.image_size[1] * k)))
     with VideoWriter(path, trk.fps, preset="ultrafast", crf=23) as w:
         for i, img in enumerate(prefetch(iter_frames(video, trk.start, trk.start + trk.num_frames))):
-            if k < 1.0:
+            if (img.shape[1], img.shape[0]) != size:
                 img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
             if trk.present[i]:
                 img = draw_skeleton(img, trk.keypoints[i] * k, trk.confidence[i])
@@ -236,50 +259,96 @@ def _key(obj) -> str:
     return json.dumps(norm(obj), sort_keys=True)
 
 
+STAGES = ("track", "fit", "sculpt", "render")
+
+
+def stage_keys(video, tc: TrackConfig, fc, sc, rc) -> dict[str, str]:
+    """Per stage, a key of everything its artifact depends on (its inputs' keys and its settings)."""
+    keys = {"track": _key([Path(video), tc])}
+    keys["fit"] = _key([keys["track"], fc])
+    keys["sculpt"] = _key([keys["fit"], {k: v for k, v in asdict(sc).items() if k != "stats"}])
+    keys["render"] = _key([keys["sculpt"], rc])
+    return keys
+
+
+def stage_artifact(workdir, stage: str) -> Path:
+    """The file whose presence marks ``stage`` finished in ``workdir``."""
+    wd = Path(workdir)
+    return {"track": wd / "keypoints.npz", "fit": wd / "body.npz", "sculpt": wd / "sculpture" / "sculpture.json",
+            "render": wd / "render" / "render.json"}[stage]
+
+
+def _configs(track_config=None, fit_config=None, sculpt_config=None, render_config=None):
+    from .body.fit import FitConfig
+    from .render.stage import RenderConfig
+    from .sculpture.build import SculptConfig
+    tc = track_config or TrackConfig()
+    tc.overlay = False
+    return tc, fit_config or FitConfig(), sculpt_config or SculptConfig(), render_config or RenderConfig()
+
+
+def _record(workdir) -> dict:
+    p = Path(workdir) / "run.json"
+    try:
+        return json.loads(p.read_text()) if p.exists() else {}
+    except ValueError:
+        return {}
+
+
+def up_to_date(video, workdir, stage: str, track_config=None, fit_config=None, sculpt_config=None,
+               render_config=None) -> bool:
+    """Whether ``stage`` and every stage before it have artifacts made from these inputs and settings."""
+    keys = stage_keys(video, *_configs(track_config, fit_config, sculpt_config, render_config))
+    rec = _record(workdir)
+    for st in STAGES[:STAGES.index(stage) + 1]:
+        if rec.get(st) != keys[st] or not stage_artifact(workdir, st).exists():
+            return False
+    return True
+
+
+def run_stage(stage: str, video, workdir, track_config=None, fit_config=None, sculpt_config=None,
+              render_config=None, progress=True) -> float | None:
+    """Run one stage of :func:`run` in ``workdir`` unless it is up to date (then None); returns
+    its seconds and records its key in ``workdir/run.json``. The earlier stages must be done."""
+    from .render.stage import render
+    from .sculpture.build import sculpt
+    tc, fc, sc, rc = _configs(track_config, fit_config, sculpt_config, render_config)
+    if up_to_date(video, workdir, stage, tc, fc, sc, rc):
+        return None
+    keys = stage_keys(video, tc, fc, sc, rc)           # before the stage: stages may fill in settings
+    tc, fc, sc, rc = (copy.deepcopy(c) for c in (tc, fc, sc, rc))
+    wd = Path(workdir)
+    wd.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    if stage == "track":
+        track(video, wd, tc, progress=progress)
+    elif stage == "fit":
+        fit(wd, fc, progress=progress)
+    elif stage == "sculpt":
+        sculpt(wd, sc, progress=progress)
+    else:
+        render(wd, rc, progress=progress)
+    seconds = time.perf_counter() - t0
+    rec = _record(wd)
+    rec[stage] = keys[stage]
+    for later in STAGES[STAGES.index(stage) + 1:]:
+        rec.pop(later, None)                      # made from the old artifact: stale now
+    (wd / "run.json").write_text(json.dumps(rec, indent=1))
+    return seconds
+
+
 def run(video, workdir, track_config=None, fit_config=None, sculpt_config=None, render_config=None,
         progress=True, log=print) -> dict:
     """The whole job (``mosculp run``): track, fit, sculpt and render, each stage skipped when
     its artifact is there and its inputs and settings are those it was made from (recorded in
     ``workdir/run.json``), so a re-run with another style only re-renders. A stage that fails
-    leaves the earlier stages' artifacts in place."""
-    from .body.fit import FitConfig
-    from .render.stage import RenderConfig, render
-    from .sculpture.build import SculptConfig, sculpt
-
-    wd = Path(workdir)
-    wd.mkdir(parents=True, exist_ok=True)
-    rec_path = wd / "run.json"
-    try:
-        rec = json.loads(rec_path.read_text()) if rec_path.exists() else {}
-    except ValueError:
-        rec = {}
-    tc, fc = track_config or TrackConfig(), fit_config or FitConfig()
-    sc, rc = sculpt_config or SculptConfig(), render_config or RenderConfig()
-    tc.overlay = False
-    keys = {"track": _key([Path(video), tc])}
-    keys["fit"] = _key([keys["track"], fc])
-    keys["sculpt"] = _key([keys["fit"], {k: v for k, v in asdict(sc).items() if k != "stats"}])
-    keys["render"] = _key([keys["sculpt"], rc])
-    done = {"track": wd / "keypoints.npz", "fit": wd / "body.npz", "sculpt": wd / "sculpture" / "sculpture.json",
-            "render": wd / "render" / "render.json"}
-    stale = False
+    leaves the earlier stages' artifacts in place. Returns {stage: seconds} of the stages run."""
+    cfgs = _configs(track_config, fit_config, sculpt_config, render_config)
     times = {}
-    for stage in ("track", "fit", "sculpt", "render"):
-        if not stale and rec.get(stage) == keys[stage] and done[stage].exists():
-            log(f"mosculp: {stage}: up to date ({done[stage].name})")
-            continue
-        stale = True
-        t0 = time.perf_counter()
-        if stage == "track":
-            track(video, wd, tc, progress=progress)
-        elif stage == "fit":
-            fit(wd, fc, progress=progress)
-        elif stage == "sculpt":
-            sculpt(wd, sc, progress=progress)
+    for stage in STAGES:
+        seconds = run_stage(stage, video, workdir, *cfgs, progress=progress)
+        if seconds is None:
+            log(f"mosculp: {stage}: up to date ({stage_artifact(workdir, stage).name})")
         else:
-            render(wd, rc, progress=progress)
-        times[stage] = time.perf_counter() - t0
-        rec[stage] = keys[stage]
-        rec_path.write_text(json.dumps(rec, indent=1))
+            times[stage] = seconds
     return times
-

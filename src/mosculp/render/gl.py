@@ -438,3 +438,343 @@ class Renderer:
         finally:
             self.ctx.depth_func = "<"
         return self.read()
+
+
+# ---- G-buffers and deferred shading (render/preview.py restyles the still from these) ------------
+#
+# A G-buffer pass draws geometry once and keeps, per pixel, what shading needs: world position,
+# camera depth, the interpolated normal, the triangle index and the visibility of each light
+# (the same 5x5 PCF lookup as the forward shader). The deferred pass then runs the forward
+# fragment shader's material and lighting code on those images, so restyling needs no geometry.
+
+_GBUF_VS = """
+#version 330
+uniform mat4 u_mvp;
+uniform mat4 u_view;
+uniform int u_at_far;
+in vec3 in_pos; in vec3 in_normal;
+out vec3 v_pos; out vec3 v_normal; out float v_depth;
+void main() {
+    v_pos = in_pos; v_normal = in_normal;
+    v_depth = -(u_view * vec4(in_pos, 1.0)).z;
+    gl_Position = u_mvp * vec4(in_pos, 1.0);
+    if (u_at_far == 1) gl_Position.z = gl_Position.w * 0.999999;     // as the shadow catcher
+}
+"""
+
+# the shadow lookup is the forward shader's own function, so visibilities match it
+_SHADOW_AT = _FS[_FS.index("float shadow_at"):_FS.index("void main()")]
+
+_GBUF_FS = """
+#version 330
+uniform vec3 u_eye;
+uniform int u_nlights;
+uniform float u_light_soft[3];
+uniform mat4 u_light_vp[3];
+uniform sampler2DShadow u_shadow0;
+uniform sampler2DShadow u_shadow1;
+uniform sampler2DShadow u_shadow2;
+uniform int u_shadows;
+uniform int u_peeling;
+uniform int u_fast;
+uniform sampler2D u_peel;
+in vec3 v_pos; in vec3 v_normal; in float v_depth;
+layout(location = 0) out vec4 g_pos;
+layout(location = 1) out vec4 g_normal;
+layout(location = 2) out vec4 g_vis;
+""" + _SHADOW_AT + """
+// u_fast: the 5x5 lookup only where the kernel's centre and corners disagree (else their value)
+float shadow_fast(int i, vec3 p, vec3 n) {
+    vec4 q = u_light_vp[i] * vec4(p + n * 0.004, 1.0);
+    vec3 c = q.xyz / q.w * 0.5 + 0.5;
+    if (c.x < 0.0 || c.x > 1.0 || c.y < 0.0 || c.y > 1.0 || c.z > 1.0) return 1.0;
+    vec2 texel = 1.0 / vec2(textureSize(u_shadow0, 0)) * u_light_soft[i];
+    float s = 0.0;
+    for (int k = 0; k < 5; k++) {
+        vec2 o = k == 0 ? vec2(0.0) : vec2(k < 3 ? -2.0 : 2.0, (k % 2 == 1) ? -2.0 : 2.0);
+        vec3 uvz = vec3(c.xy + o * texel, c.z - 0.0015);
+        if (i == 0) s += texture(u_shadow0, uvz); else if (i == 1) s += texture(u_shadow1, uvz); else s += texture(u_shadow2, uvz);
+    }
+    if (s == 5.0) return 1.0;
+    if (s == 0.0) return 0.0;
+    return shadow_at(i, p, n);
+}
+void main() {
+    if (u_peeling == 1 && v_depth <= texelFetch(u_peel, ivec2(gl_FragCoord.xy), 0).r + 1e-5) discard;
+    vec3 N = normalize(v_normal);
+    if (dot(N, normalize(u_eye - v_pos)) < 0.0) N = -N;
+    vec3 vis = vec3(1.0);
+    for (int i = 0; i < u_nlights; i++)
+        if (u_shadows == 1) vis[i] = u_fast == 1 ? shadow_fast(i, v_pos, N) : shadow_at(i, v_pos, N);
+    g_pos = vec4(v_pos, v_depth);                           // (cleared to 0: empty)
+    g_normal = vec4(v_normal, float(gl_PrimitiveID + 1));
+    g_vis = vec4(vis, 1.0);
+}
+"""
+
+
+_PREPASS_FS = """
+#version 330
+uniform int u_peeling;
+uniform sampler2D u_peel;
+in vec3 v_pos; in vec3 v_normal; in float v_depth;
+void main() {
+    if (u_peeling == 1 && v_depth <= texelFetch(u_peel, ivec2(gl_FragCoord.xy), 0).r + 1e-5) discard;
+}
+"""
+
+
+def _deferred_fs() -> str:
+    """The forward fragment shader with its inputs read from G-buffer textures and the shadow
+    lookup replaced by the cached visibility (fails loudly if the forward shader changes shape)."""
+    ins = "in vec3 v_pos; in vec3 v_normal; in vec3 v_color; flat in int v_part; in float v_depth;"
+    main = "void main() {"
+    call = "shadow_at(i, p, N)"
+    for s in (ins, main, call):
+        if _FS.count(s) != 1:
+            raise RuntimeError(f"gl.py: the forward shader no longer has exactly one {s!r}; update _deferred_fs")
+    fs = _FS.replace(ins, "uniform sampler2D t_pos; uniform sampler2D t_nrm; uniform sampler2D t_vis; "
+                          "uniform sampler2D t_col;\nvec3 v_pos; vec3 v_normal; vec3 v_color; int v_part; "
+                          "float v_depth; vec4 g_vis;")
+    fs = fs.replace(main, main + """
+    ivec2 ij = ivec2(gl_FragCoord.xy);
+    vec4 a = texelFetch(t_pos, ij, 0);
+    if (a.w < 0.0) discard;
+    v_pos = a.xyz; v_part = int(a.w + 0.5);
+    vec4 b = texelFetch(t_nrm, ij, 0);
+    v_normal = b.xyz; v_depth = b.w;
+    v_color = texelFetch(t_col, ij, 0).rgb;
+    g_vis = texelFetch(t_vis, ij, 0);""")
+    return fs.replace(call, "g_vis[i]")
+
+
+_QUAD_VS = """
+#version 330
+in vec2 in_xy;
+void main() { gl_Position = vec4(in_xy, 0.0, 1.0); }
+"""
+
+
+@dataclass
+class GBuffer:
+    """One G-buffer pass, top row first: ``pos`` (H, W, 3) world m, ``depth`` (H, W) camera m
+    (inf: empty), ``normal`` (H, W, 3) interpolated (not unit, not flipped), ``face`` (H, W) int32
+    index into the drawn face list (-1: empty), ``vis`` (H, W, 3) visibility 0-1 of each light of
+    the rig (1 without shadows or past the rig's lights)."""
+    pos: np.ndarray
+    depth: np.ndarray
+    normal: np.ndarray
+    face: np.ndarray
+    vis: np.ndarray
+
+
+class GBufferRenderer:
+    """G-buffer passes and deferred shading at ``width`` x ``height`` px for one camera.
+
+    ``set_camera(K, world_from_camera)``; ``shadow_maps(geoms, rig)`` fills the light depth maps
+    from ``(vertices (n, 3), faces (m, 3))`` pairs; ``gbuffer(vertices, normals, faces, ...)``;
+    ``shade(images, rig, materials, ...)`` -> (rgb, alpha) as :class:`Renderer` would give them."""
+
+    def __init__(self, width: int, height: int, ctx=None, device: str = "auto", shadow_size: int = 2048):
+        import moderngl
+        self.ctx = ctx or create_context(device)
+        self.width, self.height = int(width), int(height)
+        c = self.ctx
+        self.gprog = c.program(vertex_shader=_GBUF_VS, fragment_shader=_GBUF_FS)
+        self.pprog = c.program(vertex_shader=_GBUF_VS, fragment_shader=_PREPASS_FS)
+        self.sprog = c.program(vertex_shader=_SHADOW_VS, fragment_shader=_SHADOW_FS)
+        self.dprog = c.program(vertex_shader=_QUAD_VS, fragment_shader=_deferred_fs())
+        size = (self.width, self.height)
+        self.g_tex = [c.texture(size, 4, dtype="f4") for _ in range(3)]
+        self.g_depth = c.depth_renderbuffer(size)
+        self.g_fbo = c.framebuffer(self.g_tex, self.g_depth)
+        self.peel = c.texture(size, 1, dtype="f4")
+        self.in_tex = [c.texture(size, 4, dtype="f4") for _ in range(4)]
+        for t in self.in_tex + [self.peel]:
+            t.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self.out = c.texture(size, 4, dtype="f1")
+        self.d_fbo = c.framebuffer([self.out])
+        self.shadow_tex, self.shadow_fbo = [], []
+        for _ in range(3):
+            t = c.depth_texture((shadow_size, shadow_size))
+            t.compare_func = "<="
+            t.repeat_x = t.repeat_y = False
+            self.shadow_tex.append(t)
+            self.shadow_fbo.append(c.framebuffer(depth_attachment=t))
+        quad = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], "f4")
+        self._quad_vbo = c.buffer(quad.tobytes())
+        self.quad = c.vertex_array(self.dprog, [(self._quad_vbo, "2f", "in_xy")])
+        self._mgl = moderngl
+        self.rig = None
+
+    def set_camera(self, K: np.ndarray, world_from_camera: np.ndarray, near: float = 0.05, far: float = 100.0) -> None:
+        self.view = gl_view(world_from_camera)
+        self.mvp = projection(K, self.width, self.height, near, far) @ self.view
+        self.eye = np.asarray(world_from_camera[:3, 3], float)
+
+    @staticmethod
+    def _set(prog, name: str, data) -> None:
+        if name in prog:                                # the GLSL compiler drops unused uniforms
+            if isinstance(data, np.ndarray):
+                prog[name].write(np.ascontiguousarray(data, "f4").tobytes())
+            else:
+                prog[name].value = data
+
+    def _set_rig(self, prog, rig: LightRig) -> None:
+        pad = lambda a: np.concatenate([a, np.zeros((3 - len(a),) + a.shape[1:])]) if len(a) < 3 else a  # noqa: E731
+        self._set(prog, "u_nlights", len(rig.positions))
+        self._set(prog, "u_light_pos", pad(rig.positions))
+        self._set(prog, "u_light_col", pad(rig.colours))
+        self._set(prog, "u_light_soft", pad(rig.softness))
+        self._set(prog, "u_light_vp", np.stack([m.T for m in pad(rig.view_proj)]))
+
+    def _vao(self, prog, arrays: list[np.ndarray], faces: np.ndarray, fmt: str, attrs: list[str]):
+        data = np.hstack([np.asarray(a, np.float32).reshape(len(arrays[0]), -1) for a in arrays])
+        vbo = self.ctx.buffer(np.ascontiguousarray(data, "f4").tobytes())
+        ibo = self.ctx.buffer(np.ascontiguousarray(faces, "i4").tobytes())
+        return self.ctx.vertex_array(prog, [(vbo, fmt, *attrs)], ibo), (vbo, ibo)
+
+    def shadow_maps(self, geoms: list[tuple[np.ndarray, np.ndarray]], rig: LightRig) -> None:
+        """Clears the light depth maps and draws ``(vertices (n, 3) m world, faces (m, 3))`` into
+        them, one map per light of ``rig``."""
+        mgl = self._mgl
+        self.rig = rig
+        for f in self.shadow_fbo:
+            f.clear(depth=1.0)
+        self.ctx.enable(mgl.DEPTH_TEST)
+        self.ctx.disable(mgl.CULL_FACE)
+        for v, f in geoms:
+            if len(f) == 0:
+                continue
+            vao, bufs = self._vao(self.sprog, [v], f, "3f", ["in_pos"])
+            for i, vp in enumerate(rig.view_proj):
+                self.shadow_fbo[i].use()
+                self.ctx.viewport = (0, 0, *self.shadow_fbo[i].size)
+                self.sprog["u_mvp"].write(vp.T.astype("f4").tobytes())
+                vao.render()
+            for o in (vao, *bufs):
+                o.release()
+
+    def gbuffer(self, vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray, shadows: bool = True,
+                behind: np.ndarray | None = None, at_far: bool = False, box=None, fast: bool = False) -> GBuffer:
+        """One G-buffer pass of a mesh (``vertices``, ``normals`` (n, 3), ``faces`` (m, 3)), the
+        nearest surface per pixel; with ``behind`` ((H, W) depth, m) only surfaces farther than it
+        (depth peeling: the next layer). Light visibility from the current shadow maps (and the
+        rig given to :meth:`shadow_maps`) when ``shadows``. ``box``: (y0, y1, x0, x1) px, top row
+        first: only that window is drawn and read (the rest comes back empty). ``fast``: the 5x5
+        shadow lookup only where its centre and corner taps disagree (soft shadows of large
+        occluders come out the same; an occluder thinner than the kernel can be missed)."""
+        mgl = self._mgl
+        p = self.gprog
+        self._set(p, "u_mvp", self.mvp.T)
+        self._set(p, "u_view", self.view.T)
+        self._set(p, "u_eye", tuple(float(x) for x in self.eye))
+        self._set(p, "u_at_far", int(at_far))
+        self._set(p, "u_fast", int(fast))
+        use_shadows = bool(shadows and self.rig is not None)
+        self._set(p, "u_shadows", int(use_shadows))
+        if self.rig is not None:
+            self._set_rig(p, self.rig)
+        else:
+            self._set(p, "u_nlights", 0)
+        for i in range(3):
+            self._set(p, f"u_shadow{i}", i)
+            self.shadow_tex[i].use(location=i)
+        self._set(p, "u_peeling", int(behind is not None))
+        self._set(p, "u_peel", 3)
+        if behind is not None:
+            self.peel.write(np.ascontiguousarray(np.nan_to_num(behind[::-1], posinf=1e30), "f4").tobytes())
+        self.peel.use(location=3)
+        H, W = self.height, self.width
+        y0, y1, x0, x1 = box if box is not None else (0, H, 0, W)
+        gl_box = (int(x0), int(H - y1), int(x1 - x0), int(y1 - y0))          # x, y (bottom up), w, h
+        self.g_fbo.use()
+        self.ctx.viewport = (0, 0, W, H)
+        self.g_fbo.clear(0, 0, 0, 0, depth=1.0, viewport=gl_box)
+        self.ctx.scissor = gl_box
+        self.ctx.enable(mgl.DEPTH_TEST)
+        self.ctx.disable(mgl.CULL_FACE)
+        self.ctx.disable(mgl.BLEND)
+        if len(faces):
+            # a depth-only pass first, so that the costly pass (shadow lookups) runs once a pixel
+            for name, val in (("u_mvp", self.mvp.T), ("u_view", self.view.T), ("u_at_far", int(at_far)),
+                              ("u_peeling", int(behind is not None)), ("u_peel", 3)):
+                self._set(self.pprog, name, val)
+            data = np.hstack([np.asarray(vertices, np.float32), np.asarray(normals, np.float32)])
+            vbo = self.ctx.buffer(np.ascontiguousarray(data, "f4").tobytes())
+            ibo = self.ctx.buffer(np.ascontiguousarray(faces, "i4").tobytes())
+            vbo_p = self.ctx.buffer(np.ascontiguousarray(vertices, "f4").tobytes())   # (padded strides:
+            pre = self.ctx.vertex_array(self.pprog, [(vbo_p, "3f", "in_pos")], ibo)   # slow on llvmpipe)
+            vao = self.ctx.vertex_array(p, [(vbo, "3f 3f", "in_pos", "in_normal")], ibo)
+            self.g_fbo.color_mask = ((False,) * 4,) * 3
+            pre.render()
+            self.g_fbo.color_mask = ((True,) * 4,) * 3
+            self.ctx.depth_func = "<="
+            try:
+                vao.render()
+            finally:
+                self.ctx.depth_func = "<"
+            for o in (pre, vao, vbo, vbo_p, ibo):
+                o.release()
+        self.ctx.scissor = None
+        h, w = gl_box[3], gl_box[2]
+        rd = [np.frombuffer(self.g_fbo.read(viewport=gl_box, components=4, attachment=i, dtype="f4"),
+                            np.float32).reshape(h, w, 4)[::-1] for i in range(3)]
+        out = GBuffer(np.zeros((H, W, 3), np.float32), np.full((H, W), np.inf, np.float32),
+                      np.zeros((H, W, 3), np.float32), np.full((H, W), -1, np.int32), np.ones((H, W, 3), np.float32))
+        drawn = rd[0][..., 3] > 0
+        win = (slice(y0, y1), slice(x0, x1))
+        out.depth[win] = np.where(drawn, rd[0][..., 3], np.inf)
+        out.pos[win], out.normal[win], out.vis[win] = rd[0][..., :3], rd[1][..., :3], rd[2][..., :3]
+        out.face[win] = np.where(drawn, np.rint(rd[1][..., 3]) - 1, -1)
+        return out
+
+    def shade(self, pos: np.ndarray, slot: np.ndarray, normal: np.ndarray, vis: np.ndarray, colour: np.ndarray,
+              depth: np.ndarray, rig: LightRig, materials: list[Material], base_colours: list | None = None,
+              specular: bool = True, shadows: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Deferred shading: per-pixel (top row first) world ``pos`` (H, W, 3), material ``slot``
+        (H, W) int (-1: nothing), ``normal`` (H, W, 3), ``vis`` (H, W, k) of the lights of ``rig``
+        in its order, ``colour`` (H, W, 3) linear (the original-texture material), ``depth``
+        (H, W) m -> (rgb (H, W, 3) float32 display sRGB 0-1, alpha (H, W)), exactly as the forward
+        shader computes them (0 where ``slot`` < 0)."""
+        H, W = self.height, self.width
+        p = self.dprog
+        a = np.empty((H, W, 4), np.float32)
+        a[..., :3], a[..., 3] = pos, slot
+        b = np.empty((H, W, 4), np.float32)
+        b[..., :3], b[..., 3] = normal, np.where(np.isfinite(depth), depth, 0)
+        v = np.ones((H, W, 4), np.float32)
+        v[..., :vis.shape[-1]] = vis
+        c = np.zeros((H, W, 4), np.float32)
+        c[..., :3] = colour
+        for i, (t, img) in enumerate(zip(self.in_tex, (a, b, v, c))):
+            t.write(np.ascontiguousarray(img[::-1]).tobytes())
+            t.use(location=i)
+        for i, name in enumerate(("t_pos", "t_nrm", "t_vis", "t_col")):
+            self._set(p, name, i)
+        self._set(p, "u_eye", tuple(float(x) for x in self.eye))
+        self._set_rig(p, rig)
+        self._set(p, "u_shadows", int(shadows))
+        self._set(p, "u_specular_on", int(specular))
+        mats = list(materials) + [materials[-1]] * (MAX_PARTS - len(materials))
+        base = [(base_colours[i] if base_colours and i < len(base_colours) and base_colours[i] is not None
+                 else m.colour) for i, m in enumerate(mats)]
+        self._set(p, "u_base", np.array(base, "f4"))
+        if "u_pattern" in p:
+            p["u_pattern"].write(np.array([m.pattern for m in mats], "i4").tobytes())
+        self._set(p, "u_spec", np.array([m.specular for m in mats], "f4"))
+        self._set(p, "u_shin", np.array([m.shininess for m in mats], "f4"))
+        self._set(p, "u_alpha", np.array([m.alpha for m in mats], "f4"))
+        self.d_fbo.use()
+        self.ctx.viewport = (0, 0, W, H)
+        self.ctx.disable(self._mgl.DEPTH_TEST)
+        self.ctx.disable(self._mgl.BLEND)
+        self.d_fbo.clear(0, 0, 0, 0)
+        self.quad.render(self._mgl.TRIANGLE_STRIP)
+        rgba = np.frombuffer(self.out.read(), np.uint8).reshape(H, W, 4)[::-1]
+        return rgba[..., :3].astype(np.float32) / 255, rgba[..., 3].astype(np.float32) / 255
+
+    def release(self) -> None:
+        for o in [self.gprog, self.pprog, self.sprog, self.dprog, *self.g_tex, self.g_depth, self.g_fbo, self.peel,
+                  *self.in_tex, self.out, self.d_fbo, *self.shadow_tex, *self.shadow_fbo, self._quad_vbo, self.quad]:
+            o.release()

@@ -1,0 +1,180 @@
+"""Many clips on Ray (``mosculp batch``): each clip's stages as Ray tasks.
+
+Each clip gets a work folder ``OUT/<clip name>/``; its four stages (track, fit, sculpt,
+render: :data:`mosculp.pipeline.STAGES`) run as a chain of Ray tasks, one CPU each (the fit
+and the render ask for a GPU when the cluster has one). A stage whose artifact exists and was
+made from the same inputs and settings (``run.json``) is skipped, so a re-run after a crash
+or a killed worker redoes only what was not finished; Ray itself retries a task whose worker
+died. The summary (``OUT/summary.json`` and ``summary.csv``): clip, frames, per-stage seconds
+(``cached`` for a skipped stage), status and error.
+
+A local Ray instance by default (``workers`` CPUs), or an existing cluster (``address``).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import MosculpError
+from .pipeline import STAGES
+
+
+@dataclass
+class BatchConfig:
+    """``address``: an existing Ray cluster (``ray://host:10001`` or ``auto``), None = start a
+    local instance with ``workers`` CPUs; ``retries``: attempts per stage after a worker dies;
+    ``threads``: CPU threads each task may use (torch, numba); the stage settings as in ``run``."""
+    address: str | None = None
+    workers: int = 2
+    retries: int = 3
+    threads: int = 1
+    track: object = None
+    fit: object = None
+    sculpt: object = None
+    render: object = None
+    stats: dict = field(default_factory=dict)
+
+
+def clip_names(clips: list[str]) -> list[str]:
+    """Unique work-folder names for the clips: the file stem, ``_2``, ``_3`` ... on clashes."""
+    seen: dict[str, int] = {}
+    out = []
+    for c in clips:
+        stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(c).stem) or "clip"
+        n = seen.get(stem, 0) + 1
+        seen[stem] = n
+        out.append(stem if n == 1 else f"{stem}_{n}")
+    return out
+
+
+def _stage_task(stage: str, video: str, workdir: str, configs: tuple, threads: int, previous=None) -> dict:
+    """One stage of one clip, in a Ray worker: {stage, seconds (None = cached), error, frames}.
+    ``previous`` is the earlier stage's result (Ray passes it once that task finished)."""
+    if previous is not None and previous.get("error"):
+        return {"stage": stage, "seconds": None, "error": "skipped: an earlier stage failed", "skipped": True}
+    os.environ.setdefault("OMP_NUM_THREADS", str(threads))
+    import torch
+    torch.set_num_threads(threads)
+    from . import pipeline
+    try:
+        seconds = pipeline.run_stage(stage, video, workdir, *configs, progress=False)
+        err = None
+    except MosculpError as e:
+        seconds, err = None, str(e)
+    except Exception as e:  # a bug: reported in the summary, the other clips go on
+        seconds, err = None, f"internal error: {type(e).__name__}: {e}"
+    frames = None
+    tj = Path(workdir) / "track.json"
+    if tj.exists():
+        try:
+            frames = json.loads(tj.read_text()).get("frames")
+        except ValueError:
+            pass
+    return {"stage": stage, "seconds": seconds, "error": err, "frames": frames, "pid": os.getpid()}
+
+
+def run_batch(clips: list[str], out_dir, config: BatchConfig | None = None, progress=True) -> list[dict]:
+    """Run every clip's stages on Ray; returns the summary rows (also written to ``out_dir``)."""
+    os.environ.setdefault("RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO", "0")     # quiet: no GPU env rewriting notice
+    os.environ.setdefault("RAY_enable_metrics_collection", "0")         # no metrics agent (and its error)
+    try:
+        import ray
+    except ImportError:
+        raise MosculpError("mosculp batch needs Ray: pip install 'ray>=2.9'") from None
+    from .pipeline import _configs
+    cfg = config or BatchConfig()
+    if not clips:
+        raise MosculpError("no clips given")
+    missing = [c for c in clips if not Path(c).exists()]
+    if missing:
+        raise MosculpError(f"not found: {', '.join(missing)}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    configs = _configs(cfg.track, cfg.fit, cfg.sculpt, cfg.render)
+    env = {"OMP_NUM_THREADS": str(cfg.threads), "NUMBA_NUM_THREADS": str(cfg.threads)}
+    for k in ("ANNY_CACHE_DIR", "PYTHONPATH"):
+        if k in os.environ:
+            env[k] = os.environ[k]
+    started = False
+    if not ray.is_initialized():
+        kw = dict(runtime_env={"env_vars": env}, logging_level="ERROR", log_to_driver=False)
+        if cfg.address:
+            ray.init(address=cfg.address, **kw)
+        else:
+            ray.init(num_cpus=cfg.workers, num_gpus=0, include_dashboard=False,
+                     object_store_memory=200 * 1024 ** 2, **kw)
+        started = True
+    try:
+        gpus = ray.cluster_resources().get("GPU", 0) > 0
+        task = ray.remote(_stage_task)
+        names = clip_names([str(c) for c in clips])
+        refs, where = [], {}
+        t_start = time.perf_counter()
+        for clip, name in zip(clips, names):
+            wd = str(out / name)
+            prev = None
+            for stage in STAGES:
+                opts = dict(num_cpus=1, max_retries=cfg.retries, retry_exceptions=False)
+                if gpus and stage in ("fit", "render"):
+                    opts["num_gpus"] = 1
+                r = task.options(**opts).remote(stage, str(Path(clip).resolve()), wd, configs, cfg.threads, prev)
+                refs.append(r)
+                where[r] = (name, stage)
+                prev = r
+        results: dict[tuple[str, str], dict] = {}
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(refs), desc="batch: stages", unit="stage")
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for r in ready:
+                name, stage = where[r]
+                try:
+                    results[(name, stage)] = ray.get(r)
+                except Exception as e:  # the worker died more often than retries allow
+                    results[(name, stage)] = {"stage": stage, "seconds": None,
+                                              "error": f"task lost: {type(e).__name__}: {str(e)[:200]}"}
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix_str(f"{name}: {stage}")
+        if bar is not None:
+            bar.close()
+        wall = time.perf_counter() - t_start
+    finally:
+        if started:
+            ray.shutdown()
+    rows = []
+    for clip, name in zip(clips, names):
+        res = [results.get((name, s), {}) for s in STAGES]
+        err = next((r["error"] for r in res if r.get("error") and not r.get("skipped")), None)
+        frames = next((r.get("frames") for r in reversed(res) if r.get("frames")), None)
+        row = {"clip": str(clip), "name": name, "frames": frames, "status": "failed" if err else "done",
+               "error": err or ""}
+        for s, r in zip(STAGES, res):
+            row[f"{s}_s"] = "cached" if r.get("seconds") is None and not r.get("error") else (
+                round(r["seconds"], 2) if r.get("seconds") is not None else "")
+        rows.append(row)
+    (out / "summary.json").write_text(json.dumps({"clips": rows, "wall_s": wall, "gpu": gpus}, indent=1))
+    with open(out / "summary.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return rows
+
+
+def format_summary(rows: list[dict]) -> str:
+    """The summary as a text table."""
+    head = ["clip", "frames"] + [f"{s} s" for s in STAGES] + ["status", "error"]
+    lines = [head]
+    for r in rows:
+        lines.append([r["name"], str(r["frames"] or "")] + [str(r[f"{s}_s"]) for s in STAGES]
+                     + [r["status"], r["error"][:80]])
+    width = [max(len(x[i]) for x in lines) for i in range(len(head))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(line, width)).rstrip() for line in lines)

@@ -1,0 +1,116 @@
+"""`mosculp batch` on a local Ray instance with 2 workers (issue 7): 4 real clips all finish,
+the summary lists each; a worker killed mid-run costs only its own stage (Ray retries it), and
+a re-run skips every finished stage (the summary says ``cached``)."""
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("ray")
+
+CLIPS = Path(__file__).resolve().parents[2] / "shared" / "data" / "clips"
+NAMES = ["dance_studio.mp4", "taiji.mp4", "dribble_portrait.mp4", "dance_portrait_cam01.mp4"]
+STAGES = ("track", "fit", "sculpt", "render")
+
+
+def _batch(out: Path, clips: list[Path]) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "mosculp.cli", "batch", *map(str, clips), "-o", str(out), "--workers", "2",
+           "--end", "12", "--parts", "arms", "--detail", "10", "--collection", "0", "--format", "stl",
+           "--outputs", "still", "--size", "480", "-q"]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _stage_workers() -> list[int]:
+    """Pids of Ray workers running a stage task now (Ray titles them ``ray::_stage_task``)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if (d / "cmdline").read_bytes().startswith(b"ray::_stage_task"):
+                    pids.append(int(d.name))
+            except OSError:
+                pass
+    return pids
+
+
+def _summary(out: Path) -> list[dict]:
+    with open(out / "summary.csv") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.slow
+def test_batch_of_four_clips_survives_a_killed_worker_and_resumes(tmp_path):
+    clips = [CLIPS / n for n in NAMES]
+    if not all(c.exists() for c in clips):
+        pytest.skip(f"clips absent under {CLIPS}")
+    out = tmp_path / "batch"
+    p = _batch(out, clips)
+    killed = None
+    deadline = time.monotonic() + 1500
+    while p.poll() is None and time.monotonic() < deadline:
+        done = [c for c in out.glob("*/keypoints.npz")] if out.exists() else []
+        pids = _stage_workers()
+        if killed is None and done and pids:      # a stage finished somewhere, another is running
+            killed = pids[0]
+            os.kill(killed, signal.SIGKILL)
+        time.sleep(0.5)
+    text = p.communicate(timeout=60)[0]
+    assert killed is not None, text
+    assert p.returncode == 0, text
+    rows = _summary(out)
+    assert [r["name"] for r in rows] == [Path(n).stem for n in NAMES]
+    assert all(r["status"] == "done" for r in rows), rows
+    assert all(int(r["frames"]) == 12 for r in rows), rows
+    first = {r["name"]: r for r in rows}
+    for r in rows:                                   # every stage ran: seconds, not "cached"
+        for s in STAGES:
+            float(r[f"{s}_s"])
+    for name in first:                               # each clip's outputs are there
+        assert (out / name / "render" / "still.png").exists()
+        assert (out / name / "sculpture" / "sculpture.stl").exists()
+
+    # the re-run skips every finished stage
+    p = _batch(out, clips)
+    text = p.communicate(timeout=600)[0]
+    assert p.returncode == 0, text
+    again = _summary(out)
+    assert all(r[f"{s}_s"] == "cached" for r in again for s in STAGES), again
+    assert json.loads((out / "summary.json").read_text())["clips"][0]["status"] == "done"
+
+
+@pytest.mark.slow
+def test_batch_resumes_after_the_driver_is_killed(tmp_path):
+    """A crash of the whole batch: the stages finished before it are skipped by the re-run."""
+    clips = [CLIPS / n for n in NAMES[2:]]
+    if not all(c.exists() for c in clips):
+        pytest.skip(f"clips absent under {CLIPS}")
+    out = tmp_path / "batch"
+    p = _batch(out, clips)
+    deadline = time.monotonic() + 900
+    while p.poll() is None and time.monotonic() < deadline:
+        if out.exists() and len(list(out.glob("*/body.npz"))) >= 1:
+            break
+        time.sleep(0.5)
+    assert p.poll() is None, "the batch finished before it could be interrupted"
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    subprocess.run(["ray", "stop", "--force"], capture_output=True)  # the orphaned local instance
+    finished = {d.name: [s for s in STAGES if s in json.loads((d / "run.json").read_text())]
+                for d in out.iterdir() if (d / "run.json").exists()}     # the stages recorded done
+    p = _batch(out, clips)
+    text = p.communicate(timeout=900)[0]
+    assert p.returncode == 0, text
+    rows = {r["name"]: r for r in _summary(out)}
+    n_cached = 0
+    for name, stages in finished.items():
+        for s in stages:
+            assert rows[name][f"{s}_s"] == "cached", (name, s, rows[name])
+            n_cached += 1
+    assert n_cached >= 2                              # the first clip's track and fit at least
+    assert all(r["status"] == "done" for r in rows.values())

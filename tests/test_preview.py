@@ -1,0 +1,120 @@
+"""The rendering window's fast restyling (render/preview.py) on a rendered dance_studio folder.
+
+The work folder: a copy of ``$MOSCULP_PREVIEW_WORKDIR`` when set (a folder where ``mosculp
+render --outputs still`` has run), else dance_studio tracked and fitted by the shared
+``dance_fit`` fixture, then sculpted and rendered (still only) with the command line.
+"""
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from scipy.ndimage import binary_dilation
+
+from mosculp.errors import MosculpError
+from mosculp.sculpture.parts import ATOMIC_NAMES
+
+
+@pytest.fixture(scope="module")
+def workdir(request, tmp_path_factory):
+    wd = tmp_path_factory.mktemp("preview") / "wd"
+    given = os.environ.get("MOSCULP_PREVIEW_WORKDIR")
+    if given:
+        if not (Path(given) / "render" / "still.png").exists():
+            pytest.skip(f"MOSCULP_PREVIEW_WORKDIR={given} holds no render/still.png")
+        shutil.copytree(given, wd)
+        return wd
+    fit_wd, _ = request.getfixturevalue("dance_fit")          # skips without ../shared/data
+    shutil.copytree(fit_wd, wd)
+    for args in (("sculpt", str(wd), "-q"), ("render", str(wd), "--outputs", "still", "-q")):
+        r = subprocess.run([sys.executable, "-m", "mosculp.cli", *args], capture_output=True, text=True,
+                           timeout=3600, check=False)
+        if r.returncode != 0:
+            pytest.skip(f"the fixture could not be built: mosculp {args[0]} failed: {r.stderr[-500:]}")
+    return wd
+
+
+@pytest.fixture(scope="module")
+def preview(workdir):
+    from mosculp.render.preview import Preview
+    pv = Preview(workdir, device="cpu", keyframe_counts=[4])
+    yield pv
+    pv.release()
+
+
+def _still(workdir) -> np.ndarray:
+    return cv2.cvtColor(cv2.imread(str(workdir / "render" / "still.png")), cv2.COLOR_BGR2RGB)
+
+
+def test_default_style_matches_the_still(preview, workdir):
+    img = preview.image({})
+    still = _still(workdir)
+    assert img.shape == still.shape == (preview.H, preview.W, 3) and img.dtype == np.uint8
+    mad = np.abs(img.astype(int) - still).mean()
+    far = (np.abs(img.astype(int) - still).max(-1) > 24).mean()
+    print(f"mean abs difference vs still.png {mad:.4f} (0-255); pixels off by > 24: {far:.2e}")
+    assert mad < 0.5 and far < 1e-3
+
+
+def test_toggling_a_part_changes_only_its_pixels(preview):
+    base = {"shadows": False}
+    lay = preview.layers(base)
+    counts = np.bincount(lay["part"][lay["part"] >= 0], minlength=len(ATOMIC_NAMES))
+    p = int(np.argsort(counts)[-2])                               # a part with many visible pixels
+    others = [a for i, a in enumerate(ATOMIC_NAMES) if i != p]
+    a, b = preview.image(base), preview.image(dict(base, parts=others))
+    changed = (a != b).any(-1)
+    was = lay["part"] == p
+    print(f"part {ATOMIC_NAMES[p]}: visible {was.sum()} px, changed {changed.sum()} px")
+    assert changed.sum() > 1000
+    # outside the part only the front/behind MRF's decision may move, a few pixels around it
+    # (its Potts smoothing: 6 sweeps), and only where a person is
+    outside = changed & ~was
+    print(f"changed outside the part: {outside.sum()} px")
+    assert not (changed & ~binary_dilation(was, iterations=8)).any()
+    assert outside.sum() < 0.01 * changed.sum() and np.isfinite(lay["person_depth"][outside]).all()
+
+
+def test_transparency_blends_the_sculpture_with_what_is_behind(preview):
+    opaque, half = preview.image({}).astype(float), preview.image({"transparency": 0.5}).astype(float)
+    lay = preview.layers({})
+    # sculpture in front, no person there: the plate is behind (the floor shadow falls elsewhere)
+    m = lay["sculpture_front"] & ~np.isfinite(lay["person_depth"])
+    plate = preview.plate * 255
+    assert m.sum() > 10000
+    err = np.abs(half[m] - (0.5 * opaque[m] + 0.5 * plate[m]))
+    print(f"blend error {err.mean():.3f} (0-255) over {m.sum()} px")
+    assert err.mean() < 1.5
+    assert np.abs(half[m] - opaque[m]).mean() > 5
+
+
+def test_the_last_part_or_light_cannot_be_deselected(preview):
+    for style, needle in (({"parts": []}, "last part"), ({"lights": []}, "last light"),
+                          ({"parts": ["tail"]}, "unknown body part"), ({"lights": ["moon"]}, "unknown light"),
+                          ({"materials": "gold"}, "unknown material"), ({"transparency": 0.9}, "0-0.8"),
+                          ({"background": "beach"}, "background"), ({"colour": 1}, "unknown style")):
+        with pytest.raises(MosculpError, match=needle):
+            preview.image(style)
+
+
+def test_where_the_sculpture_is_nearer_it_shows_its_material(preview):
+    """Where the sculpture is nearer than the person the pixel follows the sculpture's material;
+    where the person is nearer it does not change with the material."""
+    lay = preview.layers({})
+    sd, pd = lay["sculpture_depth"], lay["person_depth"]
+    both = np.isfinite(sd) & np.isfinite(pd)
+    s_near = both & (sd < pd - 0.1) & lay["sculpture_front"]
+    p_near = both & (pd < sd - 0.1) & ~lay["sculpture_front"]
+    print(f"sculpture clearly nearer {s_near.sum()} px, person clearly nearer {p_near.sum()} px")
+    assert s_near.sum() > 2000 and p_near.sum() > 500
+    marble = preview.image({"materials": "marble"}).astype(int)
+    tarp = preview.image({"materials": "tarp"}).astype(int)
+    assert (marble[p_near] == tarp[p_near]).all()
+    # tarp is blue, marble near white: the sculpture's pixels turn blue
+    blue = tarp[..., 2] - tarp[..., 0]
+    assert (blue[s_near] > 20).mean() > 0.95
+    assert np.abs(marble[..., 2] - marble[..., 0])[s_near].mean() < 15
