@@ -28,6 +28,12 @@ if command -v npm >/dev/null 2>&1; then
 else
   echo "install.sh: no npm: the 3D viewer needs three.js (web/node_modules); GLB tests with three.js skip"
 fi
+# Chromium for the browser tests of the web app (Playwright drives the system browser; it
+# never downloads one): Debian's package when missing and we are root.
+if [ -n "$extra" ] && ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+  (apt-get install -y -qq chromium >/dev/null 2>&1 || { apt-get update -qq >/dev/null 2>&1 &&
+    apt-get install -y -qq chromium >/dev/null 2>&1; }) || echo "install.sh: could not install chromium (browser tests skip)"
+fi
 # Build the Anny body model's cache once per machine (about 1-2 minutes the
 # first time, instant afterwards): $ANNY_CACHE_DIR or ~/.cache/mosculp/anny.
 "$PY" -m mosculp.body.model

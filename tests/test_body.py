@@ -274,3 +274,33 @@ def test_fit_on_cuda_without_a_gpu_is_a_clear_error(tmp_path):
     r = subprocess.run([sys.executable, "-m", "mosculp.cli", "fit", str(tmp_path), "--device", "cuda"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "CUDA" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_window_spans_cover_the_clip_with_the_overlap():
+    for T, win, ov in ((300, 120, 30), (301, 300, 30), (412, 300, 30), (1000, 150, 20), (90, 300, 30)):
+        sp = F.window_spans(T, win, ov)
+        assert sp[0][0] == 0 and sp[-1][1] == T
+        assert all(b - a <= win for a, b in sp)
+        assert all(p[1] - q[0] == ov for p, q in zip(sp, sp[1:]))          # each join overlaps by ov frames
+        assert all(b - a > ov for a, b in sp) or len(sp) == 1
+
+
+def test_long_clip_fit_in_windows_matches_the_whole_clip_fit(dance_fit, body):
+    """dance_studio (300 frames) in windows of 120 overlapping by 30: the same motion as the
+    one-piece fit (pelvis-aligned joints within 3 cm on average), no jump at the joins (the
+    acceleration there within the one-piece fit's largest), the same reprojection."""
+    from mosculp.keypoints.temporal import Track
+    wd, _ = dance_fit
+    trk = Track.load(wd / "keypoints.npz")
+    whole = F.BodyFit.load(wd / "body.npz")
+    fit = F.fit_body(trk, F.FitConfig(window=120, overlap=30), body=body)
+    assert fit.num_frames == whole.num_frames == 300
+    assert len(fit.stats["windows"]) == 3
+    rel = lambda f: f.keypoints3d[:, :17] - f.keypoints3d[:, 11:13].mean(1, keepdims=True)  # noqa: E731
+    assert np.linalg.norm(rel(fit) - rel(whole), axis=-1).mean() < 0.03
+    acc = lambda f: np.linalg.norm(np.diff(f.keypoints3d[:, :17], 2, axis=0), axis=-1).mean(1)  # noqa: E731
+    joins = np.r_[88:124, 178:214]                                    # the overlaps and their edges
+    assert acc(fit)[joins].max() <= 1.25 * acc(whole).max()
+    rep = lambda f: np.nanmedian(np.linalg.norm(f.reprojected - trk.keypoints, axis=-1))  # noqa: E731
+    assert rep(fit) < rep(whole) + 1.0
+    assert abs(fit.stats["height_m"] - whole.stats["height_m"]) < 0.05

@@ -129,8 +129,10 @@ def _run(args) -> int:
     from .pipeline import TrackConfig, run
     from .video import probe_video
 
+    from .keypoints.blazepose import DetectorConfig
     fps = probe_video(args.video).fps
-    tc = TrackConfig(start=getattr(args, "start", 0), end=getattr(args, "end", None))
+    tc = TrackConfig(start=getattr(args, "start", 0), end=getattr(args, "end", None),
+                     detector=DetectorConfig(person=getattr(args, "person", None)))
     times = run(args.video, args.output, tc, FitConfig(device=args.device), _sculpt_config(args, fps),
                 _render_config(args), progress=not args.quiet, log=(lambda m: None) if args.quiet else print)
     st = json.loads((Path(args.output) / "render" / "render.json").read_text())
@@ -190,6 +192,31 @@ def _add_render_args(r):
     r.add_argument("--render-device", default="auto", help="OpenGL over EGL: auto (GPU if any), cpu")
 
 
+def _serve(args) -> int:
+    from pathlib import Path
+
+    from .web.app import serve
+    from .web.config import ServeConfig
+    serve(ServeConfig(host=args.host, port=args.port, data=Path(args.data), max_upload_mb=args.max_upload_mb,
+                      device=args.device))
+    return 0
+
+
+def _batch(args) -> int:
+    from .batch import BatchConfig, format_summary, run_batch
+    from .keypoints.blazepose import DetectorConfig
+    from .body.fit import FitConfig
+    from .pipeline import TrackConfig
+    cfg = BatchConfig(address=args.address, workers=args.workers, threads=args.threads,
+                      track=TrackConfig(start=args.start, end=args.end, detector=DetectorConfig(person=args.person)),
+                      fit=FitConfig(device=args.device),
+                      sculpt=_sculpt_config(args, 30.0), render=_render_config(args))
+    rows = run_batch(args.clips, args.output, cfg, progress=not args.quiet)
+    print(format_summary(rows))
+    print(f"summary: {args.output}/summary.csv")
+    return 0 if all(r["status"] == "done" for r in rows) else 1
+
+
 def _tracked(workdir):
     from .keypoints.temporal import Track
     return Track.load(f"{workdir}/keypoints.npz").keypoints
@@ -242,6 +269,9 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("-o", "--output", required=True, help="work folder")
             p.add_argument("--start", type=int, default=0, help="first frame of the video (0-based)")
             p.add_argument("--end", type=int, default=None, help="stop before this frame")
+            p.add_argument("--person", type=int, default=None,
+                           help="which person to follow: K-th of the first frame's detections, left to right "
+                                "(1-based); default the largest")
         else:
             p.add_argument("-o", "--output", default="mosculp-demo", help="work folder (default ./mosculp-demo)")
         p.add_argument("--device", default="auto", help="fit device: cpu, cuda or auto")
@@ -249,6 +279,28 @@ def build_parser() -> argparse.ArgumentParser:
         _add_render_args(p)
         p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
         p.set_defaults(func=_run if name == "run" else _demo)
+    b = sub.add_parser("batch", help="many clips on Ray: each clip's stages as Ray tasks, resumable, with a summary")
+    b.add_argument("clips", nargs="+", help="video files or image folders")
+    b.add_argument("-o", "--output", required=True, help="folder for the clips' work folders and the summary")
+    b.add_argument("--address", default=None, help="an existing Ray cluster (ray://host:10001 or auto); "
+                                                  "default: a local instance")
+    b.add_argument("--workers", type=int, default=2, help="CPUs of the local Ray instance (default 2)")
+    b.add_argument("--threads", type=int, default=1, help="threads per task (default 1)")
+    b.add_argument("--start", type=int, default=0, help="first frame of each clip")
+    b.add_argument("--end", type=int, default=None, help="stop each clip before this frame")
+    b.add_argument("--person", type=int, default=None, help="which person to follow in each clip (see track)")
+    b.add_argument("--device", default="auto", help="fit device: cpu, cuda or auto")
+    _add_sculpt_args(b)
+    _add_render_args(b)
+    b.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    b.set_defaults(func=_batch)
+    w = sub.add_parser("serve", help="the interactive app in the browser: upload, correct keypoints, orbit, style")
+    w.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only)")
+    w.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    w.add_argument("--data", default="mosculp-data", help="folder for the jobs (default ./mosculp-data)")
+    w.add_argument("--max-upload-mb", type=float, default=500.0, help="largest upload, MB (default 500)")
+    w.add_argument("--device", default="auto", help="fit and render device: cpu, cuda or auto")
+    w.set_defaults(func=_serve)
     return ap
 
 

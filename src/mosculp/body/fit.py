@@ -24,6 +24,7 @@ where a foot rests (slow and lowest), "up" = its normal on the head's side.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -95,6 +96,8 @@ class FitConfig:
     lam_rotation: float = 0.002        # eq. 13, per component (rad^2)
     stage1_shape: bool = False         # a phenotype per frame in stage 1 (2x slower); else the mean body
     stage2: bool = True
+    window: int = 300                  # longer clips: fitted in windows of this many frames ...
+    overlap: int = 30                  # ... overlapping by this many, blended across the overlap
 
 
 @dataclass
@@ -307,16 +310,21 @@ def _total(terms: dict) -> torch.Tensor:
     return sum(v for k, v in terms.items() if not k.startswith("_"))
 
 
-def fit_body(track: Track, config: FitConfig | None = None, progress=None, body: Body | None = None) -> BodyFit:
+def fit_body(track: Track, config: FitConfig | None = None, progress=None, body: Body | None = None,
+             phenotype: np.ndarray | None = None) -> BodyFit:
     """Track (2D keypoints over time) -> :class:`BodyFit` (stage 1, then stage 2).
 
     ``progress``: an object with ``phase(name, total) -> callable(i)`` and ``close()``
-    (:class:`mosculp.pipeline.Progress`), or None.
+    (:class:`mosculp.pipeline.Progress`), or None. ``phenotype`` (6,): keep this body shape
+    (not fitted). A clip longer than ``config.window`` frames is fitted window by window
+    (:func:`fit_windows`), so memory does not grow with its length.
     """
     from .optim import lbfgs
 
     cfg = config or FitConfig()
     body = body or Body(resolve_device(cfg.device))
+    if track.num_frames > cfg.window:
+        return fit_windows(track, cfg, progress, body)
     dt = body.dtype
     tt = lambda x: torch.as_tensor(np.asarray(x), dtype=dt, device=body.device)  # noqa: E731
     cam = Camera.default(*track.image_size, cfg.focal_px)
@@ -400,9 +408,11 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     moments = body.vertex_moments(torch.sigmoid(shape_u))
     stature0 = float(body.stature(mean_body)[0])
 
+    fixed = None if phenotype is None else tt(np.asarray(phenotype, np.float32)[None])
+
     def stage2_terms(z):
         pose, trans = unpack(z[0, :T * NP].reshape(T, NP))
-        ph = torch.sigmoid(z[:, T * NP:])
+        ph = torch.sigmoid(z[:, T * NP:]) if fixed is None else fixed
         terms = terms_of(pose, trans, ph, tgv, wv)
         out = {k: v.sum() if not k.startswith("_") else v for k, v in terms.items()}
         out["shape"] = cfg.w_shape * nvalid * shape_prior(ph)
@@ -432,7 +442,7 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
         fin = stage2_terms(z)
         X = fin["_X"].cpu().numpy().astype(np.float64)
         proj = fin["_proj"].cpu().numpy()
-        ph = torch.sigmoid(z[:, T * NP:])
+        ph = torch.sigmoid(z[:, T * NP:]) if fixed is None else fixed
         stats["height_m"] = float(height_of(body, ph))
         pose, trans = (v.cpu().numpy() for v in unpack(z[0, :T * NP].reshape(T, NP)))
         ph = ph[0].cpu().numpy()
@@ -447,6 +457,82 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     fit.flips = {"frames": amb, "prior": np.stack([prior[pos], prior[n:]], 1),
                  "data": np.stack([data[pos], data[n:]], 1), "turned": turned}
     return fit
+
+
+def window_spans(T: int, window: int, overlap: int) -> list[tuple[int, int]]:
+    """Frame spans [a, b) of length ``window`` (the last one shorter) covering 0..T, consecutive
+    ones overlapping by ``overlap`` frames."""
+    if T <= window:
+        return [(0, T)]
+    step = max(1, window - overlap)
+    spans = []
+    a = 0
+    while a + window < T:
+        spans.append((a, a + window))
+        a += step
+    spans.append((a, T))                       # longer than the overlap: the last span ended past a + overlap
+    return spans
+
+
+def _track_slice(track: Track, a: int, b: int) -> Track:
+    """Frames [a, b) of a track (fit-frame indices), as a track of its own."""
+    return Track(track.keypoints[a:b], track.confidence[a:b], track.present[a:b], track.interpolated[a:b],
+                 track.swapped[a:b], track.sigma_px, track.image_size, track.fps, track.start + a, track.config)
+
+
+def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None = None) -> BodyFit:
+    """A long clip fitted in overlapping windows of ``cfg.window`` frames (each the two stages of
+    :func:`fit_body`), one body shape for all (the first window's), joined smoothly: across each
+    overlap the poses are slerped and the translations and keypoints interpolated linearly
+    from one window's solution to the next. The floor is fitted once, on the joined motion.
+    Peak memory is that of one window."""
+    from scipy.spatial.transform import Rotation
+
+    T = track.num_frames
+    spans = window_spans(T, cfg.window, cfg.overlap)
+    sub_cfg = dataclasses.replace(cfg, window=max(cfg.window, T))         # no recursion
+    pose = np.zeros((T, NF, 3), np.float32)
+    trans = np.zeros((T, 3), np.float32)
+    X = np.zeros((T, 23, 3), np.float32)
+    reproj = np.full((T, 33, 2), np.nan, np.float32)
+    valid = np.zeros(T, bool)
+    phen, stats_w, end_prev = None, [], 0
+    t0 = time.perf_counter()
+    for k, (a, b) in enumerate(spans):
+        try:
+            f = fit_body(_track_slice(track, a, b), sub_cfg, progress, body, phenotype=phen)
+        except MosculpError:
+            if k == 0 or not track.present[a:b].any():
+                raise
+            continue
+        if phen is None:
+            phen = f.phenotype
+        n_ov = max(0, end_prev - a)                                        # frames shared with the last window
+        w = (np.arange(b - a) + 0.5) / max(n_ov, 1)
+        w = np.clip(w, 0, 1) if n_ov else np.ones(b - a)
+        w[n_ov:] = 1.0
+        for i in range(b - a):
+            t = a + i
+            if w[i] >= 1.0:
+                pose[t], trans[t], X[t], reproj[t] = f.pose[i], f.translation[i], f.keypoints3d[i], f.reprojected[i]
+            else:                                                          # blend into the new window
+                r0, r1 = Rotation.from_rotvec(pose[t].astype(np.float64)), Rotation.from_rotvec(f.pose[i])
+                pose[t] = (r0 * Rotation.from_rotvec((r0.inv() * r1).as_rotvec() * w[i])).as_rotvec()
+                trans[t] = (1 - w[i]) * trans[t] + w[i] * f.translation[i]
+                X[t] = (1 - w[i]) * X[t] + w[i] * f.keypoints3d[i]
+                reproj[t] = (1 - w[i]) * reproj[t] + w[i] * f.reprojected[i]
+            valid[t] = valid[t] or f.valid[i]
+        end_prev = b
+        stats_w.append({"span": [a + track.start, b + track.start], "stage1": f.stats.get("stage1"),
+                        "stage2": f.stats.get("stage2"), "seconds": f.stats.get("seconds")})
+        cam = f.camera
+    floor, wfc, contact = fit_floor(X.astype(np.float64), track.fps)
+    stats = {"frames": int(T), "frames_with_data": int(valid.sum()), "camera_f_px": cam.f, "windows": stats_w,
+             "window": cfg.window, "overlap": cfg.overlap, "height_m": float(height_of(body, torch.as_tensor(
+                 phen[None], dtype=body.dtype, device=body.device))),
+             "contact_frames": int(contact.any(-1).sum()), "seconds": time.perf_counter() - t0}
+    return BodyFit(phen.astype(np.float32), pose, trans, X, reproj, valid, cam, floor, wfc, float(track.fps),
+                   int(track.start), stats)
 
 
 # --- floor ---------------------------------------------------------------------------------

@@ -1,0 +1,309 @@
+"""Jobs of the web app: one per upload, kept in SQLite, run stage by stage by one worker.
+
+A job's folder ``DATA/jobs/<id>/`` holds the upload (``input<.ext>``, a server-chosen name)
+and the work folder ``work/`` of :func:`mosculp.pipeline.run`, which records each finished
+stage in ``work/run.json``. The database row holds the job's state (queued, running, done,
+failed), the state of each stage and the user's keypoint corrections. A server restart
+re-queues unfinished jobs; ``pipeline.run`` then skips the stages already finished.
+"""
+from __future__ import annotations
+
+import json
+import queue
+import re
+import secrets
+import sqlite3
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import MosculpError
+from .config import ServeConfig
+
+STAGES = ("track", "fit", "sculpt", "render")
+JOB_ID = re.compile(r"^[0-9a-f]{12}$")
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY,
+    created REAL NOT NULL,
+    name TEXT NOT NULL,          -- the client's file name, shown only, never a path
+    input TEXT NOT NULL,         -- the stored upload's file name inside the job folder
+    options TEXT NOT NULL,       -- JSON: start, end (frames)
+    status TEXT NOT NULL,        -- queued | running | done | failed
+    stages TEXT NOT NULL,        -- JSON: stage -> {state, phase, done, total}
+    error TEXT,
+    corrections TEXT NOT NULL,   -- JSON: frame -> {"all": (33, 2) px or null, "joints": {j: [x, y]}}
+    retrack INTEGER NOT NULL,    -- 1: re-run the HMM with the corrections before the other stages
+    hmm_runs INTEGER NOT NULL,   -- HMM runs with corrections finished so far
+    updated REAL NOT NULL
+)"""
+
+
+def stage_of_phase(phase: str) -> str | None:
+    """A progress phase name of the library (``detect``, ``hmm``, ``fit stage 1``,
+    ``sculpt: union``, ``render: still``, ...) -> its stage, or None."""
+    if phase in ("detect", "hmm", "overlay"):
+        return "track"
+    for s in ("fit", "sculpt", "render"):
+        if phase.startswith(s):
+            return s
+    return None
+
+
+def fresh_stages() -> dict:
+    return {s: {"state": "pending", "phase": "", "done": 0, "total": 0} for s in STAGES}
+
+
+def clamp_from_corrections(corrections: dict, num_joints: int = 33) -> dict[int, np.ndarray]:
+    """Stored corrections -> the ``clamp`` of :func:`mosculp.pipeline.track`: frame (0-based
+    within the range) -> ``(num_joints, 2)`` px, NaN for joints left to the HMM."""
+    out = {}
+    for t, c in corrections.items():
+        arr = np.full((num_joints, 2), np.nan)
+        if c.get("all") is not None:
+            arr[:] = np.asarray(c["all"], float).reshape(num_joints, 2)
+        for j, xy in c.get("joints", {}).items():
+            arr[int(j)] = xy
+        if np.isfinite(arr).any():
+            out[int(t)] = arr
+    return out
+
+
+@dataclass
+class Job:
+    """One row of the jobs table, decoded."""
+    id: str
+    created: float
+    name: str
+    input: str
+    options: dict
+    status: str
+    stages: dict
+    error: str | None
+    corrections: dict
+    retrack: bool
+    hmm_runs: int
+    updated: float
+
+    def public(self) -> dict:
+        """What the API shows of a job (no server paths)."""
+        return {"id": self.id, "name": self.name, "created": self.created, "status": self.status,
+                "stages": self.stages, "error": self.error, "options": self.options,
+                "corrections": len(self.corrections), "hmm_runs": self.hmm_runs,
+                "stage": next((s for s in STAGES if self.stages[s]["state"] == "running"), None)}
+
+
+class JobStore:
+    """The jobs table (stdlib sqlite3, one connection guarded by a lock) and the job folders."""
+
+    def __init__(self, data: Path):
+        self.data = Path(data).resolve()
+        (self.data / "jobs").mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(self.data / "jobs.sqlite", check_same_thread=False)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute(_SCHEMA)
+        self._db.commit()
+
+    def folder(self, job_id: str) -> Path:
+        return self.data / "jobs" / job_id
+
+    def workdir(self, job_id: str) -> Path:
+        return self.folder(job_id) / "work"
+
+    def video(self, job: Job) -> Path:
+        return self.folder(job.id) / job.input
+
+    def new_id(self) -> str:
+        while True:
+            job_id = secrets.token_hex(6)
+            if not self.folder(job_id).exists():
+                return job_id
+
+    def add(self, job_id: str, name: str, input_name: str, options: dict) -> Job:
+        now = time.time()
+        with self._lock:
+            self._db.execute("INSERT INTO jobs VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
+                             (job_id, now, name, input_name, json.dumps(options), "queued",
+                              json.dumps(fresh_stages()), None, "{}", 0, 0, now))
+            self._db.commit()
+        return self.get(job_id)
+
+    def get(self, job_id: str) -> Job | None:
+        if not JOB_ID.match(job_id or ""):
+            return None
+        with self._lock:
+            row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        return self._decode(row) if row else None
+
+    def all(self) -> list[Job]:
+        with self._lock:
+            rows = self._db.execute("SELECT * FROM jobs ORDER BY created").fetchall()
+        return [self._decode(r) for r in rows]
+
+    def update(self, job_id: str, **fields) -> None:
+        enc = {k: json.dumps(v) if k in ("options", "stages", "corrections") else
+               int(v) if k == "retrack" else v for k, v in fields.items()}
+        enc["updated"] = time.time()
+        cols = ", ".join(f"{k} = ?" for k in enc)
+        with self._lock:
+            self._db.execute(f"UPDATE jobs SET {cols} WHERE id = ?", (*enc.values(), job_id))
+            self._db.commit()
+
+    @staticmethod
+    def _decode(row) -> Job:
+        (job_id, created, name, inp, options, status, stages, error, corr, retrack, hmm_runs, updated) = row
+        return Job(job_id, created, name, inp, json.loads(options), status, json.loads(stages), error,
+                   json.loads(corr), bool(retrack), hmm_runs, updated)
+
+
+def _user_message(e: Exception, job: Job, store: JobStore) -> str:
+    """An error for the user: the server's paths replaced by the file's own name."""
+    msg = str(e)
+    for p in (str(store.video(job)), str(store.folder(job.id))):
+        msg = msg.replace(p, job.name)
+    return msg if isinstance(e, MosculpError) else f"internal error: {type(e).__name__}: {msg}"
+
+
+class Worker:
+    """The single thread that runs queued jobs, one at a time, each in its own process."""
+
+    def __init__(self, store: JobStore, config: ServeConfig):
+        self.store, self.config = store, config
+        self._queue: queue.Queue[str] = queue.Queue()
+        self._thread = threading.Thread(target=self._loop, name="mosculp-worker", daemon=True)
+        self.current: str | None = None
+
+    def start(self) -> None:
+        """Re-queue unfinished jobs (oldest first), then start the thread."""
+        for job in self.store.all():
+            if job.status in ("queued", "running"):
+                self._queue.put(job.id)
+        self._thread.start()
+
+    def submit(self, job_id: str) -> None:
+        self._queue.put(job_id)
+
+    def _loop(self) -> None:
+        import multiprocessing as mp
+        ctx = mp.get_context("spawn")
+        while True:
+            job_id = self._queue.get()
+            job = self.store.get(job_id)
+            if job is None or job.status not in ("queued", "running"):
+                continue
+            self.current = job_id
+            # Each job runs in a fresh process: the library forks workers (the HMM's joints), and a
+            # fork of this many-threaded server can hang; a crash there also cannot take the server.
+            proc = ctx.Process(target=_job_process, args=(str(self.store.data), job_id, self.config),
+                               name=f"mosculp-job-{job_id}")
+            proc.start()
+            proc.join()
+            self.current = None
+            job = self.store.get(job_id)
+            if proc.exitcode != 0 and job is not None and job.status == "running":
+                self.store.update(job_id, status="failed",
+                                  error=f"internal error: the job's process ended with exit code {proc.exitcode}")
+
+
+def job_configs(job: Job, config: ServeConfig):
+    """The job's stage settings: the library's defaults, its frame span and the server's device."""
+    from ..body.fit import FitConfig
+    from ..pipeline import TrackConfig
+    from ..render.stage import RenderConfig
+    from ..sculpture.build import SculptConfig
+    o = job.options
+    tc = TrackConfig(start=int(o.get("start", 0)), end=o.get("end"), overlay=False)
+    return (tc, FitConfig(device=config.device), SculptConfig(formats=("stl", "3mf", "glb")),
+            RenderConfig(size=config.render_size, device=config.device))
+
+
+def _job_process(data: str, job_id: str, config: ServeConfig) -> None:
+    """The body of a job's process: run it, recording progress in the database."""
+    _die_with_parent()
+    store = JobStore(Path(data))
+    job = store.get(job_id)
+    if job is not None:
+        run_job(store, config, job)
+
+
+def _die_with_parent() -> None:
+    """Linux: end this process when the server does (even killed), so a restarted server never
+    finds a stale job process still writing into the work folder."""
+    import ctypes
+    import os
+    import signal
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)     # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:                                                     # already orphaned
+        os._exit(1)
+
+
+def run_job(store: JobStore, config: ServeConfig, job: Job) -> None:
+    """Run a job's stages: the corrected HMM first when asked, then :func:`mosculp.pipeline.run`
+    (which skips the stages already finished); progress and the outcome go to ``store``."""
+    from .. import pipeline
+    stages = job.stages
+    for s in STAGES:                       # a stage left running by a killed server runs again
+        if stages[s]["state"] == "running":
+            stages[s]["state"] = "pending"
+    store.update(job.id, status="running", stages=stages, error=None)
+    last = [0.0]
+
+    def set_stage(stage: str, state: str, phase: str = "", done: int = 0, total: int = 0, force=True):
+        for s in STAGES[:STAGES.index(stage)]:
+            if stages[s]["state"] != "done":
+                stages[s].update(state="done", done=stages[s]["total"])
+        stages[stage].update(state=state, phase=phase, done=done, total=total)
+        now = time.monotonic()
+        if force or now - last[0] > 0.3:
+            last[0] = now
+            store.update(job.id, stages=stages)
+
+    def progress(phase: str, done: int, total: int) -> None:
+        stage = stage_of_phase(phase)
+        if stage:
+            changed = stages[stage]["phase"] != phase or stages[stage]["state"] != "running"
+            set_stage(stage, "running", phase, int(done), int(total or 0), force=changed)
+
+    def log(msg: str) -> None:             # "mosculp: fit: up to date (body.npz)"
+        m = re.match(r"mosculp: (\w+): up to date", msg)
+        if m and m.group(1) in STAGES:
+            set_stage(m.group(1), "done")
+
+    video, wd = store.video(job), store.workdir(job.id)
+    tc, fc, sc, rc = job_configs(job, config)
+    try:
+        if job.retrack:
+            set_stage("track", "running", "hmm")
+            pipeline.track(video, wd, tc, clamp=clamp_from_corrections(job.corrections), progress=progress)
+            _forget_after_track(wd)
+            job.hmm_runs += 1
+            store.update(job.id, retrack=False, hmm_runs=job.hmm_runs)
+        pipeline.run(video, wd, tc, fc, sc, rc, progress=progress, log=log)
+        for s in STAGES:
+            stages[s].update(state="done", done=stages[s]["total"])
+        store.update(job.id, status="done", stages=stages)
+    except Exception as e:               # the job fails with a message; the server goes on
+        if not isinstance(e, MosculpError):
+            traceback.print_exc(file=sys.stderr)
+        for s in STAGES:
+            if stages[s]["state"] == "running":
+                stages[s]["state"] = "failed"
+        store.update(job.id, status="failed", stages=stages, error=_user_message(e, job, store))
+
+
+def _forget_after_track(workdir: Path) -> None:
+    """After a corrected HMM run: drop the later stages from ``run.json`` so that
+    :func:`mosculp.pipeline.run` redoes fit, sculpt and render from the new keypoints
+    (the track stage's own record stays: its inputs are unchanged, its output is newer)."""
+    p = Path(workdir) / "run.json"
+    rec = json.loads(p.read_text()) if p.exists() else {}
+    p.write_text(json.dumps({k: v for k, v in rec.items() if k == "track"}, indent=1))
