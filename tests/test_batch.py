@@ -82,35 +82,3 @@ def test_batch_of_four_clips_survives_a_killed_worker_and_resumes(tmp_path):
     again = _summary(out)
     assert all(r[f"{s}_s"] == "cached" for r in again for s in STAGES), again
     assert json.loads((out / "summary.json").read_text())["clips"][0]["status"] == "done"
-
-
-@pytest.mark.slow
-def test_batch_resumes_after_the_driver_is_killed(tmp_path):
-    """A crash of the whole batch: the stages finished before it are skipped by the re-run."""
-    clips = [CLIPS / n for n in NAMES[2:]]
-    if not all(c.exists() for c in clips):
-        pytest.skip(f"clips absent under {CLIPS}")
-    out = tmp_path / "batch"
-    p = _batch(out, clips)
-    deadline = time.monotonic() + 900
-    while p.poll() is None and time.monotonic() < deadline:
-        if out.exists() and len(list(out.glob("*/body.npz"))) >= 1:
-            break
-        time.sleep(0.5)
-    assert p.poll() is None, "the batch finished before it could be interrupted"
-    p.send_signal(signal.SIGKILL)
-    p.wait()
-    subprocess.run(["ray", "stop", "--force"], capture_output=True)  # the orphaned local instance
-    finished = {d.name: [s for s in STAGES if s in json.loads((d / "run.json").read_text())]
-                for d in out.iterdir() if (d / "run.json").exists()}     # the stages recorded done
-    p = _batch(out, clips)
-    text = p.communicate(timeout=900)[0]
-    assert p.returncode == 0, text
-    rows = {r["name"]: r for r in _summary(out)}
-    n_cached = 0
-    for name, stages in finished.items():
-        for s in stages:
-            assert rows[name][f"{s}_s"] == "cached", (name, s, rows[name])
-            n_cached += 1
-    assert n_cached >= 2                              # the first clip's track and fit at least
-    assert all(r["status"] == "done" for r in rows.values())

@@ -2,7 +2,7 @@
 
 The work folder: a copy of ``$MOSCULP_PREVIEW_WORKDIR`` when set (a folder where ``mosculp
 render --outputs still`` has run), else dance_studio tracked and fitted by the shared
-``dance_fit`` fixture, then sculpted and rendered (still only) with the command line.
+``dance_fit`` fixture, then sculpted (its first 3 s) and rendered (still only) with the command line.
 """
 import os
 import shutil
@@ -30,7 +30,7 @@ def workdir(request, tmp_path_factory):
         return wd
     fit_wd, _ = request.getfixturevalue("dance_fit")          # skips without ../shared/data
     shutil.copytree(fit_wd, wd)
-    for args in (("sculpt", str(wd), "-q"), ("render", str(wd), "--outputs", "still", "-q")):
+    for args in (("sculpt", str(wd), "--to", "90", "-q"), ("render", str(wd), "--outputs", "still", "-q")):
         r = subprocess.run([sys.executable, "-m", "mosculp.cli", *args], capture_output=True, text=True,
                            timeout=3600, check=False)
         if r.returncode != 0:

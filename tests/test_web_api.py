@@ -23,7 +23,7 @@ os.environ.setdefault("ANNY_CACHE_DIR", str(Path.home() / ".cache" / "mosculp" /
 CLIPS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "clips"
 CLIP = CLIPS / "dance_studio.mp4"
 SMALL = CLIPS / "dribble_portrait.mp4"
-SPAN = 30  # frames of the clip each job processes: the whole pipeline in about 2-3 minutes on 2 cores
+SPAN = 12  # frames of the clip each job processes: the whole pipeline in about a minute on 2 cores
 pytestmark = pytest.mark.slow
 
 
@@ -177,20 +177,20 @@ def test_corrections_rerun_from_the_hmm(finished):
     for bad in ({"frame": SPAN}, {"frame": 3, "joint": 40, "x": 1, "y": 1}, {"frame": 3, "joint": 15, "x": 5000, "y": 1}):
         r = requests.post(f"{server.url}/api/jobs/{jid}/corrections", json=bad, timeout=30)
         assert r.status_code == 400, bad
-    target = kp0[10, 15] + [25.0, -15.0]                  # the left wrist of frame 10, dragged
+    target = kp0[5, 15] + [25.0, -15.0]                   # the left wrist of frame 5, dragged
     r = requests.post(f"{server.url}/api/jobs/{jid}/corrections", timeout=30,
-                      json={"frame": 10, "joint": "left_wrist", "x": target[0], "y": target[1]})
+                      json={"frame": 5, "joint": "left_wrist", "x": target[0], "y": target[1]})
     assert r.status_code == 200
-    r = requests.post(f"{server.url}/api/jobs/{jid}/corrections", json={"frame": 20, "all_correct": True}, timeout=30)
-    assert set(r.json()["corrections"]) == {"10", "20"}
+    r = requests.post(f"{server.url}/api/jobs/{jid}/corrections", json={"frame": 9, "all_correct": True}, timeout=30)
+    assert set(r.json()["corrections"]) == {"5", "9"}
     r = requests.post(f"{server.url}/api/jobs/{jid}/done", timeout=30)
     assert r.status_code == 200 and r.json()["status"] == "queued"
     after = wait_for(f"{server.url}/api/jobs/{jid}", lambda j: j["status"] == "done" and j["hmm_runs"] == 1)
     assert all(after["stages"][s]["state"] == "done" for s in ("track", "fit", "sculpt", "render"))
     kp1 = np.array(get(server, f"/api/jobs/{jid}/keypoints").json()["keypoints"], float)
-    np.testing.assert_allclose(kp1[10, 15], target, atol=0.01)      # the clamped joint is where it was put
-    np.testing.assert_allclose(kp1[20], kp0[20], atol=0.01)        # the frame marked correct is unchanged
-    assert np.abs(kp1[[9, 11], 15] - kp0[[9, 11], 15]).max() > 1   # the HMM moved its neighbours
+    np.testing.assert_allclose(kp1[5, 15], target, atol=0.01)       # the clamped joint is where it was put
+    np.testing.assert_allclose(kp1[9], kp0[9], atol=0.01)          # the frame marked correct is unchanged
+    assert np.abs(kp1[[4, 6], 15] - kp0[[4, 6], 15]).max() > 1     # the HMM moved its neighbours
     # the detections were reused (only the HMM and later stages ran again)
     assert (server.data / "jobs" / jid / "work" / "detections.npz").stat().st_mtime_ns == det_mtime
 

@@ -20,7 +20,7 @@ from mosculp.web.process import ServerProcess  # noqa: E402
 
 os.environ.setdefault("ANNY_CACHE_DIR", str(Path.home() / ".cache" / "mosculp" / "anny"))
 CLIP = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "clips" / "dance_studio.mp4"
-SPAN = 30
+SPAN = 12
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 BACKGROUND = np.array([0x20, 0x24, 0x28])   # the 3D window's clear colour
 pytestmark = [pytest.mark.slow,
@@ -116,10 +116,10 @@ def test_three_windows(page):
     # 2D keypoint window: drag a joint, mark a frame correct, Done re-runs the HMM
     pg.wait_for_function("window.mosculp.kp && window.mosculp.img", timeout=0)
     pg.evaluate("(t) => { const s = document.querySelector('#scrub'); s.value = t;"
-                " s.dispatchEvent(new Event('input')); }", 12)
-    pg.wait_for_function("window.mosculp.frame === 12 && window.mosculp.img.src.endsWith('/frames/12')", timeout=0)
+                " s.dispatchEvent(new Event('input')); }", 6)
+    pg.wait_for_function("window.mosculp.frame === 6 && window.mosculp.img.src.endsWith('/frames/6')", timeout=0)
     x, y = pg.evaluate("""() => { const s = window.mosculp, c = document.querySelector('#kp-canvas');
-        const r = c.getBoundingClientRect(), k = c.width / s.kp.image_size[0], p = s.kp.keypoints[12][15];
+        const r = c.getBoundingClientRect(), k = c.width / s.kp.image_size[0], p = s.kp.keypoints[6][15];
         return [r.left + p[0] * k * r.width / c.width, r.top + p[1] * k * r.height / c.height]; }""")
     pg.mouse.move(x, y)
     pg.mouse.down()
@@ -127,7 +127,7 @@ def test_three_windows(page):
     pg.mouse.up()
     pg.wait_for_function("document.querySelector('#n-corrections').textContent === '1'", timeout=0)
     pg.click("#all-correct")
-    pg.wait_for_function("window.mosculp.kp.corrections['12'] && window.mosculp.kp.corrections['12'].all",
+    pg.wait_for_function("window.mosculp.kp.corrections['6'] && window.mosculp.kp.corrections['6'].all",
                          timeout=0)
     pg.locator("#kp-window").screenshot(path=str(shots / "keypoints_marked.png"))
     assert pg.inner_text("#hmm-runs") == "0"

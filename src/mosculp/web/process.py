@@ -36,7 +36,7 @@ class ServerProcess:
         self._log = open(self.log, "ab")
         self.proc = subprocess.Popen([sys.executable, "-m", "mosculp.cli", "serve", "--data", str(self.data),
                                       "--port", str(self.port), *args], stdout=self._log, stderr=subprocess.STDOUT,
-                                     env=env)
+                                     env=env, start_new_session=True)     # its own group: job processes too
         t_end = time.monotonic() + timeout
         while True:
             if self.proc.poll() is not None:
@@ -51,19 +51,28 @@ class ServerProcess:
                     raise RuntimeError(f"mosculp serve did not answer in {timeout} s: {self.log.read_text()[-2000:]}")
                 time.sleep(0.2)
 
+    def _signal_group(self, sig) -> None:
+        try:
+            os.killpg(self.proc.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+
     def stop(self) -> None:
+        """SIGINT (uvicorn shuts down), then after 5 s SIGKILL to the server and its job processes."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
             try:
-                self.proc.wait(20)
+                self.proc.wait(5)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        self._signal_group(signal.SIGKILL)                 # a job process still running
         self._log.close()
 
     def kill(self) -> None:
+        """A crash: SIGKILL to the server and the job processes it started."""
         if self.proc.poll() is None:
-            self.proc.kill()
+            self._signal_group(signal.SIGKILL)
             self.proc.wait()
         self._log.close()
 
