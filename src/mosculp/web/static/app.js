@@ -54,6 +54,8 @@ function onJob(job) {
   const first = !state.job || state.job.id !== job.id;
   const prevStatus = state.job ? state.job.status : null;
   state.job = job;
+  const opt = [...$("jobs").options].find((o) => o.value === job.id);   // the selector follows the status
+  if (opt) opt.textContent = `${job.name} (${job.id}, ${job.status})`;
   $("job-name").textContent = job.name;
   $("job-status").textContent = `: ${job.status}`;
   $("job-status").dataset.status = job.status;
