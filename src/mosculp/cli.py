@@ -222,6 +222,10 @@ def _tracked(workdir):
     return Track.load(f"{workdir}/keypoints.npz").keypoints
 
 
+PERSON_HELP = ("which person to follow: K-th of the first frame's detections, left to right (1-based); "
+               "default the largest")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mosculp", description="Motion sculptures from ordinary video.")
     ap.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -232,8 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--start", type=int, default=0, help="first frame (0-based)")
     t.add_argument("--end", type=int, default=None, help="stop before this frame")
     t.add_argument("--person", type=int, default=None,
-                   help="which person to follow: K-th of the first frame's detections, left to right "
-                        "(1-based); default the largest")
+                   help=PERSON_HELP)
     t.add_argument("--smoothing", choices=["forward", "forward_backward", "none"], default=None,
                    help="HMM marginal: forward (the paper), forward_backward (default), none (per-frame)")
     t.add_argument("--seed-hmm", action="store_true", help="the paper's exact HMM: forward, sigma 3 px, no swap fix")
@@ -270,8 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--start", type=int, default=0, help="first frame of the video (0-based)")
             p.add_argument("--end", type=int, default=None, help="stop before this frame")
             p.add_argument("--person", type=int, default=None,
-                           help="which person to follow: K-th of the first frame's detections, left to right "
-                                "(1-based); default the largest")
+                           help=PERSON_HELP)
         else:
             p.add_argument("-o", "--output", default="mosculp-demo", help="work folder (default ./mosculp-demo)")
         p.add_argument("--device", default="auto", help="fit device: cpu, cuda or auto")

@@ -289,6 +289,18 @@ void main() { }
 """
 
 
+def shadow_targets(c, size: int, lights: int = 3) -> tuple[list, list]:
+    """One depth texture (size x size, compared with <=, clamped) and its framebuffer per light."""
+    tex, fbo = [], []
+    for _ in range(lights):
+        t = c.depth_texture((size, size))
+        t.compare_func = "<="
+        t.repeat_x = t.repeat_y = False
+        tex.append(t)
+        fbo.append(c.framebuffer(depth_attachment=t))
+    return tex, fbo
+
+
 class Renderer:
     """Renders :class:`Mesh` lists to :class:`Buffers` at ``width`` x ``height`` px.
 
@@ -306,13 +318,7 @@ class Renderer:
         self.info = c.texture((self.width, self.height), 4, dtype="f4")
         self.depth = c.depth_renderbuffer((self.width, self.height))
         self.fbo = c.framebuffer([self.color, self.info], self.depth)
-        self.shadow_tex, self.shadow_fbo = [], []
-        for _ in range(3):
-            t = c.depth_texture((shadow_size, shadow_size))
-            t.compare_func = "<="
-            t.repeat_x = t.repeat_y = False
-            self.shadow_tex.append(t)
-            self.shadow_fbo.append(c.framebuffer(depth_attachment=t))
+        self.shadow_tex, self.shadow_fbo = shadow_targets(c, shadow_size)
         self._moderngl = moderngl
         self.rig = None
 
@@ -594,13 +600,7 @@ class GBufferRenderer:
             t.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.out = c.texture(size, 4, dtype="f1")
         self.d_fbo = c.framebuffer([self.out])
-        self.shadow_tex, self.shadow_fbo = [], []
-        for _ in range(3):
-            t = c.depth_texture((shadow_size, shadow_size))
-            t.compare_func = "<="
-            t.repeat_x = t.repeat_y = False
-            self.shadow_tex.append(t)
-            self.shadow_fbo.append(c.framebuffer(depth_attachment=t))
+        self.shadow_tex, self.shadow_fbo = shadow_targets(c, shadow_size)
         quad = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], "f4")
         self._quad_vbo = c.buffer(quad.tobytes())
         self.quad = c.vertex_array(self.dprog, [(self._quad_vbo, "2f", "in_xy")])

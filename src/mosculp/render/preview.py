@@ -270,23 +270,9 @@ class Preview:
         return m.vertices, m.normals, m.faces
 
     def _backdrop(self):
-        """Floor and wall of ``stage.scene`` (same geometry)."""
-        sc = self.sc
-        c, r = sc.centre, max(sc.radius, 0.5)
-        toward = sc.wfc[:3, 3] - c
-        toward[2] = 0
-        toward /= max(np.linalg.norm(toward), 1e-9)
-        side = np.cross([0, 0, 1.0], toward)
-        back = c - toward * (r * 1.3)
-        back[2] = 0.0
-        big = r * 6
-        up = np.array([0, 0, 1.0])
-        quad = np.array([[0, 1, 2], [0, 2, 3]])
-        floor = np.array([back - side * big, back + side * big, back + side * big + toward * 2 * big,
-                          back - side * big + toward * 2 * big], np.float32)
-        wall = np.array([back - side * big, back + side * big, back + side * big + up * big,
-                         back - side * big + up * big], np.float32)
-        return ([(floor, np.tile(up, (4, 1)), quad), (wall, np.tile(toward, (4, 1)), quad)], [ID_FLOOR, ID_WALL])
+        """Floor and wall of ``stage.scene`` (the same quads)."""
+        quads = self.sc.backdrop_quads()
+        return [(m.vertices, m.normals, m.faces) for m in quads], [ID_FLOOR, ID_WALL]
 
     def _receiver(self, meshes, slots, at_far: bool = False) -> _Receiver:
         """G-buffer of shadow-receiving quads, and each part's shadow on them."""

@@ -171,6 +171,27 @@ class Scene:
                       [c[0] - r, c[1] + r, 0]], np.float32)
         return Mesh(v, np.array([[0, 1, 2], [0, 2, 3]]), np.full(4, ID_FLOOR), normals=np.tile([0, 0, 1.0], (4, 1)))
 
+    def backdrop_quads(self) -> tuple[Mesh, Mesh]:
+        """The synthetic scene's floor (z = 0) and wall: the wall stands behind the sculpture,
+        facing the camera; part ids ID_FLOOR and ID_WALL."""
+        c, r = self.centre, max(self.radius, 0.5)
+        toward = self.wfc[:3, 3] - c
+        toward[2] = 0
+        toward /= max(np.linalg.norm(toward), 1e-9)
+        side = np.cross([0, 0, 1.0], toward)
+        back = c - toward * (r * 1.3)
+        back[2] = 0.0
+        big = r * 6
+        up = np.array([0, 0, 1.0])
+        quad = np.array([[0, 1, 2], [0, 2, 3]])
+        floor = Mesh(np.array([back - side * big, back + side * big, back + side * big + toward * 2 * big,
+                               back - side * big + toward * 2 * big], np.float32),
+                     quad, np.full(4, ID_FLOOR), normals=np.tile(up, (4, 1)))
+        wall = Mesh(np.array([back - side * big, back + side * big, back + side * big + up * big,
+                              back - side * big + up * big], np.float32),
+                    quad, np.full(4, ID_WALL), normals=np.tile(toward, (4, 1)))
+        return floor, wall
+
     def display_mesh(self, colours: np.ndarray | None = None) -> Mesh:
         part_v = np.zeros(len(self.dv), np.int64)
         for k in range(3):
@@ -386,22 +407,7 @@ def scene(sc: Scene, times: dict, progress=None) -> dict:
         for k, t in enumerate(K_ts):
             cols = vertex_colours_from_image(sc.to_camera(Vk[k]), sc.K, imgs[t], sc.body_depth(Vk[k]), sc.mask(t))
             meshes.append(Mesh(Vk[k], sc.whole.faces, np.full(len(Vk[k]), skin), (cols ** 2.2).astype(np.float32)))
-    # floor and wall: the wall stands behind the scene, facing the camera
-    c, r = sc.centre, max(sc.radius, 0.5)
-    toward = sc.wfc[:3, 3] - c
-    toward[2] = 0
-    toward /= max(np.linalg.norm(toward), 1e-9)
-    side = np.cross([0, 0, 1.0], toward)
-    back = c - toward * (r * 1.3)
-    back[2] = 0.0
-    big = r * 6
-    up = np.array([0, 0, 1.0])
-    floor = Mesh(np.array([back - side * big, back + side * big, back + side * big + toward * 2 * big,
-                           back - side * big + toward * 2 * big], np.float32),
-                 np.array([[0, 1, 2], [0, 2, 3]]), np.full(4, ID_FLOOR), normals=np.tile(up, (4, 1)))
-    wall = Mesh(np.array([back - side * big, back + side * big, back + side * big + up * big,
-                          back - side * big + up * big], np.float32),
-                np.array([[0, 1, 2], [0, 2, 3]]), np.full(4, ID_WALL), normals=np.tile(toward, (4, 1)))
+    floor, wall = sc.backdrop_quads()
     slots[ID_FLOOR] = Material((0.55, 0.42, 0.30), FLOOR, 0.5, 80.0)
     slots[ID_WALL] = Material((0.80, 0.78, 0.74), WALL, 0.02, 4.0)
     rnd = sc.renderer
