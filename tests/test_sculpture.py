@@ -117,6 +117,20 @@ def test_densification_closes_the_gap_of_a_fast_move(tmp_path, body, tol, one_pi
         assert st["samples"] < 20 and pr["pieces"] >= 5
 
 
+def test_sculpture_built_in_time_chunks_is_the_same_solid(tmp_path, body):
+    """The sweep is built chunk by chunk (bounded memory on long clips): cutting the span into
+    2-frame pieces gives the same solid as one piece."""
+    _moving_fit().save(tmp_path / "body.npz")
+    st = {}
+    for n in (2, 1000):
+        st[n] = sculpt(tmp_path, SculptConfig(parts="lower_arm.R", formats=("stl",), collection=0, chunk_frames=n),
+                       body=body)
+    assert st[2]["chunks"] > 1 and st[1000]["chunks"] == 1
+    assert st[2]["max_step_m"] <= 0.01 + 1e-6 and st[2]["print"]["pieces"] == st[1000]["print"]["pieces"] == 1
+    assert st[2]["volume_m3"] == pytest.approx(st[1000]["volume_m3"], rel=0.003)
+    assert abs(st[2]["samples"] - st[1000]["samples"]) <= 0.02 * st[1000]["samples"]
+
+
 def test_print_size_base_and_formats(tmp_path, body):
     fit = _moving_fit(T=3, metres=0.3)
     fit.save(tmp_path / "body.npz")

@@ -34,3 +34,50 @@ def test_roi_is_upright_for_a_standing_person():
     assert roi.rotation == pytest.approx(0.0) and roi.size == pytest.approx(750.0)
     a = roi.crop_to_image()
     assert np.allclose(a[:, :2] @ [128, 128] + a[:, 2], [500, 600])  # crop centre -> hips
+
+
+def _random_detections(T, seed=0):
+    from mosculp.keypoints.detections import Detections
+    rng = np.random.default_rng(seed)
+    return Detections(rng.normal(size=(T, 33, 5)).astype(np.float32),
+                      rng.normal(size=(T, 64, 64, 33)).astype(np.float16),
+                      rng.normal(size=(T, 2, 3)).astype(np.float32), rng.integers(0, 255, (T, 256, 256), np.uint8),
+                      rng.random(T) > 0.2, rng.random(T).astype(np.float32), (640, 480), 25.0, 7)
+
+
+def test_detections_file_maps_the_heatmaps_and_reads_them_in_blocks(tmp_path):
+    from mosculp.keypoints.detections import Detections
+    d = _random_detections(300)
+    d.save(tmp_path / "d.npz")
+    e = Detections.load(tmp_path / "d.npz")
+    assert isinstance(e.heatmaps, np.memmap) and isinstance(e.mask, np.memmap)       # mapped, not read
+    for k in ("landmarks", "heatmaps", "crop_to_image", "mask", "present", "score"):
+        assert np.array_equal(np.asarray(getattr(e, k)), getattr(d, k)), k
+    assert (e.image_size, e.fps, e.start) == ((640, 480), 25.0, 7)
+    with np.load(tmp_path / "d.npz") as z:                                              # a plain npz too
+        assert np.array_equal(z["heatmaps"], d.heatmaps)
+    ch = np.random.default_rng(1).integers(0, 33, 300)
+    assert np.array_equal(e.joint_heatmaps(ch, block=64), d.heatmaps[np.arange(300), :, :, ch])
+    assert np.array_equal(e.frames("mask", 250, 300), d.mask[250:300])
+    e.save(tmp_path / "again.npz")                                                      # memmap -> file, in blocks
+    assert np.array_equal(np.asarray(Detections.load(tmp_path / "again.npz").heatmaps), d.heatmaps)
+
+
+def test_spooled_frames_are_mapped_and_removed(tmp_path):
+    from mosculp.keypoints.detections import FrameSpool
+    sp = FrameSpool(tmp_path / "spool", {"a": ((4, 3), np.float16), "b": ((2,), np.uint8)})
+    for i in range(10):
+        sp.append(a=np.full((4, 3), i), b=np.array([i, 2 * i]))
+    arr = sp.arrays()
+    assert arr["a"].shape == (10, 4, 3) and arr["a"][7].max() == 7 and arr["b"][9, 1] == 18
+    del arr
+    sp.close()
+    assert not list((tmp_path / "spool").iterdir())
+
+
+def test_detecting_nobody_leaves_no_spool_behind(tmp_path):
+    from mosculp.keypoints.tracker import detect_clip
+    frames = [np.full((96, 128, 3), 40, np.uint8) for _ in range(3)]
+    with pytest.raises(NoPersonError):
+        detect_clip(frames, (128, 96), 30.0, spool=tmp_path / "spool")
+    assert not (tmp_path / "spool").exists()

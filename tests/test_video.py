@@ -328,7 +328,7 @@ def test_track_records_size_fps_rotation_and_range(tmp_path, monkeypatch):
 
     seen = {}
 
-    def fake_detect(frames, image_size, fps, config=None, start=0, progress=None, model=None):
+    def fake_detect(frames, image_size, fps, config=None, start=0, progress=None, model=None, spool=None):
         frames = list(frames)
         seen.update(n=len(frames), shape=frames[0].shape, image_size=image_size, fps=fps, start=start,
                     idx=[frame_index(f) for f in frames])
@@ -356,7 +356,7 @@ def test_track_truncated_clip_uses_good_frames(tmp_path, monkeypatch, capsys):
 
     seen = {}
 
-    def fake_detect(frames, image_size, fps, config=None, start=0, progress=None, model=None):
+    def fake_detect(frames, image_size, fps, config=None, start=0, progress=None, model=None, spool=None):
         seen["idx"] = [frame_index(f) for f in frames]
         raise NoPersonError("no person found in any frame")
 

@@ -11,6 +11,7 @@ import copy
 import hashlib
 import json
 import os
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -138,14 +139,17 @@ def track(video: str | os.PathLike, workdir: str | os.PathLike, config: TrackCon
             _warn(f"{video}: frames are {info.width}x{info.height}; processing them at {size[0]}x{size[1]} "
                   f"(longest side {cfg.max_side} px)")
             frames = _scaled(frames, size)
+        spool = out / "detections.spool"        # heatmaps and masks go to disk as they are made
         try:
             det = detect_clip(prefetch(frames), size, info.fps, cfg.detector, cfg.start,
-                              prog.phase("detect", max(total, 1)))
+                              prog.phase("detect", max(total, 1)), spool=spool)
         except NoPersonError as e:
             raise NoPersonError(f"{video}: {e}") from None
         finally:
             prog.close()
         det.save(det_path)
+        det = Detections.load(det_path)
+        shutil.rmtree(spool, ignore_errors=True)
         meta_path.write_text(json.dumps({"fingerprint": fp, "video": str(video)}))
         times["detect_s"] = time.perf_counter() - t0
 

@@ -40,6 +40,10 @@ from .model import BLAZEPOSE_OF_COCO23, FREE_BONES, KP, Body, height_of
 FIT_KP = np.nonzero(BLAZEPOSE_OF_COCO23 >= 0)[0]
 TORSO_KP = [KP[n] for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip")]
 FOOT_KP = [KP[n] for n in ("left_ankle", "right_ankle", "left_big_toe", "right_big_toe", "left_heel", "right_heel")]
+#: COCO-23 keypoints given BlazePose's depth when the term is on: head, arms and hips. The legs'
+#: depth is left to the 2D data (BlazePose's knee and ankle depth was no better than the fit's).
+DEPTH_NAMES = ("nose", "left_ear", "right_ear", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
+               "left_wrist", "right_wrist", "left_hip", "right_hip")
 # Anny rest pose in camera axes facing the camera: model Z (up) -> -y, model -Y (face) -> -z.
 FACING = (math.pi / 2, 0.0, 0.0)
 
@@ -96,6 +100,9 @@ class FitConfig:
     lam_rotation: float = 0.002        # eq. 13, per component (rad^2)
     stage1_shape: bool = False         # a phenotype per frame in stage 1 (2x slower); else the mean body
     stage2: bool = True
+    w_depth: float = 0.0               # BlazePose's relative landmark depth (stage 2; 0 = off), per m^2 ...
+    depth_sigma_m: float = 0.1         # ... Geman-McClure scale of its residual ...
+    depth_kp: tuple[str, ...] = DEPTH_NAMES   # ... on these COCO-23 keypoints
     window: int = 300                  # longer clips: fitted in windows of this many frames ...
     overlap: int = 30                  # ... overlapping by this many, blended across the overlap
 
@@ -190,7 +197,50 @@ def rotation_term(pose: torch.Tensor) -> torch.Tensor:
     return ((c[1:] - c[:-1]) ** 2 + (s[1:] - s[:-1]) ** 2).sum((1, 2))
 
 
+def depth_term(X: torch.Tensor, depth_px: torch.Tensor, weight: torch.Tensor, f: float,
+               sigma: float) -> torch.Tensor:
+    """Agreement with BlazePose's own relative depth: (T, 23, 3) camera-frame keypoints (m),
+    (T, 23) BlazePose depth (px, relative to the hips' midpoint), (T, 23) weights -> scalar.
+
+    Our depth relative to the hips, ``d = Z_k - Z_hips`` (m), is compared with ``s * m``,
+    ``m = depth_px * Z_hips / f`` (px to m at the hips' depth). BlazePose's depth has no metric
+    scale, so ``s`` is the clip's least-squares scale (weighted, taken as a constant in the
+    gradient: at the optimum of s the gradient through it is zero): the term constrains the
+    shape of the depth profile (which joints are nearer, in proportion), not its size.
+    Returns sum_k w_k rho(d_k - s m_k), rho = Geman-McClure with scale ``sigma`` (m)."""
+    hips = (X[:, KP["left_hip"], 2] + X[:, KP["right_hip"], 2]) / 2
+    d = X[..., 2] - hips[:, None]
+    m = depth_px * hips.detach()[:, None] / f
+    with torch.no_grad():
+        s = ((weight * d * m).sum() / (weight * m * m).sum().clamp_min(1e-12)).clamp(0.02, 2.0)
+    return (weight * geman_mcclure((d - s * m)[..., None], sigma)).sum()
+
+
 # --- setup ---------------------------------------------------------------------------------
+
+def depth_targets(track: Track, w: np.ndarray, smooth: float = 2.0,
+                  names: tuple[str, ...] = DEPTH_NAMES) -> tuple[np.ndarray, np.ndarray] | None:
+    """Track, (T, 23) 2D weights -> ((T, 23) BlazePose depth px, (T, 23) weights) for the
+    keypoints ``names`` (weight 0 elsewhere and where the depth is missing), or None when the
+    track has no depth (tracks made before it was stored). The depth is smoothed over time
+    (Gaussian, ``smooth`` frames, missing values left out): per frame it jitters by a few cm."""
+    from scipy.ndimage import gaussian_filter1d
+    if track.depth is None:
+        return None
+    z = track.depth[:, BLAZEPOSE_OF_COCO23[FIT_KP]].astype(np.float64)
+    if smooth > 0 and len(z) > 1:
+        ok = np.isfinite(z)
+        num = gaussian_filter1d(np.where(ok, z, 0.0), smooth, axis=0, mode="nearest")
+        den = gaussian_filter1d(ok.astype(np.float64), smooth, axis=0, mode="nearest")
+        z = np.where(ok, num / np.maximum(den, 1e-6), np.nan)
+    out = np.zeros(w.shape, np.float32)
+    out[:, FIT_KP] = np.nan_to_num(z)
+    wd = np.zeros(w.shape, np.float32)
+    kp = [KP[n] for n in names]
+    wd[:, kp] = w[:, kp]
+    wd[:, FIT_KP] *= np.isfinite(z)
+    return out, wd
+
 
 def targets_from_track(track: Track, cfg: FitConfig) -> tuple[np.ndarray, np.ndarray]:
     """Track -> ((T, 23, 2) px targets for the COCO-23 keypoints, (T, 23) weights)."""
@@ -409,6 +459,9 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     stature0 = float(body.stature(mean_body)[0])
 
     fixed = None if phenotype is None else tt(np.asarray(phenotype, np.float32)[None])
+    dtg = depth_targets(track, w * valid[:, None], names=tuple(cfg.depth_kp)) if cfg.w_depth > 0 else None
+    if dtg is not None:
+        dz, dw = tt(dtg[0]), tt(dtg[1])
 
     def stage2_terms(z):
         pose, trans = unpack(z[0, :T * NP].reshape(T, NP))
@@ -423,6 +476,8 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
             out["local"] = k_temporal * cfg.lam_local / size2 * body.local_vertex_loss(
                 terms["_out"].transforms, moments, body.skin_bones).sum()
             out["rotation"] = k_temporal * cfg.lam_rotation * rotation_term(pose).sum()
+        if dtg is not None:
+            out["depth"] = cfg.w_depth * depth_term(terms["_X"], dz, dw, cam.f, cfg.depth_sigma_m)
         return out
 
     z = torch.cat([xf.reshape(1, -1), shape_u], 1)
@@ -477,7 +532,8 @@ def window_spans(T: int, window: int, overlap: int) -> list[tuple[int, int]]:
 def _track_slice(track: Track, a: int, b: int) -> Track:
     """Frames [a, b) of a track (fit-frame indices), as a track of its own."""
     return Track(track.keypoints[a:b], track.confidence[a:b], track.present[a:b], track.interpolated[a:b],
-                 track.swapped[a:b], track.sigma_px, track.image_size, track.fps, track.start + a, track.config)
+                 track.swapped[a:b], track.sigma_px, track.image_size, track.fps, track.start + a, track.config,
+                 None if track.depth is None else track.depth[a:b])
 
 
 def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None = None) -> BodyFit:
@@ -603,4 +659,4 @@ def _plane(pts: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 __all__ = ["Camera", "FitConfig", "BodyFit", "fit_body", "fit_floor", "geman_mcclure", "data_term",
-           "shape_prior", "global_term", "rotation_term"]
+           "shape_prior", "global_term", "rotation_term", "depth_term"]

@@ -1,6 +1,8 @@
 """The detector's per-frame output for a clip, compact and in image coordinates."""
 from __future__ import annotations
 
+import os
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +34,11 @@ class Detections:
     - ``present``: ``(T,) bool``; ``score``: ``(T,) float32`` pose presence.
     - ``image_size``: ``(width, height)`` pixels; ``fps``; ``start``: index of
       the first frame in the source video.
+
+    ``heatmaps`` and ``mask`` (270 KB and 64 KB a frame: 6 GB for 10 minutes) may be
+    :class:`numpy.memmap` views of a file (:meth:`load`, :func:`detect_clip` with a spool
+    folder). Code that scans them reads them ``block`` by block (:meth:`frames`), with plain
+    file reads, so the whole clip is never mapped into the process at once.
     """
 
     landmarks: np.ndarray
@@ -54,19 +61,48 @@ class Detections:
         a[:, :, :2] *= CROP_SIZE / HEATMAP_SIZE
         return a
 
+    def frames(self, name: str, a: int, b: int) -> np.ndarray:
+        """Frames [a, b) of ``heatmaps`` or ``mask``, read into memory (a file read for memmaps)."""
+        return read_frames(getattr(self, name), a, b)
+
+    def joint_heatmaps(self, channel: np.ndarray, block: int = 256) -> np.ndarray:
+        """``(T,)`` heatmap channel per frame -> ``(T, 64, 64) float16`` logits, read in blocks."""
+        out = np.empty((self.num_frames, HEATMAP_SIZE, HEATMAP_SIZE), np.float16)
+        for a in range(0, self.num_frames, block):
+            h = self.frames("heatmaps", a, min(a + block, self.num_frames))
+            out[a:a + len(h)] = h[np.arange(len(h)), :, :, channel[a:a + len(h)]]
+        return out
+
     def save(self, path: str | Path) -> None:
-        np.savez(
-            path, landmarks=self.landmarks, heatmaps=self.heatmaps, crop_to_image=self.crop_to_image,
-            mask=self.mask, present=self.present, score=self.score,
-            image_size=np.array(self.image_size), fps=self.fps, start=self.start,
-        )
+        """Write ``path`` (an uncompressed npz, so :meth:`load` can map the big arrays), through
+        a temporary file renamed at the end; large arrays are copied block by block."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".part")
+        arrays = {"landmarks": self.landmarks, "heatmaps": self.heatmaps, "crop_to_image": self.crop_to_image,
+                  "mask": self.mask, "present": self.present, "score": self.score,
+                  "image_size": np.array(self.image_size), "fps": np.array(self.fps), "start": np.array(self.start)}
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_STORED, allowZip64=True) as z:
+            for name, arr in arrays.items():
+                with z.open(name + ".npy", "w", force_zip64=True) as f:
+                    np.lib.format.write_array_header_1_0(f, np.lib.format.header_data_from_array_1_0(
+                        _header_source(arr)))
+                    if arr.ndim == 0:
+                        f.write(np.ascontiguousarray(arr).tobytes())
+                        continue
+                    for a in range(0, len(arr), 256):
+                        f.write(np.ascontiguousarray(read_frames(arr, a, min(a + 256, len(arr)))).tobytes())
+        os.replace(tmp, path)
 
     @classmethod
-    def load(cls, path: str | Path) -> "Detections":
+    def load(cls, path: str | Path, mmap: bool = True) -> "Detections":
+        """Read ``path``; ``heatmaps`` and ``mask`` are mapped from the file (not read) when
+        ``mmap`` and the file stores them uncompressed (as :meth:`save` does)."""
         with np.load(path) as z:
+            big = {k: (member_memmap(path, k) if mmap else None) for k in ("heatmaps", "mask")}
+            big = {k: (v if v is not None else z[k]) for k, v in big.items()}
             return cls(
-                landmarks=z["landmarks"], heatmaps=z["heatmaps"], crop_to_image=z["crop_to_image"],
-                mask=z["mask"], present=z["present"], score=z["score"],
+                landmarks=z["landmarks"], heatmaps=big["heatmaps"], crop_to_image=z["crop_to_image"],
+                mask=big["mask"], present=z["present"], score=z["score"],
                 image_size=tuple(int(v) for v in z["image_size"]), fps=float(z["fps"]), start=int(z["start"]),
             )
 
@@ -83,3 +119,76 @@ class Detections:
         img = cv2.warpAffine(self.mask[t], m, (w, h), flags=cv2.INTER_LINEAR, borderValue=0)
         return img >= threshold * 255
 
+
+def _header_source(arr: np.ndarray) -> np.ndarray:
+    """An array with ``arr``'s header data (dtype, C order, shape) without touching its data."""
+    return np.lib.stride_tricks.as_strided(np.zeros(1, arr.dtype), arr.shape, (0,) * arr.ndim)
+
+
+def read_frames(arr: np.ndarray, a: int, b: int) -> np.ndarray:
+    """``arr[a:b]`` as an in-memory array. For a C-ordered :class:`numpy.memmap` this is a
+    positioned file read, which goes through the page cache without mapping the pages into
+    this process (a memmap slice would stay resident once touched)."""
+    if isinstance(arr, np.memmap) and arr.filename and arr.flags.c_contiguous:
+        per = int(np.prod(arr.shape[1:], dtype=np.int64)) * arr.dtype.itemsize
+        with open(arr.filename, "rb") as f:
+            f.seek(arr.offset + a * per)
+            out = np.fromfile(f, arr.dtype, (b - a) * per // arr.dtype.itemsize)
+        return out.reshape((b - a,) + arr.shape[1:])
+    return np.asarray(arr[a:b])
+
+
+def member_memmap(path: str | Path, name: str) -> np.memmap | None:
+    """Read-only memmap of the array ``name`` in an uncompressed npz (None if it is compressed,
+    missing or not C-ordered)."""
+    with zipfile.ZipFile(path) as z:
+        try:
+            info = z.getinfo(name + ".npy")
+        except KeyError:
+            return None
+        if info.compress_type != zipfile.ZIP_STORED:
+            return None
+    with open(path, "rb") as f:
+        f.seek(info.header_offset)
+        local = f.read(30)
+        n, m = int.from_bytes(local[26:28], "little"), int.from_bytes(local[28:30], "little")
+        f.seek(info.header_offset + 30 + n + m)
+        version = np.lib.format.read_magic(f)
+        shape, fortran, dtype = (np.lib.format.read_array_header_1_0(f) if version == (1, 0)
+                                 else np.lib.format.read_array_header_2_0(f))
+        offset = f.tell()
+    if fortran or 0 in shape:
+        return None
+    return np.memmap(path, dtype, "r", offset, shape)
+
+
+class FrameSpool:
+    """Per-frame arrays appended to raw files in a folder, as :func:`detect_clip` produces them,
+    so a long clip's heatmaps never sit in memory. :meth:`arrays` maps what was written."""
+
+    def __init__(self, folder: str | Path, specs: dict[str, tuple[tuple[int, ...], np.dtype]]):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.specs = specs
+        self.files = {k: open(self.folder / f"{k}.raw", "wb") for k in specs}
+        self.count = 0
+
+    def append(self, **frames: np.ndarray) -> None:
+        for k, (shape, dtype) in self.specs.items():
+            self.files[k].write(np.ascontiguousarray(frames[k], dtype).reshape(shape).tobytes())
+        self.count += 1
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Everything appended, as read-only memmaps (T, *shape) (empty arrays if nothing was)."""
+        out = {}
+        for k, (shape, dtype) in self.specs.items():
+            self.files[k].flush()
+            out[k] = (np.memmap(self.folder / f"{k}.raw", dtype, "r", 0, (self.count,) + shape) if self.count
+                      else np.zeros((0,) + shape, dtype))
+        return out
+
+    def close(self, remove: bool = True) -> None:
+        for k, f in self.files.items():
+            f.close()
+            if remove:
+                (self.folder / f"{k}.raw").unlink(missing_ok=True)

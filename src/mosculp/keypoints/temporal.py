@@ -70,6 +70,9 @@ class Track:
     - ``present``: ``(T,) bool``; ``interpolated``: ``(T, 33) bool`` joints filled from neighbours.
     - ``swapped``: ``(T, 3) bool`` frames whose face / arms / legs labels were swapped back.
     - ``sigma_px``: ``(33,)`` transition sigma used per joint (the narrow component).
+    - ``depth``: ``(T, 33) float32`` or None: BlazePose's own landmark depth (image px, relative
+      to the hips' midpoint, > 0 = away from the camera), relabelled with the swap repair; NaN
+      where absent. Its scale is not metric; the fit uses only its shape.
     """
 
     keypoints: np.ndarray
@@ -82,23 +85,25 @@ class Track:
     fps: float
     start: int = 0
     config: dict = field(default_factory=dict)
+    depth: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
         return int(self.present.shape[0])
 
     def save(self, path: str | Path) -> None:
+        extra = {} if self.depth is None else {"depth": self.depth}
         np.savez(path, keypoints=self.keypoints, confidence=self.confidence, present=self.present,
                  interpolated=self.interpolated, swapped=self.swapped, sigma_px=self.sigma_px,
                  image_size=np.array(self.image_size), fps=self.fps, start=self.start,
-                 config=json.dumps(self.config))
+                 config=json.dumps(self.config), **extra)
 
     @classmethod
     def load(cls, path: str | Path) -> "Track":
         with np.load(path) as z:
             return cls(z["keypoints"], z["confidence"], z["present"], z["interpolated"], z["swapped"],
                        z["sigma_px"], tuple(int(v) for v in z["image_size"]), float(z["fps"]), int(z["start"]),
-                       json.loads(str(z["config"])))
+                       json.loads(str(z["config"])), z["depth"] if "depth" in z.files else None)
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -117,8 +122,12 @@ def heatmap_peaks(det: Detections) -> tuple[np.ndarray, np.ndarray]:
     a = det.heatmap_to_image()
     n = HEATMAP_SIZE
     j = np.arange(NUM_JOINTS)
+    block, heat, b0 = 256, None, 0
     for t in np.nonzero(det.present)[0]:
-        logit = det.heatmaps[t].astype(np.float32)
+        if heat is None or not (b0 <= t < b0 + len(heat)):        # read the heatmaps a block at a time
+            b0 = t - t % block
+            heat = det.frames("heatmaps", b0, min(b0 + block, t_n))
+        logit = heat[t - b0].astype(np.float32)
         r, c = np.divmod(logit.reshape(n * n, NUM_JOINTS).argmax(0), n)
         ls = lambda rr, cc: -np.logaddexp(0.0, -logit[rr, cc, j].astype(np.float64))  # noqa: E731  log sigmoid
         mid = ls(r, c)
@@ -270,6 +279,7 @@ def refine(det: Detections, config: TemporalConfig | None = None,
 
     # Left/right swap repair: a channel permutation per frame.
     channel = np.tile(np.arange(NUM_JOINTS), (t_n, 1))
+    depth = det.landmarks[:, :NUM_JOINTS, 2].astype(np.float32)
     swapped = np.zeros((t_n, len(SWAP_GROUPS)), bool)
     if cfg.fix_swaps:
         fixed = np.zeros(t_n, bool)
@@ -287,6 +297,7 @@ def refine(det: Detections, config: TemporalConfig | None = None,
                 channel[sw, l], channel[sw, r] = r, l
         rows = np.arange(t_n)[:, None]
         peaks, prob, valid = peaks[rows, channel], prob[rows, channel], valid[rows, channel]
+        depth = depth[rows, channel]
         _apply_clamp(peaks, valid, clamp)  # clamps name joints, not channels
 
     # Missing joints: interpolate from neighbours (the seed), within each present stretch.
@@ -314,11 +325,10 @@ def refine(det: Detections, config: TemporalConfig | None = None,
 
     if cfg.smoothing not in ("forward", "forward_backward", "none"):
         raise ValueError(f"smoothing must be 'forward', 'forward_backward' or 'none', got {cfg.smoothing!r}")
-    frames = np.arange(t_n)
 
     def one_joint(j: int) -> None:
         kernel = transition(sigma[j], stride, cfg.truncate, jump_frac[j], jump_sigma[j])
-        prob = _sigmoid(det.heatmaps[frames, :, :, channel[:, j]]).astype(np.float32)  # (T, 64, 64)
+        prob = _sigmoid(det.joint_heatmaps(channel[:, j])).astype(np.float32)  # (T, 64, 64)
         supports = _supports(prob, hm_to_image, grid, interpolated[:, j], filled[:, j], blob_sigma)
         for a, b in segs:
             def emission(k, box, a=a):
@@ -356,7 +366,7 @@ def refine(det: Detections, config: TemporalConfig | None = None,
 
     return Track(keypoints.astype(np.float32), confidence.astype(np.float32), det.present.copy(), interpolated,
                  swapped, sigma.astype(np.float32), det.image_size, det.fps, det.start,
-                 {**asdict(cfg), "stride_px": stride})
+                 {**asdict(cfg), "stride_px": stride}, depth)
 
 
 _TASK = None

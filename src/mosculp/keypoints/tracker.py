@@ -1,13 +1,15 @@
 """Follow one person through a clip with BlazePose: ROI tracking, re-detection, identity."""
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
 
 from ..errors import NoPersonError
 from .blazepose import BlazePose, DetectorConfig, PersonDetection, PersonROI
-from .detections import CROP_SIZE, HEATMAP_SIZE, Detections
+from .detections import CROP_SIZE, HEATMAP_SIZE, Detections, FrameSpool
 from .skeleton import NUM_JOINTS
 
 
@@ -35,6 +37,7 @@ def _nearest(people: list[PersonDetection], last: PersonROI) -> PersonDetection 
 def detect_clip(
     frames: Iterable[np.ndarray], image_size: tuple[int, int], fps: float, config: DetectorConfig | None = None,
     start: int = 0, progress: Callable[[int], None] | None = None, model: BlazePose | None = None,
+    spool: str | Path | None = None,
 ) -> Detections:
     """Run BlazePose over ``frames`` (RGB ``(H, W, 3) uint8``) and follow one person.
 
@@ -44,9 +47,25 @@ def detect_clip(
     on the same frame and the detection nearest the last position continues
     the track. Frames where the person is not found are flagged absent.
     Raises :class:`NoPersonError` when nobody is found in any frame.
+
+    ``spool``: a folder for the heatmaps and masks as they are made (raw files); the result
+    then maps them instead of holding them (a long clip's heatmaps are 270 KB a frame). The
+    caller saves the result and removes the folder; on an error it is removed here.
     """
     cfg = config or DetectorConfig()
     bp = model or BlazePose(cfg)
+    store = None if spool is None else FrameSpool(spool, {
+        "heatmaps": ((HEATMAP_SIZE, HEATMAP_SIZE, NUM_JOINTS), np.float16), "mask": ((CROP_SIZE, CROP_SIZE), np.uint8)})
+    try:
+        return _detect(frames, image_size, fps, cfg, bp, start, progress, store)
+    except BaseException:
+        if store is not None:
+            store.close(remove=True)
+            shutil.rmtree(spool, ignore_errors=True)
+        raise
+
+
+def _detect(frames, image_size, fps, cfg, bp, start, progress, store) -> Detections:
     lm, hm, aff, mk, present, score = [], [], [], [], [], []
     roi: PersonROI | None = None
     last: PersonROI | None = None
@@ -74,19 +93,28 @@ def detect_clip(
                     chosen = True
         if out is None:
             roi = None
-            lm.append(np.full((NUM_JOINTS, 5), np.nan, np.float32)); hm.append(empty_heat)
-            aff.append(np.full((2, 3), np.nan, np.float32)); mk.append(empty_mask)
+            lm.append(np.full((NUM_JOINTS, 5), np.nan, np.float32)); heat, mask = empty_heat, empty_mask
+            aff.append(np.full((2, 3), np.nan, np.float32))
             present.append(False); score.append(0.0)
         else:
             roi = bp.roi_from_landmarks(out["landmarks"])
             last = roi
-            lm.append(out["landmarks"][:NUM_JOINTS]); hm.append(out["heatmaps"]); aff.append(out["crop_to_image"])
-            mk.append(out["mask"]); present.append(True); score.append(out["score"])
+            lm.append(out["landmarks"][:NUM_JOINTS]); heat, mask = out["heatmaps"], out["mask"]
+            aff.append(out["crop_to_image"]); present.append(True); score.append(out["score"])
+        if store is None:
+            hm.append(heat); mk.append(mask)
+        else:
+            store.append(heatmaps=heat, mask=mask)
         if progress:
             progress(i + 1)
     if not any(present):
         raise NoPersonError("no person found in any frame" if present else "no frames to look at")
-    return Detections(np.stack(lm), np.stack(hm), np.stack(aff), np.stack(mk), np.array(present),
+    if store is None:
+        heatmaps, masks = np.stack(hm), np.stack(mk)
+    else:
+        spooled = store.arrays()
+        heatmaps, masks = spooled["heatmaps"], spooled["mask"]
+    return Detections(np.stack(lm), heatmaps, np.stack(aff), masks, np.array(present),
                       np.array(score, np.float32), image_size, fps, start)
 
 

@@ -328,27 +328,43 @@ def _plate(sc: Scene, key: dict, ts, imgs, masks) -> np.ndarray:
 def growing(sc: Scene, times: dict, progress=None) -> dict:
     """The video: each frame adds the samples up to ``t - lag`` to the accumulated sculpture
     buffers (never redrawing earlier ones) and composites them with the frame and the person."""
+    from ..sculpture.build import time_chunks
     from ..sculpture.sweep import densify
     from ..video import VideoWriter
     cfg = sc.cfg
     a, b = sc.frames_span
-    t0 = time.perf_counter()
+    chunk = 60                      # frames of sweep and of body vertices held at a time
     sel = sc.parts.part(list(sc.atomic))
-    sw = densify(sc.fit, sc.body, sel.vertices, a, b, cfg.video_tol)
     lookup = np.full(sc.body.m.template_vertices.shape[0], -1)
-    lookup[sw.index] = np.arange(len(sw.index))
-    P = sel.close(sw.vertices[:, lookup[sel.vertices]])                 # (S, n, 3) closed part meshes
-    part_v = np.zeros(P.shape[1], np.int64)
+    lookup[sel.vertices] = np.arange(len(sel.vertices))
+    n_closed = len(sel.close(np.zeros((1, len(sel.vertices), 3), np.float32))[0])
+    part_v = np.zeros(n_closed, np.int64)
     for k in range(3):
         part_v[sel.faces[:, k]] = sel.part_id
-    times["video_densify_s"] = time.perf_counter() - t0
+    times["video_densify_s"] = 0.0
+
+    def sweep():                    # (time, (n, 3) closed part meshes) in time order, a chunk at a time
+        for k, (c0, c1) in enumerate(time_chunks(a, b, chunk)):
+            t1 = time.perf_counter()
+            sw = densify(sc.fit, sc.body, sel.vertices, c0, c1, cfg.video_tol)
+            P = sel.close(sw.vertices[:, lookup[sel.vertices]])
+            times["video_densify_s"] += time.perf_counter() - t1
+            for s in range(1 if k else 0, len(sw.times)):      # a chunk's first sample ended the last one
+                yield float(sw.times[s]), P[s]
+
+    def body_chunks():              # (frame, (V, 3) whole-body vertices), a chunk at a time
+        for c0 in range(a, b + 1, chunk):
+            ts = np.arange(c0, min(c0 + chunk, b + 1))
+            yield from zip(ts.tolist(), sc.body_vertices(ts))
+
     ious_raw, ious = [], []
-    n_drawn = 0
+    n_samples = 0
     path = sc.wd / "render" / "growing.mp4"
     t0 = time.perf_counter()
     orig = sc.uses_original()
     frame_cols: dict[int, np.ndarray] = {}
-    Vb_all = sc.body_vertices(np.arange(a, b + 1))
+    samples, bodies = sweep(), body_chunks()
+    nxt = next(samples, None)
     in_whole = np.searchsorted(sc.whole.vertices, sel.vertices)         # part vertex -> whole-body row
     # the accumulated sculpture lives in its own renderer; person depths use the scene's
     acc = Renderer(sc.W, sc.H, ctx=sc.renderer.ctx)
@@ -356,22 +372,26 @@ def growing(sc: Scene, times: dict, progress=None) -> dict:
     acc.draw(sc.floor_quad(), cast_shadows=False)       # a shadow catcher: at the far plane, see gl.py
     with VideoWriter(path, sc.fit.fps) as vw:
         for t, img in sc.frames(range(a, b + 1)):
+            tb, Vb = next(bodies)
+            while tb < t:               # (frames are consecutive; this only guards the pairing)
+                tb, Vb = next(bodies)
             m = sc.mask(t)
-            raw, pd = sc.person_depth(Vb_all[t - a], m)
+            raw, pd = sc.person_depth(Vb, m)
             ious_raw.append(iou(np.isfinite(raw), m))
             ious.append(iou(np.isfinite(pd), m))
             if orig:
-                frame_cols[t] = vertex_colours_from_image(sc.to_camera(Vb_all[t - a]), sc.K, img, raw, m)
-            new = np.nonzero((sw.times <= t - cfg.lag) & (np.arange(len(sw.times)) >= n_drawn))[0]
-            for s in new:
+                frame_cols[t] = vertex_colours_from_image(sc.to_camera(Vb), sc.K, img, raw, m)
+            while nxt is not None and nxt[0] <= t - cfg.lag:    # the samples that are now in the past
+                st, Ps = nxt
                 cols = None
                 if orig:
-                    ft = int(np.clip(round(sw.times[s]), a, t))
+                    ft = int(np.clip(round(st), a, t))
                     src = frame_cols.get(ft, frame_cols[t])
-                    cols = np.concatenate([src[in_whole], np.full((P.shape[1] - len(sel.vertices), 3), 0.6)])
+                    cols = np.concatenate([src[in_whole], np.full((n_closed - len(sel.vertices), 3), 0.6)])
                     cols = (cols ** 2.2).astype(np.float32)
-                acc.draw(Mesh(P[s], sel.faces, part_v, cols))
-            n_drawn += len(new)
+                acc.draw(Mesh(Ps, sel.faces, part_v, cols))
+                n_samples += 1
+                nxt = next(samples, None)
             for old in [k for k in frame_cols if k < t - cfg.lag - 2]:
                 del frame_cols[old]
             buf = acc.read()
@@ -384,8 +404,9 @@ def growing(sc: Scene, times: dict, progress=None) -> dict:
             vw.write((np.clip(out, 0, 1) * 255).astype(np.uint8))
             if progress:
                 progress(t - a + 1)
+    n_samples += (nxt is not None) + sum(1 for _ in samples)             # the last lag frames' samples
     times["video_s"] = time.perf_counter() - t0
-    return {"frames": b - a + 1, "samples": int(len(sw.times)), "person_iou_raw": float(np.mean(ious_raw)),
+    return {"frames": b - a + 1, "samples": int(n_samples), "person_iou_raw": float(np.mean(ious_raw)),
             "person_iou_refined": float(np.mean(ious))}
 
 

@@ -13,6 +13,7 @@ millimetres, Z up; viewing files (GLB) in glTF axes (Y up, metres).
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -40,7 +41,9 @@ class SculptConfig:
       as no point moves more than this at print size (0 = keep every marching-cubes triangle);
     - ``print_size``: longest side of the print (m); ``base``: add a base plate
       (``base_mm`` thick) joined to the sculpture; ``min_wall_mm``: thinnest printable wall;
-    - ``formats``: files to write; ``collection``: bodies in the "collection of humans".
+    - ``formats``: files to write; ``collection``: bodies in the "collection of humans";
+    - ``chunk_frames``: the sweep is built this many frames at a time, so its memory does not
+      grow with the clip's length (the result does not depend on it).
     """
     parts: str = "all"
     start: float | None = None
@@ -56,6 +59,7 @@ class SculptConfig:
     min_wall_mm: float = 1.5
     formats: tuple[str, ...] = ("stl", "3mf", "glb")
     collection: int = 8
+    chunk_frames: int = 150
     stats: dict = field(default_factory=dict)
 
 
@@ -158,67 +162,91 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
     end = fit.num_frames - 1 if cfg.end is None else cfg.end
     if not (0 <= start <= end <= fit.num_frames - 1):
         raise MosculpError(f"span [{start}, {end}] is outside the clip's frames 0..{fit.num_frames - 1}")
-    sw = densify(fit, body, whole.vertices, start, end, cfg.tol)
-    times["densify_s"] = time.perf_counter() - t0
-    st.update(samples=int(len(sw.times)), frames=[float(start), float(end)], max_step_m=sw.max_step)
+    st.update(frames=[float(start), float(end)])
     lookup = np.full(body.m.template_vertices.shape[0], -1)
-    lookup[sw.index] = np.arange(len(sw.index))
+    lookup[whole.vertices] = np.arange(len(whole.vertices))
 
     def posed(part, V):             # (S, |index|, 3) sweep vertices -> (S, n + caps, 3) of a part
         return part.close(V[:, lookup[part.vertices]])
 
-    # ---- one occupancy per atomic part, each from just enough of the samples for its own motion
-    t0 = time.perf_counter()
-    lo, hi = _bounds(sw.vertices)                            # caps lie inside their boundary loops
-    base_m = 0.0
-    if cfg.base:
-        base_m = cfg.base_mm / 1000 * float((hi - lo).max()) / cfg.print_size   # world m of base_mm printed
-        lo = lo.copy()
-        lo[2] = min(lo[2], 0.0) - base_m
-    grid = Grid.around(lo, hi, cfg.detail)
-    part_occ = {}
-    used = 0
-    prog.phase("sculpt: union", len(atomic))
+    # ---- one occupancy per atomic part, on a lattice of voxels at multiples of ``detail`` from the
+    # world origin, built chunk by chunk in time: only one chunk's sweep is ever in memory
+    h = cfg.detail
+    acc: dict = {}                  # part -> (i0 (3,) lattice index of its box, (nx, ny, nz) bool)
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    used, n_samples, max_step, vols = 0, 0, 0.0, []
+    times.update(densify_s=0.0, union_parts_s=0.0)
+    chunks = time_chunks(start, end, cfg.chunk_frames)
+    prog.phase("sculpt: union", len(chunks) * len(atomic))
 
-    # each part's own samples: no vertex of the part steps more than tol between them
-    keeps = {a: thin_steps(max_steps(sw.vertices, lookup[ps.part(a).vertices]), cfg.tol) for a in atomic}
-
-    def one_part(a):                # the numba kernel releases the GIL: two parts at a time
+    def one_part(a, V, keep):       # the numba kernel releases the GIL: two parts at a time
         pm = ps.part(a)
-        P = pm.close(sw.vertices[np.ix_(keeps[a], lookup[pm.vertices])])  # (kept, n + caps, 3)
+        P = pm.close(V[np.ix_(keep, lookup[pm.vertices])])               # (kept, n + caps, 3)
         plo, phi = P.reshape(-1, 3).min(0), P.reshape(-1, 3).max(0)
-        i0 = np.maximum(np.floor((plo - grid.origin) / grid.h).astype(int) - 2, 0)
-        i1 = np.minimum(np.ceil((phi - grid.origin) / grid.h).astype(int) + 2, np.array(grid.shape) - 1)
-        g = Grid(grid.origin + i0 * grid.h, grid.h, tuple(int(x) for x in i1 - i0 + 1))
+        i0 = np.floor(plo / h).astype(int) - 2
+        g = Grid(i0 * h, h, tuple(int(x) for x in np.ceil(phi / h).astype(int) + 2 - i0 + 1))
         u = Union(g)
         if cfg.method == "voxel":
-            for s in range(0, len(P), 64):
-                u.add(P[s:s + 64], pm.faces)
+            for s0 in range(0, len(P), 64):
+                u.add(P[s0:s0 + 64], pm.faces)
         else:
             vm, fm = union_manifold([(Q, pm.faces) for Q in P])
             u.add(vm[None], fm)
         return a, i0, u.occupancy(), len(P) * len(pm.faces)
 
     from concurrent.futures import ThreadPoolExecutor
+    n_done = 0
     with ThreadPoolExecutor(max_workers=2 if cfg.method == "voxel" else 1) as ex:
-        # largest first, so the two workers finish together
-        order = sorted(atomic, key=lambda a: -len(ps.part(a).faces) * len(keeps[a]))
-        for n_done, (a, i0, o, ntri) in enumerate(ex.map(one_part, order)):
-            part_occ[a] = (i0, o)
-            used += ntri
-            prog(n_done + 1)
+        for k, (a0, b0) in enumerate(chunks):
+            t1 = time.perf_counter()
+            sw = densify(fit, body, whole.vertices, a0, b0, cfg.tol)
+            V = sw.vertices
+            times["densify_s"] += time.perf_counter() - t1
+            t1 = time.perf_counter()
+            first = 1 if k else 0                       # a chunk's first sample ends the previous chunk
+            n_samples += len(V) - first
+            max_step = max(max_step, sw.max_step)
+            clo, chi = _bounds(V)                       # caps lie inside their boundary loops
+            lo, hi = np.minimum(lo, clo), np.maximum(hi, chi)
+            vols += [closed_volumes(posed(whole, V[s0:s0 + 256]), whole.faces) for s0 in range(first, len(V), 256)]
+            # each part's own samples (no vertex of the part steps more than tol between them),
+            # chosen here: numba's parallel kernels must not run on two threads at once
+            keeps = {a: thin_steps(max_steps(V, lookup[ps.part(a).vertices]), cfg.tol) for a in atomic}
+            # largest first, so the two workers finish together
+            order = sorted(atomic, key=lambda a: -len(ps.part(a).faces) * len(keeps[a]))
+            for a, i0, o, ntri in ex.map(lambda a, V=V: one_part(a, V, keeps[a]), order):
+                acc[a] = _merge_box(acc.get(a), i0, o)
+                used += ntri
+                n_done += 1
+                prog(n_done)
+            del sw, V
+            times["union_parts_s"] += time.perf_counter() - t1
     prog.close()
-    times["union_parts_s"] = time.perf_counter() - t0
+    st.update(samples=int(n_samples), max_step_m=float(max_step), chunks=len(chunks))
+    t0 = time.perf_counter()
+    base_m = 0.0
+    if cfg.base:
+        base_m = cfg.base_mm / 1000 * float((hi - lo).max()) / cfg.print_size   # world m of base_mm printed
+        lo = lo.copy()
+        lo[2] = min(lo[2], 0.0) - base_m
+    g0 = np.floor(lo / h).astype(int) - 2                       # the whole grid, on the same lattice
+    for i0, o in acc.values():
+        g0 = np.minimum(g0, i0)
+    g1 = np.ceil(hi / h).astype(int) + 2
+    for i0, o in acc.values():
+        g1 = np.maximum(g1, i0 + np.array(o.shape) - 1)
+    grid = Grid(g0 * h, h, tuple(int(x) for x in g1 - g0 + 1))
+    part_occ = {a: (i0 - g0, o) for a, (i0, o) in acc.items()}
     occ = np.zeros(grid.shape, bool)
     for i0, o in part_occ.values():
         sl = tuple(slice(int(i0[k]), int(i0[k]) + o.shape[k]) for k in range(3))
         occ[sl] |= o
     occ, st["islands_dropped"] = _clean(occ)
-    times["union_clean_s"] = time.perf_counter() - t0 - times["union_parts_s"]
+    times["union_clean_s"] = time.perf_counter() - t0
     if cfg.base:
         occ = _add_base(occ, grid, base_m)
     v, f = surface(occ, grid, max(cfg.smooth, 0.8))
-    times["union_s"] = time.perf_counter() - t0
+    times["union_s"] = time.perf_counter() - t0 + times["union_parts_s"]
     st["triangles_swept"] = int(used)
     mesh = trimesh.Trimesh(v, f, process=False)
     ext = float(mesh.extents.max())
@@ -265,8 +293,7 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
     if not back.is_watertight or back.volume <= 0:
         warnings.append("the printable mesh is not a closed volume")
     st["warnings"] = warnings
-    vols = np.concatenate([closed_volumes(posed(whole, sw.vertices[s:s + 256]), whole.faces)
-                           for s in range(0, len(sw.vertices), 256)])
+    vols = np.concatenate(vols)
     st["sample_volume_max_m3"], st["sample_volume_sum_m3"] = float(vols.max()), float(vols.sum())
     times["print_files_and_checks_s"] = time.perf_counter() - t0
 
@@ -336,6 +363,35 @@ def sculpt(workdir, config: SculptConfig | None = None, progress=None, body=None
     (out / "sculpture.json").write_text(json.dumps({**st, "config": {k: v for k, v in asdict(cfg).items()
                                                                       if k != "stats"}}, indent=2, default=float))
     return st
+
+
+def time_chunks(start: float, end: float, frames: int) -> list[tuple[float, float]]:
+    """The span [start, end] (frames) cut into consecutive pieces of about ``frames`` frames
+    that share their ends: [(start, b1), (b1, b2), ..., (bk, end)]; one piece if it is short."""
+    n = max(1, int(math.ceil((end - start) / max(frames, 1))))
+    cuts = np.linspace(start, end, n + 1)
+    if n > 1:                                    # cut at whole frames, where the fit has its samples
+        cuts[1:-1] = np.round(cuts[1:-1])
+    return [(float(a), float(b)) for a, b in zip(cuts[:-1], cuts[1:]) if b > a or n == 1]
+
+
+def _merge_box(old, i0: np.ndarray, o: np.ndarray):
+    """OR the occupancy ``o`` with lattice corner ``i0`` into ``old`` = (corner, occupancy) or None,
+    growing the box when needed. Returns (corner, occupancy)."""
+    if old is None:
+        return i0, o
+    j0, p = old
+    lo = np.minimum(i0, j0)
+    hi = np.maximum(i0 + np.array(o.shape), j0 + np.array(p.shape))
+    if (lo == j0).all() and (hi == j0 + np.array(p.shape)).all():
+        out = p
+    else:
+        out = np.zeros(tuple(int(x) for x in hi - lo), bool)
+        d = j0 - lo
+        out[d[0]:d[0] + p.shape[0], d[1]:d[1] + p.shape[1], d[2]:d[2] + p.shape[2]] = p
+    d = i0 - lo
+    out[d[0]:d[0] + o.shape[0], d[1]:d[1] + o.shape[1], d[2]:d[2] + o.shape[2]] |= o
+    return lo, out
 
 
 def thin_steps(step: np.ndarray, tol: float) -> np.ndarray:

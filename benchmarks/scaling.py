@@ -1,0 +1,136 @@
+"""Time and peak memory of the whole pipeline against the clip's length (issue 7).
+
+Clips of 150, 300, 600 and 1200 frames are cut from ../shared/data/clips/taiji.mp4 (1280x720,
+412 frames), played forwards and backwards (a ping-pong loop, so the motion stays continuous
+past the clip's end), and each goes through `mosculp run CLIP -o DIR` (every stage, every
+output) in a child process. Peak memory is the largest sum, over the child and its worker
+processes, of their proportional set sizes (Pss, /proc/PID/smaps_rollup: a page shared by n
+processes counts 1/n to each), sampled every 0.2 s.
+
+    python benchmarks/scaling.py [--frames 150,300,600,1200] [--source CLIP] [--workdir DIR]
+
+Linear time: seconds / frame stays flat (the ratio column is seconds(N)/seconds(first) against
+N/first). Flat memory: the peak does not grow with N.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SOURCE = ROOT.parent / "shared" / "data" / "clips" / "taiji.mp4"
+
+
+def ping_pong(source: Path, n: int, out: Path) -> Path:
+    """Write the first ``n`` frames of ``source`` played forwards, backwards, forwards ... to ``out``
+    (H.264; the source's frames are decoded once and held, 412 x 2.7 MB for taiji)."""
+    from mosculp.video import VideoWriter, iter_frames, probe_video
+    info = probe_video(source)
+    frames = list(iter_frames(source))
+    order = list(range(len(frames))) + list(range(len(frames) - 2, 0, -1))
+    with VideoWriter(out, info.fps) as w:
+        for i in range(n):
+            w.write(frames[order[i % len(order)]])
+    return out
+
+
+def _descendants(pid: int) -> list[int]:
+    kids: dict[int, list[int]] = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                ppid = int(Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            kids.setdefault(ppid, []).append(int(d))
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo += kids.get(p, [])
+    return out
+
+
+def _pss_kb(pid: int) -> int:
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+def run_measured(cmd: list[str]) -> tuple[float, float, subprocess.CompletedProcess]:
+    """Run ``cmd``; returns (seconds, peak GiB of the process tree's summed Pss, result)."""
+    peak = [0]
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    done = threading.Event()
+
+    def sample():
+        while not done.is_set():
+            peak[0] = max(peak[0], sum(_pss_kb(q) for q in _descendants(p.pid)))
+            done.wait(0.2)
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    out, err = p.communicate()
+    dt = time.perf_counter() - t0
+    done.set()
+    th.join()
+    return dt, peak[0] / 2 ** 20, subprocess.CompletedProcess(cmd, p.returncode, out, err)
+
+
+def stage_seconds(stdout: str) -> dict:
+    """Per-stage seconds from `mosculp run`'s last line ("stages run: track 3 s, fit 22 s, ...")."""
+    m = re.search(r"stages run: (.*)", stdout)
+    return {k: float(v) for k, v in re.findall(r"(\w+) ([\d.]+) s", m.group(1))} if m else {}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", default="150,300,600,1200")
+    ap.add_argument("--source", default=str(SOURCE))
+    ap.add_argument("--workdir", default=None)
+    a = ap.parse_args()
+    src = Path(a.source)
+    if not src.exists():
+        print(f"{src} not found (the shared data folder is not here)")
+        return 1
+    root = Path(a.workdir) if a.workdir else Path(tempfile.mkdtemp(prefix="scaling_"))
+    root.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for n in [int(x) for x in a.frames.split(",")]:
+        clip = ping_pong(src, n, root / f"clip_{n}.mp4")
+        wd = root / f"run_{n}"
+        dt, peak, r = run_measured([sys.executable, "-m", "mosculp.cli", "run", str(clip), "-o", str(wd), "-q"])
+        if r.returncode:
+            print(f"{n} frames: mosculp run failed ({r.returncode}): {r.stderr.strip()[-600:]}")
+            continue
+        rows.append({"frames": n, "seconds": dt, "peak_gib": peak, **stage_seconds(r.stdout)})
+        print(f"{n} frames: {dt:.0f} s, peak {peak:.2f} GiB ({wd})", flush=True)
+    if not rows:
+        return 1
+    f0, s0 = rows[0]["frames"], rows[0]["seconds"]
+    print(f"\n{'frames':>6} {'seconds':>8} {'s/frame':>8} {'time ratio':>10} {'frames ratio':>12} "
+          f"{'track':>7} {'fit':>7} {'sculpt':>7} {'render':>7} {'peak GiB':>9}")
+    for r in rows:
+        print(f"{r['frames']:6d} {r['seconds']:8.0f} {r['seconds'] / r['frames']:8.3f} {r['seconds'] / s0:10.2f} "
+              f"{r['frames'] / f0:12.2f} " + " ".join(f"{r.get(k, float('nan')):7.0f}" for k in
+                                                    ("track", "fit", "sculpt", "render")) + f" {r['peak_gib']:9.2f}")
+    print("seconds: wall clock of `mosculp run` (all stages, all outputs); stage columns: each stage's own "
+          "timers (s); peak: the largest summed Pss of the run's processes")
+    (root / "scaling.json").write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
