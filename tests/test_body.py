@@ -304,3 +304,25 @@ def test_long_clip_fit_in_windows_matches_the_whole_clip_fit(dance_fit, body):
     rep = lambda f: np.nanmedian(np.linalg.norm(f.reprojected - trk.keypoints, axis=-1))  # noqa: E731
     assert rep(fit) < rep(whole) + 1.0
     assert abs(fit.stats["height_m"] - whole.stats["height_m"]) < 0.05
+
+
+def test_depth_term_sees_the_shape_of_the_depth_profile_not_its_scale():
+    """BlazePose's landmark depth has no metric scale: a profile proportional to ours costs
+    nothing, one with a joint on the wrong side of the hips costs."""
+    rng = np.random.default_rng(0)
+    X = torch.as_tensor(rng.normal(size=(6, 23, 3)) * 0.2 + [0, 0, 4.0], dtype=torch.float32)
+    hips = (X[:, KP["left_hip"], 2] + X[:, KP["right_hip"], 2]) / 2
+    d = X[..., 2] - hips[:, None]
+    f = 1000.0
+    px = d / hips[:, None] * f * 7.0                       # our profile, in px, at 7x the scale
+    w = torch.ones(6, 23)
+    assert float(F.depth_term(X, px, w, f, 0.1)) == pytest.approx(0.0, abs=1e-6)
+    wrong = px.clone()
+    wrong[:, KP["left_wrist"]] = -wrong[:, KP["left_wrist"]] - 300.0
+    assert float(F.depth_term(X, wrong, w, f, 0.1)) > 0.01
+    trk = Track(np.zeros((6, 33, 2), np.float32), np.ones((6, 33), np.float32), np.ones(6, bool),
+                np.zeros((6, 33), bool), np.zeros((6, 3), bool), np.ones(33, np.float32), (640, 480), 30.0)
+    assert F.depth_targets(trk, np.ones((6, 23), np.float32)) is None          # tracks made before depth
+    trk.depth = np.full((6, 33), 5.0, np.float32)
+    z, wd = F.depth_targets(trk, np.ones((6, 23), np.float32), names=("left_wrist",))
+    assert wd[:, KP["left_wrist"]].all() and wd.sum() == 6 and np.allclose(z[:, KP["left_wrist"]], 5.0)

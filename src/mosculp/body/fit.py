@@ -80,6 +80,13 @@ class FitConfig:
 
     Residuals are in px scaled to a 1469 px diagonal (1280x720), so the weights
     do not depend on the video's resolution.
+
+    ``w_depth`` (not in the seed, off by default) adds :func:`depth_term`, BlazePose's own
+    relative landmark depth. Measured with ``benchmarks/end_to_end.py`` on its 5 clips: at 2e4 it
+    fixes the built-in demo's torso lean (shoulders 9 cm too far back relative to the hips, 1 cm
+    with it; MPJPE 94 -> 70 mm), but makes walk and dance worse (MPJPE 114 -> 124, 73 -> 88 mm)
+    and lowers the mean front/behind agreement from 0.847 to 0.821 (0.845 on the torso and head
+    alone), because BlazePose's arm depth is biased forward by 5-18 cm on those clips.
     """
     device: str = "auto"               # cpu, cuda, or auto (cuda when torch sees one)
     focal_px: float | None = None
