@@ -8,6 +8,7 @@ processes, of their proportional set sizes (Pss, /proc/PID/smaps_rollup: a page 
 processes counts 1/n to each), sampled every 0.2 s.
 
     python benchmarks/scaling.py [--frames 150,300,600,1200] [--source CLIP] [--workdir DIR]
+    python benchmarks/scaling.py --frames 18000 --only track     # 10 minutes at 30 fps: the track stage
 
 Linear time: seconds / frame stays flat (the ratio column is seconds(N)/seconds(first) against
 N/first). Flat memory: the peak does not grow with N.
@@ -100,6 +101,8 @@ def main() -> int:
     ap.add_argument("--frames", default="150,300,600,1200")
     ap.add_argument("--source", default=str(SOURCE))
     ap.add_argument("--workdir", default=None)
+    ap.add_argument("--only", choices=("track",), default=None,
+                    help="run only `mosculp track --no-overlay` (detection and HMM) instead of `mosculp run`")
     a = ap.parse_args()
     src = Path(a.source)
     if not src.exists():
@@ -111,11 +114,13 @@ def main() -> int:
     for n in [int(x) for x in a.frames.split(",")]:
         clip = ping_pong(src, n, root / f"clip_{n}.mp4")
         wd = root / f"run_{n}"
-        dt, peak, r = run_measured([sys.executable, "-m", "mosculp.cli", "run", str(clip), "-o", str(wd), "-q"])
+        cmd = ["run"] if a.only is None else ["track", "--no-overlay"]
+        dt, peak, r = run_measured([sys.executable, "-m", "mosculp.cli", *cmd, str(clip), "-o", str(wd), "-q"])
         if r.returncode:
             print(f"{n} frames: mosculp run failed ({r.returncode}): {r.stderr.strip()[-600:]}")
             continue
-        rows.append({"frames": n, "seconds": dt, "peak_gib": peak, **stage_seconds(r.stdout)})
+        st = stage_seconds(r.stdout) if a.only is None else {"track": dt}
+        rows.append({"frames": n, "seconds": dt, "peak_gib": peak, **st})
         print(f"{n} frames: {dt:.0f} s, peak {peak:.2f} GiB ({wd})", flush=True)
     if not rows:
         return 1
