@@ -179,16 +179,17 @@ class FrameSpool:
         self.count += 1
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """Everything appended, as read-only memmaps (T, *shape) (empty arrays if nothing was)."""
+        """Stop writing; everything appended, as read-only memmaps (T, *shape) (empty arrays
+        if nothing was)."""
         out = {}
         for k, (shape, dtype) in self.specs.items():
-            self.files[k].flush()
+            self.files[k].close()
             out[k] = (np.memmap(self.folder / f"{k}.raw", dtype, "r", 0, (self.count,) + shape) if self.count
                       else np.zeros((0,) + shape, dtype))
         return out
 
     def close(self, remove: bool = True) -> None:
         for k, f in self.files.items():
-            f.close()
+            f.close()                                   # (a no-op after :meth:`arrays`)
             if remove:
                 (self.folder / f"{k}.raw").unlink(missing_ok=True)
