@@ -8,7 +8,9 @@ processes, of their proportional set sizes (Pss, /proc/PID/smaps_rollup: a page 
 processes counts 1/n to each), sampled every 0.2 s.
 
     python benchmarks/scaling.py [--frames 150,300,600,1200] [--source CLIP] [--workdir DIR]
-    python benchmarks/scaling.py --frames 18000 --only track     # 10 minutes at 30 fps: the track stage
+    python benchmarks/scaling.py --frames 14400 --only track     # 10 minutes (taiji is 24 fps): track only
+    python benchmarks/scaling.py --frames 14400 --per-stage --outputs still,scene,turntable
+        # each stage in its own process, with its own seconds and peak (a table per clip)
 
 Linear time: seconds / frame stays flat (the ratio column is seconds(N)/seconds(first) against
 N/first). Flat memory: the peak does not grow with N.
@@ -32,8 +34,15 @@ SOURCE = ROOT.parent / "shared" / "data" / "clips" / "taiji.mp4"
 
 def ping_pong(source: Path, n: int, out: Path) -> Path:
     """Write the first ``n`` frames of ``source`` played forwards, backwards, forwards ... to ``out``
-    (H.264; the source's frames are decoded once and held, 412 x 2.7 MB for taiji)."""
+    (H.264; the source's frames are decoded once and held, 412 x 2.7 MB for taiji). An ``out``
+    already there with ``n`` frames is kept (a rerun in the same work folder)."""
     from mosculp.video import VideoWriter, iter_frames, probe_video
+    if out.exists():
+        try:
+            if probe_video(out).num_frames == n:
+                return out
+        except Exception:                   # unreadable or partial: write it again
+            pass
     info = probe_video(source)
     frames = list(iter_frames(source))
     order = list(range(len(frames))) + list(range(len(frames) - 2, 0, -1))
@@ -96,6 +105,28 @@ def stage_seconds(stdout: str) -> dict:
     return {k: float(v) for k, v in re.findall(r"(\w+) ([\d.]+) s", m.group(1))} if m else {}
 
 
+STAGES = ("track", "fit", "sculpt", "render")
+
+
+def per_stage(clip: Path, wd: Path, outputs: str | None, stages=STAGES) -> dict:
+    """Each stage of ``clip`` in its own `mosculp` process: {stage: seconds, stage_gib: peak GiB,
+    seconds: total, peak_gib: the largest}; {} when a stage fails (its stderr is printed)."""
+    row: dict = {}
+    for st in stages:
+        args = {"track": ["track", str(clip), "-o", str(wd), "--no-overlay"], "fit": ["fit", str(wd)],
+                "sculpt": ["sculpt", str(wd)],
+                "render": ["render", str(wd)] + (["--outputs", outputs] if outputs else [])}[st]
+        dt, peak, r = run_measured([sys.executable, "-m", "mosculp.cli", *args, "-q"])
+        if r.returncode:
+            print(f"mosculp {st} failed ({r.returncode}): {r.stderr.strip()[-600:]}")
+            return {}
+        row[st], row[st + "_gib"] = dt, peak
+        print(f"  {st}: {dt:.0f} s, peak {peak:.2f} GiB", flush=True)
+    row["seconds"] = sum(row[k] for k in stages)
+    row["peak_gib"] = max(row[k + "_gib"] for k in stages)
+    return row
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", default="150,300,600,1200")
@@ -103,6 +134,11 @@ def main() -> int:
     ap.add_argument("--workdir", default=None)
     ap.add_argument("--only", choices=("track",), default=None,
                     help="run only `mosculp track --no-overlay` (detection and HMM) instead of `mosculp run`")
+    ap.add_argument("--per-stage", action="store_true",
+                    help="run `mosculp track`, `fit`, `sculpt` and `render` one by one, each measured")
+    ap.add_argument("--stages", default=",".join(STAGES),
+                    help="with --per-stage: which (the work folder holds the earlier ones' artifacts)")
+    ap.add_argument("--outputs", default=None, help="render outputs (default: all of `mosculp run`'s)")
     a = ap.parse_args()
     src = Path(a.source)
     if not src.exists():
@@ -114,7 +150,15 @@ def main() -> int:
     for n in [int(x) for x in a.frames.split(",")]:
         clip = ping_pong(src, n, root / f"clip_{n}.mp4")
         wd = root / f"run_{n}"
+        if a.per_stage:
+            row = per_stage(clip, wd, a.outputs, a.stages.split(","))
+            if row:
+                rows.append({"frames": n, **row})
+                print(f"{n} frames: {row['seconds']:.0f} s, peak {row['peak_gib']:.2f} GiB ({wd})", flush=True)
+            continue
         cmd = ["run"] if a.only is None else ["track", "--no-overlay"]
+        if a.outputs and a.only is None:
+            cmd += ["--outputs", a.outputs]
         dt, peak, r = run_measured([sys.executable, "-m", "mosculp.cli", *cmd, str(clip), "-o", str(wd), "-q"])
         if r.returncode:
             print(f"{n} frames: mosculp run failed ({r.returncode}): {r.stderr.strip()[-600:]}")
@@ -131,8 +175,15 @@ def main() -> int:
         print(f"{r['frames']:6d} {r['seconds']:8.0f} {r['seconds'] / r['frames']:8.3f} {r['seconds'] / s0:10.2f} "
               f"{r['frames'] / f0:12.2f} " + " ".join(f"{r.get(k, float('nan')):7.0f}" for k in
                                                     ("track", "fit", "sculpt", "render")) + f" {r['peak_gib']:9.2f}")
-    print("seconds: wall clock of `mosculp run` (all stages, all outputs); stage columns: each stage's own "
-          "timers (s); peak: the largest summed Pss of the run's processes")
+    if a.per_stage:
+        print(f"\n{'frames':>6} " + " ".join(f"{k + ' s':>9} {k + ' GiB':>11}" for k in STAGES))
+        for r in rows:
+            print(f"{r['frames']:6d} " + " ".join(f"{r.get(k, float('nan')):9.0f} {r.get(k + '_gib', float('nan')):11.2f}"
+                                                    for k in STAGES))
+        print("per stage: wall clock of its own `mosculp STAGE` process (s) and that process tree's peak summed Pss")
+    else:
+        print("seconds: wall clock of `mosculp run` (all stages, all outputs); stage columns: each stage's own "
+              "timers (s); peak: the largest summed Pss of the run's processes")
     (root / "scaling.json").write_text(json.dumps(rows, indent=1))
     return 0
 

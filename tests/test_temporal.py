@@ -107,3 +107,20 @@ def test_marked_frames_fix_a_long_swap(synthetic):
     print(f"frames 20-149 with a swapped pair: {left_plain} unmarked, {left_fixed} with frame 120 marked")
     assert left_plain >= 0.9 * 130  # unmarked, a swap held this long reads as real motion
     assert left_fixed <= 0.1 * left_plain
+
+
+def test_long_stretches_in_overlapping_windows_match_one_pass(synthetic):
+    """Long clips go through the HMM in overlapping windows (bounded memory): with 60-frame windows
+    overlapping by 20 on this 150-frame clip, the keypoints are those of one pass over it."""
+    from mosculp.keypoints.temporal import _windows
+    det, info = synthetic
+    wins = _windows([(0, 150)], 60, 20)
+    assert len(wins) == 8 and [w[2] for w in wins] == list(range(0, 150, 20))  # kept parts tile the clip
+    one = refine(det, TemporalConfig())
+    win = refine(det, TemporalConfig(window=60, window_overlap=20))
+    d = np.linalg.norm(win.keypoints - one.keypoints, axis=-1)
+    print(f"windowed vs one pass: median {np.median(d):.3f} px, 99th pct {np.percentile(d, 99):.3f} px, "
+          f"max {d.max():.2f} px; confidence max diff {np.abs(win.confidence - one.confidence).max():.4f}")
+    assert np.isfinite(d).all() and np.percentile(d, 99) < 0.5
+    assert (d > 2.0).mean() < 0.002
+    assert _err(win.keypoints, info["truth"]) < 1.02 * _err(one.keypoints, info["truth"])

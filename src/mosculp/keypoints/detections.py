@@ -65,11 +65,13 @@ class Detections:
         """Frames [a, b) of ``heatmaps`` or ``mask``, read into memory (a file read for memmaps)."""
         return read_frames(getattr(self, name), a, b)
 
-    def joint_heatmaps(self, channel: np.ndarray, block: int = 256) -> np.ndarray:
-        """``(T,)`` heatmap channel per frame -> ``(T, 64, 64) float16`` logits, read in blocks."""
-        out = np.empty((self.num_frames, HEATMAP_SIZE, HEATMAP_SIZE), np.float16)
-        for a in range(0, self.num_frames, block):
-            h = self.frames("heatmaps", a, min(a + block, self.num_frames))
+    def joint_heatmaps(self, channel: np.ndarray, start: int = 0, block: int = 256) -> np.ndarray:
+        """``(n,)`` heatmap channel for frames ``start .. start + n`` -> ``(n, 64, 64) float16``
+        logits, read in blocks."""
+        n = len(channel)
+        out = np.empty((n, HEATMAP_SIZE, HEATMAP_SIZE), np.float16)
+        for a in range(0, n, block):
+            h = self.frames("heatmaps", start + a, start + min(a + block, n))
             out[a:a + len(h)] = h[np.arange(len(h)), :, :, channel[a:a + len(h)]]
         return out
 
@@ -116,7 +118,7 @@ class Detections:
             return np.zeros((h, w), bool)
         m = a.copy()  # continuous -> pixel-index convention on both sides
         m[:, 2] += a[:, :2].sum(1) * 0.5 - 0.5
-        img = cv2.warpAffine(self.mask[t], m, (w, h), flags=cv2.INTER_LINEAR, borderValue=0)
+        img = cv2.warpAffine(read_frames(self.mask, t, t + 1)[0], m, (w, h), flags=cv2.INTER_LINEAR, borderValue=0)
         return img >= threshold * 255
 
 

@@ -54,6 +54,8 @@ class TemporalConfig:
     swap_scale: float = 0.05  # jump scale, as a fraction of the person's crop size
     outside: float = 1e-9  # emission outside the detector's crop
     workers: int = 2  # processes over joints (1: in this process)
+    window: int = 1800  # frames per HMM pass; longer stretches go in overlapping windows (memory)
+    window_overlap: int = 150  # frames each window runs past the part it keeps, on both sides
 
     @classmethod
     def seed(cls) -> "TemporalConfig":
@@ -328,29 +330,36 @@ def refine(det: Detections, config: TemporalConfig | None = None,
 
     def one_joint(j: int) -> None:
         kernel = transition(sigma[j], stride, cfg.truncate, jump_frac[j], jump_sigma[j])
-        prob = _sigmoid(det.joint_heatmaps(channel[:, j])).astype(np.float32)  # (T, 64, 64)
-        supports = _supports(prob, hm_to_image, grid, interpolated[:, j], filled[:, j], blob_sigma)
-        for a, b in segs:
-            def emission(k, box, a=a):
-                t = a + k
-                if interpolated[t, j]:
-                    return _blob(grid, box, filled[t, j], blob_sigma[t], cfg.outside)
-                return _heat_emission(prob[t], to_heat[t], grid, box, cfg.outside)
+        for a, b, ka, kb in _windows(segs, cfg.window, cfg.window_overlap):
+            one_window(j, kernel, a, b, ka, kb)
 
-            if cfg.smoothing == "none":
-                keypoints[a:b, j] = filled[a:b, j]
-            else:
-                cl = {t - a: tuple(kp[j]) for t, kp in clamp.items() if a <= t < b and np.isfinite(kp[j]).all()}
-                msgs, ems = forward(emission, b - a, grid, kernel, crop_boxes[a:b], cfg.prune, cl,
-                                    support=lambda k, a=a: supports[a + k])
-                if cfg.smoothing == "forward_backward":
-                    msgs = backward_marginals(msgs, ems, grid, kernel)
-                for k, (v, box) in enumerate(zip(msgs.values, msgs.boxes)):
-                    keypoints[a + k, j] = argmax_location(v, box, grid)[:2]
-                for k, xy in cl.items():  # a clamped joint is where the user put it, not on the grid
+    def one_window(j: int, kernel, a: int, b: int, ka: int, kb: int) -> None:
+        """Joint ``j`` through the HMM over frames ``a:b`` of one present stretch; keeps ``ka:kb``."""
+        prob = _sigmoid(det.joint_heatmaps(channel[a:b, j], start=a)).astype(np.float32)  # (b - a, 64, 64)
+        supports = _supports(prob, hm_to_image[a:b], grid, interpolated[a:b, j], filled[a:b, j], blob_sigma[a:b])
+
+        def emission(k, box):
+            t = a + k
+            if interpolated[t, j]:
+                return _blob(grid, box, filled[t, j], blob_sigma[t], cfg.outside)
+            return _heat_emission(prob[k], to_heat[t], grid, box, cfg.outside)
+
+        if cfg.smoothing == "none":
+            keypoints[ka:kb, j] = filled[ka:kb, j]
+        else:
+            cl = {t - a: tuple(kp[j]) for t, kp in clamp.items() if a <= t < b and np.isfinite(kp[j]).all()}
+            msgs, ems = forward(emission, b - a, grid, kernel, crop_boxes[a:b], cfg.prune, cl,
+                                support=lambda k: supports[k])
+            if cfg.smoothing == "forward_backward":
+                msgs = backward_marginals(msgs, ems, grid, kernel)
+            del ems
+            for k in range(ka - a, kb - a):
+                keypoints[a + k, j] = argmax_location(msgs.values[k], msgs.boxes[k], grid)[:2]
+            for k, xy in cl.items():  # a clamped joint is where the user put it, not on the grid
+                if ka <= a + k < kb:
                     keypoints[a + k, j] = xy
-            for t in range(a, b):
-                confidence[t, j] = _heat_at(prob[t], to_heat[t], keypoints[t, j])
+        for t in range(ka, kb):
+            confidence[t, j] = _heat_at(prob[t - a], to_heat[t], keypoints[t, j])
 
     def one_joint_result(j: int):
         one_joint(j)
@@ -367,6 +376,23 @@ def refine(det: Detections, config: TemporalConfig | None = None,
     return Track(keypoints.astype(np.float32), confidence.astype(np.float32), det.present.copy(), interpolated,
                  swapped, sigma.astype(np.float32), det.image_size, det.fps, det.start,
                  {**asdict(cfg), "stride_px": stride}, depth)
+
+
+def _windows(segs, window: int, overlap: int) -> list[tuple[int, int, int, int]]:
+    """``(a, b, ka, kb)`` per HMM pass: run frames ``a:b``, keep ``ka:kb``. A present stretch of at
+    most ``window`` frames is one pass; a longer one is cut into kept parts of ``window - 2 overlap``
+    frames, each run with ``overlap`` more frames on both sides (within the stretch), where the
+    start-up of a chain has faded. ``segs``: the present stretches ``(a, b)``."""
+    keep = max(1, window - 2 * overlap)
+    out = []
+    for a, b in segs:
+        if b - a <= window:
+            out.append((a, b, a, b))
+            continue
+        for ka in range(a, b, keep):
+            kb = min(b, ka + keep)
+            out.append((max(a, ka - overlap), min(b, kb + overlap), ka, kb))
+    return out
 
 
 _TASK = None

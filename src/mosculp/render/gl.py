@@ -301,6 +301,25 @@ def shadow_targets(c, size: int, lights: int = 3) -> tuple[list, list]:
     return tex, fbo
 
 
+_DEPTH_VS = """
+#version 330
+uniform mat4 u_mvp;
+uniform mat4 u_view;
+in vec3 in_pos;
+out float v_depth;
+void main() {
+    v_depth = -(u_view * vec4(in_pos, 1.0)).z;
+    gl_Position = u_mvp * vec4(in_pos, 1.0);
+}
+"""
+_DEPTH_FS = """
+#version 330
+in float v_depth;
+layout(location = 0) out float f_depth;
+void main() { f_depth = v_depth; }
+"""
+
+
 class Renderer:
     """Renders :class:`Mesh` lists to :class:`Buffers` at ``width`` x ``height`` px.
 
@@ -324,6 +343,35 @@ class Renderer:
 
     def release(self) -> None:
         self.ctx.release()
+
+    def depth_map(self, K: np.ndarray, world_from_camera: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
+                  near: float = 0.05, far: float = 100.0) -> np.ndarray:
+        """Depth alone of one mesh: ``(n, 3)`` world vertices, ``(f, 3)`` faces -> ``(H, W) float32``
+        m along the optical axis (inf: empty). No shading, no shadows, one float channel read
+        back: several times cheaper than :meth:`render` (a person's depth every video frame).
+        Leaves :meth:`begin`'s buffers alone."""
+        mgl = self._moderngl
+        c = self.ctx
+        if getattr(self, "_dfbo", None) is None:
+            self._dprog = c.program(vertex_shader=_DEPTH_VS, fragment_shader=_DEPTH_FS)
+            self._dtex = c.texture((self.width, self.height), 1, dtype="f4")
+            self._dfbo = c.framebuffer([self._dtex], c.depth_renderbuffer((self.width, self.height)))
+        view = gl_view(world_from_camera)
+        self._dprog["u_mvp"].write((projection(K, self.width, self.height, near, far) @ view).T.astype("f4").tobytes())
+        self._dprog["u_view"].write(view.T.astype("f4").tobytes())
+        self._dfbo.use()
+        self._dfbo.clear(0, 0, 0, 0, depth=1.0)             # 0: empty (a surface is beyond ``near``)
+        c.viewport = (0, 0, self.width, self.height)
+        c.enable(mgl.DEPTH_TEST)
+        c.disable(mgl.CULL_FACE)
+        c.disable(mgl.BLEND)
+        if len(faces):
+            vao, vbo, ibo = self._vao(self._dprog, np.asarray(vertices, "f4"), faces, ["in_pos"])
+            vao.render()
+            for o in (vao, vbo, ibo):
+                o.release()
+        d = np.frombuffer(self._dtex.read(), np.float32).reshape(self.height, self.width)[::-1]
+        return np.where(d > 0, d, np.inf).astype(np.float32)
 
     def begin(self, K: np.ndarray, world_from_camera: np.ndarray, rig: LightRig, materials: list[Material],
               base_colours: list[tuple] | None = None, specular: bool = True, shadows: bool = True,

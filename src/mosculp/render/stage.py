@@ -153,10 +153,7 @@ class Scene:
 
     def body_depth(self, V: np.ndarray) -> np.ndarray:
         """(n, 3) world body vertices -> (H, W) rendered depth (inf off the body)."""
-        r = self.renderer
-        r.begin(self.K, self.wfc, self.rig, [MATERIALS["plain"]], shadows=False)
-        r.draw(Mesh(V, self.whole.faces, np.zeros(len(V))), cast_shadows=False)
-        return r.read().depth
+        return self.renderer.depth_map(self.K, self.wfc, V, self.whole.faces)
 
     def person_depth(self, V: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(raw body depth, depth refined to the mask)."""
