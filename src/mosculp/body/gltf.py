@@ -24,21 +24,44 @@ Z_UP_TO_Y_UP = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1.
 OPENCV_TO_GLTF_CAMERA = np.diag([1.0, -1, -1, 1])
 
 
-def bone_world_poses(body: Body, fit: BodyFit) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """-> ((T, 104, 4, 4) posed bone poses in glTF scene axes, (104, 4, 4) rest poses
-    (bind pose, Anny model axes), (1, 13718, 3) rest vertices)."""
+def bone_world_poses(body: Body, fit: BodyFit, a: int = 0, b: int | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """-> ((b - a, 104, 4, 4) posed bone poses of frames ``a:b`` in glTF scene axes, (104, 4, 4)
+    rest poses (bind pose, Anny model axes), (1, 13718, 3) rest vertices)."""
+    b = len(fit.pose) if b is None else b
     with torch.no_grad():
         dt, dev = body.dtype, body.device
         ph = torch.as_tensor(fit.phenotype[None], dtype=dt, device=dev)
         c = body.coefficients(ph)
         rest = body.rest_bones(c)
-        P = torch.as_tensor(fit.pose, dtype=dt, device=dev)
+        P = torch.as_tensor(fit.pose[a:b], dtype=dt, device=dev)
         _, W = body.m.get_bone_transforms(body.deltas(P), rest)
         rv = body.rest_vertices(ph)
     W = W.cpu().numpy().astype(np.float64)
-    W[:, :, :3, 3] += fit.translation[:, None].astype(np.float64)          # camera frame
+    W[:, :, :3, 3] += fit.translation[a:b, None].astype(np.float64)      # camera frame
     scene = Z_UP_TO_Y_UP @ fit.world_from_camera
     return np.einsum("ij,tbjk->tbik", scene, W), rest[0].cpu().numpy().astype(np.float64), rv[0].cpu().numpy()
+
+
+def _local_motion(body: Body, fit: BodyFit, chunk: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each bone's pose relative to its parent, every frame: ((T, J, 4) quaternions xyzw, kept
+    continuous in time, (T, J, 3) translations, (J, 4, 4) rest poses, (1, n, 3) rest vertices).
+    Computed ``chunk`` frames at a time, so a long clip's (T, J, 4, 4) matrices are never all held."""
+    T, parents = len(fit.pose), body.parents
+    quat, trans = [], []
+    for a in range(0, max(T, 1), chunk):
+        G, rest, verts = bone_world_poses(body, fit, a, min(a + chunk, T))
+        local = np.empty_like(G)
+        for j, p in enumerate(parents):
+            local[:, j] = G[:, j] if p < 0 else np.linalg.inv(G[:, p]) @ G[:, j]
+        q, t = _rigid_parts(local)
+        quat.append(q)
+        trans.append(t)
+    quat, trans = np.concatenate(quat), np.concatenate(trans)
+    for t in range(1, T):               # keep rotations continuous for interpolation
+        flip = (quat[t] * quat[t - 1]).sum(-1) < 0
+        quat[t, flip] *= -1
+    return quat, trans, rest, verts
 
 
 def _rigid_parts(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -49,18 +72,9 @@ def _rigid_parts(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def write_glb(path: str | Path, body: Body, fit: BodyFit) -> dict:
     """Write ``body.glb``; returns a small summary (frames, vertices, bones, influences error)."""
-    G, rest, verts = bone_world_poses(body, fit)
-    T, J = G.shape[:2]
+    quat, trans, rest, verts = _local_motion(body, fit)
+    T, J = quat.shape[:2]
     parents = body.parents
-    local = np.empty_like(G)
-    for j in range(J):
-        p = parents[j]
-        local[:, j] = G[:, j] if p < 0 else np.linalg.inv(G[:, p]) @ G[:, j]
-    quat, trans = _rigid_parts(local)
-    # keep rotations continuous for interpolation
-    for t in range(1, T):
-        flip = (quat[t] * quat[t - 1]).sum(-1) < 0
-        quat[t, flip] *= -1
     ibm = np.linalg.inv(rest)                                              # (J, 4, 4)
     # the 4 largest skin weights per vertex (three.js reads JOINTS_0/WEIGHTS_0 only)
     wi = body.m.vertex_bone_indices.cpu().numpy()

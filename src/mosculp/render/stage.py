@@ -378,17 +378,21 @@ def growing(sc: Scene, times: dict, progress=None) -> dict:
             ious.append(iou(np.isfinite(pd), m))
             if orig:
                 frame_cols[t] = vertex_colours_from_image(sc.to_camera(Vb), sc.K, img, raw, m)
+            new_v, new_c = [], []
             while nxt is not None and nxt[0] <= t - cfg.lag:    # the samples that are now in the past
                 st, Ps = nxt
-                cols = None
+                new_v.append(Ps)
                 if orig:
                     ft = int(np.clip(round(st), a, t))
                     src = frame_cols.get(ft, frame_cols[t])
                     cols = np.concatenate([src[in_whole], np.full((n_closed - len(sel.vertices), 3), 0.6)])
-                    cols = (cols ** 2.2).astype(np.float32)
-                acc.draw(Mesh(Ps, sel.faces, part_v, cols))
+                    new_c.append((cols ** 2.2).astype(np.float32))
                 n_samples += 1
                 nxt = next(samples, None)
+            if new_v:                   # one draw for the frame's new samples (a draw costs far more than its pixels)
+                k = len(new_v)
+                acc.draw(Mesh(np.concatenate(new_v), (sel.faces[None] + n_closed * np.arange(k)[:, None, None]).reshape(-1, 3),
+                              np.tile(part_v, k), np.concatenate(new_c) if orig else None))
             for old in [k for k in frame_cols if k < t - cfg.lag - 2]:
                 del frame_cols[old]
             buf = acc.read()
