@@ -24,33 +24,26 @@ Z_UP_TO_Y_UP = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1.
 OPENCV_TO_GLTF_CAMERA = np.diag([1.0, -1, -1, 1])
 
 
-def bone_world_poses(body: Body, fit: BodyFit, a: int = 0, b: int | None = None
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """-> ((b - a, 104, 4, 4) posed bone poses of frames ``a:b`` in glTF scene axes, (104, 4, 4)
-    rest poses (bind pose, Anny model axes), (1, 13718, 3) rest vertices)."""
-    b = len(fit.pose) if b is None else b
-    with torch.no_grad():
-        dt, dev = body.dtype, body.device
-        ph = torch.as_tensor(fit.phenotype[None], dtype=dt, device=dev)
-        c = body.coefficients(ph)
-        rest = body.rest_bones(c)
-        P = torch.as_tensor(fit.pose[a:b], dtype=dt, device=dev)
-        _, W = body.m.get_bone_transforms(body.deltas(P), rest)
-        rv = body.rest_vertices(ph)
-    W = W.cpu().numpy().astype(np.float64)
-    W[:, :, :3, 3] += fit.translation[a:b, None].astype(np.float64)      # camera frame
-    scene = Z_UP_TO_Y_UP @ fit.world_from_camera
-    return np.einsum("ij,tbjk->tbik", scene, W), rest[0].cpu().numpy().astype(np.float64), rv[0].cpu().numpy()
-
-
 def _local_motion(body: Body, fit: BodyFit, chunk: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Each bone's pose relative to its parent, every frame: ((T, J, 4) quaternions xyzw, kept
-    continuous in time, (T, J, 3) translations, (J, 4, 4) rest poses, (1, n, 3) rest vertices).
-    Computed ``chunk`` frames at a time, so a long clip's (T, J, 4, 4) matrices are never all held."""
+    """Each bone's pose relative to its parent, every frame, in glTF scene axes: ((T, J, 4)
+    quaternions xyzw, kept continuous in time, (T, J, 3) translations, (J, 4, 4) rest poses (bind
+    pose, Anny model axes), (1, n, 3) rest vertices). The posed bones are computed ``chunk`` frames
+    at a time, so a long clip's (T, J, 4, 4) matrices are never all held."""
     T, parents = len(fit.pose), body.parents
+    dt, dev = body.dtype, body.device
+    scene = Z_UP_TO_Y_UP @ fit.world_from_camera
+    with torch.no_grad():
+        ph = torch.as_tensor(fit.phenotype[None], dtype=dt, device=dev)
+        rest = body.rest_bones(body.coefficients(ph))
+        verts = body.rest_vertices(ph)[0].cpu().numpy()
     quat, trans = [], []
-    for a in range(0, max(T, 1), chunk):
-        G, rest, verts = bone_world_poses(body, fit, a, min(a + chunk, T))
+    for a in range(0, T, chunk):
+        b = min(a + chunk, T)
+        with torch.no_grad():
+            _, W = body.m.get_bone_transforms(body.deltas(torch.as_tensor(fit.pose[a:b], dtype=dt, device=dev)), rest)
+        W = W.cpu().numpy().astype(np.float64)
+        W[:, :, :3, 3] += fit.translation[a:b, None].astype(np.float64)   # camera frame
+        G = np.einsum("ij,tbjk->tbik", scene, W)                          # posed bones, scene axes
         local = np.empty_like(G)
         for j, p in enumerate(parents):
             local[:, j] = G[:, j] if p < 0 else np.linalg.inv(G[:, p]) @ G[:, j]
@@ -61,7 +54,7 @@ def _local_motion(body: Body, fit: BodyFit, chunk: int = 256) -> tuple[np.ndarra
     for t in range(1, T):               # keep rotations continuous for interpolation
         flip = (quat[t] * quat[t - 1]).sum(-1) < 0
         quat[t, flip] *= -1
-    return quat, trans, rest, verts
+    return quat, trans, rest[0].cpu().numpy().astype(np.float64), verts
 
 
 def _rigid_parts(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

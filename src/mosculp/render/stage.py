@@ -389,10 +389,11 @@ def growing(sc: Scene, times: dict, progress=None) -> dict:
                     new_c.append((cols ** 2.2).astype(np.float32))
                 n_samples += 1
                 nxt = next(samples, None)
-            if new_v:                   # one draw for the frame's new samples (a draw costs far more than its pixels)
-                k = len(new_v)
-                acc.draw(Mesh(np.concatenate(new_v), (sel.faces[None] + n_closed * np.arange(k)[:, None, None]).reshape(-1, 3),
-                              np.tile(part_v, k), np.concatenate(new_c) if orig else None))
+            if new_v:                   # the frame's new samples in one draw (fewer draw calls)
+                n_new = len(new_v)
+                faces = (sel.faces[None] + n_closed * np.arange(n_new)[:, None, None]).reshape(-1, 3)
+                acc.draw(Mesh(np.concatenate(new_v), faces, np.tile(part_v, n_new),
+                              np.concatenate(new_c) if orig else None))
             for old in [k for k in frame_cols if k < t - cfg.lag - 2]:
                 del frame_cols[old]
             buf = acc.read()
