@@ -326,3 +326,44 @@ def test_depth_term_sees_the_shape_of_the_depth_profile_not_its_scale():
     trk.depth = np.full((6, 33), 5.0, np.float32)
     z, wd = F.depth_targets(trk, np.ones((6, 23), np.float32), names=("left_wrist",))
     assert wd[:, KP["left_wrist"]].all() and wd.sum() == 6 and np.allclose(z[:, KP["left_wrist"]], 5.0)
+
+
+def test_floor_of_a_ten_minute_clip_is_recovered_in_bounded_memory():
+    """fit_floor on 14,400 frames (10 min at 24 fps) of a person standing and shuffling on a
+    floor tilted 12 degrees to the camera: the plane is found, and the call allocates little
+    (a full SVD of the ~29,000 resting foot points once took an N x N matrix, 6 GiB)."""
+    import tracemalloc
+    rng = np.random.default_rng(0)
+    T, fps = 14400, 24.0
+    height = {"nose": 1.6, "left_eye": 1.65, "right_eye": 1.65, "left_ear": 1.62, "right_ear": 1.62,
+              "left_shoulder": 1.4, "right_shoulder": 1.4, "left_elbow": 1.1, "right_elbow": 1.1,
+              "left_wrist": 0.85, "right_wrist": 0.85, "left_hip": 0.9, "right_hip": 0.9,
+              "left_knee": 0.5, "right_knee": 0.5, "left_ankle": 0.08, "right_ankle": 0.08,
+              "left_big_toe": 0.0, "right_big_toe": 0.0, "left_small_toe": 0.0, "right_small_toe": 0.0,
+              "left_heel": 0.03, "right_heel": 0.03}
+    body = np.zeros((23, 3))                                   # body frame: x right, y forward, z up (m)
+    for name, i in KP.items():
+        side = -0.12 if name.startswith("left") else 0.12 if name.startswith("right") else 0.0
+        body[i] = [side, 0.1 if "toe" in name else -0.05 if "heel" in name else 0.0, height[name]]
+    t = np.arange(T) / fps
+    centre = np.stack([np.sin(t / 20), np.cos(t / 31), np.zeros(T)], -1)      # slow, under 0.2 m/s
+    Xw = body[None] + centre[:, None] + rng.normal(0, 0.002, (T, 23, 3))
+    tilt = np.radians(12)                                      # world -> camera: y down, floor 1.5 m below
+    R = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float)
+    Rx = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
+    Rc = Rx @ R
+    Xc = Xw @ Rc.T + np.array([0, 1.5, 4.0])
+    n_true = Rc @ np.array([0, 0, 1.0])
+    d_true = -n_true @ np.array([0, 1.5, 4.0])
+    tracemalloc.start()
+    floor, wfc, contact = F.fit_floor(Xc, fps)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    angle = np.degrees(np.arccos(np.clip(floor[:3] @ n_true, -1, 1)))
+    assert angle < 0.5
+    assert abs(floor[3] - d_true) < 0.01
+    assert contact.all(-1).mean() > 0.9
+    assert peak < 200 * 2 ** 20, f"fit_floor allocated {peak / 2 ** 20:.0f} MiB"
+    # world frame: the feet at z = 0, up to the head
+    Xwf = Xc @ wfc[:3, :3].T + wfc[:3, 3]
+    assert abs(np.median(Xwf[:, KP["left_big_toe"], 2])) < 0.01 and np.median(Xwf[:, KP["nose"], 2]) > 1.5

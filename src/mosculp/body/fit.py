@@ -658,7 +658,7 @@ def fit_floor(X: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray, np.nda
 
 def _plane(pts: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, float]:
     c = pts.mean(0)
-    _, _, vt = np.linalg.svd(pts - c)
+    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)   # vt (3, 3); a full U would be N x N
     n = vt[-1]
     if n @ up < 0:
         n = -n
