@@ -98,6 +98,16 @@ def main() -> int:
           " mean |depth error| of the pelvis; front/behind: share of the still's overlap pixels whose decision"
           " matches the true order (target >= 0.98); shows nearer: share of pixels showing the nearer of our"
           " own layers (margin 3 cm)")
+    print(f"\n{'clip':6} {'ours overlap':>12} {'agree there':>11} {'w/ true person':>14} {'w/ true sculpt':>14} "
+          f"{'person dz':>9} {'sculpt dz':>9}")
+    for m in rows:
+        print(f"{m['clip']:6} {m['ours_overlap_share']:12.3f} {m['agreement_where_ours_overlap']:11.3f} "
+              f"{m['agreement_with_true_person']:14.3f} {m['agreement_with_true_sculpture']:14.3f} "
+              f"{m['person_depth_bias_m']:8.3f}m {m['sculpture_depth_bias_m']:8.3f}m")
+    print("where the front/behind errors come from, over the same overlap pixels: ours overlap: share where both"
+          " our layers exist; agree there: agreement on those; w/ true person (sculpture): our sculpture"
+          " (the true sculpture) against the true person (our person depth); dz: median signed depth error of"
+          " our person depth and our sculpture (> 0: too far)")
     return 0
 
 

@@ -86,7 +86,18 @@ def still_depth_order(workdir, truth, body, margin: float = 0.03) -> dict:
     with np.errstate(invalid="ignore"):                  # our own layers: nearer by more than the margin
         s_nearer = ours & (s_depth < pd - margin)
         p_nearer = ours & (pd < s_depth - margin)
-    return {"pixels": int(both.sum()), "agreement": float((front[both] == true_front[both]).mean()) if both.any() else 1.0,
+    # where the errors come from: each of our layers swapped for the true one, our overlap only,
+    # and the layers' signed depth errors (m; > 0: ours too far)
+    with np.errstate(invalid="ignore"):
+        ours_both = both & ours
+        ms, mpp = both & np.isfinite(s_depth), both & np.isfinite(pd)
+        diag = {"agreement_where_ours_overlap": _share(front == true_front, ours_both),
+                "ours_overlap_share": _share(ours, both),
+                "agreement_with_true_person": _share((s_depth < gt) == true_front, both),
+                "agreement_with_true_sculpture": _share((gt_s < pd) == true_front, both),
+                "sculpture_depth_bias_m": float(np.median(s_depth[ms] - gt_s[ms])) if ms.any() else float("nan"),
+                "person_depth_bias_m": float(np.median(pd[mpp] - gt[mpp])) if mpp.any() else float("nan")}
+    return {**diag, "pixels": int(both.sum()), "agreement": float((front[both] == true_front[both]).mean()) if both.any() else 1.0,
             "sculpture_front_true": int((both & true_front).sum()), "person_front_true": int((both & ~true_front).sum()),
             "still_shows_sculpture": _share(near(still, L["sculpture_rgb"].astype(int)), shown_s),
             "still_shows_person": _share(near(still, L["person_rgb"].astype(int)), shown_p),
