@@ -31,7 +31,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter, gaussian_filter1d
 
 from mosculp.keypoints.blazepose import PersonROI
-from mosculp.keypoints.detections import CROP_SIZE, HEATMAP_SIZE, Detections
+from mosculp.keypoints.detections import CROP_SIZE, HEATMAP_SIZE, Detections, heatmap_to_image
 from mosculp.keypoints.skeleton import FLIP, JOINT, LR_PAIRS, NUM_JOINTS, SWAP_GROUPS
 
 #: BlazePose joints that are real mocap joints (plus the nose, a rigid offset
@@ -395,8 +395,7 @@ def synth_detections(joints_2d: np.ndarray, image_size: tuple[int, int] = (1280,
 
     rois = [_roi(joints_2d[max(t - 1, 0)], rng) for t in range(t_n)]
     crop_to_image = np.stack([r.crop_to_image() for r in rois]).astype(np.float32)
-    heat_to_image = crop_to_image.astype(np.float64).copy()
-    heat_to_image[:, :, :2] *= CROP_SIZE / HEATMAP_SIZE
+    heat_to_image = heatmap_to_image(crop_to_image)
     inv = np.linalg.inv(heat_to_image[:, :, :2])  # (T, 2, 2) image -> heatmap (linear part)
     cell_px = np.array([r.size for r in rois]) / n
 

@@ -87,6 +87,24 @@ def test_temporal_model_smooths_without_losing_the_person(tracked):
     assert dist < 0.03 * diag
 
 
+def test_heatmap_peaks_sit_on_the_regressed_landmarks_on_average(tracked):
+    """BlazePose's heatmap cells stand for their corners (crop point 4 x the cell index): read
+    that way, the confident peaks' mean offset from the model's own regressed landmarks is a
+    fraction of a crop pixel; read as cell centres it was 1.6-1.9 crop px (5-6 image px at 720p)."""
+    clip, out, trk = tracked
+    from mosculp.keypoints.temporal import heatmap_peaks
+
+    det = Detections.load(out / "detections.npz")
+    xy, prob = heatmap_peaks(det)
+    lm = np.asarray(det.landmarks[:, :33, :2], np.float64)
+    ok = (prob > 0.5) & np.isfinite(xy).all(-1) & np.isfinite(lm).all(-1)
+    crop_px = np.linalg.norm(det.crop_to_image[:, :, 0].astype(np.float64), axis=1)      # image px per crop px
+    off = ((xy - lm) / crop_px[:, None, None])[ok].mean(0)
+    print(f"{clip.name}: {ok.sum()} confident peaks, mean offset from the landmarks {off.round(2)} crop px")
+    assert ok.sum() > 1000
+    assert np.abs(off).max() < 0.6
+
+
 def test_rerun_with_a_clamped_frame_reuses_detections(tracked, tmp_path):
     clip, out, trk = tracked
     before = (out / "detections.npz").stat().st_mtime_ns

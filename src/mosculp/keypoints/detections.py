@@ -13,6 +13,21 @@ HEATMAP_SIZE = 64
 CROP_SIZE = 256
 
 
+def heatmap_to_image(crop_to_image: np.ndarray) -> np.ndarray:
+    """``(T, 2, 3)`` crop-to-image affines -> ``(T, 2, 3)`` affines from heatmap coordinates
+    (0..64, cell ``(r, c)`` centred at ``(c + 0.5, r + 0.5)``) to image px.
+
+    BlazePose's heatmap cell ``(r, c)`` stands for the crop point ``(c, r) * 256 / 64``, the
+    cell's corner, not its centre: that is how MediaPipe reads it (its landmark refinement
+    takes ``x = col / 64`` of the crop), and on clips rendered from a known body the peaks
+    read as centres sit 2 crop px (about 5.5 image px at 720p) right of and below the true
+    joints on average, and within 0.6 px of them read as corners."""
+    a = np.asarray(crop_to_image, np.float64).copy()
+    a[..., :2] *= CROP_SIZE / HEATMAP_SIZE
+    a[..., 2] -= 0.5 * (a[..., 0] + a[..., 1])          # cell centre (c + 0.5) -> crop 4 c
+    return a
+
+
 @dataclass
 class Detections:
     """BlazePose outputs for ``T`` frames of one person.
@@ -25,7 +40,8 @@ class Detections:
       NaN in frames where the person is absent.
     - ``heatmaps``: ``(T, 64, 64, 33) float16`` per-joint heatmap logits on
       the crop grid; cell ``(r, c)`` has centre ``(c + 0.5, r + 0.5)`` in
-      heatmap coordinates.
+      heatmap coordinates, and that centre lies at crop coordinates
+      ``(4 c, 4 r)`` (:func:`heatmap_to_image`).
     - ``crop_to_image``: ``(T, 2, 3) float32`` affine taking landmark-crop
       coordinates (0..256, continuous) to image pixels. Heatmap coordinates
       are crop coordinates divided by 4; the mask is on the crop grid.
@@ -57,9 +73,7 @@ class Detections:
 
     def heatmap_to_image(self) -> np.ndarray:
         """``(T, 2, 3)`` affine from heatmap coordinates (0..64) to image px."""
-        a = self.crop_to_image.astype(np.float64).copy()
-        a[:, :, :2] *= CROP_SIZE / HEATMAP_SIZE
-        return a
+        return heatmap_to_image(self.crop_to_image)
 
     def frames(self, name: str, a: int, b: int) -> np.ndarray:
         """Frames [a, b) of ``heatmaps`` or ``mask``, read into memory (a file read for memmaps)."""
