@@ -44,7 +44,7 @@ class Detections:
       ``(4 c, 4 r)`` (:func:`heatmap_to_image`).
     - ``crop_to_image``: ``(T, 2, 3) float32`` affine taking landmark-crop
       coordinates (0..256, continuous) to image pixels. Heatmap coordinates
-      are crop coordinates divided by 4; the mask is on the crop grid.
+      are crop coordinates divided by 4, plus 0.5; the mask is on the crop grid.
     - ``mask``: ``(T, 256, 256) uint8`` person segmentation probability x 255
       on the crop grid.
     - ``present``: ``(T,) bool``; ``score``: ``(T,) float32`` pose presence.
