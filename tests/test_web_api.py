@@ -24,6 +24,7 @@ CLIPS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "clips"
 CLIP = CLIPS / "dance_studio.mp4"
 SMALL = CLIPS / "dribble_portrait.mp4"
 SPAN = 12  # frames of the clip each job processes: the whole pipeline in about a minute on 2 cores
+SIZE = ("--render-size", "640")   # renders and previews 640x360 (the default 1280 takes 4x the render time)
 pytestmark = pytest.mark.slow
 
 
@@ -52,7 +53,7 @@ def finished(tmp_path_factory):
     if not CLIP.exists():
         pytest.skip(f"{CLIP} is absent (the shared clips are not on this machine)")
     data = tmp_path_factory.mktemp("web-data")
-    server = ServerProcess(data)
+    server = ServerProcess(data, *SIZE)
     print(f"web API test data folder: {data}")
     try:
         r = upload(server, CLIP)
@@ -97,11 +98,11 @@ def test_downloads(finished):
 
     for name in ("still.png", "scene.png"):
         img = cv2.imdecode(np.frombuffer(fetch(name), np.uint8), cv2.IMREAD_COLOR)
-        assert img.shape == (720, 1280, 3), name              # 1920x1080 clip, longest side 1280
+        assert img.shape == (360, 640, 3), name                # 1920x1080 clip, longest side 640
         assert img.std() > 5, name                             # not blank (the scene is a pale room)
     with av.open(io.BytesIO(fetch("growing.mp4"))) as c:
         frames = [f for f in c.decode(video=0)]
-    assert len(frames) == SPAN and (frames[0].width, frames[0].height) == (1280, 720)
+    assert len(frames) == SPAN and (frames[0].width, frames[0].height) == (640, 360)
     with av.open(io.BytesIO(fetch("turntable.mp4"))) as c:
         assert sum(1 for _ in c.decode(video=0)) == 48
     stl = trimesh.load(io.BytesIO(fetch("sculpture.stl")), file_type="stl")
@@ -153,7 +154,7 @@ def test_style_preview(finished):
                    if r.status_code == 200 else None)
 
     r, full = preview()
-    assert r.status_code == 200 and full.shape == (720, 1280, 3), r.text[:200]
+    assert r.status_code == 200 and full.shape == (360, 640, 3), r.text[:200]
     r, body_only = preview(parts=["torso", "head"])
     assert body_only.shape == full.shape
     changed = (np.abs(full.astype(int) - body_only.astype(int)).max(-1) > 30).mean()
@@ -268,7 +269,7 @@ def test_restart_resumes_unfinished_jobs(finished):
     server.kill()
     work = server.data / "jobs" / jid / "work"
     kp_mtime = (work / "keypoints.npz").stat().st_mtime_ns
-    again = ServerProcess(server.data)
+    again = ServerProcess(server.data, *SIZE)
     try:
         listed = {j["id"]: j for j in get(again, "/api/jobs").json()["jobs"]}
         assert set(listed) == {first["id"], jid}

@@ -39,7 +39,7 @@ def page(tmp_path):
     shots = Path(os.environ.get("MOSCULP_SCREENSHOTS", tmp_path / "screenshots"))
     shots.mkdir(parents=True, exist_ok=True)
     print(f"\nbrowser test screenshots: {shots}")
-    with ServerProcess(tmp_path / "data") as server, sync_api.sync_playwright() as pw:
+    with ServerProcess(tmp_path / "data", "--render-size", "640") as server, sync_api.sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=[
             "--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
         pg = browser.new_page(viewport={"width": 1500, "height": 1300}, accept_downloads=True)

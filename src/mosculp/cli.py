@@ -192,13 +192,24 @@ def _add_render_args(r):
     r.add_argument("--render-device", default="auto", help="OpenGL over EGL: auto (GPU if any), cpu")
 
 
+def _positive_size(text: str) -> int:
+    """An image side in px for argparse: an integer of at least 64."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of pixels") from None
+    if v < 64:
+        raise argparse.ArgumentTypeError(f"{v} px is too small (at least 64)")
+    return v
+
+
 def _serve(args) -> int:
     from pathlib import Path
 
     from .web.app import serve
     from .web.config import ServeConfig
     serve(ServeConfig(host=args.host, port=args.port, data=Path(args.data), max_upload_mb=args.max_upload_mb,
-                      device=args.device))
+                      device=args.device, render_size=args.render_size))
     return 0
 
 
@@ -302,6 +313,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--data", default="mosculp-data", help="folder for the jobs (default ./mosculp-data)")
     w.add_argument("--max-upload-mb", type=float, default=500.0, help="largest upload, MB (default 500)")
     w.add_argument("--device", default="auto", help="fit and render device: cpu, cuda or auto")
+    w.add_argument("--render-size", type=_positive_size, default=1280,
+                   help="longest side of each job's renders and previews, px (default 1280; smaller is faster)")
     w.set_defaults(func=_serve)
     return ap
 

@@ -173,9 +173,7 @@ uniform vec3 u_light_pos[3];
 uniform vec3 u_light_col[3];
 uniform float u_light_soft[3];
 uniform mat4 u_light_vp[3];
-uniform sampler2DShadow u_shadow0;
-uniform sampler2DShadow u_shadow1;
-uniform sampler2DShadow u_shadow2;
+uniform sampler2DShadow u_shadow;      // the lights' depth maps side by side (ShadowAtlas)
 uniform int u_shadows;
 uniform vec3 u_base[24];
 uniform int u_pattern[24];
@@ -197,16 +195,20 @@ float fbm(vec3 p) { float a = 0.5, s = 0.0; for (int i = 0; i < 5; i++) { s += a
 vec3 sky(vec3 d) { float t = clamp(d.z * 0.5 + 0.5, 0.0, 1.0); return mix(vec3(0.25, 0.22, 0.2), vec3(0.9, 0.95, 1.0), t)
                    + vec3(3.0) * pow(max(dot(d, normalize(vec3(0.3, -0.4, 0.85))), 0.0), 60.0); }
 
+// one comparison in light i's map at uv (0-1 across that map, clamped to its edge texels)
+float shadow_tap(int i, vec2 uv, float z) {
+    float h = 0.5 / float(textureSize(u_shadow, 0).y);
+    uv = clamp(uv, vec2(h), vec2(1.0 - h));
+    return texture(u_shadow, vec3((uv.x + float(i)) / 3.0, uv.y, z));
+}
 float shadow_at(int i, vec3 p, vec3 n) {
     vec4 q = u_light_vp[i] * vec4(p + n * 0.004, 1.0);
     vec3 c = q.xyz / q.w * 0.5 + 0.5;
     if (c.x < 0.0 || c.x > 1.0 || c.y < 0.0 || c.y > 1.0 || c.z > 1.0) return 1.0;
-    float s = 0.0; float r = u_light_soft[i];
-    vec2 texel = 1.0 / vec2(textureSize(u_shadow0, 0));
-    for (int x = -2; x <= 2; x++) for (int y = -2; y <= 2; y++) {
-        vec3 uvz = vec3(c.xy + vec2(x, y) * texel * r, c.z - 0.0015);
-        if (i == 0) s += texture(u_shadow0, uvz); else if (i == 1) s += texture(u_shadow1, uvz); else s += texture(u_shadow2, uvz);
-    }
+    float s = 0.0;
+    vec2 dt = vec2(u_light_soft[i] / float(textureSize(u_shadow, 0).y));
+    for (int x = -2; x <= 2; x++) for (int y = -2; y <= 2; y++)
+        s += shadow_tap(i, c.xy + vec2(x, y) * dt, c.z - 0.0015);
     return s / 25.0;
 }
 
@@ -255,7 +257,11 @@ void main() {
     float lit = 0.0, total = 0.0;
     for (int i = 0; i < u_nlights; i++) {
         vec3 L = u_light_pos[i] - p; float d = length(L); L /= d;
+#ifdef NO_SHADOWS
+        float vis = 1.0;
+#else
         float vis = u_shadows == 1 ? shadow_at(i, p, N) : 1.0;
+#endif
         float ndl = max(dot(N, L), 0.0);
         vec3 H = normalize(L + V);
         float s = u_specular_on == 1 ? spec * pow(max(dot(N, H), 0.0), shin) * (shin + 8.0) / 25.0 : 0.0;
@@ -289,16 +295,28 @@ void main() { }
 """
 
 
-def shadow_targets(c, size: int, lights: int = 3) -> tuple[list, list]:
-    """One depth texture (size x size, compared with <=, clamped) and its framebuffer per light."""
-    tex, fbo = [], []
-    for _ in range(lights):
-        t = c.depth_texture((size, size))
-        t.compare_func = "<="
-        t.repeat_x = t.repeat_y = False
-        tex.append(t)
-        fbo.append(c.framebuffer(depth_attachment=t))
-    return tex, fbo
+class ShadowAtlas:
+    """The lights' shadow maps side by side in one depth texture ((lights * size) x size px,
+    compared with <=): light i's map is the viewport ``viewport(i)``. One texture instead of one
+    per light because a software rasteriser runs every branch of a shader: with a sampler per
+    light each of the 25 PCF taps cost three lookups (``shadow_tap`` in the shaders)."""
+
+    def __init__(self, c, size: int, lights: int = 3):
+        self.size, self.lights = int(size), int(lights)
+        self.tex = c.depth_texture((self.lights * self.size, self.size))
+        self.tex.compare_func = "<="
+        self.tex.repeat_x = self.tex.repeat_y = False
+        self.fbo = c.framebuffer(depth_attachment=self.tex)
+
+    def viewport(self, i: int) -> tuple[int, int, int, int]:
+        return (i * self.size, 0, self.size, self.size)
+
+    def clear(self) -> None:
+        self.fbo.clear(depth=1.0)
+
+    def release(self) -> None:
+        self.fbo.release()
+        self.tex.release()
 
 
 _DEPTH_VS = """
@@ -331,13 +349,19 @@ class Renderer:
         self.ctx = ctx or create_context(device)
         self.width, self.height = int(width), int(height)
         c = self.ctx
-        self.prog = c.program(vertex_shader=_VS, fragment_shader=_FS)
+        # two builds of the shader: llvmpipe runs both sides of ``u_shadows ? lookup : 1``, so
+        # renders without shadows get a build without the lookup (2.5x faster there)
+        self._progs = {True: c.program(vertex_shader=_VS, fragment_shader=_FS),
+                       False: c.program(vertex_shader=_VS, fragment_shader=_FS.replace(
+                           "#version 330\n", "#version 330\n#define NO_SHADOWS\n", 1))}
+        self.prog = self._progs[True]
         self.shadow_prog = c.program(vertex_shader=_SHADOW_VS, fragment_shader=_SHADOW_FS)
         self.color = c.texture((self.width, self.height), 4, dtype="f1")
         self.info = c.texture((self.width, self.height), 4, dtype="f4")
         self.depth = c.depth_renderbuffer((self.width, self.height))
         self.fbo = c.framebuffer([self.color, self.info], self.depth)
-        self.shadow_tex, self.shadow_fbo = shadow_targets(c, shadow_size)
+        self._info_fbo = c.framebuffer([self.info])     # cleared alone to (inf, -1, 0, 0): empty
+        self.shadow = ShadowAtlas(c, shadow_size)
         self._moderngl = moderngl
         self.rig = None
 
@@ -385,36 +409,40 @@ class Renderer:
         self.mvp = projection(K, self.width, self.height, near, far) @ self.view
         self.eye = world_from_camera[:3, 3]
         self.rig, self.shadows, self.mirror = rig, shadows, mirror
-        p = self.prog
-        p["u_mvp"].write(self.mvp.T.astype("f4").tobytes())
-        p["u_view"].write(self.view.T.astype("f4").tobytes())
+        p = self.prog = self._progs[bool(shadows)]
+
+        def put(name: str, value) -> None:              # (the compiler drops unused uniforms)
+            if name in p:
+                if isinstance(value, bytes):
+                    p[name].write(value)
+                else:
+                    p[name].value = value
+        put("u_mvp", self.mvp.T.astype("f4").tobytes())
+        put("u_view", self.view.T.astype("f4").tobytes())
         eye = self.eye * np.array([1, 1, -1]) if mirror else self.eye
-        p["u_eye"].value = tuple(float(x) for x in eye)
-        n = len(rig.positions)
-        p["u_nlights"].value = n
+        put("u_eye", tuple(float(x) for x in eye))
+        put("u_nlights", len(rig.positions))
         pad = lambda a, k: np.concatenate([a, np.zeros((3 - len(a),) + a.shape[1:])]) if len(a) < 3 else a  # noqa: E731
-        p["u_light_pos"].write(pad(rig.positions, 3).astype("f4").tobytes())
-        p["u_light_col"].write(pad(rig.colours, 3).astype("f4").tobytes())
-        p["u_light_soft"].write(pad(rig.softness, 3).astype("f4").tobytes())
-        p["u_light_vp"].write(np.stack([m.T for m in pad(rig.view_proj, 3)]).astype("f4").tobytes())
-        for i in range(3):
-            p[f"u_shadow{i}"].value = i
-        p["u_shadows"].value = int(shadows)
-        p["u_specular_on"].value = int(specular)
+        put("u_light_pos", pad(rig.positions, 3).astype("f4").tobytes())
+        put("u_light_col", pad(rig.colours, 3).astype("f4").tobytes())
+        put("u_light_soft", pad(rig.softness, 3).astype("f4").tobytes())
+        put("u_light_vp", np.stack([m.T for m in pad(rig.view_proj, 3)]).astype("f4").tobytes())
+        put("u_shadow", 0)
+        put("u_shadows", int(shadows))
+        put("u_specular_on", int(specular))
         mats = list(materials) + [materials[-1]] * (MAX_PARTS - len(materials))
         base = [(base_colours[i] if base_colours and i < len(base_colours) and base_colours[i] is not None
                  else m.colour) for i, m in enumerate(mats)]
-        p["u_base"].write(np.array(base, "f4").tobytes())
+        put("u_base", np.array(base, "f4").tobytes())
         self._patterns = np.array([m.pattern for m in mats], "i4")
-        p["u_pattern"].write(self._patterns.tobytes())
-        p["u_spec"].write(np.array([m.specular for m in mats], "f4").tobytes())
-        p["u_shin"].write(np.array([m.shininess for m in mats], "f4").tobytes())
-        p["u_alpha"].write(np.array([m.alpha for m in mats], "f4").tobytes())
+        put("u_pattern", self._patterns.tobytes())
+        put("u_spec", np.array([m.specular for m in mats], "f4").tobytes())
+        put("u_shin", np.array([m.shininess for m in mats], "f4").tobytes())
+        put("u_alpha", np.array([m.alpha for m in mats], "f4").tobytes())
         self.fbo.use()
         self.fbo.clear(0, 0, 0, 0, depth=1.0)
-        self.info.write(np.full((self.height, self.width, 4), [np.inf, -1, 0, 0], "f4").tobytes())
-        for f in self.shadow_fbo:
-            f.clear(depth=1.0)
+        self._info_fbo.clear(float("inf"), -1.0, 0.0, 0.0)   # (a clear, not a 15 MB upload a frame)
+        self.shadow.clear()
 
     def _vao(self, prog, data: np.ndarray, faces: np.ndarray, attrs):
         vbo = self.ctx.buffer(np.ascontiguousarray(data, "f4").tobytes())
@@ -432,9 +460,9 @@ class Renderer:
             vao, vbo, ibo = self._vao(self.shadow_prog, data[:, :3], mesh.faces, ["in_pos"])
             self.ctx.enable(mgl.DEPTH_TEST)
             self.ctx.disable(mgl.CULL_FACE)
+            self.shadow.fbo.use()
             for i, vp in enumerate(self.rig.view_proj):
-                self.shadow_fbo[i].use()
-                self.ctx.viewport = (0, 0, *self.shadow_fbo[i].size)
+                self.ctx.viewport = self.shadow.viewport(i)
                 self.shadow_prog["u_mvp"].write(vp.T.astype("f4").tobytes())
                 vao.render()
             for o in (vao, vbo, ibo):
@@ -447,8 +475,7 @@ class Renderer:
         self.ctx.enable(mgl.DEPTH_TEST)
         self.ctx.disable(mgl.CULL_FACE)
         self.ctx.disable(mgl.BLEND)
-        for i, t in enumerate(self.shadow_tex):
-            t.use(location=i)
+        self.shadow.tex.use(location=0)
         vao.render()
         for o in (vao, vbo, ibo):
             o.release()
@@ -516,8 +543,8 @@ void main() {
 }
 """
 
-# the shadow lookup is the forward shader's own function, so visibilities match it
-_SHADOW_AT = _FS[_FS.index("float shadow_at"):_FS.index("void main()")]
+# the shadow lookup is the forward shader's own functions, so visibilities match it
+_SHADOW_AT = _FS[_FS.index("float shadow_tap"):_FS.index("void main()")]
 
 _GBUF_FS = """
 #version 330
@@ -525,9 +552,7 @@ uniform vec3 u_eye;
 uniform int u_nlights;
 uniform float u_light_soft[3];
 uniform mat4 u_light_vp[3];
-uniform sampler2DShadow u_shadow0;
-uniform sampler2DShadow u_shadow1;
-uniform sampler2DShadow u_shadow2;
+uniform sampler2DShadow u_shadow;      // the lights' depth maps side by side (ShadowAtlas)
 uniform int u_shadows;
 uniform int u_peeling;
 uniform int u_fast;
@@ -542,12 +567,11 @@ float shadow_fast(int i, vec3 p, vec3 n) {
     vec4 q = u_light_vp[i] * vec4(p + n * 0.004, 1.0);
     vec3 c = q.xyz / q.w * 0.5 + 0.5;
     if (c.x < 0.0 || c.x > 1.0 || c.y < 0.0 || c.y > 1.0 || c.z > 1.0) return 1.0;
-    vec2 texel = 1.0 / vec2(textureSize(u_shadow0, 0)) * u_light_soft[i];
+    vec2 texel = vec2(u_light_soft[i] / float(textureSize(u_shadow, 0).y));
     float s = 0.0;
     for (int k = 0; k < 5; k++) {
         vec2 o = k == 0 ? vec2(0.0) : vec2(k < 3 ? -2.0 : 2.0, (k % 2 == 1) ? -2.0 : 2.0);
-        vec3 uvz = vec3(c.xy + o * texel, c.z - 0.0015);
-        if (i == 0) s += texture(u_shadow0, uvz); else if (i == 1) s += texture(u_shadow1, uvz); else s += texture(u_shadow2, uvz);
+        s += shadow_tap(i, c.xy + o * texel, c.z - 0.0015);
     }
     if (s == 5.0) return 1.0;
     if (s == 0.0) return 0.0;
@@ -648,7 +672,7 @@ class GBufferRenderer:
             t.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.out = c.texture(size, 4, dtype="f1")
         self.d_fbo = c.framebuffer([self.out])
-        self.shadow_tex, self.shadow_fbo = shadow_targets(c, shadow_size)
+        self.shadow = ShadowAtlas(c, shadow_size)
         quad = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], "f4")
         self._quad_vbo = c.buffer(quad.tobytes())
         self.quad = c.vertex_array(self.dprog, [(self._quad_vbo, "2f", "in_xy")])
@@ -687,17 +711,16 @@ class GBufferRenderer:
         them, one map per light of ``rig``."""
         mgl = self._mgl
         self.rig = rig
-        for f in self.shadow_fbo:
-            f.clear(depth=1.0)
+        self.shadow.clear()
         self.ctx.enable(mgl.DEPTH_TEST)
         self.ctx.disable(mgl.CULL_FACE)
         for v, f in geoms:
             if len(f) == 0:
                 continue
             vao, bufs = self._vao(self.sprog, [v], f, "3f", ["in_pos"])
+            self.shadow.fbo.use()
             for i, vp in enumerate(rig.view_proj):
-                self.shadow_fbo[i].use()
-                self.ctx.viewport = (0, 0, *self.shadow_fbo[i].size)
+                self.ctx.viewport = self.shadow.viewport(i)
                 self.sprog["u_mvp"].write(vp.T.astype("f4").tobytes())
                 vao.render()
             for o in (vao, *bufs):
@@ -725,9 +748,8 @@ class GBufferRenderer:
             self._set_rig(p, self.rig)
         else:
             self._set(p, "u_nlights", 0)
-        for i in range(3):
-            self._set(p, f"u_shadow{i}", i)
-            self.shadow_tex[i].use(location=i)
+        self._set(p, "u_shadow", 0)
+        self.shadow.tex.use(location=0)
         self._set(p, "u_peeling", int(behind is not None))
         self._set(p, "u_peel", 3)
         if behind is not None:
@@ -824,5 +846,5 @@ class GBufferRenderer:
 
     def release(self) -> None:
         for o in [self.gprog, self.pprog, self.sprog, self.dprog, *self.g_tex, self.g_depth, self.g_fbo, self.peel,
-                  *self.in_tex, self.out, self.d_fbo, *self.shadow_tex, *self.shadow_fbo, self._quad_vbo, self.quad]:
+                  *self.in_tex, self.out, self.d_fbo, self.shadow, self._quad_vbo, self.quad]:
             o.release()

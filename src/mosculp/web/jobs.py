@@ -220,7 +220,8 @@ def job_configs(job: Job, config: ServeConfig):
     o = job.options
     tc = TrackConfig(start=int(o.get("start", 0)), end=o.get("end"), overlay=False)
     return (tc, FitConfig(device=config.device), SculptConfig(formats=("stl", "3mf", "glb")),
-            RenderConfig(size=config.render_size, device=config.device))
+            RenderConfig(size=config.render_size, turntable_size=min(RenderConfig.turntable_size, config.render_size),
+                         device=config.device))
 
 
 def _job_process(data: str, job_id: str, config: ServeConfig) -> None:

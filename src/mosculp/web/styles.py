@@ -168,7 +168,7 @@ class Previews:
         if p is None:
             try:
                 from ..render.preview import Preview
-                p = Preview(workdir, device=self.device, keyframe_counts=(4,))   # others on first use
+                p = Preview(workdir, device=self.device, size=self.size, keyframe_counts=(4,))   # others on first use
                 self.engine = "preview"
             except ImportError:
                 p = StagePreview(workdir, workdir.parent / "preview", self.size, self.device)
