@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -295,15 +296,27 @@ void main() { }
 """
 
 
-class ShadowAtlas:
-    """The lights' shadow maps side by side in one depth texture ((lights * size) x size px,
-    compared with <=): light i's map is the viewport ``viewport(i)``. One texture instead of one
-    per light because a software rasteriser runs every branch of a shader: with a sampler per
-    light each of the 25 PCF taps cost three lookups (``shadow_tap`` in the shaders)."""
+def set_uniform(prog, name: str, data) -> None:
+    """Sets a uniform if the program has it (the GLSL compiler drops unused ones): an array is
+    written as float32, bytes as they are, anything else as the value."""
+    if name in prog:
+        if isinstance(data, np.ndarray):
+            prog[name].write(np.ascontiguousarray(data, "f4").tobytes())
+        elif isinstance(data, bytes):
+            prog[name].write(data)
+        else:
+            prog[name].value = data
 
-    def __init__(self, c, size: int, lights: int = 3):
-        self.size, self.lights = int(size), int(lights)
-        self.tex = c.depth_texture((self.lights * self.size, self.size))
+
+class ShadowAtlas:
+    """The three lights' shadow maps side by side in one depth texture (3 size x size px,
+    compared with <=): light i's map is the viewport ``viewport(i)`` (``shadow_tap`` in the
+    shaders reads it so). One texture instead of one per light because a software rasteriser
+    runs every branch of a shader: with a sampler per light each PCF tap cost three lookups."""
+
+    def __init__(self, c, size: int):
+        self.size = int(size)
+        self.tex = c.depth_texture((3 * self.size, self.size))
         self.tex.compare_func = "<="
         self.tex.repeat_x = self.tex.repeat_y = False
         self.fbo = c.framebuffer(depth_attachment=self.tex)
@@ -350,7 +363,7 @@ class Renderer:
         self.width, self.height = int(width), int(height)
         c = self.ctx
         # two builds of the shader: llvmpipe runs both sides of ``u_shadows ? lookup : 1``, so
-        # renders without shadows get a build without the lookup (2.5x faster there)
+        # renders without shadows get a build without the lookup (the turntable: 3.6x faster)
         self._progs = {True: c.program(vertex_shader=_VS, fragment_shader=_FS),
                        False: c.program(vertex_shader=_VS, fragment_shader=_FS.replace(
                            "#version 330\n", "#version 330\n#define NO_SHADOWS\n", 1))}
@@ -410,13 +423,7 @@ class Renderer:
         self.eye = world_from_camera[:3, 3]
         self.rig, self.shadows, self.mirror = rig, shadows, mirror
         p = self.prog = self._progs[bool(shadows)]
-
-        def put(name: str, value) -> None:              # (the compiler drops unused uniforms)
-            if name in p:
-                if isinstance(value, bytes):
-                    p[name].write(value)
-                else:
-                    p[name].value = value
+        put = partial(set_uniform, p)
         put("u_mvp", self.mvp.T.astype("f4").tobytes())
         put("u_view", self.view.T.astype("f4").tobytes())
         eye = self.eye * np.array([1, 1, -1]) if mirror else self.eye
@@ -684,13 +691,7 @@ class GBufferRenderer:
         self.mvp = projection(K, self.width, self.height, near, far) @ self.view
         self.eye = np.asarray(world_from_camera[:3, 3], float)
 
-    @staticmethod
-    def _set(prog, name: str, data) -> None:
-        if name in prog:                                # the GLSL compiler drops unused uniforms
-            if isinstance(data, np.ndarray):
-                prog[name].write(np.ascontiguousarray(data, "f4").tobytes())
-            else:
-                prog[name].value = data
+    _set = staticmethod(set_uniform)
 
     def _set_rig(self, prog, rig: LightRig) -> None:
         pad = lambda a: np.concatenate([a, np.zeros((3 - len(a),) + a.shape[1:])]) if len(a) < 3 else a  # noqa: E731
