@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import shared
+from conftest import SHARED_DATA
 from helpers import (assert_user_error, error_lines, level_frames, patch_rotation, run_cli, truncate, write_clip,
                      write_empty_clip)
 from mosculp import pipeline
@@ -20,8 +20,10 @@ from mosculp.errors import MosculpError, NoPersonError, VideoError
 from mosculp.keypoints.blazepose import DetectorConfig
 from mosculp.keypoints.temporal import Track
 
-DANCE = shared("clips", "dance_studio.mp4")
-TAIJI = shared("clips", "taiji.mp4")
+# real clips: the tests that cut frames from them skip when they are absent (_frames); the rest
+# of the matrix needs none (a module-level skip here used to break collection without them)
+DANCE = SHARED_DATA / "clips" / "dance_studio.mp4"
+TAIJI = SHARED_DATA / "clips" / "taiji.mp4"
 
 
 def _frames(path, start, n, size=(640, 360)):
