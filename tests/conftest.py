@@ -3,6 +3,24 @@ from pathlib import Path
 
 import pytest
 
+# Under pytest-xdist (two workers on two cores) each worker, and the command-line runs it
+# starts, computes with one thread: two workers each asking for both cores slowed torch ~10x.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+# Test files, longest first (seconds on one worker of two, 2 cores, 2026-12-15), so that the two
+# xdist workers end together: render 380, body 360 (makes dance_fit), web_api 300, sculpture
+# 200, batch 180, real_clips 160, bad_input 150, web_browser 140, preview 140; then the rest.
+LONGEST_FIRST = ("test_render", "test_body", "test_web_api", "test_sculpture", "test_batch", "test_real_clips",
+                 "test_bad_input", "test_web_browser", "test_preview", "test_temporal")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda it: rank.get(Path(str(it.fspath)).stem, len(rank)))   # stable: file order kept
+
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("MOSCULP_SHARED_DATA", ROOT.parent / "shared" / "data"))
 
@@ -32,18 +50,29 @@ def body():
 
 @pytest.fixture(scope="session")
 def dance_fit(tmp_path_factory):
-    """dance_studio.mp4 tracked and fitted with the real command line: (workdir, fit's CompletedProcess)."""
+    """dance_studio.mp4 tracked and fitted with the real command line: (workdir, fit's CompletedProcess).
+    Made once per test run: the xdist workers share it (the first one makes it, under a file lock)."""
+    import pickle
     import subprocess
     import sys
 
+    from filelock import FileLock
+
     clip = shared("clips", "dance_studio.mp4")
-    wd = tmp_path_factory.mktemp("dance_fit")
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    wd, done = root / "dance_fit", root / "dance_fit.pickle"
 
     def cli(*a):
         return subprocess.run([sys.executable, "-m", "mosculp.cli", *a], capture_output=True, text=True,
                               timeout=1800)
-    r = cli("track", str(clip), "-o", str(wd), "--no-overlay", "-q")
-    assert r.returncode == 0, r.stderr
-    r = cli("fit", str(wd), "-q")
-    assert r.returncode == 0, r.stderr
+    with FileLock(str(root / "dance_fit.lock")):
+        if done.exists():
+            return wd, pickle.loads(done.read_bytes())
+        wd.mkdir(exist_ok=True)
+        r = cli("track", str(clip), "-o", str(wd), "--no-overlay", "-q")
+        assert r.returncode == 0, r.stderr
+        r = cli("fit", str(wd), "-q")
+        assert r.returncode == 0, r.stderr
+        done.write_bytes(pickle.dumps(r))
     return wd, r

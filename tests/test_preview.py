@@ -29,7 +29,7 @@ def workdir(request, tmp_path_factory):
         shutil.copytree(given, wd)
         return wd
     fit_wd, _ = request.getfixturevalue("dance_fit")          # skips without ../shared/data
-    shutil.copytree(fit_wd, wd)
+    shutil.copytree(fit_wd, wd, ignore=shutil.ignore_patterns("sculpture", "render"))
     for args in (("sculpt", str(wd), "--to", "90", "-q"), ("render", str(wd), "--outputs", "still", "-q")):
         r = subprocess.run([sys.executable, "-m", "mosculp.cli", *args], capture_output=True, text=True,
                            timeout=3600, check=False)

@@ -172,8 +172,9 @@ def test_simplify_and_smooth_keep_a_closed_volume(tmp_path, body):
     assert smooth["volume_mm3"] == pytest.approx(raw["volume_mm3"], rel=0.10)
 
 
-def test_dance_right_lower_arm_and_whole_body_print_files(dance_fit):
-    wd, _ = dance_fit
+def test_dance_right_lower_arm_and_whole_body_print_files(dance_fit, tmp_path):
+    wd = tmp_path / "wd"                   # a copy: the fit folder is shared with other tests (and workers)
+    shutil.copytree(dance_fit[0], wd, ignore=shutil.ignore_patterns("sculpture", "render"))
     for parts, span in (("lower_arm.R", []), ("all", ["--from", "0", "--to", "2s"])):
         r = subprocess.run([sys.executable, "-m", "mosculp.cli", "sculpt", str(wd), "--parts", parts,
                             "--format", "stl,3mf,glb", "-q", *span], capture_output=True, text=True, timeout=1800)

@@ -97,6 +97,8 @@ def lbfgs(loss_fn: Callable[[torch.Tensor], torch.Tensor], x0: torch.Tensor, ite
 def _two_loop(g, S, Y, rho, count, history):
     """L-BFGS two-loop recursion with a per-problem ring buffer of ``count`` pairs."""
     B = g.shape[0]
+    if B == 1:
+        return _two_loop_one(g, S, Y, rho, int(count[0]), history)
     q = g.clone()
     m = int(min(int(count.max()), history))
     bi = torch.arange(B, device=g.device)
@@ -123,3 +125,29 @@ def _two_loop(g, S, Y, rho, count, history):
         beta = torch.where(valid, rho[slot, bi] * (Y[slot, bi] * r).sum(-1), torch.zeros_like(r[:, 0]))
         r = r + S[slot, bi] * (alpha[k] - beta)[:, None]
     return r
+
+
+def _two_loop_one(g, S, Y, rho, count: int, history: int):
+    """:func:`_two_loop` for one problem (stage 2's): the same recursion on (n,) views of the
+    ring buffer, a dot product and an in-place update per pair instead of batched gathers
+    (the batched form costs ~8 small tensor operations a pair, a third of a clip's solver time)."""
+    q = g[0].clone()
+    m = min(count, history)
+    slots = [(count - 1 - k) % history for k in range(m)]            # newest first
+    rh = rho[:, 0].tolist()
+    alpha = []
+    for sl in slots:
+        a = rh[sl] * float(torch.dot(S[sl, 0], q))
+        alpha.append(a)
+        q.add_(Y[sl, 0], alpha=-a)
+    if m:
+        s0 = slots[0]
+        sy, yy = float(torch.dot(S[s0, 0], Y[s0, 0])), float(torch.dot(Y[s0, 0], Y[s0, 0]))
+        gamma = sy / max(yy, 1e-30) if yy > 0 else 1e-2 / max(float(g.norm()), 1e-12)
+    else:
+        gamma = 1e-2 / max(float(g.norm()), 1e-12)
+    r = q.mul_(gamma)
+    for sl, a in zip(reversed(slots), reversed(alpha)):
+        beta = rh[sl] * float(torch.dot(Y[sl, 0], r))
+        r.add_(S[sl, 0], alpha=a - beta)
+    return r[None]
