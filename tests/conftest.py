@@ -9,18 +9,6 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
         os.environ.setdefault(var, "1")
 
-# Test files, longest first (seconds on one worker of two, 2 cores, 2026-12-15), so that the two
-# xdist workers end together: render 380, body 360 (makes dance_fit), web_api 300, sculpture
-# 200, batch 180, real_clips 160, bad_input 150, web_browser 140, preview 140; then the rest.
-LONGEST_FIRST = ("test_render", "test_body", "test_web_api", "test_sculpture", "test_batch", "test_real_clips",
-                 "test_bad_input", "test_web_browser", "test_preview", "test_temporal")
-
-
-def pytest_collection_modifyitems(config, items):
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda it: rank.get(Path(str(it.fspath)).stem, len(rank)))   # stable: file order kept
-
-
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("MOSCULP_SHARED_DATA", ROOT.parent / "shared" / "data"))
 

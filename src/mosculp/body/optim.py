@@ -140,12 +140,9 @@ def _two_loop_one(g, S, Y, rho, count: int, history: int):
         a = rh[sl] * float(torch.dot(S[sl, 0], q))
         alpha.append(a)
         q.add_(Y[sl, 0], alpha=-a)
-    if m:
-        s0 = slots[0]
-        sy, yy = float(torch.dot(S[s0, 0], Y[s0, 0])), float(torch.dot(Y[s0, 0], Y[s0, 0]))
-        gamma = sy / max(yy, 1e-30) if yy > 0 else 1e-2 / max(float(g.norm()), 1e-12)
-    else:
-        gamma = 1e-2 / max(float(g.norm()), 1e-12)
+    yy = float(torch.dot(Y[slots[0], 0], Y[slots[0], 0])) if m else 0.0
+    gamma = (float(torch.dot(S[slots[0], 0], Y[slots[0], 0])) / yy if yy > 0
+             else 1e-2 / max(float(g.norm()), 1e-12))
     r = q.mul_(gamma)
     for sl, a in zip(reversed(slots), reversed(alpha)):
         beta = rh[sl] * float(torch.dot(Y[sl, 0], r))
