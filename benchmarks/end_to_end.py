@@ -8,11 +8,18 @@ benchmarks/mocap_clips.py), seen by a known camera, rendered textured in a room;
 built-in demo (authored dance, `mosculp demo`'s input). Each is rendered into a temporary
 folder, then `mosculp run` goes from its pixels to the still.
 
+The "truth as fit" column is the compositing's own ceiling: the same clip's tracks, masks and
+video, but the known body saved as the fit (``WORKDIR/CLIP/truth_fit``), then sculpted and the
+still rendered and checked the same way. What it lacks to 1 is the compositing's (mask
+refinement, MRF, the display mesh); what the pipeline's figure lacks beyond it is the fit's.
+
     python benchmarks/end_to_end.py [--clips demo,walk,run,dance,hop] [--frames 90] [--parts arms]
+                                    [--no-truth-fit]
 """
 from __future__ import annotations
 
 import argparse
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -53,12 +60,32 @@ def evaluate(name, wd, truth, body) -> dict:
             "root_depth_mm": np.abs(root[:, 2]).mean() * 1000, **ev}
 
 
+def truth_fit_agreement(wd: Path, parts: str, body) -> float:
+    """Front/behind agreement of the still made with the known body as the fit (see the module
+    docstring), in ``wd / "truth_fit"``."""
+    from mosculp.body.fit import BodyFit
+    from mosculp.render.evaluate import still_depth_order
+    from mosculp.render.stage import RenderConfig, render
+    from mosculp.sculpture.build import SculptConfig, sculpt
+    dst = wd / "truth_fit"
+    dst.mkdir(exist_ok=True)
+    for f in ("detections.npz", "track.json", "keypoints.npz", "demo_truth.npz"):
+        if (wd / f).exists():
+            shutil.copy(wd / f, dst / f)
+    truth = BodyFit.load(wd / "demo_truth.npz")
+    truth.save(dst / "body.npz", body)
+    sculpt(dst, SculptConfig(parts=parts, formats=("glb",), collection=0), progress=False)
+    render(dst, RenderConfig(outputs=("still",)), progress=False, body=body)
+    return still_depth_order(dst, truth, body)["agreement"]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--clips", default="demo,walk,run,dance,hop")
     ap.add_argument("--frames", type=int, default=90, help="frames per mocap clip (30 fps)")
     ap.add_argument("--parts", default="arms")
     ap.add_argument("--workdir", default=None, help="parent folder for the clips' work folders")
+    ap.add_argument("--no-truth-fit", action="store_true", help="skip the still made from the known body")
     a = ap.parse_args()
     from mosculp.body.model import Body
     from mosculp.demo import make_demo_clip, render_body_clip
@@ -85,18 +112,20 @@ def main() -> int:
         from mosculp.body.fit import BodyFit
         row = evaluate(name, wd, BodyFit.load(wd / "demo_truth.npz"), body)
         row.update(retarget_mm=err, render_s=t1 - t0, run_s=time.perf_counter() - t1)
+        row["truth_fit"] = float("nan") if a.no_truth_fit else truth_fit_agreement(wd, a.parts, body)
         rows.append(row)
         print(f"{name}: clip rendered in {row['render_s']:.0f} s, `mosculp run` {row['run_s']:.0f} s "
               f"(retarget error {err:.0f} mm; {wd})", flush=True)
     print(f"\n{'clip':6} {'frames':>6} {'MPJPE':>7} {'PA-MPJPE':>9} {'accel':>7} {'root z err':>10} "
-          f"{'front/behind':>13} {'overlap px':>10} {'shows nearer':>13}")
+          f"{'front/behind':>13} {'truth as fit':>12} {'overlap px':>10} {'shows nearer':>13}")
     for m in rows:
         print(f"{m['clip']:6} {m['frames']:6d} {m['mpjpe']:7.1f} {m['pa_mpjpe']:9.1f} {m['accel']:7.2f} "
-              f"{m['root_depth_mm']:7.0f} mm {m['agreement']:13.3f} {m['pixels']:10d} "
+              f"{m['root_depth_mm']:7.0f} mm {m['agreement']:13.3f} {m['truth_fit']:12.3f} {m['pixels']:10d} "
               f"{min(m['sculpture_nearer_shows_sculpture'], m['person_nearer_shows_person']):13.4f}")
     print("MPJPE / PA-MPJPE: mm (pelvis-aligned / similarity-aligned per frame); accel: mm/frame^2; root z err:"
           " mean |depth error| of the pelvis; front/behind: share of the still's overlap pixels whose decision"
-          " matches the true order (target >= 0.98); shows nearer: share of pixels showing the nearer of our"
+          " matches the true order (target >= 0.98); truth as fit: the same with the known body as the fit"
+          " (the compositing's own ceiling); shows nearer: share of pixels showing the nearer of our"
           " own layers (margin 3 cm)")
     print(f"\n{'clip':6} {'ours overlap':>12} {'agree there':>11} {'w/ true person':>14} {'w/ true sculpt':>14} "
           f"{'person dz':>9} {'sculpt dz':>9}")
