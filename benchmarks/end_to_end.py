@@ -69,7 +69,7 @@ def truth_fit_agreement(wd: Path, parts: str, body) -> float:
     from mosculp.sculpture.build import SculptConfig, sculpt
     dst = wd / "truth_fit"
     dst.mkdir(exist_ok=True)
-    for f in ("detections.npz", "track.json", "keypoints.npz", "demo_truth.npz"):
+    for f in ("detections.npz", "track.json"):                   # what sculpt and render read besides the fit
         if (wd / f).exists():
             shutil.copy(wd / f, dst / f)
     truth = BodyFit.load(wd / "demo_truth.npz")

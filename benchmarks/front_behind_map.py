@@ -20,7 +20,6 @@ our person missing.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -36,24 +35,17 @@ def main() -> int:
 
     from mosculp.body.fit import BodyFit
     from mosculp.body.model import Body
-    from mosculp.render.evaluate import truth_person_depth, truth_sculpture_depth
+    from mosculp.render.evaluate import still_truth_layers, true_overlap
 
     wd = Path(a.workdir)
-    L = np.load(wd / "render" / "still_layers.npz")
+    L, gt, gts = still_truth_layers(wd, BodyFit.load(wd / "demo_truth.npz"), Body("cpu"))
     H, W = L["sculpture_depth"].shape
-    body = Body("cpu")
-    truth = BodyFit.load(wd / "demo_truth.npz")
-    st = json.loads((wd / "render" / "render.json").read_text())
-    sj = json.loads((wd / "sculpture" / "sculpture.json").read_text())
-    gt = truth_person_depth(truth, body, st["still"]["keyframes"], L["K"], W, H)
-    gts = truth_sculpture_depth(truth, body, sj["parts"], sj["frames"], L["K"], W, H)
     sd, pd = L["sculpture_depth"].astype(np.float32), L["person_depth"].astype(np.float32)
     has_s, has_p = np.isfinite(sd), np.isfinite(pd)
     front = L["sculpture_front"] & has_s
+    both, tf = true_overlap(gt, gts)
     with np.errstate(invalid="ignore"):
-        both = np.isfinite(gts) & np.isfinite(gt) & (np.abs(gts - gt) > 0.03)
         true_gap, our_gap = np.abs(gts - gt), np.abs(sd - pd)
-    tf = gts < gt
     ok = both & (front == tf)
     kinds = {
         "right": ok,

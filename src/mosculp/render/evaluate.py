@@ -57,12 +57,10 @@ def truth_sculpture_depth(truth, body, parts: list[str], span, K: np.ndarray, wi
     return d
 
 
-def still_depth_order(workdir, truth, body, margin: float = 0.03) -> dict:
-    """Front/behind decisions of ``render/still.png`` against the known body: over the pixels where
-    both the sculpture and the true person are, the share where "sculpture shown" equals
-    "sculpture nearer than the true person"; and how well the still's pixels follow the decision
-    (sculpture colour where it is shown, the person's where it is not)."""
-    import cv2
+def still_truth_layers(workdir, truth, body) -> tuple:
+    """A rendered work folder's still layers (``render/still_layers.npz``) and the known body's
+    depths (H, W) m for the same keyframes and the same sculpted parts and span: (layers, true
+    person depth, true sculpture depth)."""
     import json
     wd = Path(workdir)
     L = np.load(wd / "render" / "still_layers.npz")
@@ -71,11 +69,28 @@ def still_depth_order(workdir, truth, body, margin: float = 0.03) -> dict:
     sj = json.loads((wd / "sculpture" / "sculpture.json").read_text())
     gt = truth_person_depth(truth, body, st["still"]["keyframes"], L["K"], W, H)
     gt_s = truth_sculpture_depth(truth, body, sj["parts"], sj["frames"], L["K"], W, H)
+    return L, gt, gt_s
+
+
+def true_overlap(gt: np.ndarray, gt_s: np.ndarray, margin: float = 0.03) -> tuple[np.ndarray, np.ndarray]:
+    """Where the true person and true sculpture (H, W) m both are, apart from ties within
+    ``margin`` m, and where the sculpture is truly nearer: two (H, W) bool."""
+    with np.errstate(invalid="ignore"):
+        both = np.isfinite(gt_s) & np.isfinite(gt) & (np.abs(gt_s - gt) > margin)
+    return both, gt_s < gt
+
+
+def still_depth_order(workdir, truth, body, margin: float = 0.03) -> dict:
+    """Front/behind decisions of ``render/still.png`` against the known body: over the pixels where
+    both the sculpture and the true person are, the share where "sculpture shown" equals
+    "sculpture nearer than the true person"; and how well the still's pixels follow the decision
+    (sculpture colour where it is shown, the person's where it is not)."""
+    import cv2
+    wd = Path(workdir)
+    L, gt, gt_s = still_truth_layers(wd, truth, body)
     s_depth = L["sculpture_depth"].astype(np.float32)
     front = L["sculpture_front"] & np.isfinite(s_depth)
-    with np.errstate(invalid="ignore"):                        # where the true layers overlap, apart from ties
-        both = np.isfinite(gt_s) & np.isfinite(gt) & (np.abs(gt_s - gt) > margin)
-    true_front = gt_s < gt
+    both, true_front = true_overlap(gt, gt_s, margin)          # where the true layers overlap, apart from ties
     still = cv2.cvtColor(cv2.imread(str(wd / "render" / "still.png")), cv2.COLOR_BGR2RGB).astype(int)
     ours = np.isfinite(s_depth) & np.isfinite(L["person_depth"].astype(np.float32))
     shown_s = ours & front
