@@ -82,7 +82,7 @@ def main() -> int:
         trk, X, _ = mocap.synthetic_track(J, names, fps, sigma=3.0, drop=0.05, seed=0)
         ci = mocap.coco_index(names)
         t = time.perf_counter()
-        fit = fit_body(trk, FitConfig(), body=body)
+        fit = fit_body(trk, FitConfig(window=max(len(J), 300)), body=body)   # one window: both stages kept
         el = time.perf_counter() - t
         for stage, P in (("1", fit.stage1_keypoints3d[:, ci]), ("2", fit.keypoints3d[:, ci])):
             m = metrics(P.astype(np.float64), X, J, fps)

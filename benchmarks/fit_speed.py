@@ -44,7 +44,7 @@ class FullMeshBody(Body):
     def forward(self, pose, phenotype):
         with _quiet_stdout():
             out = self.m(pose_parameters=self.deltas(pose), phenotype_kwargs=phenotype)
-        return PoseOut(self.kr(out), out["bone_poses"][..., :3, 3], out["bone_poses"][..., :3, :])
+        return PoseOut(self.kr(out), out["bone_poses"][..., :3, 3])          # stage 1 needs no transforms
 
 
 def subset(trk: Track, t: int) -> Track:

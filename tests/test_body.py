@@ -59,7 +59,7 @@ def test_pose_prior_by_hand_and_anatomical_limits(body):
     assert moved("upperleg01.R", 1, 0.5, "right_ankle")[0] < -0.2        # abduction: away from the midline
 
 
-def test_fast_keypoints_and_bone_heads_equal_annys_full_forward(body):
+def test_fast_keypoints_bone_heads_and_transforms_equal_annys_full_forward(body):
     import anny
     torch.manual_seed(0)
     pose = torch.randn(3, len(FREE_BONES), 3) * 0.3
@@ -69,6 +69,8 @@ def test_fast_keypoints_and_bone_heads_equal_annys_full_forward(body):
     kp = anny.KeypointsRegressor.coco(body.m)(out)
     assert (kp - o.keypoints).abs().max().item() < 1e-5
     assert (out["bone_poses"][..., :3, 3] - o.heads).abs().max().item() < 1e-5
+    T, _ = body.m.get_bone_transforms(body.deltas(pose), body.rest_bones(body.coefficients(ph)))   # Anny's chain
+    assert (T[..., :3, :] - o.transforms).abs().max().item() < 1e-5
     assert tuple(COCO23) == tuple(anny.KeypointsRegressor.coco(body.m).labels)
 
 
@@ -77,7 +79,7 @@ def test_local_vertex_term_equals_the_sum_over_every_skinned_vertex(body):
     pose = torch.randn(4, len(FREE_BONES), 3) * 0.3
     ph = torch.full((1, 6), 0.5)
     M = body.vertex_moments(ph)
-    got = body.local_vertex_loss(body.forward(pose, ph).transforms, M, body.skin_bones)
+    got = body.local_vertex_loss(body.forward(pose, ph), M)
     V = body.vertices(pose, ph.expand(4, 6)).double()
     ref = ((V[1:] - V[:-1]) ** 2).sum((1, 2))
     assert got.double().numpy() == pytest.approx(ref.numpy(), rel=1e-3)

@@ -481,7 +481,7 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
             size2 = (body.stature(ph)[0] / stature0) ** 2
             out["global"] = k_temporal * cfg.lam_global * global_term(trans).sum() / size2
             out["local"] = k_temporal * cfg.lam_local / size2 * body.local_vertex_loss(
-                terms["_out"].transforms, moments, body.skin_bones).sum()
+                terms["_out"], moments).sum()
             out["rotation"] = k_temporal * cfg.lam_rotation * rotation_term(pose).sum()
         if dtg is not None:
             out["depth"] = cfg.w_depth * depth_term(terms["_X"], dz, dw, cam.f, cfg.depth_sigma_m)

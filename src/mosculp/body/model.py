@@ -200,12 +200,20 @@ class PoseOut:
     """What :meth:`Body.forward` returns for a batch of B bodies (model axes, metres).
 
     - ``keypoints``: (B, 23, 3) COCO-23 keypoints; ``heads``: (B, 104, 3) bone heads;
-    - ``transforms``: (B, 104, 3, 4) skinning transforms T_j (x_posed = T_j [x_rest; 1]),
-      without the global translation.
+    - ``free``: (B, F, 3, 4) N_f of each free bone (:meth:`Body.posed_transforms`): every
+      bone's skinning transform is that of its nearest free ancestor times its rest transform;
+    - ``transforms`` (computed when asked): (B, 104, 3, 4) skinning transforms T_j (x_posed =
+      T_j [x_rest; 1]), without the global translation.
     """
     keypoints: torch.Tensor
     heads: torch.Tensor
-    transforms: torch.Tensor
+    free: torch.Tensor | None = None
+    rest: torch.Tensor | None = None        # (Bp, 104, 4, 4) rest-pose skinning transforms
+    ancestor: torch.Tensor | None = None    # (104,) index into the free bones
+
+    @property
+    def transforms(self) -> torch.Tensor:
+        return self.free[:, self.ancestor] @ self.rest
 
 
 class Body:
@@ -234,6 +242,15 @@ class Body:
         self.labels = list(m.bone_labels)
         self.parents = list(m.bone_parents)
         self.free = torch.tensor([self.labels.index(b) for b in FREE_BONES], device=self.device)
+        free = self.free.tolist()
+
+        def free_ancestor(j):                  # the bone itself when it is free; -1 above the root
+            while j >= 0 and j not in free:
+                j = self.parents[j]
+            return free.index(j) if j >= 0 else -1
+        self._anc = torch.tensor([free_ancestor(j) for j in range(m.bone_count)], device=self.device)
+        self._free_parent = [free_ancestor(self.parents[f]) if self.parents[f] >= 0 else -1 for f in free]
+        assert (self._anc >= 0).all() and all(p < k for k, p in enumerate(self._free_parent))
         n = m.bone_count
         with torch.no_grad():
             W = kr.regression_weights.to(device=self.device, dtype=torch.float64)        # (K, V)
@@ -244,10 +261,12 @@ class Body:
             A0 = torch.cat([torch.einsum("kjv,vd->kjd", KJ, tv), KJ.sum(-1, keepdim=True)], -1)
             Ab = torch.einsum("kjv,cvd->ckjd", KJ, m.blendshapes.to(torch.float64))
             self.kp_bones = (A0[..., 3].abs() > 0).any(0).nonzero().squeeze(1)
+            self._kp_group = torch.nn.functional.one_hot(self._anc[self.kp_bones], len(FREE_BONES)).to(dtype)
             self.A0 = A0[:, self.kp_bones].to(dtype)                                     # (K, Jk, 4)
             self.Ab = Ab[:, :, self.kp_bones].to(dtype)                                  # (C, K, Jk, 3)
             self.skin_dense = Wd                                                         # (V, 104) float64
             self.skin_bones = (Wd > 0).any(0).nonzero().squeeze(1)
+            self._skin_group = torch.nn.functional.one_hot(self._anc[self.skin_bones], len(FREE_BONES)).to(dtype)
             self._frames = self._anatomical_frames().to(dtype)                           # (F, 3, 3)
         self.lo, self.hi, self.spread = self._limit_tables()
         self._spheres = self._sphere_table()
@@ -364,16 +383,52 @@ class Body:
         feet = (heads[:, L.index("foot.L"), 2] + heads[:, L.index("foot.R"), 2]) / 2
         return heads[:, L.index("head"), 2] - feet
 
+    def rest_transforms(self, phenotype_coeffs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(Bp, 136) coefficients -> Anny's rest-pose skinning transforms and bone poses
+        (Bp, 104, 4, 4) each (one pass of its chain with no deltas)."""
+        eye = torch.eye(4, dtype=phenotype_coeffs.dtype, device=phenotype_coeffs.device)
+        P = self.rest_bones(phenotype_coeffs)
+        return self.m.get_bone_transforms(eye.expand(P.shape[0], P.shape[1], 4, 4), P)
+
+    def posed_transforms(self, pose: torch.Tensor, W0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, F, 3) parameters, (Bp, 104, 4, 4) rest bone poses of the chain (Bp = 1 or B) ->
+        (B, F, 3, 4) N_f of the free bones and (B, 104, 3) posed bone heads, equal to Anny's
+        local-ref forward kinematics (``get_bone_transforms``; tests/test_body.py) over the free
+        bones only.
+
+        Anny's chain is W_c = W_p K_c(D_c), with K_c(D) = K_c(I) [U_c^T D U_c | 0] (U: reference
+        orientations). A bone that does not move (D = I) therefore keeps its rest pose relative
+        to its nearest free ancestor f: W_c = N_f W_c^rest with N_f = W_f (W_f^rest)^-1, and
+        N_f = N_pf [Q_f | w_f - Q_f w_f], Q_f = O_f U_f^T D_f U_f O_f^T, where [O_f | w_f] =
+        W_f^rest. So the chain is 18 rigid products instead of 104 levels of 4x4s, and every
+        skinning transform is T_c = W_c P_c^-1 = N_anc(c) T_c^rest.
+        """
+        Uf = self.m.reference_bone_orientations[self.free]                              # (F, 3, 3)
+        G = Uf.transpose(-1, -2) @ rotvec_to_rotmat(self.world_rotvecs(pose)) @ Uf     # (B, F, 3, 3)
+        O, w = W0[:, self.free, :3, :3], W0[:, self.free, :3, 3]
+        Q = O @ G @ O.transpose(-1, -2)
+        q = w - (Q @ w[..., None])[..., 0]
+        Rs, ts = [], []
+        for k, pk in enumerate(self._free_parent):
+            if pk < 0:
+                Rs.append(Q[:, k]), ts.append(q[:, k])
+            else:
+                Rs.append(Rs[pk] @ Q[:, k]), ts.append(ts[pk] + (Rs[pk] @ q[:, k, :, None])[..., 0])
+        R, t = torch.stack(Rs, 1), torch.stack(ts, 1)                                  # (B, F, 3, 3), (B, F, 3)
+        heads = (R[:, self._anc] @ W0[:, :, :3, 3, None])[..., 0] + t[:, self._anc]
+        return torch.cat([R, t[..., None]], -1), heads
+
     def forward(self, pose: torch.Tensor, phenotype: torch.Tensor) -> PoseOut:
         """Keypoints, bone heads and skinning transforms of B bodies (see :class:`PoseOut`)."""
         c = self.coefficients(phenotype)
-        T, W = self.m.get_bone_transforms(self.deltas(pose), self.rest_bones(c))
-        B = T.shape[0]
+        T0, W0 = self.rest_transforms(c)
+        N, heads = self.posed_transforms(pose, W0)
         Axyz = self.A0[None, ..., :3] + torch.einsum("bc,ckjd->bkjd", c, self.Ab)
-        A = torch.cat([Axyz, self.A0[None, ..., 3:].expand(len(c), -1, -1, -1)], -1)
-        A = A.expand(B, -1, -1, -1)
-        kp = torch.einsum("bjde,bkje->bkd", T[:, self.kp_bones, :3, :], A)
-        return PoseOut(kp, W[..., :3, 3], T[..., :3, :])
+        A = torch.cat([Axyz, self.A0[None, ..., 3:].expand(len(c), -1, -1, -1)], -1)   # (Bp, K, Jk, 4)
+        # keypoint k = sum_j T_j A_kj = sum_f N_f (sum_{j of f} T_j^rest A_kj)
+        C = torch.einsum("bjde,bkje->bkjd", T0[:, self.kp_bones], A)
+        kp = torch.einsum("bfde,bkfe->bkd", N, torch.einsum("bkjd,jf->bkfd", C, self._kp_group))
+        return PoseOut(kp, heads, N, T0, self._anc)
 
     def vertices(self, pose: torch.Tensor, phenotype: torch.Tensor) -> torch.Tensor:
         """(B, 13718, 3) skinned mesh vertices (full Anny forward; no translation)."""
@@ -430,12 +485,21 @@ class Body:
             Y = (w[:, :, None] * xb[:, None, :]).reshape(len(x), -1)                     # (V, 4J)
             return (Y.T @ Y).to(self.dtype)
 
-    @staticmethod
-    def local_vertex_loss(transforms: torch.Tensor, moments: torch.Tensor, bones: torch.Tensor) -> torch.Tensor:
-        """(B, 104, 3, 4) transforms -> (B-1,) ``||V(theta_t) - V(theta_t+1)||_F^2`` (m^2), every vertex."""
-        dT = (transforms[1:, bones] - transforms[:-1, bones])                            # (B-1, J, 3, 4)
-        X = dT.permute(0, 2, 1, 3).reshape(dT.shape[0], 3, -1)                           # (B-1, 3, 4J)
-        return ((X @ moments) * X).sum((1, 2))
+    def local_vertex_loss(self, out: PoseOut, moments: torch.Tensor) -> torch.Tensor:
+        """:class:`PoseOut` of B bodies of one shape, (4J, 4J) :meth:`vertex_moments` -> (B-1,)
+        ``||V(theta_t) - V(theta_t+1)||_F^2`` (m^2), every vertex.
+
+        With T_j = N_f(j) T_j^rest (:meth:`posed_transforms`) the sum over the skinned bones'
+        dT_j M_jk dT_k^T is one over the free bones' dN_f G_fg dN_g^T, G_fg = sum over the bones
+        j of f and k of g of T_j^rest M_jk T_k^rest^T: (4F)^2 per frame instead of (4J)^2."""
+        assert out.rest.shape[0] == 1, "one body shape for the clip"
+        T0 = out.rest[0, self.skin_bones]                                                # (J, 4, 4)
+        J, F = len(T0), out.free.shape[1]
+        Z = torch.einsum("jab,jbkc,kdc->jakd", T0, moments.reshape(J, 4, J, 4), T0)
+        G = torch.einsum("jf,jakd,kg->fagd", self._skin_group, Z, self._skin_group).reshape(4 * F, 4 * F)
+        dN = out.free[1:] - out.free[:-1]                                                # (B-1, F, 3, 4)
+        X = dN.permute(0, 2, 1, 3).reshape(dN.shape[0], 3, -1)                           # (B-1, 3, 4F)
+        return ((X @ G) * X).sum((1, 2))
 
 
 def height_of(body: Body, phenotype: torch.Tensor) -> torch.Tensor:
