@@ -152,6 +152,24 @@ def test_choose_turned_rule():
     assert turned.tolist() == [True, False, False]       # lower prior wins unless its data term blew up
 
 
+def test_consistent_turns_drop_an_isolated_flip_and_keep_a_turn():
+    from scipy.spatial.transform import Rotation
+    N = 12
+    face = Rotation.from_rotvec([np.pi / 2, 0, 0])                          # facing the camera
+    a = face.as_rotvec()[None].repeat(N, 0)
+    b = (face * Rotation.from_rotvec([0, 0, np.pi])).as_rotvec()[None].repeat(N, 0)   # turned around
+    prior_a, prior_b = np.full(N, 100.0), np.full(N, 200.0)                 # facing the camera wins ...
+    prior_b[3] = 20.0                                                       # ... but one frame prefers b by 80
+    prior_b[7:] = 0.0                                                       # and the last 5 by 100 each
+    data, nkp = np.full(N, 50.0), np.full(N, 12)
+    per_frame = F.consistent_turns(prior_a, prior_b, data, data, nkp, a, b, 0.0)
+    assert per_frame.tolist() == F.choose_turned(prior_a, prior_b, data, data, nkp).tolist()
+    assert per_frame.nonzero()[0].tolist() == [3, 7, 8, 9, 10, 11]
+    kept = F.consistent_turns(prior_a, prior_b, data, data, nkp, a, b, 200.0)
+    assert kept.nonzero()[0].tolist() == [7, 8, 9, 10, 11]                 # 80 < 2 x 200: frame 3 stays; 500 > 200
+    assert F.consistent_turns(prior_a, prior_b, data, data, nkp, a, b, 600.0).sum() == 0   # 500 < 600
+
+
 def test_stage2_smooths_mocap_without_losing_accuracy(body):
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import mocap

@@ -97,6 +97,7 @@ class FitConfig:
     w_pen: float = 5.0                 # alpha1 share for interpenetration
     w_shape: float = 10.0              # shape prior, per frame with data
     flip_px: float = 100.0             # the seed's pose-flip threshold
+    flip_switch_cost: float = 500.0    # ... its choice kept consistent over time (0: per frame, as the seed)
     stage1_iters: int = 120
     stage2_iters: int = 200
     history1: int = 20                 # L-BFGS pairs kept per frame (stage 1) / for the clip (stage 2)
@@ -308,6 +309,46 @@ def choose_turned(prior_a: np.ndarray, prior_b: np.ndarray, data_a: np.ndarray, 
     return np.where(a_ok & b_ok, prior_b < prior_a, b_ok & ~a_ok)
 
 
+def consistent_turns(prior_a: np.ndarray, prior_b: np.ndarray, data_a: np.ndarray, data_b: np.ndarray,
+                     n_kp: np.ndarray, root_a: np.ndarray, root_b: np.ndarray, switch_cost: float) -> np.ndarray:
+    """The seed's pose-flip choice, consistent over time: (N,) True where b (turned around) wins.
+
+    Over the N ambiguous frames in time order, the cheapest path (Viterbi) of: each frame's
+    pose prior of its choice (a fit that got stuck, as in :func:`choose_turned`, cannot win),
+    plus ``switch_cost * (angle / pi)^2`` for the turn of the root between consecutive frames'
+    choices (``root_a``, ``root_b``: (N, 3) rotation vectors). A real turn spreads over many
+    frames and costs little; an isolated flip to the other facing costs about twice
+    ``switch_cost``, so it must lower the prior by that much. ``switch_cost = 0`` is the
+    seed's per-frame rule (:func:`choose_turned`)."""
+    from scipy.spatial.transform import Rotation
+    N = len(prior_a)
+    if N == 0:
+        return np.zeros(0, bool)
+    slack = 25.0 * n_kp
+    a_ok = data_a <= 2 * data_b + slack
+    b_ok = data_b <= 2 * data_a + slack
+    big = 1e9
+    unary = np.stack([prior_a + big * (~a_ok & b_ok), prior_b + big * ~b_ok], 1).astype(np.float64)   # (N, 2)
+    if switch_cost <= 0 or N == 1:
+        return unary[:, 1] < unary[:, 0]
+    rots = [Rotation.from_rotvec(root_a), Rotation.from_rotvec(root_b)]
+    pair = np.zeros((N - 1, 2, 2))
+    for c in range(2):
+        for d in range(2):
+            ang = (rots[c][:-1].inv() * rots[d][1:]).magnitude()
+            pair[:, c, d] = switch_cost * (ang / math.pi) ** 2
+    cost, back = unary[0].copy(), np.zeros((N, 2), np.int64)
+    for t in range(1, N):
+        c = cost[:, None] + pair[t - 1]
+        back[t] = c.argmin(0)
+        cost = c.min(0) + unary[t]
+    path = np.zeros(N, np.int64)
+    path[-1] = int(cost.argmin())
+    for t in range(N - 1, 0, -1):
+        path[t - 1] = back[t, path[t]]
+    return path == 1
+
+
 def turn_around(root: np.ndarray) -> np.ndarray:
     """(N, 3) root rotation vectors -> the same bodies turned 180 deg about their own up axis."""
     from scipy.spatial.transform import Rotation
@@ -440,7 +481,9 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
         per_frame = s1["final_losses"].cpu().numpy()
     # the seed's flip heuristic: keep the facing direction with the lower pose prior
     pos = np.searchsorted(idx, amb)
-    turned = choose_turned(prior[pos], prior[n:], data[pos], data[n:], (w[amb] > 0).sum(-1))
+    roots = x[:, :3].detach().cpu().numpy().astype(np.float64)
+    turned = consistent_turns(prior[pos], prior[n:], data[pos], data[n:], (w[amb] > 0).sum(-1), roots[pos],
+                              roots[n:], cfg.flip_switch_cost)
     sel = np.arange(n)
     sel[pos[turned]] = n + np.nonzero(turned)[0]
     xs = x[torch.as_tensor(sel, device=body.device)].detach()
