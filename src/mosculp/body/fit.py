@@ -303,10 +303,15 @@ def choose_turned(prior_a: np.ndarray, prior_b: np.ndarray, data_a: np.ndarray, 
     A fit whose data term is more than twice the other's plus 25 px^2 per keypoint has
     not explained the image (it got stuck) and cannot win on its prior.
     """
-    slack = 25.0 * n_kp
-    a_ok = data_a <= 2 * data_b + slack
-    b_ok = data_b <= 2 * data_a + slack
+    a_ok, b_ok = explained(data_a, data_b, n_kp)
     return np.where(a_ok & b_ok, prior_b < prior_a, b_ok & ~a_ok)
+
+
+def explained(data_a: np.ndarray, data_b: np.ndarray, n_kp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) data terms of two fits of the same frames, (N,) keypoints -> (a_ok, b_ok): a fit whose
+    data term is more than twice the other's plus 25 px^2 per keypoint got stuck."""
+    slack = 25.0 * n_kp
+    return data_a <= 2 * data_b + slack, data_b <= 2 * data_a + slack
 
 
 def consistent_turns(prior_a: np.ndarray, prior_b: np.ndarray, data_a: np.ndarray, data_b: np.ndarray,
@@ -321,12 +326,12 @@ def consistent_turns(prior_a: np.ndarray, prior_b: np.ndarray, data_a: np.ndarra
     ``switch_cost``, so it must lower the prior by that much. ``switch_cost = 0`` is the
     seed's per-frame rule (:func:`choose_turned`)."""
     from scipy.spatial.transform import Rotation
+
+    from ..keypoints.temporal import viterbi
     N = len(prior_a)
     if N == 0:
         return np.zeros(0, bool)
-    slack = 25.0 * n_kp
-    a_ok = data_a <= 2 * data_b + slack
-    b_ok = data_b <= 2 * data_a + slack
+    a_ok, b_ok = explained(data_a, data_b, n_kp)
     big = 1e9
     unary = np.stack([prior_a + big * (~a_ok & b_ok), prior_b + big * ~b_ok], 1).astype(np.float64)   # (N, 2)
     if switch_cost <= 0 or N == 1:
@@ -335,18 +340,8 @@ def consistent_turns(prior_a: np.ndarray, prior_b: np.ndarray, data_a: np.ndarra
     pair = np.zeros((N - 1, 2, 2))
     for c in range(2):
         for d in range(2):
-            ang = (rots[c][:-1].inv() * rots[d][1:]).magnitude()
-            pair[:, c, d] = switch_cost * (ang / math.pi) ** 2
-    cost, back = unary[0].copy(), np.zeros((N, 2), np.int64)
-    for t in range(1, N):
-        c = cost[:, None] + pair[t - 1]
-        back[t] = c.argmin(0)
-        cost = c.min(0) + unary[t]
-    path = np.zeros(N, np.int64)
-    path[-1] = int(cost.argmin())
-    for t in range(N - 1, 0, -1):
-        path[t - 1] = back[t, path[t]]
-    return path == 1
+            pair[:, c, d] = switch_cost * ((rots[c][:-1].inv() * rots[d][1:]).magnitude() / math.pi) ** 2
+    return viterbi(unary, pair) == 1
 
 
 def turn_around(root: np.ndarray) -> np.ndarray:
@@ -479,7 +474,7 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
         prior = tm["pose"].cpu().numpy()
         data = tm["data"].cpu().numpy()
         per_frame = s1["final_losses"].cpu().numpy()
-    # the seed's flip heuristic: keep the facing direction with the lower pose prior
+    # the seed's flip heuristic: keep the facing direction with the lower pose prior, consistently over time
     pos = np.searchsorted(idx, amb)
     roots = x[:, :3].detach().cpu().numpy().astype(np.float64)
     turned = consistent_turns(prior[pos], prior[n:], data[pos], data[n:], (w[amb] > 0).sum(-1), roots[pos],

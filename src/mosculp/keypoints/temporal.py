@@ -178,6 +178,23 @@ def _interpolate(xy: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return out
 
 
+def viterbi(unary: np.ndarray, pairwise: np.ndarray) -> np.ndarray:
+    """The cheapest path of states: (T, S) costs per frame and state, (T-1, S, S) transition
+    costs ``[t, previous state, state]`` -> (T,) int states (ties: the lower state)."""
+    t_n = len(unary)
+    cost = np.asarray(unary[0], np.float64).copy()
+    back = np.zeros(unary.shape, int)
+    for t in range(1, t_n):
+        tot = cost[:, None] + pairwise[t - 1]
+        back[t] = tot.argmin(0)
+        cost = tot.min(0) + unary[t]
+    s = np.zeros(t_n, int)
+    s[-1] = int(cost.argmin())
+    for t in range(t_n - 1, 0, -1):
+        s[t - 1] = back[t, s[t]]
+    return s
+
+
 def swap_viterbi(peaks: np.ndarray, valid: np.ndarray, scale: np.ndarray, pairs, penalty: float,
                  fixed: np.ndarray | None = None) -> np.ndarray:
     """Which frames have their left/right labels swapped, for one group of pairs.
@@ -192,15 +209,12 @@ def swap_viterbi(peaks: np.ndarray, valid: np.ndarray, scale: np.ndarray, pairs,
     if t_n < 2:
         return np.zeros(t_n, bool)
     li = np.array([p[0] for p in pairs]); ri = np.array([p[1] for p in pairs])
-    cost = np.zeros((t_n, 2))
-    back = np.zeros((t_n, 2), int)
-    cost[0, 1] = penalty
     unary = np.array([0.0, penalty])
     if fixed is not None:
         unary_t = np.where(fixed[:, None], np.array([0.0, 1e9]), unary)
     else:
         unary_t = np.broadcast_to(unary, (t_n, 2))
-    cost[0] = unary_t[0]
+    trans = np.zeros((t_n - 1, 2, 2))
     for t in range(1, t_n):
         s2 = max(scale[t], 1.0) ** 2
 
@@ -211,15 +225,8 @@ def swap_viterbi(peaks: np.ndarray, valid: np.ndarray, scale: np.ndarray, pairs,
 
         same = d(li, li) + d(ri, ri)  # labels kept (or both frames swapped)
         cross = d(li, ri) + d(ri, li)  # labels flip between the frames
-        trans = np.array([[same, cross], [cross, same]])  # [prev state, state]
-        tot = cost[t - 1][:, None] + trans
-        back[t] = tot.argmin(0)
-        cost[t] = tot.min(0) + unary_t[t]
-    s = np.zeros(t_n, int)
-    s[-1] = int(cost[-1].argmin())
-    for t in range(t_n - 1, 0, -1):
-        s[t - 1] = back[t, s[t]]
-    return s.astype(bool)
+        trans[t - 1] = [[same, cross], [cross, same]]  # [prev state, state]
+    return viterbi(unary_t, trans).astype(bool)
 
 
 def estimate_motion(peaks: np.ndarray, valid: np.ndarray, segments, floor: float, cap: float
