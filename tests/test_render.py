@@ -89,6 +89,45 @@ def test_front_mrf_follows_depth_and_removes_speckle():
     assert flips(smooth) < 0.3 * flips(raw)
 
 
+def test_front_mrf_is_the_exact_minimum_of_its_energy():
+    """On small grids, brute force over every labelling: front_mrf's labelling has the least
+    Potts energy (logistic unary, beta per disagreeing 4-neighbour pair, single-layer pixels
+    fixed, pixels with neither layer left out). A block of weakly "A nearer" pixels inside
+    strongly "B nearer" ones is one an exact minimum turns over and pixel-wise ICM does not."""
+    import itertools
+    rng = np.random.default_rng(3)
+    sigma, beta = 0.03, 1.5
+    for trial in range(4):
+        H, W = 4, 4
+        a = 3.0 + rng.normal(0, 0.04, (H, W))
+        b = 3.0 + rng.normal(0, 0.04, (H, W))
+        if trial >= 2:                                                       # the block
+            a[:], b[:] = 3.0 + 0.15, 3.0
+            a[1:3, 1:3] = 3.0 - 0.05 * (trial - 1)
+        a[0, 0] = np.inf                                                     # B only: fixed to B
+        b[3, 3] = np.inf                                                     # A only: fixed to A
+        if trial % 2:
+            a[0, 3] = b[0, 3] = np.inf                                       # neither
+        valid = np.isfinite(a) | np.isfinite(b)
+        both = np.isfinite(a) & np.isfinite(b)
+        with np.errstate(invalid="ignore"):
+            d = np.where(both, (b - a) / sigma, 0)
+
+        def energy(lab):
+            e = np.where(both, np.where(lab, np.logaddexp(0, -d), np.logaddexp(0, d)), 0).sum()
+            e += beta * ((lab[1:] != lab[:-1]) & valid[1:] & valid[:-1]).sum()
+            return e + beta * ((lab[:, 1:] != lab[:, :-1]) & valid[:, 1:] & valid[:, :-1]).sum()
+        idx = np.flatnonzero(both)
+        best = np.inf
+        for bits in itertools.product((False, True), repeat=len(idx)):
+            lab = np.isfinite(a) & ~np.isfinite(b)
+            lab.flat[idx] = bits
+            best = min(best, energy(lab))
+        win = front_mrf(a.astype(np.float32), b.astype(np.float32), sigma=sigma, beta=beta)
+        assert not win[0, 0] and win[3, 3]
+        assert energy(win) == pytest.approx(best, abs=1e-6), trial
+
+
 def test_bad_render_requests_are_clear_errors(tmp_path):
     r = subprocess.run([sys.executable, "-m", "mosculp.cli", "render", str(tmp_path)], capture_output=True, text=True)
     assert r.returncode == 2 and "mosculp fit" in r.stderr and "Traceback" not in r.stderr

@@ -32,49 +32,49 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
     return 1.0 if u == 0 else float(np.logical_and(a, b).sum() / u)
 
 
-def front_mrf(front_depth: np.ndarray, back_depth: np.ndarray, sigma: float = 0.03, beta: float = 1.5,
-              iters: int = 6) -> np.ndarray:
+def front_mrf(front_depth: np.ndarray, back_depth: np.ndarray, sigma: float = 0.03, beta: float = 1.5) -> np.ndarray:
     """Where layer A (``front_depth``) is in front of layer B: a binary MRF over the pixels where
-    both are present, unary cost from the depth difference (logistic, ``sigma`` m), Potts
-    pairwise cost ``beta`` per 4-neighbour with another label, minimised by checkerboard ICM.
-    Where only one layer is present the answer is that layer. Returns (H, W) bool: A wins."""
+    both are present, unary cost from the depth difference (logistic, ``sigma`` m: -log of the
+    probability that A is nearer), Potts pairwise cost ``beta`` per pair of 4-neighbours with
+    different labels. Where only one layer is present the answer is that layer, and those pixels
+    are fixed neighbours of the overlap; pixels with neither layer have no neighbours.
+
+    The binary Potts energy is submodular, so its exact minimum is one s-t minimum cut
+    (PyMaxflow's Boykov-Kolmogorov solver) over the overlap's bounding box. (Checkerboard ICM,
+    used before, stopped at local minima that keep speckles: benchmarks/end_to_end.py's
+    front/behind agreement with it was 0.3-3.5 points lower, docs/render.md.)
+    Returns (H, W) bool: A wins."""
+    import maxflow
+
     a, b = np.isfinite(front_depth), np.isfinite(back_depth)
     win = a & ~b
     both = a & b
     if not both.any():
         return win
     ys, xs = np.nonzero(both)
-    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    H0, W0 = both.shape                                                      # the box and a fixed rim
+    y0, y1, x0, x1 = max(ys.min() - 1, 0), min(ys.max() + 2, H0), max(xs.min() - 1, 0), min(xs.max() + 2, W0)
+    fa, fb, m = a[y0:y1, x0:x1], b[y0:y1, x0:x1], both[y0:y1, x0:x1]
     with np.errstate(invalid="ignore"):
         d = (back_depth[y0:y1, x0:x1] - front_depth[y0:y1, x0:x1]) / sigma  # > 0: A nearer
-    d = np.where(np.isfinite(d), d, 0.0)
-    d = np.clip(d, -50, 50)
-    cost_a = np.logaddexp(0, -d)                                            # -log sigmoid(d)
-    cost_b = np.logaddexp(0, d)
-    m = both[y0:y1, x0:x1]
-    from scipy.ndimage import uniform_filter
-    lab = uniform_filter(np.where(m, d, 0.0), 5) > 0                       # start from the locally averaged vote
-    fixed_a = (a & ~b)[y0:y1, x0:x1]                                        # neighbours outside the overlap
-    H, W = lab.shape
-    yy, xx = np.mgrid[0:H, 0:W]
-    for _ in range(iters):
-        for parity in (0, 1):
-            la = np.where(m, lab, fixed_a).astype(np.float32)
-            valid = (m | fixed_a | (~np.isfinite(front_depth[y0:y1, x0:x1]) & np.isfinite(back_depth[y0:y1, x0:x1])))
-            n_a = np.zeros((H, W), np.float32)
-            n_all = np.zeros((H, W), np.float32)
-            for sl_dst, sl_src in (((slice(1, None), slice(None)), (slice(None, -1), slice(None))),
-                                   ((slice(None, -1), slice(None)), (slice(1, None), slice(None))),
-                                   ((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
-                                   ((slice(None), slice(None, -1)), (slice(None), slice(1, None)))):
-                n_a[sl_dst] += la[sl_src] * valid[sl_src]
-                n_all[sl_dst] += valid[sl_src]
-            e_a = cost_a + beta * (n_all - n_a)
-            e_b = cost_b + beta * n_a
-            upd = m & ((yy + xx) % 2 == parity)
-            lab = np.where(upd, e_a < e_b, lab)
+    d = np.clip(np.where(m, d, 0.0), -50, 50)
+    valid = (fa | fb).astype(np.float64)
+    g = maxflow.Graph[float]()
+    ids = g.add_grid_nodes(m.shape)
+    right = np.zeros_like(valid)
+    right[:, :-1] = valid[:, :-1] * valid[:, 1:]
+    down = np.zeros_like(valid)
+    down[:-1] = valid[:-1] * valid[1:]
+    g.add_grid_edges(ids, beta * right, np.array([[0, 0, 0], [0, 0, 1], [0, 0, 0]]), symmetric=True)
+    g.add_grid_edges(ids, beta * down, np.array([[0, 0, 0], [0, 0, 0], [0, 1, 0]]), symmetric=True)
+    fixed = 1e9
+    # source side = A. A node on the sink side (B) cuts its source capacity: the cost of B.
+    cost_b, cost_a = np.logaddexp(0, d), np.logaddexp(0, -d)
+    g.add_grid_tedges(ids, np.where(m, cost_b, np.where(fa & ~fb, fixed, 0.0)),
+                      np.where(m, cost_a, np.where(fb & ~fa, fixed, 0.0)))
+    g.maxflow()
     win = win.copy()
-    win[y0:y1, x0:x1] |= m & lab
+    win[y0:y1, x0:x1] |= m & ~g.get_grid_segments(ids)
     return win
 
 
