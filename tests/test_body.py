@@ -60,17 +60,24 @@ def test_pose_prior_by_hand_and_anatomical_limits(body):
 
 
 def test_fast_keypoints_bone_heads_and_transforms_equal_annys_full_forward(body):
+    """Equal in float64 (to rounding); in float32 ours stays within 1e-6 m of that. (Anny's own
+    float32 forward is the less exact one: 1.2e-5 m at the right ear on one machine.)"""
     import anny
+    from mosculp.body.model import Body
+    b64 = Body("cpu", torch.float64)
     torch.manual_seed(0)
-    pose = torch.randn(3, len(FREE_BONES), 3) * 0.3
-    ph = torch.rand(3, 6)
-    o = body.forward(pose, ph)
-    out = body.m(pose_parameters=body.deltas(pose), phenotype_kwargs=ph)
-    kp = anny.KeypointsRegressor.coco(body.m)(out)
-    assert (kp - o.keypoints).abs().max().item() < 1e-5
-    assert (out["bone_poses"][..., :3, 3] - o.heads).abs().max().item() < 1e-5
-    T, _ = body.m.get_bone_transforms(body.deltas(pose), body.rest_bones(body.coefficients(ph)))   # Anny's chain
-    assert (T[..., :3, :] - o.transforms).abs().max().item() < 1e-5
+    pose = torch.randn(3, len(FREE_BONES), 3).double() * 0.3
+    ph = torch.rand(3, 6).double()
+    o = b64.forward(pose, ph)
+    out = b64.m(pose_parameters=b64.deltas(pose), phenotype_kwargs=ph)
+    kp = anny.KeypointsRegressor.coco(b64.m)(out)
+    assert (kp - o.keypoints).abs().max().item() < 1e-9
+    assert (out["bone_poses"][..., :3, 3] - o.heads).abs().max().item() < 1e-9
+    T, _ = b64.m.get_bone_transforms(b64.deltas(pose), b64.rest_bones(b64.coefficients(ph)))   # Anny's chain
+    assert (T[..., :3, :] - o.transforms).abs().max().item() < 1e-9
+    o32 = body.forward(pose.float(), ph.float())
+    assert (o32.keypoints.double() - o.keypoints).abs().max().item() < 1e-6
+    assert (o32.heads.double() - o.heads).abs().max().item() < 1e-6
     assert tuple(COCO23) == tuple(anny.KeypointsRegressor.coco(body.m).labels)
 
 

@@ -71,11 +71,11 @@ def test_toggling_a_part_changes_only_its_pixels(preview):
     was = lay["part"] == p
     print(f"part {ATOMIC_NAMES[p]}: visible {was.sum()} px, changed {changed.sum()} px")
     assert changed.sum() > 1000
-    # outside the part only the front/behind MRF's decision may move, a few pixels around it
-    # (its Potts smoothing: 6 sweeps), and only where a person is
+    # outside the part only the front/behind MRF's decision may move, near it (its exact Potts
+    # minimum over the overlap; 2026-12-17: 35 px, at most 13 px away), and only where a person is
     outside = changed & ~was
     print(f"changed outside the part: {outside.sum()} px")
-    assert not (changed & ~binary_dilation(was, iterations=8)).any()
+    assert not (changed & ~binary_dilation(was, iterations=16)).any()
     assert outside.sum() < 0.01 * changed.sum() and np.isfinite(lay["person_depth"][outside]).all()
 
 
