@@ -67,7 +67,12 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--clips", default=",".join(mocap.CLIPS))
     ap.add_argument("--frames", type=int, default=0, help="use only the first N frames of each clip")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="a FitConfig field to change (numbers), e.g. --set lam_global=0.1; repeatable")
     args = ap.parse_args()
+    changes = {k: float(v) for k, v in (a.split("=", 1) for a in args.set)}
+    if changes:
+        print(f"FitConfig changes: {changes}")
     if not mocap.DATA.exists():
         print(f"skipped: {mocap.DATA} is absent")
         return 0
@@ -82,7 +87,7 @@ def main() -> int:
         trk, X, _ = mocap.synthetic_track(J, names, fps, sigma=3.0, drop=0.05, seed=0)
         ci = mocap.coco_index(names)
         t = time.perf_counter()
-        fit = fit_body(trk, FitConfig(window=max(len(J), 300)), body=body)   # one window: both stages kept
+        fit = fit_body(trk, FitConfig(window=max(len(J), 300), **changes), body=body)   # one window: both stages kept
         el = time.perf_counter() - t
         for stage, P in (("1", fit.stage1_keypoints3d[:, ci]), ("2", fit.keypoints3d[:, ci])):
             m = metrics(P.astype(np.float64), X, J, fps)
