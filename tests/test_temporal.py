@@ -124,3 +124,19 @@ def test_long_stretches_in_overlapping_windows_match_one_pass(synthetic):
     assert np.isfinite(d).all() and np.percentile(d, 99) < 0.5
     assert (d > 2.0).mean() < 0.002
     assert _err(win.keypoints, info["truth"]) < 1.02 * _err(one.keypoints, info["truth"])
+
+
+def test_parallel_map_children_die_on_sigterm_whatever_the_parent_does():
+    """A forked pool child inherits its parent's SIGTERM handler. Inside a Ray worker that handler
+    kept a child alive that was waiting on a lock a terminated sibling held, and
+    ``Pool.terminate`` waited on it forever (the batch test hung). The children reset it."""
+    import subprocess
+    import sys
+    code = ("import os, signal; signal.signal(signal.SIGTERM, lambda *a: None)\n"
+            "from mosculp.keypoints.temporal import _parallel_map\n"
+            "f = lambda i: (os.getpid(), signal.getsignal(signal.SIGTERM) == signal.SIG_DFL)\n"
+            "r = list(_parallel_map(f, range(8), 2))\n"
+            "print(all(ok for _, ok in r), len({p for p, _ in r} - {os.getpid()}) > 0)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["True", "True"], r.stdout

@@ -409,6 +409,14 @@ def _run_task(i):
     return _TASK(i)
 
 
+def _child_init():
+    """A pool child's SIGTERM back to the default (exit). A forked child inherits its parent's
+    handler; inside a Ray worker that handler does not end the child, so ``Pool.terminate`` waited
+    on it forever (the batch test hung once, 2026-12-17: the child idle in the task queue's lock)."""
+    import signal
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def _parallel_map(fn, items, workers: int):
     """``map(fn, items)`` over ``workers`` forked processes (in order); serial where fork is unavailable."""
     import multiprocessing as mp
@@ -428,7 +436,7 @@ def _parallel_map(fn, items, workers: int):
         # before the fork (the children inherit it); touching a copied thread pool after fork can hang.
         with threadpool_limits(1):
             cv2.setNumThreads(1)
-            with mp.get_context("fork").Pool(workers) as pool:
+            with mp.get_context("fork").Pool(workers, initializer=_child_init) as pool:
                 yield from pool.imap(_run_task, items)
     finally:
         cv2.setNumThreads(cv_threads)
