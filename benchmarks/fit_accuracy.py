@@ -70,7 +70,8 @@ def main() -> int:
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a FitConfig field to change (numbers), e.g. --set lam_global=0.1; repeatable")
     args = ap.parse_args()
-    changes = {k: float(v) for k, v in (a.split("=", 1) for a in args.set)}
+    base = FitConfig()
+    changes = {k: type(getattr(base, k))(float(v)) for k, v in (a.split("=", 1) for a in args.set)}
     if changes:
         print(f"FitConfig changes: {changes}")
     if not mocap.DATA.exists():

@@ -73,7 +73,6 @@ def front_mrf(front_depth: np.ndarray, back_depth: np.ndarray, sigma: float = 0.
     g.add_grid_tedges(ids, np.where(m, cost_b, np.where(fa & ~fb, fixed, 0.0)),
                       np.where(m, cost_a, np.where(fb & ~fa, fixed, 0.0)))
     g.maxflow()
-    win = win.copy()
     win[y0:y1, x0:x1] |= m & ~g.get_grid_segments(ids)
     return win
 
