@@ -4,7 +4,7 @@ depth error of the root, and the share of the still's pixels whose front/behind 
 matches the true depth order (the true sculpture vs the true person, ties within 3 cm left out).
 
 Clips: Anny retargeted to the real mocap in ../shared/data/mocap (walk, run, dance, hop;
-benchmarks/mocap_clips.py), seen by a known camera, rendered textured in a room; and the
+mosculp.testing.mocap_clips), seen by a known camera, rendered textured in a room; and the
 built-in demo (authored dance, `mosculp demo`'s input). Each is rendered into a temporary
 folder, then `mosculp run` goes from its pixels to the still.
 
@@ -29,8 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from fit_accuracy import procrustes  # noqa: E402
+from mosculp.testing.fit_metrics import procrustes
 
 L_HIP, R_HIP = 11, 12                   # COCO order
 
@@ -65,8 +64,10 @@ def truth_fit_agreement(wd: Path, parts: str, body) -> float:
     docstring), in ``wd / "truth_fit"``."""
     from mosculp.body.fit import BodyFit
     from mosculp.render.evaluate import still_depth_order
-    from mosculp.render.stage import RenderConfig, render
-    from mosculp.sculpture.build import SculptConfig, sculpt
+    from mosculp.config import RenderConfig
+    from mosculp.stages.render import run as render
+    from mosculp.config import SculptConfig
+    from mosculp.stages.sculpt import run as sculpt
     dst = wd / "truth_fit"
     dst.mkdir(exist_ok=True)
     for f in ("detections.npz", "track.json"):                   # what sculpt and render read besides the fit
@@ -74,7 +75,7 @@ def truth_fit_agreement(wd: Path, parts: str, body) -> float:
             shutil.copy(wd / f, dst / f)
     truth = BodyFit.load(wd / "demo_truth.npz")
     truth.save(dst / "body.npz", body)
-    sculpt(dst, SculptConfig(parts=parts, formats=("glb",), collection=0), progress=False)
+    sculpt(dst, SculptConfig(parts=parts, formats=("glb",), collection=0))
     render(dst, RenderConfig(outputs=("still",)), progress=False, body=body)
     return still_depth_order(dst, truth, body)["agreement"]
 
@@ -89,7 +90,7 @@ def main() -> int:
     a = ap.parse_args()
     from mosculp.body.model import Body
     from mosculp.demo import make_demo_clip, render_body_clip
-    from mocap_clips import mocap_truth
+    from mosculp.testing.mocap_clips import mocap_truth
 
     root_dir = Path(a.workdir) if a.workdir else Path(tempfile.mkdtemp(prefix="e2e_"))
     body = Body("cpu")

@@ -19,18 +19,15 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from mosculp.body.fit import FitConfig, fit_body
-from mosculp.body.model import Body, PoseOut, _quiet_stdout
+from mosculp.body.model import Body, PoseOut, quiet_stdout
 from mosculp.keypoints.temporal import Track
-
-CLIP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "clips" / "dance_studio.mp4"
+from mosculp.testing.data import clip_workdir
 
 
 class FullMeshBody(Body):
@@ -42,7 +39,7 @@ class FullMeshBody(Body):
         self.kr = anny.KeypointsRegressor.coco(self.m)
 
     def forward(self, pose, phenotype):
-        with _quiet_stdout():
+        with quiet_stdout():
             out = self.m(pose_parameters=self.deltas(pose), phenotype_kwargs=phenotype)
         return PoseOut(self.kr(out), out["bone_poses"][..., :3, 3])          # stage 1 needs no transforms
 
@@ -58,14 +55,9 @@ def main() -> int:
     ap.add_argument("--workdir", default=None)
     ap.add_argument("--baseline-frames", type=int, default=12)
     args = ap.parse_args()
-    wd = Path(args.workdir) if args.workdir else None
-    if wd is None or not (wd / "keypoints.npz").exists():
-        if not CLIP.exists():
-            print(f"skipped: {CLIP} is absent")
-            return 0
-        from mosculp.pipeline import TrackConfig, track
-        wd = wd or Path(tempfile.mkdtemp(prefix="fit_speed_"))
-        track(CLIP, wd, TrackConfig(overlay=False), progress=False)
+    wd = clip_workdir(args.workdir, "keypoints.npz", ("track",), prefix="fit_speed_")
+    if wd is None:
+        return 0
     trk = Track.load(wd / "keypoints.npz")
     print(f"input: {wd}/keypoints.npz, {trk.num_frames} frames {trk.image_size[0]}x{trk.image_size[1]}; "
           f"torch threads {torch.get_num_threads()}")

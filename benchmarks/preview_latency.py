@@ -5,7 +5,7 @@
 WORKDIR: a folder where ``mosculp render`` has run (the still's plate and keyframes cached). Times
 the construction of a Preview, then ``--changes`` style changes (cycling part toggles, materials,
 lights, transparency, specularity, keyframes, span, background), each a new style; prints the
-median and 95th percentile, and the ratio to one full ``stage.render(..., outputs=("still",))``
+median and 95th percentile, and the ratio to one full render stage (``outputs=("still",)``)
 measured in the same run (on a copy of the folder, so WORKDIR is not rewritten), and the mean
 absolute difference of the default style against that still.
 """
@@ -49,7 +49,8 @@ def main(argv=None) -> dict:
     a = ap.parse_args(argv)
 
     from mosculp.render.preview import Preview
-    from mosculp.render.stage import RenderConfig, render
+    from mosculp.config import RenderConfig
+    from mosculp.stages.render import run as render
 
     t0 = time.perf_counter()
     pv = Preview(a.workdir, device=a.device, size=a.size)
@@ -72,7 +73,7 @@ def main(argv=None) -> dict:
             t0 = time.perf_counter()
             st = render(wd, RenderConfig(outputs=("still",), device=a.device, size=a.size))
             still_s.append(time.perf_counter() - t0)
-            still_only.append(sum(st["seconds"].values()))
+            still_only.append(sum(st.seconds.values()))
         import cv2
         still = cv2.cvtColor(cv2.imread(str(wd / "render" / "still.png")), cv2.COLOR_BGR2RGB)
     mad = float(np.abs(default.astype(int) - still).mean())

@@ -20,7 +20,9 @@ import tempfile
 import time
 from pathlib import Path
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "clips"
+from mosculp.testing.data import SHARED_DATA
+
+DATA = SHARED_DATA / "clips"
 
 
 def cli(*a, timeout=3600):
@@ -36,7 +38,9 @@ def main() -> int:
     ap.add_argument("--frames", default="100,200,300")
     ap.add_argument("--run-clip", action="store_true", help="also time `mosculp run` on taiji's first 10 s")
     a = ap.parse_args()
-    from mosculp.render.stage import RenderConfig, Scene, growing, still
+    from mosculp.config import RenderConfig
+    from mosculp.render.outputs import growing, still
+    from mosculp.render.scene import Scene
 
     wd = Path(a.workdir) if a.workdir else Path(tempfile.mkdtemp(prefix="render_speed_"))
     if not (wd / "sculpture" / "display.npz").exists():

@@ -28,8 +28,9 @@ import threading
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-SOURCE = ROOT.parent / "shared" / "data" / "clips" / "taiji.mp4"
+from mosculp.testing.data import SHARED_DATA
+
+SOURCE = SHARED_DATA / "clips" / "taiji.mp4"
 
 
 def ping_pong(source: Path, n: int, out: Path) -> Path:

@@ -16,11 +16,9 @@ import json
 import resource
 import subprocess
 import sys
-import tempfile
 import time
-from pathlib import Path
 
-CLIP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "clips" / "dance_studio.mp4"
+from mosculp.testing.data import clip_workdir
 
 
 def run(cmd, timeout):
@@ -43,14 +41,9 @@ def main() -> int:
     ap.add_argument("--to", default=None, help="last frame (default: the whole clip)")
     ap.add_argument("--timeout", type=int, default=900)
     args = ap.parse_args()
-    wd = Path(args.workdir) if args.workdir else None
-    if wd is None or not (wd / "body.npz").exists():
-        if not CLIP.exists():
-            print(f"skipped: {CLIP} is absent")
-            return 0
-        wd = wd or Path(tempfile.mkdtemp(prefix="sculpt_speed_"))
-        for step in (["track", str(CLIP), "-o", str(wd), "--no-overlay", "-q"], ["fit", str(wd), "-q"]):
-            subprocess.run([sys.executable, "-m", "mosculp.cli", *step], check=True)
+    wd = clip_workdir(args.workdir, "body.npz", ("track", "fit"), prefix="sculpt_speed_")
+    if wd is None:
+        return 0
     print(f"input: {wd}/body.npz; whole body, 5 mm voxels, 1 cm tolerance; peak memory = the child's max RSS "
           "(ru_maxrss is a high-water mark: a later method only shows when it exceeds an earlier one)")
     rows = []

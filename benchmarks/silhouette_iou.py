@@ -18,7 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "clips"
+from mosculp.testing.data import SHARED_DATA
+
+DATA = SHARED_DATA / "clips"
 
 
 def main() -> int:

@@ -1,11 +1,11 @@
 """How well the temporal stage recovers 2D joints: synthetic detections from real mocap.
 
-For each mocap clip (``shared/data/mocap/joints/*.npz``), ``synthetic.py``
+For each mocap clip (``shared/data/mocap/joints/*.npz``), ``mosculp.testing.synthetic``
 films the 33 BlazePose joints with a virtual 1280x720 camera at 30 fps and
 builds BlazePose-like heatmaps with noise, dropped joints, spurious peaks
 and injected left/right swaps. Each method turns those detections back into
 keypoints; we score them against the mocap truth on the 13 joints that are
-real mocap joints (``synthetic.EVAL_JOINT_NAMES``).
+real mocap joints (``EVAL_JOINT_NAMES`` there).
 
 Methods:
 
@@ -35,7 +35,6 @@ Run: ``python3 benchmarks/track_accuracy.py [--clips walk run] [--frames N] [--s
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -43,13 +42,13 @@ from pathlib import Path
 import numpy as np
 from scipy.signal import savgol_filter
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from synthetic import EVAL_JOINT_NAMES, EVAL_JOINTS, EVAL_PAIRS, mocap_clip, synth_detections  # noqa: E402
+from mosculp.keypoints.skeleton import JOINT_NAMES
+from mosculp.keypoints.temporal import TemporalConfig, heatmap_peaks, refine
+from mosculp.testing.data import SHARED_DATA
+from mosculp.testing.synthetic import (EVAL_JOINT_NAMES, EVAL_JOINTS, EVAL_PAIRS, mocap_clip, swapped_pairs,
+                                       synth_detections)
 
-from mosculp.keypoints.skeleton import JOINT_NAMES  # noqa: E402
-from mosculp.keypoints.temporal import TemporalConfig, heatmap_peaks, refine  # noqa: E402
-
-DEFAULT_MOCAP = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap" / "joints"
+DEFAULT_MOCAP = SHARED_DATA / "mocap" / "joints"
 FAST_PX = 15.0  # px/frame: "fast" joint motion at 30 fps (450 px/s)
 LOST_PX = 30.0  # px: an estimate this far off is on the wrong thing
 # One Euro settings, tuned once on the walk clip (seed 0) with ``--tune-one-euro walk``: the error is
@@ -125,14 +124,6 @@ def joint_errors(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """``(T, K)`` px distance on the scored joints (NaN where the estimate is)."""
     j = list(EVAL_JOINTS)
     return np.linalg.norm(np.asarray(est, np.float64)[:, j] - truth[:, j], axis=-1)
-
-
-def swapped_pairs(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """``(T, P) bool``: for each of EVAL_PAIRS, the estimate is nearer the mirrored truth:
-    ``|L - R*| + |R - L*| < |L - L*| + |R - R*|``."""
-    li, ri = [p[0] for p in EVAL_PAIRS], [p[1] for p in EVAL_PAIRS]
-    d = lambda a, b: np.linalg.norm(est[:, a] - truth[:, b], axis=-1)  # noqa: E731
-    return d(li, ri) + d(ri, li) < d(li, li) + d(ri, ri)
 
 
 def separable_pairs(truth: np.ndarray, min_sep: float) -> np.ndarray:

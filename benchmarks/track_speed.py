@@ -17,7 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "clips" / "taiji.mp4"
+from mosculp.testing.data import SHARED_DATA
+
+DEFAULT = SHARED_DATA / "clips" / "taiji.mp4"
 
 
 def reference_forward(det, j: int, stride: float, sigma: float, frames: range) -> np.ndarray:

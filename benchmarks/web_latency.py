@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import requests
 
-CLIP = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "clips" / "dance_studio.mp4"
+from mosculp.testing.data import DANCE_CLIP
 
 
 def changes(style: dict) -> list[dict]:
@@ -81,9 +81,9 @@ def main() -> None:
     try:
         job = args.job or finished_job(url)
         if job is None:
-            print(f"no finished job: running {args.frames} frames of {CLIP.name} (minutes) ...", flush=True)
-            with open(CLIP, "rb") as f:
-                job = requests.post(f"{url}/api/jobs", params={"name": CLIP.name, "end": args.frames}, data=f,
+            print(f"no finished job: running {args.frames} frames of {DANCE_CLIP.name} (minutes) ...", flush=True)
+            with open(DANCE_CLIP, "rb") as f:
+                job = requests.post(f"{url}/api/jobs", params={"name": DANCE_CLIP.name, "end": args.frames}, data=f,
                                     timeout=120).json()["id"]
             t0 = time.perf_counter()
             while (j := requests.get(f"{url}/api/jobs/{job}", timeout=30).json())["status"] not in ("done", "failed"):

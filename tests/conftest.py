@@ -9,8 +9,9 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
         os.environ.setdefault(var, "1")
 
+from mosculp.testing.data import SHARED_DATA  # noqa: E402  (importing mosculp loads numpy: after the settings)
+
 ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = Path(os.environ.get("MOSCULP_SHARED_DATA", ROOT.parent / "shared" / "data"))
 
 
 def shared(*parts: str) -> Path:

@@ -12,13 +12,14 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import SHARED_DATA
-from helpers import (assert_user_error, error_lines, level_frames, patch_rotation, run_cli, truncate, write_clip,
-                     write_empty_clip)
 from mosculp import pipeline
+from mosculp.config import TrackConfig
 from mosculp.errors import MosculpError, NoPersonError, VideoError
 from mosculp.keypoints.blazepose import DetectorConfig
 from mosculp.keypoints.temporal import Track
+from mosculp.testing.cli import assert_user_error, error_lines, run_cli
+from mosculp.testing.clips import level_frames, patch_rotation, truncate, write_clip, write_empty_clip
+from mosculp.testing.data import SHARED_DATA
 
 # real clips: the tests that cut frames from them skip when they are absent (_frames); the rest
 # of the matrix needs none (a module-level skip here used to break collection without them)
@@ -42,7 +43,7 @@ def _run(tmp_path, video, *extra, timeout=900):
 
 
 def _api_track(video, wd, **kw):
-    return pipeline.track(video, wd, pipeline.TrackConfig(overlay=False, **kw), progress=False)
+    return pipeline.track(video, wd, TrackConfig(overlay=False, **kw), progress=False)
 
 
 # ---- not a video / truncated / zero frames: a clear error before any model loads ----------------

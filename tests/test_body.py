@@ -14,7 +14,7 @@ from mosculp.body.model import COCO23, FREE_BONES, KP, SPHERES, COLLIDING
 from mosculp.keypoints.skeleton import JOINT
 from mosculp.keypoints.temporal import Track
 
-from conftest import ROOT, shared
+from conftest import shared
 
 
 def test_geman_mcclure_and_data_term_by_hand():
@@ -178,9 +178,8 @@ def test_consistent_turns_drop_an_isolated_flip_and_keep_a_turn():
 
 
 def test_stage2_smooths_mocap_without_losing_accuracy(body):
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    import mocap
-    import fit_accuracy as FA
+    from mosculp.testing import fit_metrics as FA
+    from mosculp.testing import mocap
     shared("mocap", "joints", "amp_humanoid_walk_joints.npz")
     J, names, fps = mocap.load("walk")
     J = J[:40]
@@ -270,8 +269,7 @@ def test_matmul_kinematics_patch_is_exact(body):
 
 
 def test_frames_without_a_person_are_filled_smoothly_and_flagged(body):
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    import mocap
+    from mosculp.testing import mocap
     shared("mocap", "joints", "amp_humanoid_walk_joints.npz")
     J, names, fps = mocap.load("walk")
     trk, X, _ = mocap.synthetic_track(J[:30], names, fps, seed=2)

@@ -7,8 +7,8 @@ import cv2
 import numpy as np
 import pytest
 
-from helpers import (assert_user_error, error_lines, level_frames, run_cli, truncate, write_clip,
-                     write_empty_clip, write_images)
+from mosculp.testing.cli import assert_user_error, error_lines, run_cli
+from mosculp.testing.clips import level_frames, truncate, write_clip, write_empty_clip, write_images
 
 
 def _track(tmp_path, video, *extra):

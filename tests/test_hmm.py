@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from mosculp.keypoints.hmm import Grid, argmax_location, backward_marginals, dense_transition, forward, gaussian_kernel
+from mosculp.keypoints.hmm import (ImageGrid, argmax_location, backward_marginals, dense_transition, forward,
+                                   gaussian_kernel)
 
 
 def _random_emissions(rng, t, rows, cols):
@@ -39,7 +40,7 @@ def _brute_force(e, trans):
 @pytest.mark.parametrize("sigma,stride", [(3.0, 2.0), (3.0, 1.0), (5.0, 4.0)])
 def test_forward_and_smoothed_marginals_match_dense_reference(sigma, stride):
     rng = np.random.default_rng(0)
-    grid = Grid(0.5 * stride, 0.5 * stride, stride, 9, 11)
+    grid = ImageGrid(0.5 * stride, 0.5 * stride, stride, 9, 11)
     e = _random_emissions(rng, 12, grid.rows, grid.cols)
     kernel = gaussian_kernel(sigma, stride)
     trans = dense_transition(grid, kernel)
@@ -56,7 +57,7 @@ def test_forward_and_smoothed_marginals_match_dense_reference(sigma, stride):
 
 def test_pruned_messages_stay_close_to_exact():
     rng = np.random.default_rng(1)
-    grid = Grid(2.0, 2.0, 4.0, 40, 50)
+    grid = ImageGrid(2.0, 2.0, 4.0, 40, 50)
     rr, cc = np.mgrid[:grid.rows, :grid.cols]
     path = np.cumsum(rng.normal(0, 0.8, (30, 2)), 0) + [20, 25]
     e = np.exp(-((rr - path[:, :1, None]) ** 2 + (cc - path[:, 1:, None]) ** 2) / 4.0) + 1e-7
@@ -72,7 +73,7 @@ def test_pruned_messages_stay_close_to_exact():
 
 
 def test_argmax_subcell_recovers_a_gaussian_peak():
-    grid = Grid(0.0, 0.0, 4.0, 20, 20)
+    grid = ImageGrid(0.0, 0.0, 4.0, 20, 20)
     xs, ys = grid.centres(grid.full)
     true = (37.3, 41.8)
     v = np.exp(-((xs[None] - true[0]) ** 2 + (ys[:, None] - true[1]) ** 2) / (2 * 5.0 ** 2))
@@ -81,7 +82,7 @@ def test_argmax_subcell_recovers_a_gaussian_peak():
 
 
 def test_clamped_frame_pulls_the_track():
-    grid = Grid(0.5, 0.5, 1.0, 30, 30)
+    grid = ImageGrid(0.5, 0.5, 1.0, 30, 30)
     e = np.full((10, 30, 30), 1e-6)
     e[:, 10, 10] = 1.0  # the detector insists on (10.5, 10.5)
     kernel = gaussian_kernel(3.0, 1.0)
@@ -95,7 +96,7 @@ def test_heavy_tailed_mixture_matches_dense_reference():
     from mosculp.keypoints.hmm import transition
 
     rng = np.random.default_rng(3)
-    grid = Grid(1.0, 1.0, 2.0, 10, 12)
+    grid = ImageGrid(1.0, 1.0, 2.0, 10, 12)
     e = _random_emissions(rng, 10, grid.rows, grid.cols)
     trans = transition(3.0, 2.0, jump_fraction=0.1, jump_sigma_px=9.0)
     assert len(trans.components) == 2

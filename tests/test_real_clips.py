@@ -1,11 +1,10 @@
 """The tracking stage on real footage made by others (../shared/data), asserted with numbers."""
 import json
-import sys
 
 import numpy as np
 import pytest
 
-from conftest import ROOT, shared
+from conftest import shared
 from mosculp.keypoints.detections import Detections
 from mosculp.keypoints.temporal import Track
 from mosculp.pipeline import track
@@ -13,8 +12,7 @@ from mosculp.pipeline import track
 
 def test_coco_pck_on_the_single_full_body_skier():
     folder = shared("images", "coco")
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from coco_pck import coco_pck
+    from mosculp.testing.coco import coco_pck
 
     rows = coco_pck(folder)
     for r in rows:
@@ -144,7 +142,7 @@ def test_several_people_person_k_picks_either(tmp_path):
     import cv2
 
     from mosculp.keypoints.blazepose import DetectorConfig
-    from mosculp.pipeline import TrackConfig
+    from mosculp.config import TrackConfig
     from mosculp.video import VideoWriter, iter_frames
 
     clip = shared("clips", "dance_studio.mp4")
@@ -167,7 +165,7 @@ def test_several_people_person_k_picks_either(tmp_path):
 def test_folder_of_images_with_its_frame_rate(tmp_path):
     import cv2
 
-    from mosculp.pipeline import TrackConfig
+    from mosculp.config import TrackConfig
     from mosculp.video import iter_frames
 
     clip = shared("clips", "dance_studio.mp4")

@@ -9,8 +9,9 @@ import pytest
 import trimesh
 
 from mosculp.render.composite import front_mrf, iou, refine_depth
-from mosculp.render.gl import LightRig, Mesh, Renderer
+from mosculp.render.gl import LightRig, Renderer
 from mosculp.render.materials import MATERIALS
+from mosculp.sculpture.mesh import Mesh
 
 W, H = 320, 240
 K = np.array([[300.0, 0, W / 2], [0, 300.0, H / 2], [0, 0, 1]])
@@ -131,6 +132,49 @@ def test_front_mrf_is_the_exact_minimum_of_its_energy():
 def test_bad_render_requests_are_clear_errors(tmp_path):
     r = subprocess.run([sys.executable, "-m", "mosculp.cli", "render", str(tmp_path)], capture_output=True, text=True)
     assert r.returncode == 2 and "mosculp fit" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_one_style_check_for_the_stage_the_preview_and_the_web(tmp_path):
+    """Style.parse is the one check: the render stage's config, the preview's dict and the web's
+    JSON give the same Style, and bad values fail with the messages the page shows."""
+    from mosculp.config import RenderConfig, Style
+    from mosculp.errors import MosculpError
+    from mosculp.sculpture.parts import ATOMIC_NAMES
+    from mosculp.web.styles import check_style, default_style
+    arms = ATOMIC_NAMES[2:8]
+    cfg = RenderConfig(materials="marble,arms=metal", lights="top,left", keyframes=2)
+    st = Style.of(cfg, arms, (3, 40))
+    assert st.parts == arms and st.lights == ("left", "top") and st.span == (3, 40) and st.keyframes == 2
+    assert st.material_of["forearm.L"] == "metal" and st.material_of["torso"] == "marble"
+    assert Style.parse(st.to_dict(), arms, (3, 40)) == st                     # the web's JSON reads back
+    assert Style.parse({"materials": {"arms": "metal"}, "lights": ["left", "top"], "keyframes": 2},
+                       arms, (3, 40)) == st
+    for bad, words in (({"parts": []}, "last part"), ({"lights": []}, "last light"),
+                       ({"parts": ["tail"]}, "unknown body part"), ({"parts": ["torso"]}, "unknown body part"),
+                       ({"lights": ["moon"]}, "unknown light"), ({"materials": "gold"}, "unknown material"),
+                       ({"materials": {"torso": "gold"}}, "materials"), ({"transparency": 0.9}, "0-0.8"),
+                       ({"keyframes": -1}, "keyframes"), ({"background": "beach"}, "background"),
+                       ({"span": [0, 50]}, "span"), ({"colour": 1}, "unknown style keys")):
+        with pytest.raises(MosculpError, match=words):
+            Style.parse(bad, arms, (3, 40))
+    (tmp_path / "sculpture").mkdir()
+    (tmp_path / "sculpture" / "sculpture.json").write_text(json.dumps({"parts": list(arms), "frames": [3.0, 40.0]}))
+    assert default_style(tmp_path) == Style.of(RenderConfig(), arms, (3, 40)).to_dict()
+    assert check_style({"keyframes": 2}, tmp_path)["keyframes"] == 2
+    with pytest.raises(MosculpError, match="outside 0-30"):
+        check_style({"keyframes": 31}, tmp_path)
+
+
+def test_render_result_reads_back_as_written(tmp_path):
+    from mosculp.stages.render import RenderResult
+    from mosculp.workdir import WorkDir
+    wd = WorkDir(tmp_path)
+    wd.render_dir.mkdir()
+    r = RenderResult((640, 360), {"torso": "wood"}, ("left",), {"still": {"keyframes": [0, 5]}},
+                     {"plate_s": 0.5}, {"size": 640}, {"still": wd.output("still")})
+    r.save(wd.render_json)
+    assert list(json.loads(wd.render_json.read_text())) == ["size", "materials", "lights", "still", "seconds", "config"]
+    assert RenderResult.load(wd) == r
 
 
 @pytest.fixture(scope="module")

@@ -12,9 +12,14 @@ import trimesh
 
 from mosculp.body.fit import BodyFit, Camera
 from mosculp.body.model import FREE_BONES
-from mosculp.sculpture.build import SculptConfig, closed_volumes, sculpt
+from mosculp.config import SculptConfig
+from mosculp.errors import MosculpError
+from mosculp.sculpture.mesh import closed_volumes
 from mosculp.sculpture.parts import ATOMIC_NAMES, COLOURS, NINE, PartSet
-from mosculp.sculpture.voxel import Grid, Union, surface
+from mosculp.sculpture.voxel import VoxelGrid, VoxelUnion, surface
+from mosculp.stages import sculpt as sculpt_stage
+from mosculp.stages.sculpt import SculptResult
+from mosculp.workdir import WorkDir
 
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,8 +70,8 @@ def test_every_part_is_closed_and_the_nine_add_up_to_the_body(body, parts):
 def test_voxel_union_of_one_body_has_its_volume(body, parts):
     pm = parts.part("all")
     P = pm.posed(_rest(body))[None]
-    g = Grid.around(P[0].min(0), P[0].max(0), 0.004)
-    u = Union(g)
+    g = VoxelGrid.around(P[0].min(0), P[0].max(0), 0.004)
+    u = VoxelUnion(g)
     u.add(P, pm.faces)
     occ = u.occupancy()
     ref = closed_volumes(P, pm.faces)[0]
@@ -82,15 +87,15 @@ def test_compiled_union_equals_the_numpy_one(body, parts):
     with torch.no_grad():
         V = body.vertices(torch.randn(4, len(FREE_BONES), 3) * 0.3, torch.full((4, 6), 0.5)).numpy()
     P = np.stack([pm.posed(v) for v in V])
-    g = Grid.around(P.reshape(-1, 3).min(0), P.reshape(-1, 3).max(0), 0.004)
-    a, b = Union(g), Union(g)
+    g = VoxelGrid.around(P.reshape(-1, 3).min(0), P.reshape(-1, 3).max(0), 0.004)
+    a, b = VoxelUnion(g), VoxelUnion(g)
     a.add_numpy(P, pm.faces)
     b.add(P, pm.faces)
     assert (a.occupancy() == b.occupancy()).all() and a.occupancy().sum() > 1000
 
 
-def _moving_fit(T=5, metres=1.0):
-    """A body standing still while translated ``metres`` along x over T frames."""
+def _moving_fit(T=5, metres=1.0, fps=30.0):
+    """A body standing still while translated ``metres`` along x over T frames at ``fps``."""
     tr = np.zeros((T, 3), np.float32)
     tr[:, 0] = np.linspace(0, metres, T)
     tr[:, 2] = 4.0
@@ -100,14 +105,29 @@ def _moving_fit(T=5, metres=1.0):
     wfc[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]         # world Z up = camera -y
     return BodyFit(np.full(6, 0.5, np.float32), pose, tr, np.zeros((T, 23, 3), np.float32),
                    np.zeros((T, 33, 2), np.float32), np.ones(T, bool), Camera.default(1280, 720),
-                   np.array([0, -1.0, 0, 0]), wfc, 30.0)
+                   np.array([0, -1.0, 0, 0]), wfc, fps)
+
+
+def _sculpt(wd, body, **config) -> SculptResult:
+    return sculpt_stage.run(WorkDir(wd), SculptConfig(**config), body=body)
+
+
+def test_span_in_seconds_uses_the_fit_frame_rate_and_bad_spans_are_clear_errors(tmp_path, body):
+    _moving_fit(fps=10.0).save(tmp_path / "body.npz")                  # 5 frames at 10 fps
+    st = _sculpt(tmp_path, body, parts="hand.R", start="0.15s", end="0.3s", formats=("stl",), collection=0).stats
+    assert st["frames"] == pytest.approx([1.5, 3.0]) and st["config"]["start"] == "0.15s"
+    for span, word in (((3, 99), "outside"), (("0.1s", "1s"), "outside"), ((None, -1), "outside")):
+        with pytest.raises(MosculpError, match=word):
+            _sculpt(tmp_path, body, parts="hand.R", start=span[0], end=span[1], formats=("stl",))
+    with pytest.raises(MosculpError, match="unknown body part"):
+        _sculpt(tmp_path, body, parts="tail")
 
 
 @pytest.mark.parametrize("tol,one_piece", [(0.01, True), (0.2, False)])
 def test_densification_closes_the_gap_of_a_fast_move(tmp_path, body, tol, one_piece):
     fit = _moving_fit()
     fit.save(tmp_path / "body.npz")
-    st = sculpt(tmp_path, SculptConfig(parts="lower_arm.R", tol=tol, formats=("stl",), collection=0), body=body)
+    st = _sculpt(tmp_path, body, parts="lower_arm.R", tol=tol, formats=("stl",), collection=0).stats
     assert st["max_step_m"] <= tol + 1e-6
     pr = st["print"]
     assert pr["watertight"] and pr["volume_mm3"] > 0
@@ -123,8 +143,7 @@ def test_sculpture_built_in_time_chunks_is_the_same_solid(tmp_path, body):
     _moving_fit().save(tmp_path / "body.npz")
     st = {}
     for n in (2, 1000):
-        st[n] = sculpt(tmp_path, SculptConfig(parts="lower_arm.R", formats=("stl",), collection=0, chunk_frames=n),
-                       body=body)
+        st[n] = _sculpt(tmp_path, body, parts="lower_arm.R", formats=("stl",), collection=0, chunk_frames=n).stats
     assert st[2]["chunks"] > 1 and st[1000]["chunks"] == 1
     assert st[2]["max_step_m"] <= 0.01 + 1e-6 and st[2]["print"]["pieces"] == st[1000]["print"]["pieces"] == 1
     assert st[2]["volume_m3"] == pytest.approx(st[1000]["volume_m3"], rel=0.003)
@@ -134,8 +153,12 @@ def test_sculpture_built_in_time_chunks_is_the_same_solid(tmp_path, body):
 def test_print_size_base_and_formats(tmp_path, body):
     fit = _moving_fit(T=3, metres=0.3)
     fit.save(tmp_path / "body.npz")
-    st = sculpt(tmp_path, SculptConfig(parts="all", print_size=0.12, base=True, detail=0.008,
-                                       formats=("stl", "3mf", "glb", "obj", "ply"), collection=3), body=body)
+    res = _sculpt(tmp_path, body, parts="all", print_size=0.12, base=True, detail=0.008,
+                  formats=("stl", "3mf", "glb", "obj", "ply"), collection=3)
+    st = res.stats
+    assert SculptResult.load(WorkDir(tmp_path).sculpture_json) == res               # sculpture.json holds it all
+    assert set(res.files) == {"stl", "3mf", "glb", "obj", "ply", "collection"}
+    assert all(p.exists() for p in res.files.values())
     stl = trimesh.load(st["files"]["stl"], force="mesh")
     assert max(stl.extents) == pytest.approx(120.0, rel=0.01)          # mm
     assert stl.is_watertight and stl.volume > 0
@@ -162,7 +185,7 @@ def test_simplify_and_smooth_keep_a_closed_volume(tmp_path, body):
     st = {}
     for name, kw in (("raw", dict(simplify_mm=0)), ("simplified", dict(simplify_mm=0.1)),
                      ("smoothed", dict(simplify_mm=0.1, smooth=1.5))):
-        st[name] = sculpt(tmp_path, SculptConfig(parts="all", formats=("stl",), collection=0, **kw), body=body)
+        st[name] = _sculpt(tmp_path, body, parts="all", formats=("stl",), collection=0, **kw).stats
         m = trimesh.load(st[name]["files"]["stl"], force="mesh")
         assert m.is_watertight and m.is_winding_consistent and m.body_count == 1, name
         assert len(m.faces) == st[name]["print"]["triangles"]
@@ -216,11 +239,11 @@ def test_sculpt_bad_requests_are_clear_errors(tmp_path):
 
 def test_thin_spots_are_found_where_the_wall_is_thin():
     from mosculp.sculpture.voxel import thin_spots
-    g = Grid(np.zeros(3), 0.001, (60, 60, 60))
+    g = VoxelGrid(np.zeros(3), 0.001, (60, 60, 60))
     occ = np.zeros(g.shape, bool)
     occ[5:25, 5:55, 5:55] = True          # a 20 mm block
     occ[40:42, 5:55, 5:55] = True         # a 2 mm wall, 35 mm further along x
     n, where = thin_spots(occ, g, 0.004)  # walls under 4 mm
     assert n > 0 and 0.039 <= where[0] <= 0.042
-    n, _ = thin_spots(occ[:30], Grid(np.zeros(3), 0.001, (30, 60, 60)), 0.004)
+    n, _ = thin_spots(occ[:30], VoxelGrid(np.zeros(3), 0.001, (30, 60, 60)), 0.004)
     assert n == 0                          # the block alone is thick everywhere

@@ -1,17 +1,10 @@
 """The temporal stage on constructed motion with known truth: swaps, accuracy, gaps, clamps."""
-import sys
-
 import numpy as np
 import pytest
 
-from conftest import ROOT
-
-sys.path.insert(0, str(ROOT / "benchmarks"))
-from synthetic import synth_detections  # noqa: E402
-from track_accuracy import swapped_pairs  # noqa: E402
-
-from mosculp.keypoints.skeleton import JOINT  # noqa: E402
-from mosculp.keypoints.temporal import TemporalConfig, refine  # noqa: E402
+from mosculp.keypoints.skeleton import JOINT
+from mosculp.keypoints.temporal import TemporalConfig, refine
+from mosculp.testing.synthetic import swapped_pairs, synth_detections
 
 
 def jumping_jacks(t_n=150, fps=30.0):

@@ -5,9 +5,10 @@ import cv2
 import numpy as np
 import pytest
 
-from helpers import (LEVEL0, LEVEL_STEP, add_exif_orientation, frame_index, level_frames, orientation_frame,
-                     patch_rotation, stripe_sides, truncate, write_clip, write_empty_clip, write_images)
 from mosculp.errors import NoPersonError, VideoError
+from mosculp.testing.clips import (LEVEL0, LEVEL_STEP, add_exif_orientation, frame_index, level_frames,
+                                   orientation_frame, patch_rotation, stripe_sides, truncate, write_clip,
+                                   write_empty_clip, write_images)
 from mosculp.video import VideoWriter, iter_frames, probe_video
 
 CONTAINERS = [".mp4", ".mov", ".avi", ".mkv", ".webm", ".gif"]
@@ -325,6 +326,8 @@ def _absent_detections(frames, image_size, fps, start):
 
 def test_track_records_size_fps_rotation_and_range(tmp_path, monkeypatch):
     import mosculp.pipeline as pipeline
+    from mosculp.config import TrackConfig
+    from mosculp.stages import track as track_stage
 
     seen = {}
 
@@ -334,11 +337,11 @@ def test_track_records_size_fps_rotation_and_range(tmp_path, monkeypatch):
                     idx=[frame_index(f) for f in frames])
         return _absent_detections(frames, image_size, fps, start)
 
-    monkeypatch.setattr(pipeline, "detect_clip", fake_detect)
+    monkeypatch.setattr(track_stage, "detect_clip", fake_detect)
     src = [np.rot90(f, 1).copy() for f in level_frames(10, 49, 65, noise=8)]  # stored landscape 65x49
     path = write_clip(tmp_path / "phone.mp4", src, fps=NTSC)
     patch_rotation(path, 90)  # shown as portrait 49x65
-    pipeline.track(path, tmp_path / "work", pipeline.TrackConfig(start=2, end=7), progress=False)
+    pipeline.track(path, tmp_path / "work", TrackConfig(start=2, end=7), progress=False)
     assert seen["n"] == 5 and seen["idx"] == [2, 3, 4, 5, 6] and seen["start"] == 2
     assert seen["shape"] == (65, 49, 3) and seen["image_size"] == (49, 65)
     summary = json.loads((tmp_path / "work" / "track.json").read_text())
@@ -353,6 +356,8 @@ def test_track_records_size_fps_rotation_and_range(tmp_path, monkeypatch):
 
 def test_track_truncated_clip_uses_good_frames(tmp_path, monkeypatch, capsys):
     import mosculp.pipeline as pipeline
+    from mosculp.config import TrackConfig
+    from mosculp.stages import track as track_stage
 
     seen = {}
 
@@ -360,7 +365,7 @@ def test_track_truncated_clip_uses_good_frames(tmp_path, monkeypatch, capsys):
         seen["idx"] = [frame_index(f) for f in frames]
         raise NoPersonError("no person found in any frame")
 
-    monkeypatch.setattr(pipeline, "detect_clip", fake_detect)
+    monkeypatch.setattr(track_stage, "detect_clip", fake_detect)
     full = write_clip(tmp_path / "dl.mp4", level_frames(30, 64, 48, noise=16),
                       container_options={"movflags": "faststart"})
     cut = truncate(full, 0.5)

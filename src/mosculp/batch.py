@@ -1,7 +1,7 @@
 """Many clips on Ray (``mosculp batch``): each clip's stages as Ray tasks.
 
 Each clip gets a work folder ``OUT/<clip name>/``; its four stages (track, fit, sculpt,
-render: :data:`mosculp.pipeline.STAGES`) run as a chain of Ray tasks, one CPU each (the fit
+render: :data:`mosculp.workdir.STAGES`) run as a chain of Ray tasks, one CPU each (the fit
 and the render ask for a GPU when the cluster has one). A stage whose artifact exists and was
 made from the same inputs and settings (``run.json``) is skipped, so a re-run after a crash
 or a killed worker redoes only what was not finished; Ray itself retries a task whose worker
@@ -17,27 +17,11 @@ import json
 import os
 import re
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
+from .config import BatchConfig, RunConfig
 from .errors import MosculpError
-from .pipeline import STAGES
-
-
-@dataclass
-class BatchConfig:
-    """``address``: an existing Ray cluster (``ray://host:10001`` or ``auto``), None = start a
-    local instance with ``workers`` CPUs; ``retries``: attempts per stage after a worker dies;
-    ``threads``: CPU threads each task may use (torch, numba); the stage settings as in ``run``."""
-    address: str | None = None
-    workers: int = 2
-    retries: int = 3
-    threads: int = 1
-    track: object = None
-    fit: object = None
-    sculpt: object = None
-    render: object = None
-    stats: dict = field(default_factory=dict)
+from .workdir import STAGES, WorkDir
 
 
 def clip_names(clips: list[str]) -> list[str]:
@@ -52,7 +36,7 @@ def clip_names(clips: list[str]) -> list[str]:
     return out
 
 
-def _stage_task(stage: str, video: str, workdir: str, configs: tuple, threads: int, previous=None) -> dict:
+def stage_task(stage: str, video: str, workdir: str, config: RunConfig, threads: int, previous=None) -> dict:
     """One stage of one clip, in a Ray worker: {stage, seconds (None = cached), error, frames}.
     ``previous`` is the earlier stage's result (Ray passes it once that task finished)."""
     if previous is not None and previous.get("error"):
@@ -62,14 +46,13 @@ def _stage_task(stage: str, video: str, workdir: str, configs: tuple, threads: i
     torch.set_num_threads(threads)
     from . import pipeline
     try:
-        seconds = pipeline.run_stage(stage, video, workdir, *configs, progress=False)
-        err = None
+        seconds, err = pipeline.run_stage(stage, video, workdir, config, progress=False).seconds, None
     except MosculpError as e:
         seconds, err = None, str(e)
     except Exception as e:  # a bug: reported in the summary, the other clips go on
         seconds, err = None, f"internal error: {type(e).__name__}: {e}"
     frames = None
-    tj = Path(workdir) / "track.json"
+    tj = WorkDir(workdir).track_json
     if tj.exists():
         try:
             frames = json.loads(tj.read_text()).get("frames")
@@ -78,78 +61,81 @@ def _stage_task(stage: str, video: str, workdir: str, configs: tuple, threads: i
     return {"stage": stage, "seconds": seconds, "error": err, "frames": frames, "pid": os.getpid()}
 
 
-def run_batch(clips: list[str], out_dir, config: BatchConfig | None = None, progress=True) -> list[dict]:
-    """Run every clip's stages on Ray; returns the summary rows (also written to ``out_dir``)."""
+def check_clips(clips: list[str]) -> None:
+    """One-line errors for no clips or clips that are not there."""
+    if not clips:
+        raise MosculpError("no clips given")
+    missing = [c for c in clips if not Path(c).exists()]
+    if missing:
+        raise MosculpError(f"not found: {', '.join(missing)}")
+
+
+def start_ray(cfg: BatchConfig):
+    """Ray, started (local or connected to ``cfg.address``) unless it runs; returns (ray, whether we started it)."""
     os.environ.setdefault("RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO", "0")     # quiet: no GPU env rewriting notice
     os.environ.setdefault("RAY_enable_metrics_collection", "0")         # no metrics agent (and its error)
     try:
         import ray
     except ImportError:
         raise MosculpError("mosculp batch needs Ray: pip install 'ray>=2.9'") from None
-    from .pipeline import _configs
-    cfg = config or BatchConfig()
-    if not clips:
-        raise MosculpError("no clips given")
-    missing = [c for c in clips if not Path(c).exists()]
-    if missing:
-        raise MosculpError(f"not found: {', '.join(missing)}")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    configs = _configs(cfg.track, cfg.fit, cfg.sculpt, cfg.render)
+    if ray.is_initialized():
+        return ray, False
     env = {"OMP_NUM_THREADS": str(cfg.threads), "NUMBA_NUM_THREADS": str(cfg.threads)}
     for k in ("ANNY_CACHE_DIR", "PYTHONPATH"):
         if k in os.environ:
             env[k] = os.environ[k]
-    started = False
-    if not ray.is_initialized():
-        kw = dict(runtime_env={"env_vars": env}, logging_level="ERROR", log_to_driver=False)
-        if cfg.address:
-            ray.init(address=cfg.address, **kw)
-        else:
-            ray.init(num_cpus=cfg.workers, num_gpus=0, include_dashboard=False,
-                     object_store_memory=200 * 1024 ** 2, **kw)
-        started = True
-    try:
-        gpus = ray.cluster_resources().get("GPU", 0) > 0
-        task = ray.remote(_stage_task)
-        names = clip_names([str(c) for c in clips])
-        refs, where = [], {}
-        t_start = time.perf_counter()
-        for clip, name in zip(clips, names):
-            wd = str(out / name)
-            prev = None
-            for stage in STAGES:
-                opts = dict(num_cpus=1, max_retries=cfg.retries, retry_exceptions=False)
-                if gpus and stage in ("fit", "render"):
-                    opts["num_gpus"] = 1
-                r = task.options(**opts).remote(stage, str(Path(clip).resolve()), wd, configs, cfg.threads, prev)
-                refs.append(r)
-                where[r] = (name, stage)
-                prev = r
-        results: dict[tuple[str, str], dict] = {}
-        bar = None
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(total=len(refs), desc="batch: stages", unit="stage")
-        pending = list(refs)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            for r in ready:
-                name, stage = where[r]
-                try:
-                    results[(name, stage)] = ray.get(r)
-                except Exception as e:  # the worker died more often than retries allow
-                    results[(name, stage)] = {"stage": stage, "seconds": None,
-                                              "error": f"task lost: {type(e).__name__}: {str(e)[:200]}"}
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix_str(f"{name}: {stage}")
-        if bar is not None:
-            bar.close()
-        wall = time.perf_counter() - t_start
-    finally:
-        if started:
-            ray.shutdown()
+    kw = dict(runtime_env={"env_vars": env}, logging_level="ERROR", log_to_driver=False)
+    if cfg.address:
+        ray.init(address=cfg.address, **kw)
+    else:
+        ray.init(num_cpus=cfg.workers, num_gpus=0, include_dashboard=False, object_store_memory=200 * 1024 ** 2, **kw)
+    return ray, True
+
+
+def submit(ray, clips: list[str], names: list[str], out: Path, cfg: BatchConfig) -> dict:
+    """Each clip's stages as a chain of Ray tasks; returns {task ref: (clip name, stage)}."""
+    gpus = ray.cluster_resources().get("GPU", 0) > 0
+    task = ray.remote(stage_task)
+    where = {}
+    for clip, name in zip(clips, names):
+        prev = None
+        for stage in STAGES:
+            opts = dict(num_cpus=1, max_retries=cfg.retries, retry_exceptions=False)
+            if gpus and stage in ("fit", "render"):
+                opts["num_gpus"] = 1
+            prev = task.options(**opts).remote(stage, str(Path(clip).resolve()), str(out / name), cfg.run,
+                                               cfg.threads, prev)
+            where[prev] = (name, stage)
+    return where
+
+
+def collect(ray, where: dict, progress: bool) -> dict[tuple[str, str], dict]:
+    """Wait for every task; {(clip name, stage): the task's result, or the error that lost it}."""
+    results: dict[tuple[str, str], dict] = {}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(where), desc="batch: stages", unit="stage")
+    pending = list(where)
+    while pending:
+        ready, pending = ray.wait(pending, num_returns=1)
+        for r in ready:
+            name, stage = where[r]
+            try:
+                results[(name, stage)] = ray.get(r)
+            except Exception as e:  # the worker died more often than retries allow
+                results[(name, stage)] = {"stage": stage, "seconds": None,
+                                          "error": f"task lost: {type(e).__name__}: {str(e)[:200]}"}
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix_str(f"{name}: {stage}")
+    if bar is not None:
+        bar.close()
+    return results
+
+
+def summary_rows(clips: list[str], names: list[str], results: dict) -> list[dict]:
+    """One row per clip: frames, per-stage seconds (``cached`` for a skipped stage), status, error."""
     rows = []
     for clip, name in zip(clips, names):
         res = [results.get((name, s), {}) for s in STAGES]
@@ -161,11 +147,36 @@ def run_batch(clips: list[str], out_dir, config: BatchConfig | None = None, prog
             row[f"{s}_s"] = "cached" if r.get("seconds") is None and not r.get("error") else (
                 round(r["seconds"], 2) if r.get("seconds") is not None else "")
         rows.append(row)
-    (out / "summary.json").write_text(json.dumps({"clips": rows, "wall_s": wall, "gpu": gpus}, indent=1))
+    return rows
+
+
+def write_summary(out: Path, rows: list[dict], wall: float, gpu: bool) -> None:
+    """``summary.json`` and ``summary.csv`` in ``out``."""
+    (out / "summary.json").write_text(json.dumps({"clips": rows, "wall_s": wall, "gpu": gpu}, indent=1))
     with open(out / "summary.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
+
+
+def run_batch(clips: list[str], out_dir, config: BatchConfig | None = None, progress=True) -> list[dict]:
+    """Run every clip's stages on Ray; returns the summary rows (also written to ``out_dir``)."""
+    cfg = config or BatchConfig()
+    check_clips(clips)
+    ray, started = start_ray(cfg)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    names = clip_names([str(c) for c in clips])
+    try:
+        t_start = time.perf_counter()
+        results = collect(ray, submit(ray, clips, names, out, cfg), progress)
+        wall = time.perf_counter() - t_start
+        gpu = ray.cluster_resources().get("GPU", 0) > 0
+    finally:
+        if started:
+            ray.shutdown()
+    rows = summary_rows(clips, names, results)
+    write_summary(out, rows, wall, gpu)
     return rows
 
 

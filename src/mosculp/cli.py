@@ -1,199 +1,130 @@
-"""The ``mosculp`` command line: a thin shell over :mod:`mosculp.pipeline`."""
+"""The ``mosculp`` command line, generated from the config tree (:mod:`mosculp.config`).
+
+Each option is an :class:`Option`: a flag, the config field it sets (a dotted path into the
+command's base config, e.g. ``sculpt.tol``), and the factor from the option's unit to the
+field's (``--tol`` is in cm, ``SculptConfig.tol`` in m). Its help text is the field's
+docstring and its default is read from the base config, so the two cannot drift apart. An
+option the user does not give leaves the base config's value untouched (argparse's SUPPRESS),
+so a preset such as ``--seed-hmm`` or ``mosculp demo``'s arms stays as the preset says.
+"""
 from __future__ import annotations
 
 import argparse
-import json
+import dataclasses
 import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
 
-import numpy as np
-
+from .config import BatchConfig, RunConfig, TemporalConfig, TrackConfig, field_docs, span_frame
 from .errors import MosculpError
 
 
-def _track(args) -> int:
-    from .keypoints.blazepose import DetectorConfig
-    from .keypoints.temporal import TemporalConfig
-    from .pipeline import TrackConfig, track
+@dataclass(frozen=True)
+class Option:
+    """One command-line option bound to a config field.
 
-    temporal = TemporalConfig.seed() if args.seed_hmm else TemporalConfig()
-    if args.smoothing:
-        temporal.smoothing = args.smoothing
-    if args.sigma is not None:
-        temporal.sigma_px = args.sigma
-    if args.stride is not None:
-        temporal.stride_px = args.stride
-    cfg = TrackConfig(start=args.start, end=args.end, detector=DetectorConfig(person=args.person),
-                      temporal=temporal, overlay=not args.no_overlay, image_fps=args.fps)
-    trk = track(args.video, args.output, cfg, progress=not args.quiet)
-    n, p = trk.num_frames, int(trk.present.sum())
-    print(f"tracked a person in {p} of {n} frames; wrote {args.output}/keypoints.npz, track.json"
-          + ("" if args.no_overlay else ", overlay.mp4"))
-    return 0
+    ``path``: dotted field path in the command's base config; ``scale``: config value = option
+    value x scale; ``negate``: a store-true flag that sets the (bool) field False; ``flag``: a
+    store-true flag that sets it True; ``csv``: a comma-separated tuple; ``unit``: shown in help."""
+    flag: str
+    path: str
+    scale: float = 1.0
+    unit: str = ""
+    type: Callable | None = None
+    choices: tuple | None = None
+    negate: bool = False
+    flag_true: bool = False
+    csv: bool = False
+    help: str | None = None
+
+    @property
+    def dest(self) -> str:
+        return "opt__" + self.path.replace(".", "__")
+
+    def to_option(self, value):
+        """Config field value -> what the user would type."""
+        if self.csv:
+            return ",".join(value)
+        if value is None or self.scale == 1.0 or isinstance(value, str):
+            return value
+        return round(value / self.scale, 9)
+
+    def to_config(self, value):
+        """What argparse parsed -> the config field's value."""
+        if self.negate:
+            return False
+        if self.flag_true:
+            return True
+        if self.csv:
+            return tuple(v.strip() for v in value.split(",") if v.strip())
+        if value is None or self.scale == 1.0 or isinstance(value, str):
+            return value
+        return value * self.scale
 
 
-def _fit(args) -> int:
-    from .body.fit import FitConfig
-    from .pipeline import fit
-
-    cfg = FitConfig(device=args.device, focal_px=args.focal)
-    if args.iters1:
-        cfg.stage1_iters = args.iters1
-    if args.iters2 is not None:
-        cfg.stage2_iters = args.iters2
-        cfg.stage2 = args.iters2 > 0
-    res = fit(args.workdir, cfg, progress=not args.quiet)
-    st = res.stats
-    rep = np.nanmedian(np.linalg.norm(res.reprojected - _tracked(args.workdir), axis=-1))
-    print(f"fitted {st['frames']} frames ({st['frames_with_data']} with keypoints) in {st['seconds']:.1f} s: "
-          f"height {st['height_m']:.2f} m, median reprojection {rep:.1f} px; "
-          f"wrote {args.workdir}/body.npz, body.glb, fit.json")
-    return 0
+def get_path(cfg, path: str):
+    """The value of a dotted field path in a nested config."""
+    for name in path.split("."):
+        cfg = getattr(cfg, name)
+    return cfg
 
 
-def _span_value(text: str | None, fps: float) -> float | None:
-    """'120' (frame) or '4.5s' (seconds) -> frame position."""
-    if text is None:
-        return None
+def set_path(cfg, path: str, value):
+    """A copy of a nested frozen config with the dotted field path set (each level checked again)."""
+    head, _, rest = path.partition(".")
+    if not rest:
+        return dataclasses.replace(cfg, **{head: value})
+    return dataclasses.replace(cfg, **{head: set_path(getattr(cfg, head), rest, value)})
+
+
+def field_help(cfg, path: str) -> str:
+    """The docstring of the field a dotted path ends at."""
+    *parents, name = path.split(".")
+    owner = cfg
+    for p in parents:
+        owner = getattr(owner, p)
+    return field_docs(type(owner)).get(name, "")
+
+
+def _span(text: str) -> str | float:
+    """--from/--to: a frame number (float) or seconds like '2.5s' (kept as text: the stage knows the rate)."""
     t = text.strip().lower()
     try:
-        return float(t[:-1]) * fps if t.endswith("s") else float(t)
-    except ValueError:
-        from .errors import MosculpError
-        raise MosculpError(f"--from/--to: {text!r} is neither a frame number nor seconds like 2.5s") from None
+        span_frame(t, 30.0)
+    except MosculpError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return t if t.endswith("s") else float(t)
 
 
-def _sculpt(args) -> int:
-    from pathlib import Path
-
-    from .body.fit import BodyFit
-    from .errors import MosculpError
-    from .sculpture.build import sculpt
-
-    bp = Path(args.workdir) / "body.npz"
-    if not bp.exists():
-        raise MosculpError(f"{bp} not found: run `mosculp fit {args.workdir}` first")
-    fps = BodyFit.load(bp).fps
-    cfg = _sculpt_config(args, fps)
-    st = sculpt(args.workdir, cfg, progress=not args.quiet)
-    pr = st["print"]
-    print(f"swept {', '.join(st['parts'])} over frames {st['frames'][0]:g}-{st['frames'][1]:g}: {st['samples']} "
-          f"samples, largest vertex step {st['max_step_m'] * 100:.2f} cm (tolerance {cfg.tol * 100:g} cm); "
-          f"print {pr['longest_side_mm']:.0f} mm, {'watertight' if pr['watertight'] else 'NOT watertight'}, "
-          f"{pr['volume_mm3'] / 1000:.0f} cm^3, {pr['pieces']} piece(s), {pr['shells']} shell(s), "
-          f"{pr['triangles']:,} triangles")
-    for w in st["warnings"]:
-        print(f"mosculp: warning: {w}", file=sys.stderr)
-    print("wrote " + ", ".join(Path(p).name for p in st["files"].values()) + f" in {args.workdir}/sculpture/")
-    return 0
-
-
-def _sculpt_config(args, fps):
-    from .sculpture.build import SculptConfig
-    return SculptConfig(parts=args.parts, start=_span_value(args.from_, fps), end=_span_value(args.to, fps),
-                        tol=args.tol / 100, detail=args.detail / 1000, method=args.method, smooth=args.smooth,
-                        simplify_mm=args.simplify, print_size=args.print_size / 100, base=args.base,
-                        formats=tuple(f.strip() for f in args.format.split(",") if f.strip()),
-                        collection=args.collection)
+TRACK_RANGE = (Option("--start", "start", type=int), Option("--end", "end", type=int),
+               Option("--person", "detector.person", type=int))
+TRACK = TRACK_RANGE + (
+    Option("--smoothing", "temporal.smoothing", choices=("forward", "forward_backward", "none")),
+    Option("--sigma", "temporal.sigma_px", type=float, unit="px"),
+    Option("--stride", "temporal.stride_px", type=float, unit="px"),
+    Option("--fps", "image_fps", type=float, help="frame rate of a folder of images, frames/s"),
+    Option("--no-overlay", "overlay", negate=True, help="skip overlay.mp4"))
+FIT = (Option("--device", "device", help="fit device: cpu, cuda or auto (cuda when available)"),
+       Option("--focal", "focal_px", type=float, unit="px"),
+       Option("--iters1", "stage1_iters", type=int),
+       Option("--iters2", "stage2_iters", type=int, help="stage 2 iterations (0: skip stage 2)"))
+SCULPT = (
+    Option("--parts", "parts"),
+    Option("--from", "start", type=_span, help="start of the span: frame number or seconds (e.g. 2.5s)"),
+    Option("--to", "end", type=_span, help="end of the span (inclusive): frame number or seconds"),
+    Option("--tol", "tol", 0.01, "cm", float, help="largest vertex step between samples, cm"),
+    Option("--detail", "detail", 0.001, "mm", float, help="voxel size, mm at body scale"),
+    Option("--method", "method", choices=("voxel", "manifold")),
+    Option("--smooth", "smooth", type=float, unit="voxels"),
+    Option("--simplify", "simplify_mm", type=float, unit="mm"),
+    Option("--print-size", "print_size", 0.01, "cm", float, help="longest side of the print, cm"),
+    Option("--base", "base", flag_true=True, help="add a base plate joined to the sculpture"),
+    Option("--format", "formats", csv=True), Option("--collection", "collection", type=int))
 
 
-def _render_config(args):
-    from .render.stage import RenderConfig
-    return RenderConfig(materials=args.material, lights=args.lights, specular=not args.no_specular,
-                        shadows=not args.no_shadows, transparency=args.transparency, keyframes=args.keyframes,
-                        size=args.size, outputs=tuple(o.strip() for o in args.outputs.split(",") if o.strip()),
-                        device=args.render_device)
-
-
-def _render(args) -> int:
-    from pathlib import Path
-
-    from .render.stage import render
-    st = render(args.workdir, _render_config(args), progress=not args.quiet)
-    _report_render(Path(args.workdir), st)
-    return 0
-
-
-def _report_render(wd, st) -> None:
-    names = {"still": "still.png", "video": "growing.mp4", "scene": "scene.png", "turntable": "turntable.mp4"}
-    made = [names[k] for k in names if k in st]
-    if "video" in st:
-        v = st["video"]
-        print(f"person depth vs mask: IoU {v['person_iou_refined']:.3f} refined ({v['person_iou_raw']:.3f} raw body)")
-    print(f"wrote {', '.join(made)} in {wd}/render/")
-
-
-def _run(args) -> int:
-    from pathlib import Path
-
-    from .body.fit import FitConfig
-    from .pipeline import TrackConfig, run
-    from .video import probe_video
-
-    from .keypoints.blazepose import DetectorConfig
-    fps = probe_video(args.video).fps
-    tc = TrackConfig(start=getattr(args, "start", 0), end=getattr(args, "end", None),
-                     detector=DetectorConfig(person=getattr(args, "person", None)))
-    times = run(args.video, args.output, tc, FitConfig(device=args.device), _sculpt_config(args, fps),
-                _render_config(args), progress=not args.quiet, log=(lambda m: None) if args.quiet else print)
-    st = json.loads((Path(args.output) / "render" / "render.json").read_text())
-    _report_render(Path(args.output), st)
-    pr = json.loads((Path(args.output) / "sculpture" / "sculpture.json").read_text())["print"]
-    print(f"printable: {args.output}/sculpture/sculpture.stl ({pr['longest_side_mm']:.0f} mm, "
-          f"{'watertight' if pr['watertight'] else 'NOT watertight'}); stages run: "
-          + (", ".join(f"{k} {v:.0f} s" for k, v in times.items()) or "none (all up to date)"))
-    return 0
-
-
-def _demo(args) -> int:
-    from pathlib import Path
-
-    from .demo import make_demo_clip
-    out = Path(args.output)
-    clip = out / "demo_clip.mp4"
-    if not clip.exists():
-        if not args.quiet:
-            print(f"mosculp demo: rendering the input clip {clip} (Anny dancing)", file=sys.stderr)
-        make_demo_clip(clip, device=args.render_device)
-    args.video = str(clip)
-    return _run(args)
-
-
-def _add_sculpt_args(s, parts_default="all"):
-    s.add_argument("--parts", default=parts_default,
-                   help="comma-separated parts or groups: all, body, arms, legs, upper_arm.L/R, lower_arm.L/R, "
-                        f"upper_leg.L/R, lower_leg.L/R, torso, head, hand.L/R, foot.L/R, ... (default {parts_default})")
-    s.add_argument("--from", dest="from_", default=None, help="start: frame number or seconds (e.g. 2.5s)")
-    s.add_argument("--to", default=None, help="end (inclusive): frame number or seconds")
-    s.add_argument("--tol", type=float, default=1.0, help="largest vertex step between samples, cm (default 1)")
-    s.add_argument("--detail", type=float, default=5.0, help="voxel size, mm at body scale (default 5)")
-    s.add_argument("--method", choices=["voxel", "manifold"], default="voxel", help="union method")
-    s.add_argument("--smooth", type=float, default=0.0, help="extra smoothing of the surface, voxels")
-    s.add_argument("--simplify", type=float, default=0.1,
-                   help="simplify the print mesh while no point moves more than this, mm at print size "
-                        "(default 0.1; 0: off)")
-    s.add_argument("--print-size", type=float, default=30.0, help="longest side of the print, cm (default 30)")
-    s.add_argument("--base", action="store_true", help="add a base plate joined to the sculpture")
-    s.add_argument("--format", default="stl,3mf,glb", help="stl, 3mf, obj, ply, glb (comma-separated)")
-    s.add_argument("--collection", type=int, default=8, help="bodies in collection.glb (0: none)")
-
-
-def _add_render_args(r):
-    r.add_argument("--material", default="marble",
-                   help="leather, tarp, wood, marble, metal, glass, original, plain; per part: "
-                        "'marble,arms=metal,torso=wood' (default marble)")
-    r.add_argument("--lights", default="left,right,top", help="any of left, right, top (default all three)")
-    r.add_argument("--no-specular", action="store_true", help="matte surfaces")
-    r.add_argument("--no-shadows", action="store_true", help="no shadows")
-    r.add_argument("--transparency", type=float, default=0.0, help="sculpture transparency 0-0.8 (default 0)")
-    r.add_argument("--keyframes", type=int, default=4, help="copies of the person in the still (default 4)")
-    r.add_argument("--size", type=int, default=1280, help="longest side of the images and video, px")
-    r.add_argument("--outputs", default="still,video,scene,turntable",
-                   help="any of still, video, scene, turntable (default all)")
-    r.add_argument("--render-device", default="auto", help="OpenGL over EGL: auto (GPU if any), cpu")
-
-
-def _positive_size(text: str) -> int:
-    """An image side in px for argparse: an integer of at least 64."""
+def _size(text: str) -> int:
+    """An image side in px: a whole number of at least 64."""
     try:
         v = int(text)
     except ValueError:
@@ -203,119 +134,220 @@ def _positive_size(text: str) -> int:
     return v
 
 
-def _serve(args) -> int:
-    from pathlib import Path
+RENDER = (
+    Option("--material", "materials"), Option("--lights", "lights"),
+    Option("--no-specular", "specular", negate=True, help="matte surfaces"),
+    Option("--no-shadows", "shadows", negate=True, help="no shadows"),
+    Option("--transparency", "transparency", type=float), Option("--keyframes", "keyframes", type=int),
+    Option("--size", "size", type=_size, unit="px"), Option("--outputs", "outputs", csv=True),
+    Option("--render-device", "device"))
 
-    from .web.app import serve
-    from .web.config import ServeConfig
-    serve(ServeConfig(host=args.host, port=args.port, data=Path(args.data), max_upload_mb=args.max_upload_mb,
-                      device=args.device, render_size=args.render_size))
+
+def prefixed(options: tuple[Option, ...], prefix: str) -> tuple[Option, ...]:
+    """The options with their config paths under ``prefix`` (e.g. ``sculpt.``)."""
+    return tuple(dataclasses.replace(o, path=prefix + o.path) for o in options)
+
+
+RUN = prefixed(TRACK_RANGE, "track.") + prefixed(FIT[:1], "fit.") + prefixed(SCULPT, "sculpt.") \
+    + prefixed(RENDER, "render.")
+DEMO = prefixed(FIT[:1], "fit.") + prefixed(SCULPT, "sculpt.") + prefixed(RENDER, "render.")
+BATCH = (Option("--address", "address", help="an existing Ray cluster (ray://host:10001 or auto); default: "
+                                              "a local instance"),
+         Option("--workers", "workers", type=int), Option("--threads", "threads", type=int)) \
+    + prefixed(RUN, "run.")
+
+
+def add_options(p: argparse.ArgumentParser, options: tuple[Option, ...], base) -> None:
+    """Add ``options`` to ``p``, with help and default read from the ``base`` config."""
+    for o in options:
+        default = o.to_option(get_path(base, o.path))
+        text = o.help or field_help(base, o.path)
+        if o.negate or o.flag_true:
+            p.add_argument(o.flag, dest=o.dest, action="store_true", default=argparse.SUPPRESS, help=text)
+            continue
+        shown = "" if default is None else f" (default {default})"
+        p.add_argument(o.flag, dest=o.dest, type=o.type, choices=o.choices, default=argparse.SUPPRESS,
+                       metavar=None if o.choices else o.flag.lstrip("-").upper().replace("-", "_"),
+                       help=f"{text}{shown}".replace("%", "%%"))
+    p.set_defaults(options=options, base=base)
+
+
+def config_from(args) -> object:
+    """The command's base config with every option the user gave applied."""
+    cfg = args.base
+    if getattr(args, "seed_hmm", False):
+        cfg = set_path(cfg, "temporal", TemporalConfig.seed())
+    for o in args.options:
+        if hasattr(args, o.dest):
+            cfg = set_path(cfg, o.path, o.to_config(getattr(args, o.dest)))
+            if o.path.endswith("stage2_iters"):      # --iters2 0 skips stage 2
+                cfg = set_path(cfg, o.path.replace("stage2_iters", "stage2"), get_path(cfg, o.path) > 0)
+    return cfg
+
+
+# ----------------------------------------------------------------------------- commands
+
+def _track(args) -> int:
+    from .pipeline import track
+    cfg = config_from(args)
+    trk = track(args.video, args.output, cfg, progress=not args.quiet)
+    n, p = trk.num_frames, int(trk.present.sum())
+    print(f"tracked a person in {p} of {n} frames; wrote {args.output}/keypoints.npz, track.json"
+          + (", overlay.mp4" if cfg.overlay else ""))
     return 0
 
 
+def _fit(args) -> int:
+    import numpy as np
+
+    from .pipeline import fit
+    from .workdir import WorkDir
+    res = fit(args.workdir, config_from(args), progress=not args.quiet)
+    st = res.stats
+    rep = np.nanmedian(np.linalg.norm(res.reprojected - WorkDir(args.workdir).load_track().keypoints, axis=-1))
+    print(f"fitted {st['frames']} frames ({st['frames_with_data']} with keypoints) in {st['seconds']:.1f} s: "
+          f"height {st['height_m']:.2f} m, median reprojection {rep:.1f} px; "
+          f"wrote {args.workdir}/body.npz, body.glb, fit.json")
+    return 0
+
+
+def _sculpt(args) -> int:
+    from .progress import as_progress
+    from .stages import sculpt
+    from .workdir import WorkDir
+    wd = WorkDir(args.workdir)
+    wd.require("fit")
+    cfg = config_from(args)
+    st = sculpt.run(wd, cfg, as_progress(not args.quiet)).stats
+    _report_sculpt(st, cfg)
+    return 0
+
+
+def _report_sculpt(st: dict, cfg) -> None:
+    pr = st["print"]
+    print(f"swept {', '.join(st['parts'])} over frames {st['frames'][0]:g}-{st['frames'][1]:g}: {st['samples']} "
+          f"samples, largest vertex step {st['max_step_m'] * 100:.2f} cm (tolerance {cfg.tol * 100:g} cm); "
+          f"print {pr['longest_side_mm']:.0f} mm, {'watertight' if pr['watertight'] else 'NOT watertight'}, "
+          f"{pr['volume_mm3'] / 1000:.0f} cm^3, {pr['pieces']} piece(s), {pr['shells']} shell(s), "
+          f"{pr['triangles']:,} triangles")
+    for w in st["warnings"]:
+        print(f"mosculp: warning: {w}", file=sys.stderr)
+    print("wrote " + ", ".join(Path(p).name for p in st["files"].values()) + " in the sculpture folder")
+
+
+def _render(args) -> int:
+    from .progress import as_progress
+    from .stages import render
+    from .workdir import WorkDir
+    wd = WorkDir(args.workdir)
+    render.run(wd, config_from(args), as_progress(not args.quiet))
+    _report_render(wd)
+    return 0
+
+
+def _report_render(wd) -> None:
+    from .config import OUTPUTS
+    st = wd.load_json(wd.render_json)
+    made = [wd.output(k).name for k in OUTPUTS if k in st]
+    if "video" in st:
+        v = st["video"]
+        print(f"person depth vs mask: IoU {v['person_iou_refined']:.3f} refined ({v['person_iou_raw']:.3f} raw body)")
+    print(f"wrote {', '.join(made)} in {wd.render_dir}/")
+
+
+def _run(args) -> int:
+    from .pipeline import run
+    from .workdir import WorkDir
+    wd = WorkDir(args.output)
+    times = run(args.video, wd, config_from(args), progress=not args.quiet,
+                log=(lambda m: None) if args.quiet else print)
+    _report_render(wd)
+    pr = wd.load_json(wd.sculpture_json)["print"]
+    print(f"printable: {wd.sculpture_file('stl')} ({pr['longest_side_mm']:.0f} mm, "
+          f"{'watertight' if pr['watertight'] else 'NOT watertight'}); stages run: "
+          + (", ".join(f"{k} {v:.0f} s" for k, v in times.items()) or "none (all up to date)"))
+    return 0
+
+
+def _demo(args) -> int:
+    from .demo import make_demo_clip
+    clip = Path(args.output) / "demo_clip.mp4"
+    if not clip.exists():
+        if not args.quiet:
+            print(f"mosculp demo: rendering the input clip {clip} (Anny dancing)", file=sys.stderr)
+        make_demo_clip(clip, device=config_from(args).render.device)
+    args.video = str(clip)
+    return _run(args)
+
+
 def _batch(args) -> int:
-    from .batch import BatchConfig, format_summary, run_batch
-    from .keypoints.blazepose import DetectorConfig
-    from .body.fit import FitConfig
-    from .pipeline import TrackConfig
-    cfg = BatchConfig(address=args.address, workers=args.workers, threads=args.threads,
-                      track=TrackConfig(start=args.start, end=args.end, detector=DetectorConfig(person=args.person)),
-                      fit=FitConfig(device=args.device),
-                      sculpt=_sculpt_config(args, 30.0), render=_render_config(args))
-    rows = run_batch(args.clips, args.output, cfg, progress=not args.quiet)
+    from .batch import format_summary, run_batch
+    rows = run_batch(args.clips, args.output, config_from(args), progress=not args.quiet)
     print(format_summary(rows))
     print(f"summary: {args.output}/summary.csv")
     return 0 if all(r["status"] == "done" for r in rows) else 1
 
 
-def _tracked(workdir):
-    from .keypoints.temporal import Track
-    return Track.load(f"{workdir}/keypoints.npz").keypoints
+def _serve(args) -> int:
+    from .web.app import serve
+    cfg = config_from(args)
+    serve(cfg)
+    return 0
 
 
-PERSON_HELP = ("which person to follow: K-th of the first frame's detections, left to right (1-based); "
-               "default the largest")
+# ----------------------------------------------------------------------------- the parser
+
+def serve_options() -> tuple[Option, ...]:
+    return (Option("--host", "host", help="address to listen on (127.0.0.1: this machine only)"),
+            Option("--port", "port", type=int, help="port"),
+            Option("--data", "data", help="folder for the jobs", type=Path),
+            Option("--max-upload-mb", "max_upload_mb", type=float, help="largest upload, MB"),
+            Option("--device", "device", help="fit and render device: cpu, cuda or auto"),
+            Option("--render-size", "render_size", type=_size,
+                   help="longest side of each job's renders and previews, px (smaller is faster)"))
+
+
+def _command(sub, name: str, helptext: str, func, options, base, positional=(), quiet="no progress output"):
+    p = sub.add_parser(name, help=helptext)
+    for args, kw in positional:
+        p.add_argument(*args, **kw)
+    add_options(p, options, base)
+    if quiet:
+        p.add_argument("-q", "--quiet", action="store_true", help=quiet)
+    p.set_defaults(func=func)
+    return p
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The parser of every command; options and defaults from the config tree."""
+    from .web.config import ServeConfig
     ap = argparse.ArgumentParser(prog="mosculp", description="Motion sculptures from ordinary video.")
     ap.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = ap.add_subparsers(dest="command", required=True)
-    t = sub.add_parser("track", help="2D keypoints over time: video in, keypoints.npz + overlay.mp4 out")
-    t.add_argument("video", help="video file (mp4, mov, avi, mkv, webm, gif) or a folder of images")
-    t.add_argument("-o", "--output", required=True, help="work folder for the artifacts")
-    t.add_argument("--start", type=int, default=0, help="first frame (0-based)")
-    t.add_argument("--end", type=int, default=None, help="stop before this frame")
-    t.add_argument("--person", type=int, default=None,
-                   help=PERSON_HELP)
-    t.add_argument("--smoothing", choices=["forward", "forward_backward", "none"], default=None,
-                   help="HMM marginal: forward (the paper), forward_backward (default), none (per-frame)")
+    video = (("video",), dict(help="video file (mp4, mov, avi, mkv, webm, gif) or a folder of images"))
+    out = (("-o", "--output"), dict(required=True, help="work folder for the artifacts"))
+    t = _command(sub, "track", "2D keypoints over time: video in, keypoints.npz + overlay.mp4 out", _track,
+                 TRACK, TrackConfig(), (video, out), quiet="no progress bars")
     t.add_argument("--seed-hmm", action="store_true", help="the paper's exact HMM: forward, sigma 3 px, no swap fix")
-    t.add_argument("--sigma", type=float, default=None, help="transition sigma in px (default: from the clip)")
-    t.add_argument("--stride", type=float, default=None, help="HMM grid spacing in px")
-    t.add_argument("--fps", type=float, default=30.0, help="frame rate of a folder of images (default 30)")
-    t.add_argument("--no-overlay", action="store_true", help="skip overlay.mp4")
-    t.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
-    t.set_defaults(func=_track)
-    f = sub.add_parser("fit", help="3D body over time from the tracked keypoints: body.npz + body.glb")
-    f.add_argument("workdir", help="work folder of `mosculp track`")
-    f.add_argument("--device", default="auto", help="cpu, cuda or auto (cuda when available; default)")
-    f.add_argument("--focal", type=float, default=None, help="focal length in px (default: the image diagonal)")
-    f.add_argument("--iters1", type=int, default=None, help="stage 1 iterations (default 120)")
-    f.add_argument("--iters2", type=int, default=None, help="stage 2 iterations (default 200; 0 = skip stage 2)")
-    f.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
-    f.set_defaults(func=_fit)
-    s = sub.add_parser("sculpt", help="the motion sculpture from the fitted body: print and view files")
-    s.add_argument("workdir", help="work folder of `mosculp fit`")
-    _add_sculpt_args(s)
-    s.add_argument("-q", "--quiet", action="store_true", help="no progress output")
-    s.set_defaults(func=_sculpt)
-    r = sub.add_parser("render", help="the sculpture in the video, in a synthetic scene and on a turntable")
-    r.add_argument("workdir", help="work folder of `mosculp sculpt`")
-    _add_render_args(r)
-    r.add_argument("-q", "--quiet", action="store_true", help="no progress output")
-    r.set_defaults(func=_render)
-    for name, helptext in (("run", "the whole job on a video: track, fit, sculpt, render (cached stages)"),
-                           ("demo", "render a built-in clip of Anny dancing, then run the whole job on it")):
-        p = sub.add_parser(name, help=helptext)
-        if name == "run":
-            p.add_argument("video", help="video file or folder of images")
-            p.add_argument("-o", "--output", required=True, help="work folder")
-            p.add_argument("--start", type=int, default=0, help="first frame of the video (0-based)")
-            p.add_argument("--end", type=int, default=None, help="stop before this frame")
-            p.add_argument("--person", type=int, default=None,
-                           help=PERSON_HELP)
-        else:
-            p.add_argument("-o", "--output", default="mosculp-demo", help="work folder (default ./mosculp-demo)")
-        p.add_argument("--device", default="auto", help="fit device: cpu, cuda or auto")
-        _add_sculpt_args(p, "arms" if name == "demo" else "all")
-        _add_render_args(p)
-        p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
-        p.set_defaults(func=_run if name == "run" else _demo)
-    b = sub.add_parser("batch", help="many clips on Ray: each clip's stages as Ray tasks, resumable, with a summary")
-    b.add_argument("clips", nargs="+", help="video files or image folders")
-    b.add_argument("-o", "--output", required=True, help="folder for the clips' work folders and the summary")
-    b.add_argument("--address", default=None, help="an existing Ray cluster (ray://host:10001 or auto); "
-                                                  "default: a local instance")
-    b.add_argument("--workers", type=int, default=2, help="CPUs of the local Ray instance (default 2)")
-    b.add_argument("--threads", type=int, default=1, help="threads per task (default 1)")
-    b.add_argument("--start", type=int, default=0, help="first frame of each clip")
-    b.add_argument("--end", type=int, default=None, help="stop each clip before this frame")
-    b.add_argument("--person", type=int, default=None, help="which person to follow in each clip (see track)")
-    b.add_argument("--device", default="auto", help="fit device: cpu, cuda or auto")
-    _add_sculpt_args(b)
-    _add_render_args(b)
-    b.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    b.set_defaults(func=_batch)
-    w = sub.add_parser("serve", help="the interactive app in the browser: upload, correct keypoints, orbit, style")
-    w.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only)")
-    w.add_argument("--port", type=int, default=8000, help="port (default 8000)")
-    w.add_argument("--data", default="mosculp-data", help="folder for the jobs (default ./mosculp-data)")
-    w.add_argument("--max-upload-mb", type=float, default=500.0, help="largest upload, MB (default 500)")
-    w.add_argument("--device", default="auto", help="fit and render device: cpu, cuda or auto")
-    w.add_argument("--render-size", type=_positive_size, default=1280,
-                   help="longest side of each job's renders and previews, px (default 1280; smaller is faster)")
-    w.set_defaults(func=_serve)
+    work = (("workdir",), dict(help="work folder of the previous stage"))
+    run_cfg = RunConfig()
+    _command(sub, "fit", "3D body over time from the tracked keypoints: body.npz + body.glb", _fit, FIT,
+             run_cfg.fit, (work,), quiet="no progress bars")
+    _command(sub, "sculpt", "the motion sculpture from the fitted body: print and view files", _sculpt, SCULPT,
+             run_cfg.sculpt, (work,))
+    _command(sub, "render", "the sculpture in the video, in a synthetic scene and on a turntable", _render,
+             RENDER, run_cfg.render, (work,))
+    _command(sub, "run", "the whole job on a video: track, fit, sculpt, render (cached stages)", _run, RUN,
+             run_cfg, (video, (("-o", "--output"), dict(required=True, help="work folder"))))
+    _command(sub, "demo", "render a built-in clip of Anny dancing, then run the whole job on it", _demo, DEMO,
+             RunConfig.demo(), ((("-o", "--output"), dict(default="mosculp-demo", help="work folder")),))
+    _command(sub, "batch", "many clips on Ray: each clip's stages as Ray tasks, resumable, with a summary",
+             _batch, BATCH, BatchConfig(), ((("clips",), dict(nargs="+", help="video files or image folders")),
+                                            (("-o", "--output"), dict(required=True, help="folder for the "
+                                                                      "clips' work folders and the summary"))),
+             quiet="no progress bar")
+    _command(sub, "serve", "the interactive app in the browser: upload, correct keypoints, orbit, style", _serve,
+             serve_options(), ServeConfig(), quiet=None)
     return ap
 
 

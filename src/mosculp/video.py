@@ -61,7 +61,7 @@ def _folder_images(folder: Path, path) -> list[Path]:
     return files
 
 
-def _read_image(path: Path) -> np.ndarray:
+def read_image(path: Path) -> np.ndarray:
     """An image file as RGB ``(H, W, 3) uint8``, EXIF orientation applied (gray and RGBA become RGB)."""
     import cv2
 
@@ -276,7 +276,7 @@ def probe_video(path: str | os.PathLike, image_fps: float = 30.0) -> VideoInfo:
         raise VideoError(f"{path}: no such file or folder")
     if p.is_dir():
         files = _folder_images(p, path)
-        img = _read_image(files[0])
+        img = read_image(files[0])
         return VideoInfo(str(p), img.shape[1], img.shape[0], float(image_fps), len(files), 0, "images")
     if p.stat().st_size == 0:
         raise VideoError(f"{path}: empty file")
@@ -341,7 +341,7 @@ def iter_frames(
             raise VideoError(f"{path}: has {len(files)} frames (images); start {start} is past the end")
         size = None
         for f in files[start:end]:
-            img = _read_image(f)
+            img = read_image(f)
             if size is None:
                 size = img.shape[:2]
             elif img.shape[:2] != size:

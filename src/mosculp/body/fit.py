@@ -32,9 +32,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from ..config import DEPTH_NAMES, FitConfig
 from ..errors import MosculpError
 from ..keypoints.temporal import Track
-from .model import BLAZEPOSE_OF_COCO23, FREE_BONES, KP, Body, height_of
+from .model import BLAZEPOSE_OF_COCO23, FREE_BONES, KP, Body, PoseOut, height_of
+from .optim import lbfgs
 
 #: COCO-23 keypoints the fit compares with BlazePose (those BlazePose has).
 FIT_KP = np.nonzero(BLAZEPOSE_OF_COCO23 >= 0)[0]
@@ -42,8 +44,6 @@ TORSO_KP = [KP[n] for n in ("left_shoulder", "right_shoulder", "left_hip", "righ
 FOOT_KP = [KP[n] for n in ("left_ankle", "right_ankle", "left_big_toe", "right_big_toe", "left_heel", "right_heel")]
 #: COCO-23 keypoints given BlazePose's depth when the term is on: head, arms and hips. The legs'
 #: depth is left to the 2D data (BlazePose's knee and ankle depth was no better than the fit's).
-DEPTH_NAMES = ("nose", "left_ear", "right_ear", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
-               "left_wrist", "right_wrist", "left_hip", "right_hip")
 # Anny rest pose in camera axes facing the camera: model Z (up) -> -y, model -Y (face) -> -z.
 FACING = (math.pi / 2, 0.0, 0.0)
 
@@ -75,47 +75,6 @@ class Camera:
 
 
 @dataclass
-class FitConfig:
-    """Weights and solver settings of the fit (see module docstring).
-
-    Residuals are in px scaled to a 1469 px diagonal (1280x720), so the weights
-    do not depend on the video's resolution.
-
-    ``w_depth`` (not in the seed, off by default) adds :func:`depth_term`, BlazePose's own
-    relative landmark depth. Measured with ``benchmarks/end_to_end.py`` on its 5 clips: at 2e4 it
-    fixes the built-in demo's torso lean (shoulders 9 cm too far back relative to the hips, 1 cm
-    with it; MPJPE 94 -> 70 mm), but makes walk and dance worse (MPJPE 114 -> 124, 73 -> 88 mm)
-    and lowers the mean front/behind agreement from 0.847 to 0.821 (0.845 on the torso and head
-    alone), because BlazePose's arm depth is biased forward by 5-18 cm on those clips.
-    """
-    device: str = "auto"               # cpu, cuda, or auto (cuda when torch sees one)
-    focal_px: float | None = None
-    gm_sigma_px: float = 50.0          # Geman-McClure scale
-    min_confidence: float = 0.2        # keypoints below this weigh nothing
-    interpolated_weight: float = 0.3   # weight of joints the tracker filled in
-    w_pose: float = 20.0               # alpha1: pose prior (natural + limits)
-    w_pen: float = 5.0                 # alpha1 share for interpenetration
-    w_shape: float = 10.0              # shape prior, per frame with data
-    flip_px: float = 100.0             # the seed's pose-flip threshold
-    flip_switch_cost: float = 500.0    # ... its choice kept consistent over time (0: per frame, as the seed)
-    stage1_iters: int = 120
-    stage2_iters: int = 200
-    history1: int = 20                 # L-BFGS pairs kept per frame (stage 1) / for the clip (stage 2)
-    history2: int = 100
-    alpha2: float = 2.0e5              # temporal weight at 30 fps (scaled by (fps/30)^2)
-    lam_global: float = 1.0            # eq. 11, m^2
-    lam_local: float = 1.0 / 13718     # eq. 12, per vertex
-    lam_rotation: float = 0.002        # eq. 13, per component (rad^2)
-    stage1_shape: bool = False         # a phenotype per frame in stage 1 (2x slower); else the mean body
-    stage2: bool = True
-    w_depth: float = 0.0               # BlazePose's relative landmark depth (stage 2; 0 = off), per m^2 ...
-    depth_sigma_m: float = 0.1         # ... Geman-McClure scale of its residual ...
-    depth_kp: tuple[str, ...] = DEPTH_NAMES   # ... on these COCO-23 keypoints
-    window: int = 300                  # longer clips: fitted in windows of this many frames ...
-    overlap: int = 30                  # ... overlapping by this many, blended across the overlap
-
-
-@dataclass
 class BodyFit:
     """The fitted body over time (the ``body.npz`` artifact).
 
@@ -126,7 +85,10 @@ class BodyFit:
     - ``valid`` (T,) frames with 2D keypoints (others are filled by the temporal terms or held);
     - ``camera``; ``floor`` (4,) plane (n, d) with n . x + d = 0 in the camera frame, n = up;
       ``world_from_camera`` (4, 4): world = floor at z = 0, Z up;
-    - ``fps``, ``start``, ``stats`` (iterations, losses, times, chosen flips).
+    - ``fps``, ``start``, ``stats`` (iterations, losses, times, chosen flips);
+    - from :func:`fit_body` on one window only (not saved): ``stage1_keypoints3d`` (T, 23, 3) stage 1's
+      keypoints (m), ``flips`` the facing choice on the ambiguous frames: ``frames`` (m,), ``prior`` and
+      ``data`` (m, 2) as initialised / turned around, ``turned`` (m,) bool.
     """
     phenotype: np.ndarray
     pose: np.ndarray
@@ -140,6 +102,8 @@ class BodyFit:
     fps: float
     start: int = 0
     stats: dict = field(default_factory=dict)
+    stage1_keypoints3d: np.ndarray | None = field(default=None, repr=False, compare=False)
+    flips: dict | None = field(default=None, repr=False, compare=False)
 
     @property
     def num_frames(self) -> int:
@@ -379,28 +343,275 @@ def unpack(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return pose, torch.cat([x[:, 3 * NF:3 * NF + 2] * (z / XY_SCALE), z], 1)
 
 
-class _Terms:
-    """The fit's loss terms for a batch of frames (shapes in :meth:`__call__`)."""
+@dataclass
+class FitTerms:
+    """The fit's loss terms and the values they were computed from, for a batch of B frames.
+
+    - ``terms``: name -> loss, summed by :meth:`total` in this order. Per frame, (B,): ``data``
+      (:func:`data_term`), ``pose`` (pose prior) and ``pen`` (interpenetration), weighted. For the
+      whole clip (stage 2), scalars: those summed over the frames, then ``shape``, ``global``,
+      ``local`` and ``rotation`` (more than one frame) and ``depth`` (when on);
+    - ``X``: (B, 23, 3) camera-frame keypoints (m); ``proj``: (B, 23, 2) their projections (px);
+    - ``posed``: the bodies' :class:`~mosculp.body.model.PoseOut` (model axes).
+    """
+    terms: dict[str, torch.Tensor]
+    X: torch.Tensor
+    proj: torch.Tensor
+    posed: PoseOut
+
+    def total(self) -> torch.Tensor:
+        """The sum of :attr:`terms`: (B,) per frame, or a scalar for the clip."""
+        return sum(self.terms.values())
+
+
+class _FrameLoss:
+    """The fit's per-frame loss terms for a batch of frames (shapes in :meth:`__call__`)."""
 
     def __init__(self, body: Body, cam: Camera, cfg: FitConfig):
         self.body, self.cam, self.cfg = body, cam, cfg
         self.scale = math.hypot(cam.width, cam.height) / 1469.0
 
-    def __call__(self, pose, trans, phenotype, tgt, w) -> dict:
-        """(B, F, 3), (B, 3), (B or 1, 6), (B, 23, 2), (B, 23) -> per-frame terms (B,) and
-        ``_X`` (B, 23, 3) camera-frame keypoints, ``_proj`` (B, 23, 2) px, ``_out`` PoseOut."""
+    def __call__(self, pose, trans, phenotype, tgt, w) -> FitTerms:
+        """(B, F, 3) pose, (B, 3) translation (m), (B or 1, 6) phenotypes, (B, 23, 2) px targets,
+        (B, 23) weights -> :class:`FitTerms` with the (B,) ``data``, ``pose`` and ``pen`` terms."""
         b, cfg = self.body, self.cfg
         out = b.forward(pose, phenotype)
         X = out.keypoints + trans[:, None]
         proj = self.cam.project(X)
-        return {"data": data_term(proj, tgt, w, cfg.gm_sigma_px, self.scale),
-                "pose": cfg.w_pose * b.pose_prior(pose),
-                "pen": cfg.w_pen * b.interpenetration(out.heads),
-                "_X": X, "_proj": proj, "_out": out}
+        terms = {"data": data_term(proj, tgt, w, cfg.gm_sigma_px, self.scale),
+                 "pose": cfg.w_pose * b.pose_prior(pose),
+                 "pen": cfg.w_pen * b.interpenetration(out.heads)}
+        return FitTerms(terms, X, proj, out)
 
 
-def _total(terms: dict) -> torch.Tensor:
-    return sum(v for k, v in terms.items() if not k.startswith("_"))
+@dataclass
+class _Problem:
+    """One clip's fit: the body, the camera, the per-frame loss and the 2D data, ``tgt`` (T, 23, 2)
+    px targets, ``w`` (T, 23) weights and ``valid`` (T,) frames with three torso keypoints."""
+    body: Body
+    cam: Camera
+    loss: _FrameLoss
+    tgt: np.ndarray
+    w: np.ndarray
+    valid: np.ndarray
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.tgt)
+
+    def tensor(self, x) -> torch.Tensor:
+        """An array as a tensor in the body's dtype, on its device."""
+        return torch.as_tensor(np.asarray(x), dtype=self.body.dtype, device=self.body.device)
+
+    def mean_body(self) -> torch.Tensor:
+        """(1, 6) the mean phenotype (0.5 each)."""
+        return torch.full((1, 6), 0.5, dtype=self.body.dtype, device=self.body.device)
+
+
+def _problem(track: Track, cfg: FitConfig, body: Body) -> _Problem:
+    """The fit's camera, targets and loss for ``track``; an error when no frame has data."""
+    cam = Camera.default(*track.image_size, cfg.focal_px)
+    tgt, w = targets_from_track(track, cfg)
+    valid = (w[:, TORSO_KP] > 0).sum(-1) >= 3
+    if valid.sum() == 0:
+        raise MosculpError("no frame has the shoulders and hips tracked: nothing to fit a body to")
+    return _Problem(body, cam, _FrameLoss(body, cam, cfg), tgt, w, valid)
+
+
+@dataclass
+class _Stage1:
+    """Stage 1's outcome for the n frames with data, ``idx`` (n,): ``x`` (n, NP) parameters, with
+    (n, 6) phenotype logits after them when ``stage1_shape``, each frame's facing chosen; ``X``
+    (n, 23, 3) their keypoints (m); ``flips`` (:attr:`BodyFit.flips`); ``stats``."""
+    x: torch.Tensor
+    idx: np.ndarray
+    X: np.ndarray
+    flips: dict
+    stats: dict
+
+
+def _stage1_start(p: _Problem, cfg: FitConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stage 1's problems: every frame with data as :func:`initial_guess` has it, then the
+    ambiguous ones (shoulders and hips under ``flip_px`` apart) turned around. Returns ((n,) frames
+    with data, (m,) ambiguous frames, (n + m, NP + 6) start parameters, phenotype logits 0)."""
+    root0, trans0, sep = initial_guess(p.tgt, p.w, p.cam)
+    root0 = np.where((sep < 0)[:, None], turn_around(root0), root0)
+    idx = np.nonzero(p.valid)[0]
+    amb = np.nonzero(p.valid & (np.abs(sep) < cfg.flip_px))[0]
+    rows = np.concatenate([idx, amb])
+    pose0 = np.zeros((len(rows), NF, 3), np.float32)
+    pose0[:, 0] = np.concatenate([root0[idx], turn_around(root0[amb])])
+    x0 = np.concatenate([pack(pose0, trans0[rows]), np.zeros((len(rows), 6), np.float32)], 1)
+    return idx, amb, x0
+
+
+def _stage1_solve(p: _Problem, cfg: FitConfig, rows: np.ndarray, x0: np.ndarray,
+                  progress=None) -> tuple[torch.Tensor, dict, FitTerms]:
+    """Stage 1's batched L-BFGS for frames ``rows`` (R,) from (R, NP + 6) ``x0``: first the global
+    orientation and translation on the torso keypoints (20 iterations), then every parameter. With
+    ``stage1_shape`` each frame has its own phenotype, else the mean body's (and no logits).
+    Returns ((R, NP [+ 6]) parameters, the solver's stats, the final :class:`FitTerms`)."""
+    tg, wg = p.tensor(p.tgt[rows]), p.tensor(p.w[rows])
+    torso = torch.zeros_like(wg)
+    torso[:, TORSO_KP] = 1
+    mean_body = p.mean_body()
+
+    def loss(x, weights):
+        pose, trans = unpack(x[:, :NP])
+        if not cfg.stage1_shape:
+            return p.loss(pose, trans, mean_body, tg, weights).total()
+        ph = torch.sigmoid(x[:, NP:])
+        return p.loss(pose, trans, ph, tg, weights).total() + cfg.w_shape * shape_prior(ph, reduce=False)
+
+    phase = progress.phase("fit stage 1", cfg.stage1_iters + 20) if progress else None
+    glob = torch.zeros(x0.shape[1], dtype=torch.bool, device=p.body.device)
+    glob[:3] = True
+    glob[3 * NF:NP] = True
+    x = p.tensor(x0)
+    if not cfg.stage1_shape:    # the mean body; one shared phenotype is fitted in stage 2
+        x, glob = x[:, :NP], glob[:NP]
+    xg, _ = lbfgs(lambda z: loss(torch.where(glob, z, x), wg * torso), x, 20, progress=phase)
+    x = torch.where(glob, xg, x)
+    x, stats = lbfgs(lambda z: loss(z, wg), x, cfg.stage1_iters, history=cfg.history1,
+                     progress=(lambda i: phase(20 + i)) if phase else None)
+    if progress:
+        progress.close()
+    with torch.no_grad():
+        pose, trans = unpack(x[:, :NP])
+        ph = torch.sigmoid(x[:, NP:]) if cfg.stage1_shape else mean_body
+        final = p.loss(pose, trans, ph, tg, wg)
+    return x, stats, final
+
+
+def _stage1(p: _Problem, cfg: FitConfig, progress=None) -> _Stage1:
+    """Stage 1: every frame with data fitted on its own, the ambiguous ones twice (as initialised
+    and turned around); of the two the seed's flip heuristic keeps the one with the lower pose
+    prior, consistently over time (:func:`consistent_turns`)."""
+    t0 = time.perf_counter()
+    idx, amb, x0 = _stage1_start(p, cfg)
+    x, s1, final = _stage1_solve(p, cfg, np.concatenate([idx, amb]), x0, progress)
+    n = len(idx)
+    prior, data = final.terms["pose"].cpu().numpy(), final.terms["data"].cpu().numpy()
+    per_frame = s1["final_losses"].cpu().numpy()
+    pos = np.searchsorted(idx, amb)
+    roots = x[:, :3].detach().cpu().numpy().astype(np.float64)
+    turned = consistent_turns(prior[pos], prior[n:], data[pos], data[n:], (p.w[amb] > 0).sum(-1), roots[pos],
+                              roots[n:], cfg.flip_switch_cost)
+    sel = np.arange(n)
+    sel[pos[turned]] = n + np.nonzero(turned)[0]
+    stats = {k: v for k, v in s1.items() if k not in ("loss_history", "final_losses")}
+    stats.update(seconds=time.perf_counter() - t0, ambiguous_frames=int(len(amb)),
+                 turned_around=int(turned.sum()), per_frame_loss_mean=float(per_frame[sel].mean()))
+    flips = {"frames": amb, "prior": np.stack([prior[pos], prior[n:]], 1),
+             "data": np.stack([data[pos], data[n:]], 1), "turned": turned}
+    xs = x[torch.as_tensor(sel, device=p.body.device)].detach()
+    return _Stage1(xs, idx, final.X.cpu().numpy()[sel], flips, stats)
+
+
+def nearest_rows(idx: np.ndarray, num_frames: int) -> np.ndarray:
+    """(n,) sorted frame indices (n >= 1) -> (num_frames,) for each frame the position in ``idx``
+    of the nearest of them (ties: the later)."""
+    ar = np.arange(num_frames)
+    n = len(idx)
+    j = np.clip(np.searchsorted(idx, ar), 0, n - 1)
+    jp = np.clip(j - 1, 0, n - 1)
+    return np.where(np.abs(idx[jp] - ar) < np.abs(idx[j] - ar), jp, j)
+
+
+class _ClipLoss:
+    """Stage 2's loss of the clip's parameters z (1, T NP + 6): the frames' terms summed, the shape
+    prior, the temporal terms (eqs. 10-13) and, when on, :func:`depth_term`. ``shape_u`` (1, 6):
+    the phenotype logits the vertex moments of eq. 12 are taken at; ``phenotype`` (6,): a fixed
+    body shape (z's logits are then ignored)."""
+
+    def __init__(self, p: _Problem, cfg: FitConfig, track: Track, shape_u: torch.Tensor,
+                 phenotype: np.ndarray | None = None):
+        self.p, self.cfg, self.T = p, cfg, p.num_frames
+        self.w = p.tensor(p.w * p.valid[:, None])
+        self.tgt = p.tensor(p.tgt)
+        self.nvalid = int(p.valid.sum())
+        self.k_temporal = cfg.alpha2 * (track.fps / 30.0) ** 2
+        self.moments = p.body.vertex_moments(torch.sigmoid(shape_u))
+        self.stature0 = float(p.body.stature(p.mean_body())[0])
+        self.fixed = None if phenotype is None else p.tensor(np.asarray(phenotype, np.float32)[None])
+        dtg = (depth_targets(track, p.w * p.valid[:, None], names=tuple(cfg.depth_kp)) if cfg.w_depth > 0
+               else None)
+        self.depth = None if dtg is None else (p.tensor(dtg[0]), p.tensor(dtg[1]))
+
+    def motion(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """z -> ((T, F, 3) pose, (T, 3) translation m)."""
+        return unpack(z[0, :self.T * NP].reshape(self.T, NP))
+
+    def phenotype(self, z: torch.Tensor) -> torch.Tensor:
+        """z -> (1, 6) the clip's phenotype."""
+        return torch.sigmoid(z[:, self.T * NP:]) if self.fixed is None else self.fixed
+
+    def __call__(self, z: torch.Tensor) -> FitTerms:
+        """z -> :class:`FitTerms` of the clip (scalar terms, (T, ...) values)."""
+        cfg, body, k_temporal = self.cfg, self.p.body, self.k_temporal
+        pose, trans = self.motion(z)
+        ph = self.phenotype(z)
+        frames = self.p.loss(pose, trans, ph, self.tgt, self.w)
+        terms = {k: v.sum() for k, v in frames.terms.items()}
+        terms["shape"] = cfg.w_shape * self.nvalid * shape_prior(ph)
+        if self.T > 1:
+            # in units of the body's size: a smaller body must not make the motion cheaper
+            size2 = (body.stature(ph)[0] / self.stature0) ** 2
+            terms["global"] = k_temporal * cfg.lam_global * global_term(trans).sum() / size2
+            terms["local"] = k_temporal * cfg.lam_local / size2 * body.local_vertex_loss(
+                frames.posed, self.moments).sum()
+            terms["rotation"] = k_temporal * cfg.lam_rotation * rotation_term(pose).sum()
+        if self.depth is not None:
+            terms["depth"] = cfg.w_depth * depth_term(frames.X, *self.depth, self.p.cam.f, cfg.depth_sigma_m)
+        return FitTerms(terms, frames.X, frames.proj, frames.posed)
+
+
+def _stage2_start(s1: _Stage1, num_frames: int, stage1_shape: bool) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
+    """Stage 2's start from stage 1: frames without data take the nearest frame with data; one
+    phenotype for the clip, stage 1's median (``stage1_shape``) or the mean body's (logits 0).
+    Returns ((1, T NP + 6) parameters, (1, 6) phenotype logits, (T,) each frame's stage 1 row)."""
+    row = nearest_rows(s1.idx, num_frames)
+    xs = s1.x
+    xf = xs[torch.as_tensor(row, device=xs.device), :NP]
+    shape_u = (xs[:, NP:].median(0).values[None] if stage1_shape
+               else torch.zeros(1, 6, dtype=xs.dtype, device=xs.device))
+    return torch.cat([xf.reshape(1, -1), shape_u], 1), shape_u, row
+
+
+def _stage2(loss: _ClipLoss, z: torch.Tensor, cfg: FitConfig, progress=None) -> tuple[torch.Tensor, dict]:
+    """Stage 2: L-BFGS on the whole clip from (1, T NP + 6) ``z`` -> (the solution, its stats)."""
+    t1 = time.perf_counter()
+    phase = progress.phase("fit stage 2", cfg.stage2_iters) if progress else None
+    z, s2 = lbfgs(lambda v: loss(v).total()[None], z, cfg.stage2_iters, history=cfg.history2, tol=1e-9,
+                  progress=phase)
+    if progress:
+        progress.close()
+    with torch.no_grad():
+        fin = loss(z)
+    stats = {k: v for k, v in s2.items() if k not in ("loss_history", "final_losses")}
+    stats.update(seconds=time.perf_counter() - t1, terms={k: float(v) for k, v in fin.terms.items()})
+    return z, stats
+
+
+def _body_fit(loss: _ClipLoss, z: torch.Tensor, track: Track, stats: dict, t0: float) -> BodyFit:
+    """The :class:`BodyFit` of the clip's parameters z (1, T NP + 6), with its floor; ``stats``
+    gains the height, the contact frames and the seconds since ``t0``."""
+    p = loss.p
+    with torch.no_grad():
+        fin = loss(z)
+        X = fin.X.cpu().numpy().astype(np.float64)
+        proj = fin.proj.cpu().numpy()
+        ph = loss.phenotype(z)
+        stats["height_m"] = float(height_of(p.body, ph))
+        pose, trans = (v.cpu().numpy() for v in loss.motion(z))
+        ph = ph[0].cpu().numpy()
+    reproj = np.full((p.num_frames, 33, 2), np.nan, np.float32)
+    reproj[:, BLAZEPOSE_OF_COCO23[FIT_KP]] = proj[:, FIT_KP]
+    floor, wfc, contact = fit_floor(X, track.fps)
+    stats["contact_frames"] = int(contact.any(-1).sum())
+    stats["seconds"] = time.perf_counter() - t0
+    return BodyFit(ph.astype(np.float32), pose.astype(np.float32), trans.astype(np.float32), X.astype(np.float32),
+                   reproj, p.valid, p.cam, floor, wfc, float(track.fps), int(track.start), stats)
 
 
 def fit_body(track: Track, config: FitConfig | None = None, progress=None, body: Body | None = None,
@@ -412,150 +623,23 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     (not fitted). A clip longer than ``config.window`` frames is fitted window by window
     (:func:`fit_windows`), so memory does not grow with its length.
     """
-    from .optim import lbfgs
-
     cfg = config or FitConfig()
     body = body or Body(resolve_device(cfg.device))
     if track.num_frames > cfg.window:
         return fit_windows(track, cfg, progress, body)
-    dt = body.dtype
-    tt = lambda x: torch.as_tensor(np.asarray(x), dtype=dt, device=body.device)  # noqa: E731
-    cam = Camera.default(*track.image_size, cfg.focal_px)
-    terms_of = _Terms(body, cam, cfg)
-    tgt, w = targets_from_track(track, cfg)
-    T = len(tgt)
-    valid = (w[:, TORSO_KP] > 0).sum(-1) >= 3
-    if valid.sum() == 0:
-        raise MosculpError("no frame has the shoulders and hips tracked: nothing to fit a body to")
-    stats: dict = {"frames": int(T), "frames_with_data": int(valid.sum()), "camera_f_px": cam.f}
+    p = _problem(track, cfg, body)
+    T = p.num_frames
+    stats: dict = {"frames": int(T), "frames_with_data": int(p.valid.sum()), "camera_f_px": p.cam.f}
     t0 = time.perf_counter()
-
-    # ---- stage 1: every valid frame on its own (own phenotype), ambiguous ones twice
-    root0, trans0, sep = initial_guess(tgt, w, cam)
-    root0 = np.where((sep < 0)[:, None], turn_around(root0), root0)
-    idx = np.nonzero(valid)[0]
-    amb = np.nonzero(valid & (np.abs(sep) < cfg.flip_px))[0]
-    rows = np.concatenate([idx, amb])
-    n = len(idx)
-    pose0 = np.zeros((len(rows), NF, 3), np.float32)
-    pose0[:, 0] = np.concatenate([root0[idx], turn_around(root0[amb])])
-    x0 = np.concatenate([pack(pose0, trans0[rows]), np.zeros((len(rows), 6), np.float32)], 1)
-    tg, wg = tt(tgt[rows]), tt(w[rows])
-    torso = torch.zeros_like(wg)
-    torso[:, TORSO_KP] = 1
-
-    mean_body = torch.full((1, 6), 0.5, dtype=dt, device=body.device)
-
-    def stage1_loss(x, weights):
-        pose, trans = unpack(x[:, :NP])
-        if not cfg.stage1_shape:
-            return _total(terms_of(pose, trans, mean_body, tg, weights))
-        ph = torch.sigmoid(x[:, NP:])
-        return _total(terms_of(pose, trans, ph, tg, weights)) + cfg.w_shape * shape_prior(ph, reduce=False)
-
-    phase = progress.phase("fit stage 1", cfg.stage1_iters + 20) if progress else None
-    # 1a: global orientation and translation on the torso keypoints only
-    glob = torch.zeros(x0.shape[1], dtype=torch.bool, device=body.device)
-    glob[:3] = True
-    glob[3 * NF:NP] = True
-    x = tt(x0)
-    if not cfg.stage1_shape:    # the mean body; one shared phenotype is fitted in stage 2
-        x, glob = x[:, :NP], glob[:NP]
-    xg, _ = lbfgs(lambda z: stage1_loss(torch.where(glob, z, x), wg * torso), x, 20, progress=phase)
-    x = torch.where(glob, xg, x)
-    x, s1 = lbfgs(lambda z: stage1_loss(z, wg), x, cfg.stage1_iters, history=cfg.history1,
-                  progress=(lambda i: phase(20 + i)) if phase else None)
-    if progress:
-        progress.close()
-    with torch.no_grad():
-        pose, trans = unpack(x[:, :NP])
-        ph = torch.sigmoid(x[:, NP:]) if cfg.stage1_shape else mean_body
-        tm = terms_of(pose, trans, ph, tg, wg)
-        prior = tm["pose"].cpu().numpy()
-        data = tm["data"].cpu().numpy()
-        per_frame = s1["final_losses"].cpu().numpy()
-    # the seed's flip heuristic: keep the facing direction with the lower pose prior, consistently over time
-    pos = np.searchsorted(idx, amb)
-    roots = x[:, :3].detach().cpu().numpy().astype(np.float64)
-    turned = consistent_turns(prior[pos], prior[n:], data[pos], data[n:], (w[amb] > 0).sum(-1), roots[pos],
-                              roots[n:], cfg.flip_switch_cost)
-    sel = np.arange(n)
-    sel[pos[turned]] = n + np.nonzero(turned)[0]
-    xs = x[torch.as_tensor(sel, device=body.device)].detach()
-    stats["stage1"] = {k: v for k, v in s1.items() if k not in ("loss_history", "final_losses")}
-    stats["stage1"].update(seconds=time.perf_counter() - t0, ambiguous_frames=int(len(amb)),
-                           turned_around=int(turned.sum()), per_frame_loss_mean=float(per_frame[sel].mean()))
-    # frames without data start from the nearest frame with data
-    ar = np.arange(T)
-    j = np.clip(np.searchsorted(idx, ar), 0, n - 1)
-    jp = np.clip(j - 1, 0, n - 1)
-    row = np.where(np.abs(idx[jp] - ar) < np.abs(idx[j] - ar), jp, j)
-    xf = xs[torch.as_tensor(row, device=body.device), :NP]
-    shape_u = (xs[:, NP:].median(0).values[None] if cfg.stage1_shape
-               else torch.zeros(1, 6, dtype=dt, device=body.device))   # one phenotype for the clip
-    stage1_X = tm["_X"].cpu().numpy()[sel][row]                          # (T, 23, 3), for comparisons
-
-    # ---- stage 2: all frames jointly with the temporal terms (eqs. 10-13)
-    wv = tt(w * valid[:, None])
-    tgv = tt(tgt)
-    nvalid = int(valid.sum())
-    k_temporal = cfg.alpha2 * (track.fps / 30.0) ** 2
-    moments = body.vertex_moments(torch.sigmoid(shape_u))
-    stature0 = float(body.stature(mean_body)[0])
-
-    fixed = None if phenotype is None else tt(np.asarray(phenotype, np.float32)[None])
-    dtg = depth_targets(track, w * valid[:, None], names=tuple(cfg.depth_kp)) if cfg.w_depth > 0 else None
-    if dtg is not None:
-        dz, dw = tt(dtg[0]), tt(dtg[1])
-
-    def stage2_terms(z):
-        pose, trans = unpack(z[0, :T * NP].reshape(T, NP))
-        ph = torch.sigmoid(z[:, T * NP:]) if fixed is None else fixed
-        terms = terms_of(pose, trans, ph, tgv, wv)
-        out = {k: v.sum() if not k.startswith("_") else v for k, v in terms.items()}
-        out["shape"] = cfg.w_shape * nvalid * shape_prior(ph)
-        if T > 1:
-            # in units of the body's size: a smaller body must not make the motion cheaper
-            size2 = (body.stature(ph)[0] / stature0) ** 2
-            out["global"] = k_temporal * cfg.lam_global * global_term(trans).sum() / size2
-            out["local"] = k_temporal * cfg.lam_local / size2 * body.local_vertex_loss(
-                terms["_out"], moments).sum()
-            out["rotation"] = k_temporal * cfg.lam_rotation * rotation_term(pose).sum()
-        if dtg is not None:
-            out["depth"] = cfg.w_depth * depth_term(terms["_X"], dz, dw, cam.f, cfg.depth_sigma_m)
-        return out
-
-    z = torch.cat([xf.reshape(1, -1), shape_u], 1)
+    s1 = _stage1(p, cfg, progress)
+    stats["stage1"] = s1.stats
+    z, shape_u, row = _stage2_start(s1, T, cfg.stage1_shape)
+    loss = _ClipLoss(p, cfg, track, shape_u, phenotype)
     if cfg.stage2 and T > 1:
-        t1 = time.perf_counter()
-        phase = progress.phase("fit stage 2", cfg.stage2_iters) if progress else None
-        z, s2 = lbfgs(lambda v: _total(stage2_terms(v))[None], z, cfg.stage2_iters, history=cfg.history2, tol=1e-9,
-                      progress=phase)
-        if progress:
-            progress.close()
-        with torch.no_grad():
-            fin = stage2_terms(z)
-        stats["stage2"] = {k: v for k, v in s2.items() if k not in ("loss_history", "final_losses")}
-        stats["stage2"].update(seconds=time.perf_counter() - t1,
-                               terms={k: float(v) for k, v in fin.items() if not k.startswith("_")})
-    with torch.no_grad():
-        fin = stage2_terms(z)
-        X = fin["_X"].cpu().numpy().astype(np.float64)
-        proj = fin["_proj"].cpu().numpy()
-        ph = torch.sigmoid(z[:, T * NP:]) if fixed is None else fixed
-        stats["height_m"] = float(height_of(body, ph))
-        pose, trans = (v.cpu().numpy() for v in unpack(z[0, :T * NP].reshape(T, NP)))
-        ph = ph[0].cpu().numpy()
-    reproj = np.full((T, 33, 2), np.nan, np.float32)
-    reproj[:, BLAZEPOSE_OF_COCO23[FIT_KP]] = proj[:, FIT_KP]
-    floor, wfc, contact = fit_floor(X, track.fps)
-    stats["contact_frames"] = int(contact.any(-1).sum())
-    stats["seconds"] = time.perf_counter() - t0
-    fit = BodyFit(ph.astype(np.float32), pose.astype(np.float32), trans.astype(np.float32), X.astype(np.float32),
-                  reproj, valid, cam, floor, wfc, float(track.fps), int(track.start), stats)
-    fit.stage1_keypoints3d = stage1_X
-    fit.flips = {"frames": amb, "prior": np.stack([prior[pos], prior[n:]], 1),
-                 "data": np.stack([data[pos], data[n:]], 1), "turned": turned}
+        z, stats["stage2"] = _stage2(loss, z, cfg, progress)
+    fit = _body_fit(loss, z, track, stats, t0)
+    fit.stage1_keypoints3d = s1.X[row]
+    fit.flips = s1.flips
     return fit
 
 
@@ -703,5 +787,5 @@ def _plane(pts: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, float]:
     return n, float(-n @ c)
 
 
-__all__ = ["Camera", "FitConfig", "BodyFit", "fit_body", "fit_floor", "geman_mcclure", "data_term",
+__all__ = ["Camera", "FitConfig", "BodyFit", "FitTerms", "fit_body", "fit_floor", "geman_mcclure", "data_term",
            "shape_prior", "global_term", "rotation_term", "depth_term"]

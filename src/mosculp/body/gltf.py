@@ -63,13 +63,43 @@ def _rigid_parts(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return q, M[..., :3, 3]
 
 
-def write_glb(path: str | Path, body: Body, fit: BodyFit) -> dict:
-    """Write ``body.glb``; returns a small summary (frames, vertices, bones, influences error)."""
-    quat, trans, rest, verts = _local_motion(body, fit)
-    T, J = quat.shape[:2]
-    parents = body.parents
-    ibm = np.linalg.inv(rest)                                              # (J, 4, 4)
-    # the 4 largest skin weights per vertex (three.js reads JOINTS_0/WEIGHTS_0 only)
+# glTF component types and buffer view targets
+F32, U16, U32 = 5126, 5123, 5125
+ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
+_WIDTH = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}
+
+
+class _Buffer:
+    """A glTF binary chunk being written: its bytes, buffer views and accessors."""
+
+    def __init__(self):
+        self.blob = bytearray()
+        self.views: list[dict] = []
+        self.accessors: list[dict] = []
+
+    def add(self, arr: np.ndarray, comp: int, typ: str, target: int | None = None, minmax: bool = False) -> int:
+        """Append ``arr`` (4-byte aligned) as a buffer view and an accessor of component type
+        ``comp`` and type ``typ`` (with its min/max when ``minmax``); returns the accessor's index."""
+        while len(self.blob) % 4:
+            self.blob.append(0)
+        data = np.ascontiguousarray(arr).tobytes()
+        view = {"buffer": 0, "byteOffset": len(self.blob), "byteLength": len(data)}
+        if target:
+            view["target"] = target
+        self.views.append(view)
+        self.blob.extend(data)
+        n = _WIDTH[typ]
+        acc = {"bufferView": len(self.views) - 1, "componentType": comp, "count": int(arr.size // n), "type": typ}
+        if minmax:
+            a = arr.reshape(-1, n)
+            acc["min"], acc["max"] = a.min(0).tolist(), a.max(0).tolist()
+        self.accessors.append(acc)
+        return len(self.accessors) - 1
+
+
+def _skin_influences(body: Body) -> tuple[np.ndarray, np.ndarray, float]:
+    """The 4 largest skin weights of each vertex (three.js reads JOINTS_0/WEIGHTS_0 only): ((V, 4)
+    uint16 bones, (V, 4) float32 weights scaled to sum to 1, the largest weight a vertex lost)."""
     wi = body.m.vertex_bone_indices.cpu().numpy()
     ww = body.m.vertex_bone_weights.cpu().numpy().astype(np.float64)
     order = np.argsort(-ww, axis=1)[:, :4]
@@ -77,87 +107,84 @@ def write_glb(path: str | Path, body: Body, fit: BodyFit) -> dict:
     w4 = np.take_along_axis(ww, order, 1)
     lost = 1 - w4.sum(1)
     w4 = (w4 / w4.sum(1, keepdims=True)).astype(np.float32)
-    faces = body.m.faces.cpu().numpy().astype(np.uint32)
+    return j4, w4, float(lost.max())
 
-    blob = bytearray()
-    views, accessors = [], []
 
-    def add(arr: np.ndarray, comp: int, typ: str, target: int | None = None, minmax: bool = False) -> int:
-        while len(blob) % 4:
-            blob.append(0)
-        data = np.ascontiguousarray(arr).tobytes()
-        view = {"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)}
-        if target:
-            view["target"] = target
-        views.append(view)
-        blob.extend(data)
-        n = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}[typ]
-        acc = {"bufferView": len(views) - 1, "componentType": comp, "count": int(arr.size // n), "type": typ}
-        if minmax:
-            a = arr.reshape(-1, n)
-            acc["min"], acc["max"] = a.min(0).tolist(), a.max(0).tolist()
-        accessors.append(acc)
-        return len(accessors) - 1
-
-    F32, U16, U32 = 5126, 5123, 5125
-    pos = add(verts.astype(np.float32), F32, "VEC3", 34962, minmax=True)
-    jnt = add(j4, U16, "VEC4", 34962)
-    wgt = add(w4, F32, "VEC4", 34962)
-    idx = add(faces.reshape(-1), U32, "SCALAR", 34963)
-    ibm_acc = add(np.transpose(ibm, (0, 2, 1)).astype(np.float32), F32, "MAT4")   # column-major
-    times = add((np.arange(T) / fit.fps).astype(np.float32), F32, "SCALAR", minmax=True)
-
+def _nodes(body: Body, quat: np.ndarray, trans: np.ndarray, world_from_camera: np.ndarray) -> list[dict]:
+    """The scene's nodes: Anny's J bones as a tree at the first frame's pose ((T, J, 4) ``quat``,
+    (T, J, 3) ``trans``), then the skinned mesh (node J), then the video's camera (node J + 1)."""
     nodes = [{"name": lab} for lab in body.labels]
-    for j, p in enumerate(parents):
+    for j, p in enumerate(body.parents):
         if p >= 0:
             nodes[p].setdefault("children", []).append(j)
         q, t = quat[0, j], trans[0, j]
         nodes[j]["rotation"], nodes[j]["translation"] = q.tolist(), t.tolist()
-    mesh_node = len(nodes)
     nodes.append({"name": "body", "mesh": 0, "skin": 0})
-    # the video's camera, in the same scene
-    cam_pose = Z_UP_TO_Y_UP @ fit.world_from_camera
-    cam_world = np.linalg.inv(fit.world_from_camera)
-    cam_node_M = Z_UP_TO_Y_UP @ cam_world @ OPENCV_TO_GLTF_CAMERA
-    cq, ct = _rigid_parts(cam_node_M)
-    cam_node = len(nodes)
+    cam_world = np.linalg.inv(world_from_camera)
+    cq, ct = _rigid_parts(Z_UP_TO_Y_UP @ cam_world @ OPENCV_TO_GLTF_CAMERA)
     nodes.append({"name": "video camera", "camera": 0, "rotation": cq.tolist(), "translation": ct.tolist()})
-    del cam_pose
+    return nodes
+
+
+def _animation(buf: _Buffer, quat: np.ndarray, trans: np.ndarray, times: int) -> dict:
+    """One animation, every bone's rotation and translation keyed at accessor ``times`` (linear)."""
     channels, samplers = [], []
-    for j in range(J):
+    for j in range(quat.shape[1]):
         for path_, arr, typ in (("rotation", quat[:, j], "VEC4"), ("translation", trans[:, j], "VEC3")):
-            out = add(arr.astype(np.float32), F32, typ)
+            out = buf.add(arr.astype(np.float32), F32, typ)
             samplers.append({"input": times, "output": out, "interpolation": "LINEAR"})
             channels.append({"sampler": len(samplers) - 1, "target": {"node": j, "path": path_}})
-    cam = fit.camera
+    return {"name": "fit", "channels": channels, "samplers": samplers}
+
+
+def _camera(cam) -> dict:
+    """The video's pinhole camera (:class:`~mosculp.body.fit.Camera`) as a glTF perspective camera."""
+    return {"type": "perspective", "perspective": {
+        "yfov": float(2 * np.arctan(cam.height / (2 * cam.f))), "aspectRatio": cam.width / cam.height,
+        "znear": 0.05, "zfar": 200.0}}
+
+
+def _glb_bytes(gltf: dict, blob: bytearray) -> bytes:
+    """A GLB file: the header, the JSON chunk (space padded) and the binary chunk (zero padded)."""
+    js = json.dumps(gltf, separators=(",", ":")).encode()
+    js += b" " * (-len(js) % 4)
+    blob = bytes(blob) + b"\0" * (-len(blob) % 4)
+    out = struct.pack("<III", 0x46546C67, 2, 12 + 8 + len(js) + 8 + len(blob))
+    return out + struct.pack("<II", len(js), 0x4E4F534A) + js + struct.pack("<II", len(blob), 0x004E4942) + blob
+
+
+def write_glb(path: str | Path, body: Body, fit: BodyFit) -> dict:
+    """Write ``body.glb``; returns a small summary (frames, vertices, bones, influences error)."""
+    quat, trans, rest, verts = _local_motion(body, fit)
+    T, J = quat.shape[:2]
+    j4, w4, lost = _skin_influences(body)
+    buf = _Buffer()
+    attributes = {"POSITION": buf.add(verts.astype(np.float32), F32, "VEC3", ARRAY_BUFFER, minmax=True),
+                  "JOINTS_0": buf.add(j4, U16, "VEC4", ARRAY_BUFFER),
+                  "WEIGHTS_0": buf.add(w4, F32, "VEC4", ARRAY_BUFFER)}
+    faces = body.m.faces.cpu().numpy().astype(np.uint32)
+    indices = buf.add(faces.reshape(-1), U32, "SCALAR", ELEMENT_ARRAY_BUFFER)
+    ibm = buf.add(np.transpose(np.linalg.inv(rest), (0, 2, 1)).astype(np.float32), F32, "MAT4")   # column-major
+    times = buf.add((np.arange(T) / fit.fps).astype(np.float32), F32, "SCALAR", minmax=True)
+    animation = _animation(buf, quat, trans, times)
     gltf = {
         "asset": {"version": "2.0", "generator": "mosculp"},
         "scene": 0,
-        "scenes": [{"nodes": [0, mesh_node, cam_node]}],
-        "nodes": nodes,
-        "meshes": [{"name": "anny", "primitives": [{"attributes": {"POSITION": pos, "JOINTS_0": jnt,
-                                                                    "WEIGHTS_0": wgt},
-                                                     "indices": idx, "material": 0}]}],
+        "scenes": [{"nodes": [0, J, J + 1]}],
+        "nodes": _nodes(body, quat, trans, fit.world_from_camera),
+        "meshes": [{"name": "anny", "primitives": [{"attributes": attributes, "indices": indices, "material": 0}]}],
         "materials": [{"name": "skin", "pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.62, 0.5, 1.0],
                                                                  "metallicFactor": 0.0, "roughnessFactor": 0.7},
                        "doubleSided": False}],
-        "skins": [{"joints": list(range(J)), "inverseBindMatrices": ibm_acc, "skeleton": 0}],
-        "animations": [{"name": "fit", "channels": channels, "samplers": samplers}],
-        "cameras": [{"type": "perspective", "perspective": {
-            "yfov": float(2 * np.arctan(cam.height / (2 * cam.f))), "aspectRatio": cam.width / cam.height,
-            "znear": 0.05, "zfar": 200.0}}],
-        "accessors": accessors,
-        "bufferViews": views,
-        "buffers": [{"byteLength": len(blob)}],
+        "skins": [{"joints": list(range(J)), "inverseBindMatrices": ibm, "skeleton": 0}],
+        "animations": [animation],
+        "cameras": [_camera(fit.camera)],
+        "accessors": buf.accessors,
+        "bufferViews": buf.views,
+        "buffers": [{"byteLength": len(buf.blob)}],
     }
-    js = json.dumps(gltf, separators=(",", ":")).encode()
-    js += b" " * (-len(js) % 4)
-    while len(blob) % 4:
-        blob.append(0)
-    out = struct.pack("<III", 0x46546C67, 2, 12 + 8 + len(js) + 8 + len(blob))
-    out += struct.pack("<II", len(js), 0x4E4F534A) + js + struct.pack("<II", len(blob), 0x004E4942) + bytes(blob)
-    Path(path).write_bytes(out)
-    return {"frames": T, "vertices": int(len(verts)), "bones": J, "max_dropped_skin_weight": float(lost.max())}
+    Path(path).write_bytes(_glb_bytes(gltf, buf.blob))
+    return {"frames": T, "vertices": int(len(verts)), "bones": J, "max_dropped_skin_weight": lost}
 
 
 def skin_from_glb(path: str | Path, frame: int) -> np.ndarray:

@@ -58,7 +58,7 @@ FREE_BONES = ("root", "spine05", "spine03", "spine01", "neck01", "head",
 # Signs: flexion > 0 bends a knee backwards / an elbow closed / the spine
 # forwards; < 0 swings a thigh or an upper arm forwards. Abduction > 0 moves a
 # limb away from the midline (mirrored for the right side), for the spine it
-# bends towards the model's left. Frames: see Body._frames.
+# bends towards the model's left. Frames: see Body.anatomical_frames.
 LIMITS = {
     "spine05": ((-0.30, 0.50), (-0.30, 0.30), (-0.35, 0.35)),
     "spine03": ((-0.30, 0.50), (-0.30, 0.30), (-0.35, 0.35)),
@@ -120,7 +120,8 @@ def _quiet(*fds: int):
             os.close(sv)
 
 
-def _quiet_stdout():
+def quiet_stdout():
+    """A context manager silencing C-level output on stdout (Anny's forward prints module-load lines)."""
     return _quiet(1)
 
 
@@ -272,6 +273,13 @@ class Body:
         self._spheres = self._sphere_table()
 
     # --- parameters -> Anny pose -------------------------------------------------
+    @property
+    def anatomical_frames(self) -> torch.Tensor:
+        """(F, 3, 3) each free bone's anatomical frame, columns = its flexion, abduction and twist
+        axes in world axes at the reference pose (the root's: identity), in the body's dtype.
+        ``world rotvec = frame @ anatomical rotvec`` (:meth:`world_rotvecs`)."""
+        return self._frames
+
     def _anatomical_frames(self) -> torch.Tensor:
         """(F, 3, 3): columns = the flexion, abduction and twist axes (world, reference pose).
 
@@ -281,7 +289,7 @@ class Body:
         m = self.m
         P = torch.eye(4, dtype=m.dtype, device=self.device).repeat(1, m.bone_count, 1, 1)
         ph = torch.full((1, 6), 0.5, dtype=m.dtype, device=self.device)
-        with _quiet_stdout():
+        with quiet_stdout():
             out = m(pose_parameters=P, phenotype_kwargs=ph)
         heads = out["bone_poses"][0, :, :3, 3].to(torch.float64)
         L = self.labels
@@ -432,7 +440,7 @@ class Body:
 
     def vertices(self, pose: torch.Tensor, phenotype: torch.Tensor) -> torch.Tensor:
         """(B, 13718, 3) skinned mesh vertices (full Anny forward; no translation)."""
-        with _quiet_stdout():
+        with quiet_stdout():
             out = self.m(pose_parameters=self.deltas(pose), phenotype_kwargs=phenotype)
         return out["vertices"]
 

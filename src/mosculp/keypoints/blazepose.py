@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..config import DetectorConfig
 from ..errors import SetupError
 from .detections import CROP_SIZE
 from .skeleton import NUM_JOINTS
@@ -24,18 +25,6 @@ _MODELS = {
     "detector": "modules/pose_detection/pose_detection.tflite",
     "landmarks": "modules/pose_landmark/pose_landmark_full.tflite",
 }
-
-
-@dataclass
-class DetectorConfig:
-    """Settings of the BlazePose stage (defaults are MediaPipe's)."""
-
-    min_detection_score: float = 0.5  # person detector's score threshold
-    min_tracking_score: float = 0.5  # pose flag below this: tracking lost, re-detect
-    nms_iou: float = 0.3
-    roi_scale: float = 1.25  # ROI side / (2 x alignment radius)
-    num_threads: int = 2
-    person: int | None = None  # 1-based, left to right on the first frame; None: the largest
 
 
 def model_path(name: str) -> str:

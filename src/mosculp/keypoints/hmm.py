@@ -33,7 +33,7 @@ EmissionFn = Callable[[int, Box], np.ndarray]
 
 
 @dataclass(frozen=True)
-class Grid:
+class ImageGrid:
     """A regular grid over the image: cell ``(r, c)`` is at ``(x0 + c*stride, y0 + r*stride)`` px."""
 
     x0: float
@@ -43,7 +43,7 @@ class Grid:
     cols: int
 
     @classmethod
-    def over_image(cls, width: int, height: int, stride: float) -> "Grid":
+    def over_image(cls, width: int, height: int, stride: float) -> "ImageGrid":
         """Cells every ``stride`` px covering a ``width x height`` image (continuous coords)."""
         cols = max(1, int(np.ceil(width / stride)))
         rows = max(1, int(np.ceil(height / stride)))
@@ -65,7 +65,7 @@ class Grid:
         return clip_box((r0, r1, c0, c1), self)
 
 
-def clip_box(box: Box, grid: Grid) -> Box:
+def clip_box(box: Box, grid: ImageGrid) -> Box:
     r0, r1, c0, c1 = box
     r0, c0 = max(r0, 0), max(c0, 0)
     r1, c1 = min(r1, grid.rows), min(c1, grid.cols)
@@ -110,7 +110,7 @@ def _as_transition(kernel) -> Transition:
     return kernel if isinstance(kernel, Transition) else Transition(((1.0, np.asarray(kernel)),))
 
 
-def dense_transition(grid: Grid, kernel) -> np.ndarray:
+def dense_transition(grid: ImageGrid, kernel) -> np.ndarray:
     """``(N, N)`` transition matrix ``T[i, j] = p(y=i | y'=j)`` over all ``N = rows*cols`` cells.
 
     The reference for tests: the product of the 1-D kernels, zero beyond
@@ -128,7 +128,7 @@ def dense_transition(grid: Grid, kernel) -> np.ndarray:
     return out
 
 
-def _grow(box: Box, r: int, grid: Grid) -> Box:
+def _grow(box: Box, r: int, grid: ImageGrid) -> Box:
     r0, r1, c0, c1 = box
     return clip_box((r0 - r, r1 + r, c0 - r, c1 + r), grid)
 
@@ -182,7 +182,7 @@ class Messages:
 
 
 def forward(
-    emission: EmissionFn, num_frames: int, grid: Grid, kernel, start_boxes: list[Box],
+    emission: EmissionFn, num_frames: int, grid: ImageGrid, kernel, start_boxes: list[Box],
     prune: float = 1e-9, clamp: dict[int, tuple[float, float]] | None = None,
     support: Callable[[int], Box] | None = None,
 ) -> tuple[Messages, list[np.ndarray]]:
@@ -246,7 +246,7 @@ def forward(
     return Messages(values, boxes, loglik, restarts), ems
 
 
-def backward_marginals(fwd: Messages, ems: list[np.ndarray], grid: Grid, kernel) -> Messages:
+def backward_marginals(fwd: Messages, ems: list[np.ndarray], grid: ImageGrid, kernel) -> Messages:
     """Smoothed marginals ``p(y^t | x^1..x^T)`` from the forward messages (forward-backward).
 
     beta_t(y) = sum_{y''} T(y'' | y) e_{t+1}(y'') beta_{t+1}(y''), restricted
@@ -277,13 +277,13 @@ def _union(a: Box, b: Box) -> Box:
     return (min(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), max(a[3], b[3]))
 
 
-def _cell_box(grid: Grid, xy: tuple[float, float]) -> Box:
+def _cell_box(grid: ImageGrid, xy: tuple[float, float]) -> Box:
     c = int(round((xy[0] - grid.x0) / grid.stride)); r = int(round((xy[1] - grid.y0) / grid.stride))
     c = min(max(c, 0), grid.cols - 1); r = min(max(r, 0), grid.rows - 1)
     return (r, r + 1, c, c + 1)
 
 
-def _delta(grid: Grid, box: Box, xy: tuple[float, float]) -> np.ndarray:
+def _delta(grid: ImageGrid, box: Box, xy: tuple[float, float]) -> np.ndarray:
     e = np.zeros((box[1] - box[0], box[3] - box[2]))
     r0, _, c0, _ = _cell_box(grid, xy)
     if box[0] <= r0 < box[1] and box[2] <= c0 < box[3]:
@@ -291,7 +291,7 @@ def _delta(grid: Grid, box: Box, xy: tuple[float, float]) -> np.ndarray:
     return e
 
 
-def argmax_location(values: np.ndarray, box: Box, grid: Grid, subcell: bool = True) -> tuple[float, float, float]:
+def argmax_location(values: np.ndarray, box: Box, grid: ImageGrid, subcell: bool = True) -> tuple[float, float, float]:
     """Image location ``(x, y)`` px of a message's maximum and its value.
 
     With ``subcell``, the peak is refined by fitting a parabola to the log

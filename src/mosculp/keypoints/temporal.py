@@ -30,37 +30,10 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import map_coordinates
 
+from ..config import TemporalConfig
 from .detections import HEATMAP_SIZE, Detections
-from .hmm import Grid, argmax_location, backward_marginals, forward, transition
+from .hmm import ImageGrid, argmax_location, backward_marginals, forward, transition
 from .skeleton import NUM_JOINTS, SWAP_GROUPS
-
-
-@dataclass
-class TemporalConfig:
-    """Settings of the temporal stage. ``TemporalConfig.seed()`` is the paper's exact HMM."""
-
-    smoothing: str = "forward_backward"  # "forward" (the seed) | "forward_backward" | "none" (per-frame argmax)
-    sigma_px: float | None = None  # transition std in px; None: estimated per joint from the clip
-    sigma_min_px: float = 3.0  # floor of the estimated sigma (the seed's value)
-    jump_fraction: float | None = None  # weight of the wide "burst" component; None: from the clip; 0: off
-    jump_sigma_px: float | None = None  # its sigma in px; None: from the clip
-    jump_max: float = 0.06  # largest estimated burst sigma, as a fraction of the person's crop size
-    stride_px: float | None = None  # grid spacing; None: the person's crop size / 160, at least 2 px
-    truncate: float = 4.0  # transition kernel radius, in sigmas
-    prune: float = 1e-6  # drop message cells below this fraction of the maximum (0: dense, exact)
-    min_peak: float = 0.2  # heatmap peak probability below which a joint counts as missing
-    fix_swaps: bool = True
-    swap_penalty: float = 1.0  # cost of declaring a frame's labels swapped (units of squared jump / scale^2)
-    swap_scale: float = 0.05  # jump scale, as a fraction of the person's crop size
-    outside: float = 1e-9  # emission outside the detector's crop
-    workers: int = 2  # processes over joints (1: in this process)
-    window: int = 1800  # frames per HMM pass; longer stretches go in overlapping windows (memory)
-    window_overlap: int = 150  # frames each window runs past the part it keeps, on both sides
-
-    @classmethod
-    def seed(cls) -> "TemporalConfig":
-        """Exactly the supplementary's HMM: forward marginal, sigma 3 px, no swap repair."""
-        return cls(smoothing="forward", sigma_px=3.0, jump_fraction=0.0, fix_swaps=False)
 
 
 @dataclass
@@ -262,6 +235,141 @@ def estimate_motion(peaks: np.ndarray, valid: np.ndarray, segments, floor: float
     return sigma, frac, big
 
 
+def _swap_channels(peaks: np.ndarray, valid: np.ndarray, segs, crop_px: np.ndarray, clamp: dict,
+                   cfg: TemporalConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Left/right swap repair (:func:`swap_viterbi` per group and present stretch) on ``peaks``
+    (T, 33, 2) px, ``valid`` (T, 33), ``crop_px`` (T,) crop sides. Returns ((T, 33) the heatmap
+    channel each joint reads, (T, 3) bool frames whose face / arms / legs labels are swapped)."""
+    t_n = len(peaks)
+    channel = np.tile(np.arange(NUM_JOINTS), (t_n, 1))
+    swapped = np.zeros((t_n, len(SWAP_GROUPS)), bool)
+    if not cfg.fix_swaps:
+        return channel, swapped
+    fixed = np.zeros(t_n, bool)
+    fixed[list(clamp)] = True
+    for g, pairs in enumerate(SWAP_GROUPS.values()):
+        for a, b in segs:
+            # Without marks, the penalty makes the detector's labels win ties. Marked frames
+            # anchor the labelling themselves: then continuity alone decides the rest.
+            penalty = cfg.swap_penalty * (0.01 if fixed[a:b].any() else 1.0)
+            swapped[a:b, g] = swap_viterbi(peaks[a:b], valid[a:b], cfg.swap_scale * crop_px[a:b], pairs,
+                                           penalty, fixed[a:b])
+        for l, r in pairs:
+            sw = swapped[:, g]
+            channel[sw, l], channel[sw, r] = r, l
+    return channel, swapped
+
+
+def _fill_gaps(peaks: np.ndarray, valid: np.ndarray, segs) -> tuple[np.ndarray, np.ndarray]:
+    """Missing joints linearly interpolated from the neighbouring frames (the seed), within each
+    present stretch: (T, 33, 2) px peaks, (T, 33) confident -> ((T, 33, 2) px, (T, 33) bool filled in)."""
+    filled = peaks.copy()
+    interpolated = np.zeros(valid.shape, bool)
+    for a, b in segs:
+        for j in range(NUM_JOINTS):
+            v = valid[a:b, j]
+            if v.any() and not v.all():
+                filled[a:b, j] = _interpolate(peaks[a:b, j], v)
+                interpolated[a:b, j] = ~v
+    return filled, interpolated
+
+
+def _transition_params(filled: np.ndarray, segs, crop_px: np.ndarray, present: bool,
+                       cfg: TemporalConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each joint's transition: ((33,) sigma px, (33,) burst fraction, (33,) burst sigma px), as
+    configured or, where the config says None, from the clip (:func:`estimate_motion`)."""
+    est = estimate_motion(filled, np.isfinite(filled).all(-1), segs, cfg.sigma_min_px,
+                          cfg.jump_max * float(np.nanmedian(crop_px)) if present else 0.0)
+    sigma = est[0] if cfg.sigma_px is None else np.full(NUM_JOINTS, float(cfg.sigma_px))
+    jump_frac = est[1] if cfg.jump_fraction is None else np.full(NUM_JOINTS, float(cfg.jump_fraction))
+    jump_sigma = est[2] if cfg.jump_sigma_px is None else np.full(NUM_JOINTS, float(cfg.jump_sigma_px))
+    return sigma, jump_frac, jump_sigma
+
+
+@dataclass
+class _JointHMM:
+    """What one joint's HMM reads, for every joint: the detections, the grid (spacing ``stride``
+    px), the present stretches ``segs``, per frame and joint the heatmap ``channel`` (T, 33), the
+    gap-filled peaks ``filled`` (T, 33, 2) px and ``interpolated`` (T, 33), the ``clamp``, the
+    transition parameters (33,) each, the heatmap-to-image affines and their inverses (T, 2, 3),
+    the crop boxes (T) and the interpolated joints' blob sigma (T,) px."""
+    det: Detections
+    cfg: TemporalConfig
+    grid: ImageGrid
+    stride: float
+    segs: list
+    channel: np.ndarray
+    filled: np.ndarray
+    interpolated: np.ndarray
+    clamp: dict
+    sigma: np.ndarray
+    jump_frac: np.ndarray
+    jump_sigma: np.ndarray
+    hm_to_image: np.ndarray
+    to_heat: np.ndarray
+    crop_boxes: list
+    blob_sigma: np.ndarray
+
+    def __call__(self, j: int) -> tuple[int, np.ndarray, np.ndarray]:
+        """Joint ``j`` through every HMM pass -> (j, (T, 2) px keypoints, NaN where absent,
+        (T,) heatmap probability there)."""
+        cfg, t_n = self.cfg, self.det.num_frames
+        kp, conf = np.full((t_n, 2), np.nan), np.zeros(t_n)
+        kernel = transition(self.sigma[j], self.stride, cfg.truncate, self.jump_frac[j], self.jump_sigma[j])
+        for a, b, ka, kb in _windows(self.segs, cfg.window, cfg.window_overlap):
+            prob = _sigmoid(self.det.joint_heatmaps(self.channel[a:b, j], start=a)).astype(np.float32)
+            if cfg.smoothing == "none":
+                kp[ka:kb] = self.filled[ka:kb, j]
+            else:
+                kp[ka:kb] = self._window(j, kernel, prob, a, b, ka, kb)
+            for t in range(ka, kb):
+                conf[t] = _heat_at(prob[t - a], self.to_heat[t], kp[t])
+        return j, kp, conf
+
+    def _window(self, j: int, kernel, prob: np.ndarray, a: int, b: int, ka: int, kb: int) -> np.ndarray:
+        """Joint ``j`` through the HMM over frames ``a:b`` of one present stretch, ``prob``
+        (b - a, 64, 64) its heatmap probabilities -> (kb - ka, 2) px estimates of frames ``ka:kb``."""
+        cfg, grid = self.cfg, self.grid
+        supports = _supports(prob, self.hm_to_image[a:b], grid, self.interpolated[a:b, j], self.filled[a:b, j],
+                             self.blob_sigma[a:b])
+
+        def emission(k, box):
+            t = a + k
+            if self.interpolated[t, j]:
+                return _blob(grid, box, self.filled[t, j], self.blob_sigma[t], cfg.outside)
+            return _heat_emission(prob[k], self.to_heat[t], grid, box, cfg.outside)
+
+        cl = {t - a: tuple(c[j]) for t, c in self.clamp.items() if a <= t < b and np.isfinite(c[j]).all()}
+        msgs, ems = forward(emission, b - a, grid, kernel, self.crop_boxes[a:b], cfg.prune, cl,
+                            support=lambda k: supports[k])
+        if cfg.smoothing == "forward_backward":
+            msgs = backward_marginals(msgs, ems, grid, kernel)
+        del ems
+        out = np.empty((kb - ka, 2))
+        for k in range(ka - a, kb - a):
+            out[a + k - ka] = argmax_location(msgs.values[k], msgs.boxes[k], grid)[:2]
+        for k, xy in cl.items():  # a clamped joint is where the user put it, not on the grid
+            if ka <= a + k < kb:
+                out[a + k - ka] = xy
+        return out
+
+
+def _smooth_joints(hmm: _JointHMM, workers: int, progress=None) -> tuple[np.ndarray, np.ndarray]:
+    """Every joint through :class:`_JointHMM` -> ((T, 33, 2) px keypoints, (T, 33) confidence).
+    ``progress(n)``: called with the number of joints finished."""
+    t_n = hmm.det.num_frames
+    keypoints = np.full((t_n, NUM_JOINTS, 2), np.nan)
+    confidence = np.zeros((t_n, NUM_JOINTS))
+    # Joints are independent. The per-frame work is many small numpy calls, so
+    # threads serialise on the GIL; forked workers (sharing the detections
+    # copy-on-write) use both cores.
+    for n, (j, kp, cf) in enumerate(_parallel_map(hmm, range(NUM_JOINTS), workers)):
+        keypoints[:, j], confidence[:, j] = kp, cf
+        if progress:
+            progress(n + 1)
+    return keypoints, confidence
+
+
 def refine(det: Detections, config: TemporalConfig | None = None,
            clamp: dict[int, np.ndarray] | None = None, progress=None) -> Track:
     """Temporally refined keypoints from a clip's detections.
@@ -273,115 +381,33 @@ def refine(det: Detections, config: TemporalConfig | None = None,
     ``progress(n)``: called with the number of joints finished.
     """
     cfg = config or TemporalConfig()
+    if cfg.smoothing not in ("forward", "forward_backward", "none"):
+        raise ValueError(f"smoothing must be 'forward', 'forward_backward' or 'none', got {cfg.smoothing!r}")
     clamp = clamp or {}
-    t_n = det.num_frames
-    w, h = det.image_size
     segs = _segments(det.present)
     crop_px = np.linalg.norm(det.crop_to_image[:, :, 0], axis=1) * 256.0  # crop side, px (NaN if absent)
     # A grid finer than ~1/2.5 of a heatmap cell (crop / 64) holds no more information.
     stride = cfg.stride_px or max(2.0, float(np.nanmedian(crop_px)) / 160.0 if det.present.any() else 2.0)
-    grid = Grid.over_image(w, h, stride)
+    grid = ImageGrid.over_image(*det.image_size, stride)
 
     peaks, prob = heatmap_peaks(det)
     valid = prob >= cfg.min_peak
     _apply_clamp(peaks, valid, clamp)
-
-    # Left/right swap repair: a channel permutation per frame.
-    channel = np.tile(np.arange(NUM_JOINTS), (t_n, 1))
+    channel, swapped = _swap_channels(peaks, valid, segs, crop_px, clamp, cfg)
     depth = det.landmarks[:, :NUM_JOINTS, 2].astype(np.float32)
-    swapped = np.zeros((t_n, len(SWAP_GROUPS)), bool)
     if cfg.fix_swaps:
-        fixed = np.zeros(t_n, bool)
-        fixed[list(clamp)] = True
-        for g, pairs in enumerate(SWAP_GROUPS.values()):
-            for a, b in segs:
-                # Without marks, the penalty makes the detector's labels win ties. Marked frames
-                # anchor the labelling themselves: then continuity alone decides the rest.
-                penalty = cfg.swap_penalty * (0.01 if fixed[a:b].any() else 1.0)
-                s = swap_viterbi(peaks[a:b], valid[a:b], cfg.swap_scale * crop_px[a:b], pairs,
-                                 penalty, fixed[a:b])
-                swapped[a:b, g] = s
-            for l, r in pairs:
-                sw = swapped[:, g]
-                channel[sw, l], channel[sw, r] = r, l
-        rows = np.arange(t_n)[:, None]
-        peaks, prob, valid = peaks[rows, channel], prob[rows, channel], valid[rows, channel]
-        depth = depth[rows, channel]
+        rows = np.arange(det.num_frames)[:, None]
+        peaks, valid, depth = peaks[rows, channel], valid[rows, channel], depth[rows, channel]
         _apply_clamp(peaks, valid, clamp)  # clamps name joints, not channels
+    filled, interpolated = _fill_gaps(peaks, valid, segs)
 
-    # Missing joints: interpolate from neighbours (the seed), within each present stretch.
-    filled = peaks.copy()
-    interpolated = np.zeros((t_n, NUM_JOINTS), bool)
-    for a, b in segs:
-        for j in range(NUM_JOINTS):
-            v = valid[a:b, j]
-            if v.any() and not v.all():
-                filled[a:b, j] = _interpolate(peaks[a:b, j], v)
-                interpolated[a:b, j] = ~v
-
-    est = estimate_motion(filled, np.isfinite(filled).all(-1), segs, cfg.sigma_min_px,
-                          cfg.jump_max * float(np.nanmedian(crop_px)) if det.present.any() else 0.0)
-    sigma = est[0] if cfg.sigma_px is None else np.full(NUM_JOINTS, float(cfg.sigma_px))
-    jump_frac = est[1] if cfg.jump_fraction is None else np.full(NUM_JOINTS, float(cfg.jump_fraction))
-    jump_sigma = est[2] if cfg.jump_sigma_px is None else np.full(NUM_JOINTS, float(cfg.jump_sigma_px))
-
-    keypoints = np.full((t_n, NUM_JOINTS, 2), np.nan)
-    confidence = np.zeros((t_n, NUM_JOINTS))
     hm_to_image = det.heatmap_to_image()
-    to_heat = _inverse_affines(hm_to_image)
-    crop_boxes = _crop_boxes(det, grid)
-    blob_sigma = crop_px / HEATMAP_SIZE
-
-    if cfg.smoothing not in ("forward", "forward_backward", "none"):
-        raise ValueError(f"smoothing must be 'forward', 'forward_backward' or 'none', got {cfg.smoothing!r}")
-
-    def one_joint(j: int) -> None:
-        kernel = transition(sigma[j], stride, cfg.truncate, jump_frac[j], jump_sigma[j])
-        for a, b, ka, kb in _windows(segs, cfg.window, cfg.window_overlap):
-            one_window(j, kernel, a, b, ka, kb)
-
-    def one_window(j: int, kernel, a: int, b: int, ka: int, kb: int) -> None:
-        """Joint ``j`` through the HMM over frames ``a:b`` of one present stretch; keeps ``ka:kb``."""
-        prob = _sigmoid(det.joint_heatmaps(channel[a:b, j], start=a)).astype(np.float32)  # (b - a, 64, 64)
-        supports = _supports(prob, hm_to_image[a:b], grid, interpolated[a:b, j], filled[a:b, j], blob_sigma[a:b])
-
-        def emission(k, box):
-            t = a + k
-            if interpolated[t, j]:
-                return _blob(grid, box, filled[t, j], blob_sigma[t], cfg.outside)
-            return _heat_emission(prob[k], to_heat[t], grid, box, cfg.outside)
-
-        if cfg.smoothing == "none":
-            keypoints[ka:kb, j] = filled[ka:kb, j]
-        else:
-            cl = {t - a: tuple(kp[j]) for t, kp in clamp.items() if a <= t < b and np.isfinite(kp[j]).all()}
-            msgs, ems = forward(emission, b - a, grid, kernel, crop_boxes[a:b], cfg.prune, cl,
-                                support=lambda k: supports[k])
-            if cfg.smoothing == "forward_backward":
-                msgs = backward_marginals(msgs, ems, grid, kernel)
-            del ems
-            for k in range(ka - a, kb - a):
-                keypoints[a + k, j] = argmax_location(msgs.values[k], msgs.boxes[k], grid)[:2]
-            for k, xy in cl.items():  # a clamped joint is where the user put it, not on the grid
-                if ka <= a + k < kb:
-                    keypoints[a + k, j] = xy
-        for t in range(ka, kb):
-            confidence[t, j] = _heat_at(prob[t - a], to_heat[t], keypoints[t, j])
-
-    def one_joint_result(j: int):
-        one_joint(j)
-        return j, keypoints[:, j].copy(), confidence[:, j].copy()
-
-    # Joints are independent. The per-frame work is many small numpy calls, so
-    # threads serialise on the GIL; forked workers (sharing the detections
-    # copy-on-write) use both cores.
-    for n, (j, kp, cf) in enumerate(_parallel_map(one_joint_result, range(NUM_JOINTS), cfg.workers)):
-        keypoints[:, j], confidence[:, j] = kp, cf
-        if progress:
-            progress(n + 1)
-
+    hmm = _JointHMM(det, cfg, grid, stride, segs, channel, filled, interpolated, clamp,
+                    *_transition_params(filled, segs, crop_px, bool(det.present.any()), cfg),
+                    hm_to_image, _inverse_affines(hm_to_image), _crop_boxes(det, grid), crop_px / HEATMAP_SIZE)
+    keypoints, confidence = _smooth_joints(hmm, cfg.workers, progress)
     return Track(keypoints.astype(np.float32), confidence.astype(np.float32), det.present.copy(), interpolated,
-                 swapped, sigma.astype(np.float32), det.image_size, det.fps, det.start,
+                 swapped, hmm.sigma.astype(np.float32), det.image_size, det.fps, det.start,
                  {**asdict(cfg), "stride_px": stride}, depth)
 
 
@@ -411,8 +437,8 @@ def _run_task(i):
 
 def _child_init():
     """A pool child's SIGTERM back to the default (exit). A forked child inherits its parent's
-    handler; inside a Ray worker that handler does not end the child, so ``Pool.terminate`` waited
-    on it forever (the batch test hung once, 2026-12-17: the child idle in the task queue's lock)."""
+    handler; inside a Ray worker that handler does not end the child, so ``Pool.terminate`` would
+    wait on it forever."""
     import signal
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
@@ -454,7 +480,7 @@ def _inverse_affines(a: np.ndarray) -> np.ndarray:
     return out
 
 
-def _crop_boxes(det: Detections, grid: Grid) -> list:
+def _crop_boxes(det: Detections, grid: ImageGrid) -> list:
     boxes = []
     corners = np.array([[0, 0], [256, 0], [0, 256], [256, 256]], float)
     for t in range(det.num_frames):
@@ -468,7 +494,7 @@ def _crop_boxes(det: Detections, grid: Grid) -> list:
     return boxes
 
 
-def _supports(prob: np.ndarray, to_image: np.ndarray, grid: Grid, interpolated: np.ndarray,
+def _supports(prob: np.ndarray, to_image: np.ndarray, grid: ImageGrid, interpolated: np.ndarray,
               filled: np.ndarray, blob_sigma: np.ndarray, rel: float = 1e-4) -> list:
     """Per frame, the grid box holding a joint's heatmap cells above ``rel`` x its maximum
     (or 4 sigma around an interpolated joint's blob). ``prob (T, 64, 64)``; returns ``T`` boxes."""
@@ -491,9 +517,9 @@ def _supports(prob: np.ndarray, to_image: np.ndarray, grid: Grid, interpolated: 
     return out
 
 
-def _heat_emission(prob: np.ndarray, to_heat: np.ndarray, grid: Grid, box, outside: float) -> np.ndarray:
+def _heat_emission(prob: np.ndarray, to_heat: np.ndarray, grid: ImageGrid, box, outside: float) -> np.ndarray:
     """A joint's heatmap probability ``prob (64, 64)`` on grid ``box``: ``(rows, cols)``, bilinear,
-    ``outside`` beyond the crop. Grid cells map to heatmap cells by an affine, so cv2 does it in one call."""
+    ``outside`` beyond the crop. The grid's cells map to heatmap cells by an affine, so cv2 does it in one call."""
     import cv2
 
     r0, r1, c0, c1 = box
@@ -515,7 +541,7 @@ def _heat_at(prob: np.ndarray, to_heat: np.ndarray, xy: np.ndarray) -> float:
     return float(map_coordinates(prob, [[v], [u]], order=1, mode="constant", cval=0.0)[0])
 
 
-def _blob(grid: Grid, box, xy: np.ndarray, sigma: float, outside: float) -> np.ndarray:
+def _blob(grid: ImageGrid, box, xy: np.ndarray, sigma: float, outside: float) -> np.ndarray:
     xs, ys = grid.centres(box)
     d2 = (xs[None, :] - xy[0]) ** 2 + (ys[:, None] - xy[1]) ** 2
     return np.exp(-0.5 * d2 / max(sigma, 1.0) ** 2) + outside

@@ -1,9 +1,9 @@
 """Checks of the compositing against a known body (the demo clip, clips rendered from mocap)."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
+
+from ..workdir import as_workdir
 
 
 def _share(ok: np.ndarray, where: np.ndarray) -> float:
@@ -61,12 +61,11 @@ def still_truth_layers(workdir, truth, body) -> tuple:
     """A rendered work folder's still layers (``render/still_layers.npz``) and the known body's
     depths (H, W) m for the same keyframes and the same sculpted parts and span: (layers, true
     person depth, true sculpture depth)."""
-    import json
-    wd = Path(workdir)
-    L = np.load(wd / "render" / "still_layers.npz")
-    st = json.loads((wd / "render" / "render.json").read_text())
+    wd = as_workdir(workdir)
+    L = np.load(wd.still_layers)
+    st = wd.load_json(wd.render_json)
     H, W = L["sculpture_depth"].shape
-    sj = json.loads((wd / "sculpture" / "sculpture.json").read_text())
+    sj = wd.load_json(wd.sculpture_json)
     gt = truth_person_depth(truth, body, st["still"]["keyframes"], L["K"], W, H)
     gt_s = truth_sculpture_depth(truth, body, sj["parts"], sj["frames"], L["K"], W, H)
     return L, gt, gt_s
@@ -86,12 +85,12 @@ def still_depth_order(workdir, truth, body, margin: float = 0.03) -> dict:
     "sculpture nearer than the true person"; and how well the still's pixels follow the decision
     (sculpture colour where it is shown, the person's where it is not)."""
     import cv2
-    wd = Path(workdir)
+    wd = as_workdir(workdir)
     L, gt, gt_s = still_truth_layers(wd, truth, body)
     s_depth = L["sculpture_depth"].astype(np.float32)
     front = L["sculpture_front"] & np.isfinite(s_depth)
     both, true_front = true_overlap(gt, gt_s, margin)          # where the true layers overlap, apart from ties
-    still = cv2.cvtColor(cv2.imread(str(wd / "render" / "still.png")), cv2.COLOR_BGR2RGB).astype(int)
+    still = cv2.cvtColor(cv2.imread(str(wd.output("still"))), cv2.COLOR_BGR2RGB).astype(int)
     ours = np.isfinite(s_depth) & np.isfinite(L["person_depth"].astype(np.float32))
     shown_s = ours & front
     shown_p = ours & ~front

@@ -15,17 +15,16 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from functools import partial
+from functools import cache, partial
+from importlib import resources
 
 import numpy as np
 
 from ..errors import MosculpError
-from .materials import Material
+from ..sculpture.mesh import Mesh, vertex_normals
+from .materials import FLOOR, SHADOW_CATCHER, WALL, Material  # noqa: F401  (FLOOR, WALL: callers import them from here)
 
 MAX_PARTS = 24
-SHADOW_CATCHER = 8           # pattern codes beyond the materials'
-FLOOR = 9
-WALL = 10
 ID_FLOOR, ID_WALL = MAX_PARTS - 2, MAX_PARTS - 1
 
 
@@ -43,31 +42,12 @@ def create_context(device: str = "auto"):
                            "EGL libraries (libegl1 libegl-mesa0 libgl1-mesa-dri)") from None
 
 
-def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(n, 3) vertices, (m, 3) faces -> (n, 3) unit area-weighted vertex normals."""
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros((len(v), 3))
-    idx = f.ravel()
-    for c in range(3):
-        n[:, c] = np.bincount(idx, weights=np.repeat(fn[:, c], 3), minlength=len(v))
-    return (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)).astype(np.float32)
-
-
-@dataclass
-class Mesh:
-    """``vertices`` (n, 3) m world; ``faces`` (m, 3); ``part`` (n,) int material slot;
-    ``colours`` (n, 3) linear RGB 0-1 for the "original texture" material (or None)."""
-    vertices: np.ndarray
-    faces: np.ndarray
-    part: np.ndarray
-    colours: np.ndarray | None = None
-    normals: np.ndarray | None = None
-
-    def interleaved(self) -> np.ndarray:
-        n = self.normals if self.normals is not None else vertex_normals(self.vertices, self.faces)
-        c = self.colours if self.colours is not None else np.full((len(self.vertices), 3), 0.6, np.float32)
-        return np.hstack([self.vertices.astype(np.float32), n.astype(np.float32), c.astype(np.float32),
-                          self.part.reshape(-1, 1).astype(np.float32)])
+@cache
+def shader(name: str) -> str:
+    """The GLSL source ``shaders/<name>.glsl``, each ``#include "x.glsl"`` line replaced by that file."""
+    text = resources.files(__package__).joinpath("shaders", f"{name}.glsl").read_text()
+    lines = [shader(ln.split('"')[1][:-5]) if ln.startswith("#include ") else ln + "\n" for ln in text.splitlines()]
+    return "".join(lines)
 
 
 @dataclass
@@ -149,153 +129,6 @@ class LightRig:
         return cls(np.array(pos), np.array(col), np.array(soft), np.array(vps))
 
 
-_VS = """
-#version 330
-uniform mat4 u_mvp;
-uniform mat4 u_view;
-uniform int u_pattern[24];
-in vec3 in_pos; in vec3 in_normal; in vec3 in_color; in float in_part;
-out vec3 v_pos; out vec3 v_normal; out vec3 v_color; flat out int v_part; out float v_depth;
-void main() {
-    v_pos = in_pos; v_normal = in_normal; v_color = in_color; v_part = int(in_part + 0.5);
-    v_depth = -(u_view * vec4(in_pos, 1.0)).z;
-    gl_Position = u_mvp * vec4(in_pos, 1.0);
-    // a shadow catcher (the estimated floor) sits at the far plane: it takes shadows where
-    // nothing else is drawn but never hides the sculpture (a floor estimate can be wrong)
-    if (u_pattern[v_part] == 8) gl_Position.z = gl_Position.w * 0.999999;
-}
-"""
-
-_FS = """
-#version 330
-uniform vec3 u_eye;
-uniform int u_nlights;
-uniform vec3 u_light_pos[3];
-uniform vec3 u_light_col[3];
-uniform float u_light_soft[3];
-uniform mat4 u_light_vp[3];
-uniform sampler2DShadow u_shadow;      // the lights' depth maps side by side (ShadowAtlas)
-uniform int u_shadows;
-uniform vec3 u_base[24];
-uniform int u_pattern[24];
-uniform float u_spec[24];
-uniform float u_shin[24];
-uniform float u_alpha[24];
-uniform int u_specular_on;
-in vec3 v_pos; in vec3 v_normal; in vec3 v_color; flat in int v_part; in float v_depth;
-layout(location = 0) out vec4 f_color;
-layout(location = 1) out vec4 f_info;
-
-float hash(vec3 p) { p = fract(p * 0.3183099 + 0.1); p *= 17.0; return fract(p.x * p.y * p.z * (p.x + p.y + p.z)); }
-float noise(vec3 x) {
-    vec3 i = floor(x); vec3 f = fract(x); f = f * f * (3.0 - 2.0 * f);
-    return mix(mix(mix(hash(i), hash(i + vec3(1,0,0)), f.x), mix(hash(i + vec3(0,1,0)), hash(i + vec3(1,1,0)), f.x), f.y),
-               mix(mix(hash(i + vec3(0,0,1)), hash(i + vec3(1,0,1)), f.x), mix(hash(i + vec3(0,1,1)), hash(i + vec3(1,1,1)), f.x), f.y), f.z);
-}
-float fbm(vec3 p) { float a = 0.5, s = 0.0; for (int i = 0; i < 5; i++) { s += a * noise(p); p *= 2.03; a *= 0.5; } return s; }
-vec3 sky(vec3 d) { float t = clamp(d.z * 0.5 + 0.5, 0.0, 1.0); return mix(vec3(0.25, 0.22, 0.2), vec3(0.9, 0.95, 1.0), t)
-                   + vec3(3.0) * pow(max(dot(d, normalize(vec3(0.3, -0.4, 0.85))), 0.0), 60.0); }
-
-// one comparison in light i's map at uv (0-1 across that map, clamped to its edge texels)
-float shadow_tap(int i, vec2 uv, float z) {
-    float h = 0.5 / float(textureSize(u_shadow, 0).y);
-    uv = clamp(uv, vec2(h), vec2(1.0 - h));
-    return texture(u_shadow, vec3((uv.x + float(i)) / 3.0, uv.y, z));
-}
-float shadow_at(int i, vec3 p, vec3 n) {
-    vec4 q = u_light_vp[i] * vec4(p + n * 0.004, 1.0);
-    vec3 c = q.xyz / q.w * 0.5 + 0.5;
-    if (c.x < 0.0 || c.x > 1.0 || c.y < 0.0 || c.y > 1.0 || c.z > 1.0) return 1.0;
-    float s = 0.0;
-    vec2 dt = vec2(u_light_soft[i] / float(textureSize(u_shadow, 0).y));
-    for (int x = -2; x <= 2; x++) for (int y = -2; y <= 2; y++)
-        s += shadow_tap(i, c.xy + vec2(x, y) * dt, c.z - 0.0015);
-    return s / 25.0;
-}
-
-void main() {
-    int k = v_part;
-    int pat = u_pattern[k];
-    vec3 p = v_pos;
-    vec3 N = normalize(v_normal);
-    vec3 V = normalize(u_eye - p);
-    if (dot(N, V) < 0.0) N = -N;
-    vec3 albedo = u_base[k];
-    float spec = u_spec[k], shin = u_shin[k], alpha = u_alpha[k], env = 0.0;
-    if (pat == 1) {            // wood: growth rings around the vertical axis, grain along it
-        float r = length(p.xy) * 55.0 + fbm(p * vec3(4.0, 4.0, 14.0)) * 5.0;
-        float ring = pow(0.5 + 0.5 * sin(r * 6.2832), 3.0);
-        albedo *= mix(1.35, 0.55, ring) * (0.9 + 0.2 * noise(p * vec3(300.0, 300.0, 25.0)));
-    } else if (pat == 2) {     // marble: turbulent veins
-        float t = p.x * 7.0 + p.z * 4.0 + fbm(p * 5.0) * 7.0;
-        float vein = pow(1.0 - abs(sin(t * 3.1416)), 10.0);
-        albedo = mix(albedo, vec3(0.28, 0.30, 0.34), vein * 0.85) * (0.96 + 0.06 * noise(p * 60.0));
-    } else if (pat == 3) {     // leather: pebbled grain bumps the normal
-        float g = fbm(p * 220.0);
-        vec3 e = vec3(0.002, 0.0, 0.0);
-        vec3 grad = vec3(fbm((p + e.xyy) * 220.0) - g, fbm((p + e.yxy) * 220.0) - g, fbm((p + e.yyx) * 220.0) - g);
-        N = normalize(N - grad * 2.5);
-        albedo *= 0.75 + 0.5 * g;
-        spec *= 0.6 + 0.8 * g;
-    } else if (pat == 4) {     // tarp: woven coated fabric
-        float w = 0.5 + 0.25 * (sin(p.x * 1100.0) + sin((p.y + p.z) * 1100.0));
-        albedo *= (0.85 + 0.25 * w) * (0.9 + 0.2 * fbm(p * 20.0));
-    } else if (pat == 5) {     // polished metal: mirror of a studio sky
-        env = 1.0;
-    } else if (pat == 6) {     // glass: Fresnel-weighted reflection, mostly see-through
-        float fr = 0.04 + 0.96 * pow(1.0 - max(dot(N, V), 0.0), 5.0);
-        alpha = clamp(alpha + fr * 0.6, 0.0, 1.0);
-        env = 0.35 + fr;
-    } else if (pat == 7) {     // original texture: colours taken from the video
-        albedo = v_color;
-    } else if (pat == 9) {     // floor: polished light wood boards
-        float b = floor(p.x * 6.0);
-        albedo *= 0.85 + 0.2 * hash(vec3(b, 1.0, 2.0)) + 0.08 * fbm(p * vec3(2.0, 40.0, 1.0));
-    } else if (pat == 10) {    // wall: lightly textured plaster
-        albedo *= 0.93 + 0.1 * fbm(p * 12.0);
-    }
-    vec3 col = albedo * (0.22 + 0.12 * N.z);                    // sky/ground ambient
-    float lit = 0.0, total = 0.0;
-    for (int i = 0; i < u_nlights; i++) {
-        vec3 L = u_light_pos[i] - p; float d = length(L); L /= d;
-#ifdef NO_SHADOWS
-        float vis = 1.0;
-#else
-        float vis = u_shadows == 1 ? shadow_at(i, p, N) : 1.0;
-#endif
-        float ndl = max(dot(N, L), 0.0);
-        vec3 H = normalize(L + V);
-        float s = u_specular_on == 1 ? spec * pow(max(dot(N, H), 0.0), shin) * (shin + 8.0) / 25.0 : 0.0;
-        col += vis * u_light_col[i] * (albedo * ndl * 0.85 + s * ndl);
-        lit += vis * length(u_light_col[i]); total += length(u_light_col[i]);
-    }
-    if (env > 0.0) {
-        vec3 R = reflect(-V, N);
-        col = mix(col, u_base[k] * sky(R) * (0.5 + 0.5 * lit / max(total, 1e-3)), env * 0.75);
-    }
-    if (pat == 8) {            // shadow catcher: only the darkening, as opacity
-        f_color = vec4(0.0, 0.0, 0.0, 0.55 * (1.0 - lit / max(total, 1e-3)));
-        f_info = vec4(v_depth, float(k), 1.0, 0.0);
-        return;
-    }
-    col = col / (1.0 + 0.25 * col);                             // soft shoulder
-    f_color = vec4(pow(clamp(col, 0.0, 1.0), vec3(1.0 / 2.2)), alpha);
-    f_info = vec4(v_depth, float(k), 1.0, 0.0);
-}
-"""
-
-_SHADOW_VS = """
-#version 330
-uniform mat4 u_mvp;
-in vec3 in_pos;
-void main() { gl_Position = u_mvp * vec4(in_pos, 1.0); }
-"""
-_SHADOW_FS = """
-#version 330
-void main() { }
-"""
-
-
 def set_uniform(prog, name: str, data) -> None:
     """Sets a uniform if the program has it (the GLSL compiler drops unused ones): an array is
     written as float32, bytes as they are, anything else as the value."""
@@ -332,25 +165,6 @@ class ShadowAtlas:
         self.tex.release()
 
 
-_DEPTH_VS = """
-#version 330
-uniform mat4 u_mvp;
-uniform mat4 u_view;
-in vec3 in_pos;
-out float v_depth;
-void main() {
-    v_depth = -(u_view * vec4(in_pos, 1.0)).z;
-    gl_Position = u_mvp * vec4(in_pos, 1.0);
-}
-"""
-_DEPTH_FS = """
-#version 330
-in float v_depth;
-layout(location = 0) out float f_depth;
-void main() { f_depth = v_depth; }
-"""
-
-
 class Renderer:
     """Renders :class:`Mesh` lists to :class:`Buffers` at ``width`` x ``height`` px.
 
@@ -364,11 +178,12 @@ class Renderer:
         c = self.ctx
         # two builds of the shader: llvmpipe runs both sides of ``u_shadows ? lookup : 1``, so
         # renders without shadows get a build without the lookup (the turntable: 3.6x faster)
-        self._progs = {True: c.program(vertex_shader=_VS, fragment_shader=_FS),
-                       False: c.program(vertex_shader=_VS, fragment_shader=_FS.replace(
+        vs, fs = shader("forward_vs"), shader("forward_fs")
+        self._progs = {True: c.program(vertex_shader=vs, fragment_shader=fs),
+                       False: c.program(vertex_shader=vs, fragment_shader=fs.replace(
                            "#version 330\n", "#version 330\n#define NO_SHADOWS\n", 1))}
         self.prog = self._progs[True]
-        self.shadow_prog = c.program(vertex_shader=_SHADOW_VS, fragment_shader=_SHADOW_FS)
+        self.shadow_prog = c.program(vertex_shader=shader("position_vs"), fragment_shader=shader("empty_fs"))
         self.color = c.texture((self.width, self.height), 4, dtype="f1")
         self.info = c.texture((self.width, self.height), 4, dtype="f4")
         self.depth = c.depth_renderbuffer((self.width, self.height))
@@ -390,7 +205,7 @@ class Renderer:
         mgl = self._moderngl
         c = self.ctx
         if getattr(self, "_dfbo", None) is None:
-            self._dprog = c.program(vertex_shader=_DEPTH_VS, fragment_shader=_DEPTH_FS)
+            self._dprog = c.program(vertex_shader=shader("depth_vs"), fragment_shader=shader("depth_fs"))
             self._dtex = c.texture((self.width, self.height), 1, dtype="f4")
             self._dfbo = c.framebuffer([self._dtex], c.depth_renderbuffer((self.width, self.height)))
         view = gl_view(world_from_camera)
@@ -535,78 +350,6 @@ class Renderer:
 # (the same 5x5 PCF lookup as the forward shader). The deferred pass then runs the forward
 # fragment shader's material and lighting code on those images, so restyling needs no geometry.
 
-_GBUF_VS = """
-#version 330
-uniform mat4 u_mvp;
-uniform mat4 u_view;
-uniform int u_at_far;
-in vec3 in_pos; in vec3 in_normal;
-out vec3 v_pos; out vec3 v_normal; out float v_depth;
-void main() {
-    v_pos = in_pos; v_normal = in_normal;
-    v_depth = -(u_view * vec4(in_pos, 1.0)).z;
-    gl_Position = u_mvp * vec4(in_pos, 1.0);
-    if (u_at_far == 1) gl_Position.z = gl_Position.w * 0.999999;     // as the shadow catcher
-}
-"""
-
-# the shadow lookup is the forward shader's own functions, so visibilities match it
-_SHADOW_AT = _FS[_FS.index("float shadow_tap"):_FS.index("void main()")]
-
-_GBUF_FS = """
-#version 330
-uniform vec3 u_eye;
-uniform int u_nlights;
-uniform float u_light_soft[3];
-uniform mat4 u_light_vp[3];
-uniform sampler2DShadow u_shadow;      // the lights' depth maps side by side (ShadowAtlas)
-uniform int u_shadows;
-uniform int u_peeling;
-uniform int u_fast;
-uniform sampler2D u_peel;
-in vec3 v_pos; in vec3 v_normal; in float v_depth;
-layout(location = 0) out vec4 g_pos;
-layout(location = 1) out vec4 g_normal;
-layout(location = 2) out vec4 g_vis;
-""" + _SHADOW_AT + """
-// u_fast: the 5x5 lookup only where the kernel's centre and corners disagree (else their value)
-float shadow_fast(int i, vec3 p, vec3 n) {
-    vec4 q = u_light_vp[i] * vec4(p + n * 0.004, 1.0);
-    vec3 c = q.xyz / q.w * 0.5 + 0.5;
-    if (c.x < 0.0 || c.x > 1.0 || c.y < 0.0 || c.y > 1.0 || c.z > 1.0) return 1.0;
-    vec2 texel = vec2(u_light_soft[i] / float(textureSize(u_shadow, 0).y));
-    float s = 0.0;
-    for (int k = 0; k < 5; k++) {
-        vec2 o = k == 0 ? vec2(0.0) : vec2(k < 3 ? -2.0 : 2.0, (k % 2 == 1) ? -2.0 : 2.0);
-        s += shadow_tap(i, c.xy + o * texel, c.z - 0.0015);
-    }
-    if (s == 5.0) return 1.0;
-    if (s == 0.0) return 0.0;
-    return shadow_at(i, p, n);
-}
-void main() {
-    if (u_peeling == 1 && v_depth <= texelFetch(u_peel, ivec2(gl_FragCoord.xy), 0).r + 1e-5) discard;
-    vec3 N = normalize(v_normal);
-    if (dot(N, normalize(u_eye - v_pos)) < 0.0) N = -N;
-    vec3 vis = vec3(1.0);
-    for (int i = 0; i < u_nlights; i++)
-        if (u_shadows == 1) vis[i] = u_fast == 1 ? shadow_fast(i, v_pos, N) : shadow_at(i, v_pos, N);
-    g_pos = vec4(v_pos, v_depth);                           // (cleared to 0: empty)
-    g_normal = vec4(v_normal, float(gl_PrimitiveID + 1));
-    g_vis = vec4(vis, 1.0);
-}
-"""
-
-
-_PREPASS_FS = """
-#version 330
-uniform int u_peeling;
-uniform sampler2D u_peel;
-in vec3 v_pos; in vec3 v_normal; in float v_depth;
-void main() {
-    if (u_peeling == 1 && v_depth <= texelFetch(u_peel, ivec2(gl_FragCoord.xy), 0).r + 1e-5) discard;
-}
-"""
 
 
 def _deferred_fs() -> str:
@@ -615,10 +358,11 @@ def _deferred_fs() -> str:
     ins = "in vec3 v_pos; in vec3 v_normal; in vec3 v_color; flat in int v_part; in float v_depth;"
     main = "void main() {"
     call = "shadow_at(i, p, N)"
+    forward = shader("forward_fs")
     for s in (ins, main, call):
-        if _FS.count(s) != 1:
+        if forward.count(s) != 1:
             raise RuntimeError(f"gl.py: the forward shader no longer has exactly one {s!r}; update _deferred_fs")
-    fs = _FS.replace(ins, "uniform sampler2D t_pos; uniform sampler2D t_nrm; uniform sampler2D t_vis; "
+    fs = forward.replace(ins, "uniform sampler2D t_pos; uniform sampler2D t_nrm; uniform sampler2D t_vis; "
                           "uniform sampler2D t_col;\nvec3 v_pos; vec3 v_normal; vec3 v_color; int v_part; "
                           "float v_depth; vec4 g_vis;")
     fs = fs.replace(main, main + """
@@ -632,12 +376,6 @@ def _deferred_fs() -> str:
     g_vis = texelFetch(t_vis, ij, 0);""")
     return fs.replace(call, "g_vis[i]")
 
-
-_QUAD_VS = """
-#version 330
-in vec2 in_xy;
-void main() { gl_Position = vec4(in_xy, 0.0, 1.0); }
-"""
 
 
 @dataclass
@@ -665,10 +403,10 @@ class GBufferRenderer:
         self.ctx = ctx or create_context(device)
         self.width, self.height = int(width), int(height)
         c = self.ctx
-        self.gprog = c.program(vertex_shader=_GBUF_VS, fragment_shader=_GBUF_FS)
-        self.pprog = c.program(vertex_shader=_GBUF_VS, fragment_shader=_PREPASS_FS)
-        self.sprog = c.program(vertex_shader=_SHADOW_VS, fragment_shader=_SHADOW_FS)
-        self.dprog = c.program(vertex_shader=_QUAD_VS, fragment_shader=_deferred_fs())
+        self.gprog = c.program(vertex_shader=shader("gbuffer_vs"), fragment_shader=shader("gbuffer_fs"))
+        self.pprog = c.program(vertex_shader=shader("gbuffer_vs"), fragment_shader=shader("prepass_fs"))
+        self.sprog = c.program(vertex_shader=shader("position_vs"), fragment_shader=shader("empty_fs"))
+        self.dprog = c.program(vertex_shader=shader("quad_vs"), fragment_shader=_deferred_fs())
         size = (self.width, self.height)
         self.g_tex = [c.texture(size, 4, dtype="f4") for _ in range(3)]
         self.g_depth = c.depth_renderbuffer(size)

@@ -1,16 +1,16 @@
 """Materials and lights of the renderer (the choices of the original rendering window).
 
 A material is a few numbers the fragment shader reads per body part: a base colour
-(linear RGB), a procedural pattern, specular strength and exponent, and opacity.
+(linear RGB), a procedural pattern, specular strength and exponent, and opacity. Which part
+takes which material is a :class:`mosculp.config.Style`'s; the slots the shader reads are
+:func:`mosculp.render.scene.material_slots`'s.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..errors import MosculpError
-
-# pattern codes read by the shader (gl.py)
-PLAIN, WOOD, MARBLE, LEATHER, TARP, METAL, GLASS, ORIGINAL = range(8)
+# pattern codes read by the shader (gl.py): the materials', then the backdrop's
+PLAIN, WOOD, MARBLE, LEATHER, TARP, METAL, GLASS, ORIGINAL, SHADOW_CATCHER, FLOOR, WALL = range(11)
 
 
 @dataclass(frozen=True)
@@ -37,31 +37,7 @@ MATERIALS: dict[str, Material] = {
 
 LIGHTS = ("left", "right", "top")
 
-
-def part_materials(spec: str, parts: tuple[str, ...]) -> dict[str, str]:
-    """``"marble"`` or ``"marble,hand.L=metal,torso=wood"`` -> {atomic part: material name}.
-
-    The first bare name is the default for every part; ``part=material`` entries override
-    (a group name such as ``arms`` or ``body`` sets all its parts)."""
-    from ..sculpture.parts import resolve
-    out = {p: "marble" for p in parts}
-    for item in (s.strip() for s in spec.split(",") if s.strip()):
-        name, _, mat = item.rpartition("=")
-        if mat not in MATERIALS:
-            raise MosculpError(f"unknown material {mat!r}: choose from {', '.join(MATERIALS)}")
-        try:
-            targets = parts if not name else tuple(resolve(name))
-        except KeyError:
-            raise MosculpError(f"materials: unknown body part {name!r}") from None
-        for p in targets:
-            out[p] = mat
-    return out
-
-
-def lights(spec: str) -> tuple[str, ...]:
-    """``"left,top"`` -> the enabled lights (at least one)."""
-    out = tuple(s.strip() for s in spec.split(",") if s.strip())
-    bad = [s for s in out if s not in LIGHTS]
-    if bad or not out:
-        raise MosculpError(f"lights: {spec!r}: choose one or more of {', '.join(LIGHTS)}")
-    return out
+# the backdrop: the video's floor takes shadows only; the synthetic scene's floor boards and wall
+CATCHER = Material((0, 0, 0), SHADOW_CATCHER, 0, 1)
+SCENE_FLOOR = Material((0.55, 0.42, 0.30), FLOOR, 0.5, 80.0)
+SCENE_WALL = Material((0.80, 0.78, 0.74), WALL, 0.02, 4.0)

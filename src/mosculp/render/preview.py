@@ -2,7 +2,7 @@
 
 ``Preview(workdir)`` loads a rendered work folder once and caches everything a style change
 does not alter; ``Preview.image(style)`` then answers a style in a fraction of a second at
-1280x720 on two CPU cores (Mesa llvmpipe), against ~3 s for a full ``stage.still``.
+1280x720 on two CPU cores (Mesa llvmpipe), against ~3 s for a full ``outputs.still``.
 
 What is cached (at construction, from the fitted camera at output size):
 
@@ -16,7 +16,7 @@ What is cached (at construction, from the fitted camera at output size):
   synthetic floor and wall (sparse visibilities);
 - the clean plate, and for every keyframe count in ``keyframe_counts`` the keyframe people
   (video pixels and depth refined to the mask, cropped to the person);
-- the synthetic backdrop's G-buffer (floor and wall of ``stage.scene``).
+- the synthetic backdrop's G-buffer (floor and wall of ``outputs.scene``).
 
 What each style recomputes (numpy, plus one full-screen GL pass):
 
@@ -24,7 +24,7 @@ What each style recomputes (numpy, plus one full-screen GL pass):
   meet the span; the front/behind decision against the keyframe people (``front_mrf``, as the
   still; cached per parts, span and keyframes); deferred shading of materials, lights and
   specularity with the forward shader's own code (gl.py ``GBufferRenderer.shade``); the floor
-  shadow as the product of the shown parts' visibilities; the composite, as ``stage.still``.
+  shadow as the product of the shown parts' visibilities; the composite, as ``outputs.still``.
 
 Approximations (exact for the default style up to the shadow products, see below):
 
@@ -37,24 +37,24 @@ Approximations (exact for the default style up to the shadow products, see below
   sculpture) the pixel shows what is behind, so cut ends look hollow; resolution one time bin;
 - keyframe people are the still's frames (``linspace`` over the whole sculpture), those
   outside the span dropped;
-- ``background="scene"``: floor and wall lit and shadowed like ``stage.scene`` but without the
+- ``background="scene"``: floor and wall lit and shadowed like ``outputs.scene`` but without the
   floor's reflection, with the keyframe people as the video's cut-outs (not lit 3D bodies);
-- the "original" material costs, on first use, the colour cast of ``stage`` (seconds).
+- the "original" material costs, on first use, the colour cast of :meth:`Scene.display_colours` (seconds).
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..config import RenderConfig, Style
 from ..errors import MosculpError
+from ..sculpture.mesh import vertex_normals
 from .composite import front_mrf, over, refine_depth
-from .gl import FLOOR, ID_FLOOR, ID_WALL, MAX_PARTS, WALL, GBufferRenderer, LightRig
-from .materials import LIGHTS, MATERIALS, Material, part_materials
-
-STYLE_KEYS = ("parts", "materials", "lights", "specular", "shadows", "transparency", "keyframes", "background",
-              "span")
+from .gl import ID_FLOOR, ID_WALL, MAX_PARTS, GBufferRenderer, LightRig
+from .materials import LIGHTS
+from .plate import cached_frames, cached_plate, frames_key, keyframe_times, make_plate, plate_times
+from .scene import Scene, material_slots
 
 
 @dataclass
@@ -119,7 +119,6 @@ class Preview:
 
     def __init__(self, workdir, device: str = "auto", size: int = 1280, layers: int = 3,
                  keyframe_counts=range(9), time_bins: int = 32, time_tol: float = 0.02):
-        from .stage import RenderConfig, Scene
         self.cfg = RenderConfig(size=size, device=device, outputs=("still",))
         self.sc = sc = Scene(workdir, self.cfg)
         self.W, self.H = sc.W, sc.H
@@ -142,26 +141,16 @@ class Preview:
 
     # ---- construction -----------------------------------------------------------------------
     def _keyframe_times(self, k: int) -> np.ndarray:
-        a, b = self.sc.frames_span
-        return np.unique(np.linspace(a, b, k).round().astype(int)) if k > 0 else np.zeros(0, int)
+        return keyframe_times(self.sc.frames_span, k)
 
     def _load_plate_and_people(self, ts: list[int]) -> None:
         """The still's plate (cached in render/ when it was rendered), and the people at fit
         frames ``ts``: video pixels and refined depth, cropped (``self._people[t]``)."""
-        from . import stage
         sc = self.sc
-        a, b = sc.frames_span
-        plate_ts = np.unique(np.linspace(a, b, min(40, b - a + 1)).round().astype(int))
-        key = {"video": str(sc.track.get("video")), "frames": [int(x) for x in plate_ts], "size": [sc.W, sc.H]}
-        (sc.wd / "render").mkdir(exist_ok=True)
-        plate = stage._cached_plate(sc, key)
-        imgs: dict[int, np.ndarray] = {}
-        kz = sc.wd / "render" / "keyframes.npz"
-        if plate is not None and kz.exists() and (sc.wd / "render" / "keyframes.json").exists():
-            kkey = json.loads((sc.wd / "render" / "keyframes.json").read_text())
-            if kkey.get("size") == [sc.W, sc.H] and kkey.get("video") == key["video"]:
-                with np.load(kz) as z:
-                    imgs = {int(k): z[k] for k in z.files if int(k) in ts}
+        plate_ts = plate_times(sc.frames_span)
+        key = frames_key(sc, plate_ts)
+        plate = cached_plate(sc.wd, key)
+        imgs = cached_frames(sc.wd, key, ts) if plate is not None else {}
         want = [t for t in ts if t not in imgs and t not in self._people]
         if plate is None:
             want = sorted(set(want) | {int(t) for t in plate_ts})
@@ -169,7 +158,7 @@ class Preview:
             imgs.update(sc.frames(want))
         if plate is None:
             masks = {int(t): sc.mask(int(t)) for t in plate_ts}
-            plate = stage._plate(sc, key, plate_ts, imgs, masks)
+            plate = make_plate(sc.wd, key, plate_ts, imgs, masks)
         self.plate = plate.astype(np.float32) / 255
         new = [t for t in ts if t not in self._people]
         if new:
@@ -215,7 +204,6 @@ class Preview:
         return out
 
     def _sculpture_layers(self) -> None:
-        from .gl import vertex_normals
         g = self.g
         sc = self.sc
         g.shadow_maps([(sc.dv, sc.df)], self.full_rig)
@@ -270,7 +258,7 @@ class Preview:
         return m.vertices, m.normals, m.faces
 
     def _backdrop(self):
-        """Floor and wall of ``stage.scene`` (the same quads)."""
+        """Floor and wall of ``outputs.scene`` (the same quads)."""
         quads = self.sc.backdrop_quads()
         return [(m.vertices, m.normals, m.faces) for m in quads], [ID_FLOOR, ID_WALL]
 
@@ -301,92 +289,37 @@ class Preview:
         return _Receiver(base.depth, shade, base.pos, base.normal, slot)
 
     # ---- per style ---------------------------------------------------------------------------
-    def parse(self, style: dict | None) -> dict:
-        """A style dict (see :func:`Preview.image`) -> the full, checked style (hashable values)."""
-        from ..sculpture.parts import ATOMIC_NAMES, resolve
-        s = dict(style or {})
-        bad = [k for k in s if k not in STYLE_KEYS]
-        if bad:
-            raise MosculpError(f"unknown style option(s) {', '.join(map(repr, bad))}: choose from {', '.join(STYLE_KEYS)}")
-        out = {}
-        parts = s.get("parts")
-        if parts is None:
-            out["parts"] = tuple(a for a in ATOMIC_NAMES if a in self.sc.atomic)
-        else:
-            parts = [parts] if isinstance(parts, str) else list(parts)
-            if not parts:
-                raise MosculpError("parts: the last part cannot be deselected (show at least one body part)")
-            try:
-                out["parts"] = resolve(parts)
-            except KeyError as e:
-                raise MosculpError(f"parts: unknown body part {e.args[0]!r}: choose from {', '.join(ATOMIC_NAMES)}") from None
-        mats = s.get("materials", self.cfg.materials)
-        if isinstance(mats, dict):
-            mats = ",".join(f"{k}={v}" for k, v in mats.items())
-        elif not isinstance(mats, str):
-            raise MosculpError(f"materials: {mats!r}: give a dict part -> material or a spec like 'marble,arms=metal'")
-        m = part_materials(mats, ATOMIC_NAMES)
-        out["materials"] = tuple(m[a] for a in ATOMIC_NAMES)
-        li = s.get("lights", self.cfg.lights)
-        li = [x.strip() for x in li.split(",") if x.strip()] if isinstance(li, str) else list(li)
-        if not li:
-            raise MosculpError("lights: the last light cannot be deselected (keep at least one light)")
-        unknown = [x for x in li if x not in LIGHTS]
-        if unknown:
-            raise MosculpError(f"lights: unknown light(s) {', '.join(map(repr, unknown))}: choose from {', '.join(LIGHTS)}")
-        out["lights"] = tuple(x for x in LIGHTS if x in li)
-        out["specular"] = bool(s.get("specular", self.cfg.specular))
-        out["shadows"] = bool(s.get("shadows", self.cfg.shadows))
-        tr = float(s.get("transparency", self.cfg.transparency))
-        if not 0 <= tr <= 0.8:
-            raise MosculpError(f"transparency {tr} is outside 0-0.8")
-        out["transparency"] = tr
-        k = s.get("keyframes", self.cfg.keyframes)
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
-            raise MosculpError(f"keyframes: {k!r}: give a whole number >= 0")
-        out["keyframes"] = int(k)
-        bg = s.get("background", "video")
-        if bg not in ("video", "scene"):
-            raise MosculpError(f"background: {bg!r}: choose 'video' (the clip's plate) or 'scene' (floor and wall)")
-        out["background"] = bg
-        a, b = self.sc.frames_span
-        span = s.get("span")
-        if span is None:
-            span = (a, b)
-        try:
-            s0, s1 = (round(float(x)) for x in span)
-        except (TypeError, ValueError):
-            raise MosculpError(f"span: {span!r}: give [start, end] fit frames") from None
-        s0, s1 = max(s0, a), min(s1, b)
-        if s0 > s1:
-            raise MosculpError(f"span {list(span)} holds none of the sculpture's frames {a}-{b}")
-        out["span"] = (s0, s1)
-        return out
+    def parse(self, style: dict | Style | None) -> Style:
+        """A style dict (see :func:`Preview.image`) -> the checked :class:`~mosculp.config.Style` of this sculpture."""
+        if isinstance(style, Style):
+            return style
+        return Style.parse(style, self.sc.atomic, self.sc.frames_span, self.cfg)
 
-    def image(self, style: dict | None = None) -> np.ndarray:
+    def image(self, style: dict | Style | None = None) -> np.ndarray:
         """The still composite for ``style`` -> (H, W, 3) uint8 RGB.
 
         Style keys, all optional (defaults as :class:`RenderConfig`): ``parts`` (atomic or group
         part names shown), ``materials`` ({part: material} or ``"marble,arms=metal"``), ``lights``
         (subset of left, right, top), ``specular``, ``shadows`` (bool), ``transparency`` (0-0.8),
         ``keyframes`` (int), ``background`` ("video" or "scene"), ``span`` ([start, end] fit
-        frames). Raises :class:`MosculpError` for an empty part or light list or unknown names."""
+        frames inside the sculpture's); see :meth:`mosculp.config.Style.parse`. Raises
+        :class:`MosculpError` for an empty part or light list, unknown names or values out of range."""
         s = self.parse(style)
         sc = self.sc
         H, W = self.H, self.W
         sculpt, (person_d, person_rgb), front = self._geometry(s)
-        slots, base = self._materials(s["materials"])
-        rig = LightRig.around(sc.centre, sc.radius, sc.wfc, s["lights"])
-        cols = [LIGHTS.index(x) for x in s["lights"]]
-        original = any(s["materials"][p] == "original" and sculpt["present"][p] for p in range(len(s["materials"])))
+        slots, base = material_slots(s.material_of, backdrop=True)
+        rig = LightRig.around(sc.centre, sc.radius, sc.wfc, s.lights)
+        cols = [LIGHTS.index(x) for x in s.lights]
+        original = any(m == "original" and sculpt["present"][p] for p, (_, m) in enumerate(s.materials))
         colour = self._original_colours(sculpt) if original else sculpt["zeros"]
         rgb, alpha = self.g.shade(sculpt["pos"], sculpt["slot"], sculpt["normal"], sculpt["vis"][..., cols], colour,
-                                  sculpt["depth"], rig, slots, base, specular=s["specular"], shadows=s["shadows"])
+                                  sculpt["depth"], rig, slots, base, specular=s.specular, shadows=s.shadows)
         person = np.isfinite(person_d)
-        if s["background"] == "video":
+        if s.background == "video":
             img = self.plate.copy()
-            if s["shadows"]:
-                vis = self._receiver_vis(self.catcher, s["parts"], cols)                 # (H, W, k)
+            if s.shadows:
+                vis = self._receiver_vis(self.catcher, s.parts, cols)                 # (H, W, k)
                 w = np.linalg.norm(rig.colours, axis=1)
                 lit = (vis * w).sum(-1) / max(w.sum(), 1e-3)
                 shadow = np.where(np.isfinite(self.catcher.depth) & ~np.isfinite(sculpt["depth"]),
@@ -395,17 +328,17 @@ class Preview:
             show = front
         else:
             bd = self.backdrop
-            vis = self._receiver_vis(bd, s["parts"], cols)
+            vis = self._receiver_vis(bd, s.parts, cols)
             brgb, _ = self.g.shade(bd.pos, bd.slot, bd.normal, vis, sculpt["zeros"], bd.depth, rig, slots, base,
-                                   specular=s["specular"], shadows=s["shadows"])
+                                   specular=s.specular, shadows=s.shadows)
             img = np.where(np.isfinite(bd.depth)[..., None], brgb, 0.0).astype(np.float32)
             show = front & (sculpt["depth"] <= bd.depth)
         img[person] = person_rgb[person]
-        out = over(img, rgb, show * alpha * (1 - s["transparency"]))
+        out = over(img, rgb, show * alpha * (1 - s.transparency))
         assert out.shape == (H, W, 3)
         return (np.clip(out, 0, 1) * 255).astype(np.uint8)
 
-    def layers(self, style: dict | None = None) -> dict:
+    def layers(self, style: dict | Style | None = None) -> dict:
         """The style's depth layers, as ``render/still_layers.npz`` holds them: ``sculpture_depth``
         and ``person_depth`` (H, W) m (inf: absent), ``sculpture_front`` (H, W) bool (the
         sculpture wins), ``part`` (H, W) int16 atomic index of the visible sculpture part (-1)."""
@@ -414,11 +347,11 @@ class Preview:
                 "part": sculpt["slot"].astype(np.int16)}
 
     # ---- per style, the pieces -----------------------------------------------------------------
-    def _geometry(self, s: dict):
+    def _geometry(self, s: Style):
         """(visible sculpture, (person depth, person rgb), front) of a parsed style, cached."""
-        geo_key = (s["parts"], self._span_bits(s["span"]))
+        geo_key = (s.parts, self._span_bits(s.span))
         sculpt = self._cached(("sculpt",) + geo_key, lambda: self._assemble(*geo_key))
-        ppl_key = (s["keyframes"], s["span"])
+        ppl_key = (s.keyframes, s.span)
         people = self._cached(("people",) + ppl_key, lambda: self._people_layer(*ppl_key))
         front = self._cached(("front",) + geo_key + ppl_key,
                              lambda: front_mrf(sculpt["depth"], people[0], beta=self.cfg.mrf_beta))
@@ -476,7 +409,7 @@ class Preview:
 
     def _people_layer(self, k: int, span: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
         """(person depth (H, W), rgb (H, W, 3) 0-1) of the still's ``k`` keyframes inside ``span``,
-        nearest wins (as ``stage.still``)."""
+        nearest wins (as ``outputs.still``)."""
         ts = [int(t) for t in self._keyframe_times(k) if span[0] <= t <= span[1]]
         missing = [t for t in ts if t not in self._people]
         if missing:
@@ -491,17 +424,6 @@ class Preview:
             dv[near], rv[near] = d[near], rgb[near]
         return d_all, rgb_all
 
-    def _materials(self, names: tuple[str, ...]) -> tuple[list[Material], list]:
-        """Material slots as ``Scene`` builds them, for the atomic parts' material names."""
-        from ..sculpture.parts import ATOMIC_NAMES, COLOURS
-        slots = [MATERIALS[m] for m in names]
-        base = [COLOURS[a] if m == "plain" else None for a, m in zip(ATOMIC_NAMES, names)]
-        slots += [MATERIALS["plain"]] * (MAX_PARTS - len(slots))
-        base += [None] * (MAX_PARTS - len(base))
-        slots[ID_FLOOR] = Material((0.55, 0.42, 0.30), FLOOR, 0.5, 80.0)      # the backdrop's, as stage.scene
-        slots[ID_WALL] = Material((0.80, 0.78, 0.74), WALL, 0.02, 4.0)         # (the catcher is shaded in numpy)
-        return slots, base
-
     def _receiver_vis(self, rc: _Receiver, parts: tuple[str, ...], cols: list[int]) -> np.ndarray:
         """(H, W, len(cols)) visibility of the chosen lights on a receiver: the product over the
         shown parts of each part's visibility."""
@@ -515,11 +437,9 @@ class Preview:
 
     def _original_colours(self, sculpt: dict) -> np.ndarray:
         """(H, W, 3) linear colours of the "original" material at the visible surface: the
-        display's vertex colours (``stage``'s cast, once) interpolated barycentrically."""
-        from .stage import _display_colours
+        display's vertex colours (:meth:`Scene.display_colours`, cast once) interpolated barycentrically."""
         sc = self.sc
-        if sc._colours is None:
-            sc._colours = _display_colours(sc)
+        colours = sc.display_colours()
         out = sculpt.get("colour")
         if out is not None:
             return out
@@ -536,7 +456,7 @@ class Preview:
                 u, v = (d22 * q1 - d12 * q2) / den, (d11 * q2 - d12 * q1) / den
                 w = np.clip(np.stack([1 - u - v, u, v], 1), 0, 1)
                 w /= np.maximum(w.sum(1, keepdims=True), 1e-9)
-                L.colour = (sc._colours[sc.df[L.face]] * w[..., None]).sum(1).astype(np.float16)
+                L.colour = (colours[sc.df[L.face]] * w[..., None]).sum(1).astype(np.float16)
             px = np.flatnonzero(who == li)
             col[px] = L.colour[row[px]]
         sculpt["colour"] = out = col.reshape(self.H, self.W, 3)

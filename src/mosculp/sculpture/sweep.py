@@ -3,6 +3,8 @@
 Between two fitted frames the pose is interpolated (each moving bone's rotation
 by slerp, the translation linearly) and sub-samples are added until no vertex
 of the chosen parts moves more than ``tol`` metres between consecutive samples.
+Long spans are swept in time chunks (:func:`time_chunks`), so memory does not grow with the
+clip; :func:`thin_steps` keeps, per part, only the samples that part needs.
 Coordinates: the fit's world frame (floor at z = 0, Z up, metres).
 """
 from __future__ import annotations
@@ -36,7 +38,7 @@ def interpolate(fit: BodyFit, body: Body, times: np.ndarray) -> tuple[np.ndarray
     linear interpolation between the neighbouring fitted frames."""
     T = fit.num_frames
     times = np.clip(np.asarray(times, np.float64), 0, T - 1)
-    frames = body._frames.cpu().numpy().astype(np.float64)                  # (F, 3, 3)
+    frames = body.anatomical_frames.cpu().numpy().astype(np.float64)        # (F, 3, 3)
     world = np.einsum("fij,tfj->tfi", frames, fit.pose.astype(np.float64))  # (T, F, 3) world rotvecs
     F = world.shape[1]
     out = np.empty((len(times), F, 3))
@@ -191,3 +193,32 @@ def densify(fit: BodyFit, body: Body, index: np.ndarray, start: float = 0, end: 
             progress(len(times))
     step = float(max_steps(V).max()) if len(times) > 1 else 0.0
     return Sweep(times, V, np.asarray(index), float(step), tol)
+
+
+def time_chunks(start: float, end: float, frames: int) -> list[tuple[float, float]]:
+    """The span [start, end] (frames) cut into consecutive pieces of about ``frames`` frames
+    that share their ends: [(start, b1), (b1, b2), ..., (bk, end)]; one piece if it is short."""
+    n = max(1, int(math.ceil((end - start) / max(frames, 1))))
+    cuts = np.linspace(start, end, n + 1)
+    if n > 1:                                    # cut at whole frames, where the fit has its samples
+        cuts[1:-1] = np.round(cuts[1:-1])
+    return [(float(a), float(b)) for a, b in zip(cuts[:-1], cuts[1:]) if b > a or n == 1]
+
+
+def thin_steps(step: np.ndarray, tol: float) -> np.ndarray:
+    """(S-1,) largest vertex steps (m) between consecutive samples -> indices of a subset of the
+    S samples, first and last kept, such that no vertex moves more than ``tol`` m between kept
+    samples: a sample is dropped while the summed largest steps since the last kept one stay
+    within ``tol`` (the triangle inequality bounds the true move)."""
+    if len(step) < 2:
+        return np.arange(len(step) + 1)
+    keep, acc = [0], 0.0
+    for i, d in enumerate(step.tolist()):
+        if acc + d > tol:
+            if keep[-1] != i:
+                keep.append(i)
+            acc = d
+        else:
+            acc += d
+    keep.append(len(step))
+    return np.unique(np.array(keep))

@@ -16,21 +16,21 @@ import numpy as np
 
 
 @dataclass
-class Grid:
+class VoxelGrid:
     """Voxel grid: ``origin`` (3,) m of voxel (0, 0, 0)'s centre, ``h`` m, ``shape`` (nx, ny, nz)."""
     origin: np.ndarray
     h: float
     shape: tuple[int, int, int]
 
     @classmethod
-    def around(cls, lo: np.ndarray, hi: np.ndarray, h: float, pad: int = 2) -> "Grid":
+    def around(cls, lo: np.ndarray, hi: np.ndarray, h: float, pad: int = 2) -> "VoxelGrid":
         """A grid covering the box [lo, hi] (m) with ``pad`` empty voxels on each side."""
         lo = np.asarray(lo, np.float64) - pad * h
         n = np.ceil((np.asarray(hi, np.float64) + pad * h - lo) / h).astype(int) + 1
         return cls(lo, float(h), tuple(int(v) for v in n))
 
 
-def column_crossings(V: np.ndarray, F: np.ndarray, grid: Grid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def column_crossings(V: np.ndarray, F: np.ndarray, grid: VoxelGrid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(S, n, 3) vertices of S closed meshes sharing faces F (m, 3) -> crossings of the
     z-rays through voxel column centres: (sample (N,), column (N,) = i * ny + j, z (N,) m)."""
     h, o = grid.h, grid.origin
@@ -75,10 +75,10 @@ def column_crossings(V: np.ndarray, F: np.ndarray, grid: Grid) -> tuple[np.ndarr
     return sid[tri][inside], (ci * ny + cj)[inside], z[inside]
 
 
-class Union:
+class VoxelUnion:
     """Accumulates closed meshes into one occupancy (see module docstring)."""
 
-    def __init__(self, grid: Grid):
+    def __init__(self, grid: VoxelGrid):
         self.grid = grid
         nx, ny, nz = grid.shape
         self.diff = np.zeros(nx * ny * (nz + 1), np.int32)
@@ -125,7 +125,7 @@ class Union:
         return np.cumsum(self.diff.reshape(nx, ny, nz + 1), axis=2)[..., :nz] > 0
 
 
-def surface(occ: np.ndarray, grid: Grid, smooth: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def surface(occ: np.ndarray, grid: VoxelGrid, smooth: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Occupancy -> (vertices (n, 3) m, faces (m, 3)) closed, outward-oriented surface
     (marching cubes at 0.5; ``smooth`` > 0: Gaussian blur of the occupancy, in voxels, first).
 
@@ -177,7 +177,44 @@ def fill_voids(occ: np.ndarray) -> np.ndarray:
     return occ | ~outside[lab]
 
 
-def thin_spots(occ: np.ndarray, grid: Grid, min_wall: float) -> tuple[int, np.ndarray | None]:
+def merge_box(old: tuple[np.ndarray, np.ndarray] | None, i0: np.ndarray,
+              o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """OR the occupancy ``o`` (nx, ny, nz) bool, whose first voxel has lattice index ``i0`` (3,),
+    into ``old`` = (lattice index (3,), occupancy) or None, growing the box when needed.
+    Returns (lattice index (3,), occupancy)."""
+    if old is None:
+        return i0, o
+    j0, p = old
+    lo = np.minimum(i0, j0)
+    hi = np.maximum(i0 + np.array(o.shape), j0 + np.array(p.shape))
+    if (lo == j0).all() and (hi == j0 + np.array(p.shape)).all():
+        out = p
+    else:
+        out = np.zeros(tuple(int(x) for x in hi - lo), bool)
+        d = j0 - lo
+        out[d[0]:d[0] + p.shape[0], d[1]:d[1] + p.shape[1], d[2]:d[2] + p.shape[2]] = p
+    d = i0 - lo
+    out[d[0]:d[0] + o.shape[0], d[1]:d[1] + o.shape[1], d[2]:d[2] + o.shape[2]] |= o
+    return lo, out
+
+
+def clean_occupancy(occ: np.ndarray, keep_fraction: float = 0.01) -> tuple[np.ndarray, int]:
+    """(nx, ny, nz) bool -> (the same with sealed cavities filled and islands smaller than
+    ``keep_fraction`` of the largest piece dropped, islands dropped). The islands are voxel crumbs
+    of fingers thinner than a voxel."""
+    from scipy.ndimage import label
+    occ = fill_voids(occ)
+    lab, n = label(occ)
+    if n <= 1:
+        return occ, 0
+    size = np.bincount(lab.ravel())
+    size[0] = 0
+    small = size < keep_fraction * size.max()
+    small[0] = True
+    return ~small[lab], int(small[1:].sum())
+
+
+def thin_spots(occ: np.ndarray, grid: VoxelGrid, min_wall: float) -> tuple[int, np.ndarray | None]:
     """Voxels on the medial ridge of the solid whose local thickness (2 x distance to the
     outside) is below ``min_wall`` m: (count, (3,) world position of the thinnest, or None)."""
     from scipy.ndimage import distance_transform_edt, maximum_filter
@@ -282,8 +319,8 @@ def _parity_kernel():
 _KERNEL = None
 
 
-def add_compiled(u: "Union", V: np.ndarray, F: np.ndarray) -> None:
-    """:meth:`Union.add` through the numba kernel (tens of times faster); same result."""
+def add_compiled(u: "VoxelUnion", V: np.ndarray, F: np.ndarray) -> None:
+    """:meth:`VoxelUnion.add` through the numba kernel (tens of times faster); same result."""
     global _KERNEL
     if _KERNEL is None:
         _KERNEL = _parity_kernel()

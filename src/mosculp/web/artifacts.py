@@ -1,28 +1,57 @@
-"""The downloadable files of a job: a fixed list of names, each a path in the work folder.
+"""The downloadable files of a job: a fixed list of names, each a file of the work folder.
 
 No name from the client is ever joined to a path: ``/api/jobs/{id}/files/{name}`` looks
-``name`` up here and serves the mapped file or answers 404.
+``name`` up here and serves the mapped file or answers 404. The files' paths come from
+:class:`mosculp.workdir.WorkDir`, the one place that names them.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-#: download name -> (path in the work folder, media type, what it is)
-ARTIFACTS: dict[str, tuple[str, str, str]] = {
-    "still.png": ("render/still.png", "image/png", "the sculpture in the video (still)"),
-    "growing.mp4": ("render/growing.mp4", "video/mp4", "the video with the sculpture growing"),
-    "scene.png": ("render/scene.png", "image/png", "the sculpture in a synthetic scene"),
-    "turntable.mp4": ("render/turntable.mp4", "video/mp4", "the sculpture on a turntable"),
-    "sculpture.stl": ("sculpture/sculpture.stl", "model/stl", "printable mesh (mm)"),
-    "sculpture.3mf": ("sculpture/sculpture.3mf", "model/3mf", "printable mesh (3MF)"),
-    "sculpture.glb": ("sculpture/sculpture.glb", "model/gltf-binary", "the sculpture, a mesh per part"),
-    "collection.glb": ("sculpture/collection.glb", "model/gltf-binary", "the collection of humans"),
-    "body.glb": ("body.glb", "model/gltf-binary", "the fitted body, animated"),
-    "body.npz": ("body.npz", "application/octet-stream", "body parameters per frame"),
-    "keypoints.npz": ("keypoints.npz", "application/octet-stream", "2D keypoints per frame"),
-    "keypoints.json": ("keypoints.npz", "application/json", "2D keypoints per frame (JSON)"),
+from ..workdir import WorkDir
+
+#: file suffix -> the media type a download is served with
+MEDIA_TYPES = {".png": "image/png", ".mp4": "video/mp4", ".stl": "model/stl", ".3mf": "model/3mf",
+               ".glb": "model/gltf-binary", ".npz": "application/octet-stream", ".json": "application/json"}
+_W = WorkDir("")      # paths relative to the work folder
+
+
+@dataclass(frozen=True)
+class Artifact:
+    """One download: its name, its file (relative to the work folder), the stage that writes it, what it is."""
+    name: str
+    path: str
+    stage: str
+    what: str
+
+    @property
+    def media_type(self) -> str:
+        """The media type it is served with, by the download name's suffix."""
+        return MEDIA_TYPES[Path(self.name).suffix]
+
+
+def _made_by(stage: str, *rows: tuple[Path, str], name: str | None = None) -> dict[str, Artifact]:
+    """The downloads of one stage from ``(file, what)`` rows, each named as its file (or ``name``:
+    another view of the file, such as the keypoints as JSON)."""
+    return {(name or f.name): Artifact(name or f.name, f.as_posix(), stage, what) for f, what in rows}
+
+
+#: download name -> its :class:`Artifact`
+ARTIFACTS: dict[str, Artifact] = {
+    **_made_by("render", (_W.output("still"), "the sculpture in the video (still)"),
+               (_W.output("video"), "the video with the sculpture growing"),
+               (_W.output("scene"), "the sculpture in a synthetic scene"),
+               (_W.output("turntable"), "the sculpture on a turntable")),
+    **_made_by("sculpt", (_W.sculpture_file("stl"), "printable mesh (mm)"),
+               (_W.sculpture_file("3mf"), "printable mesh (3MF)"),
+               (_W.sculpture_file("glb"), "the sculpture, a mesh per part"),
+               (_W.collection_glb, "the collection of humans")),
+    **_made_by("fit", (_W.body_glb, "the fitted body, animated"), (_W.body, "body parameters per frame")),
+    **_made_by("track", (_W.keypoints, "2D keypoints per frame")),
+    **_made_by("track", (_W.keypoints, "2D keypoints per frame (JSON)"), name="keypoints.json"),
 }
 
 
@@ -31,25 +60,23 @@ def artifact_path(workdir: Path, name: str) -> Path | None:
     entry = ARTIFACTS.get(name)
     if entry is None:
         return None
-    p = Path(workdir) / entry[0]
+    p = Path(workdir) / entry.path
     return p if p.is_file() else None
 
 
 def stage_of(name: str) -> str:
     """The stage that writes a download (track, fit, sculpt, render)."""
-    rel = ARTIFACTS[name][0]
-    return "render" if rel.startswith("render/") else "sculpt" if rel.startswith("sculpture/") else \
-        "fit" if rel.startswith("body") else "track"
+    return ARTIFACTS[name].stage
 
 
 def available(workdir: Path, finished: set[str] | None = None) -> list[dict]:
     """The listed artifacts present in ``workdir`` (and, given ``finished`` stages, made by one
     of them: a file being rewritten is not offered): name, bytes, media type, description."""
     out = []
-    for name, (rel, media, what) in ARTIFACTS.items():
-        p = Path(workdir) / rel
-        if p.is_file() and (finished is None or stage_of(name) in finished):
-            out.append({"name": name, "bytes": p.stat().st_size, "type": media, "what": what})
+    for name, a in ARTIFACTS.items():
+        p = Path(workdir) / a.path
+        if p.is_file() and (finished is None or a.stage in finished):
+            out.append({"name": name, "bytes": p.stat().st_size, "type": a.media_type, "what": a.what})
     return out
 
 
@@ -68,7 +95,7 @@ def keypoints_json(workdir: Path, frame: int | None = None) -> dict:
     (0-based within the range), with lists of one."""
     from ..keypoints.skeleton import EDGES, JOINT_NAMES
     from ..keypoints.temporal import Track
-    trk = Track.load(Path(workdir) / "keypoints.npz")
+    trk = Track.load(WorkDir(workdir).keypoints)
     sl = slice(None) if frame is None else slice(frame, frame + 1)
     return {"frames": int(trk.num_frames), "start": int(trk.start), "fps": float(trk.fps),
             "image_size": [int(x) for x in trk.image_size], "joints": list(JOINT_NAMES),

@@ -4,10 +4,11 @@ A job's folder ``DATA/jobs/<id>/`` holds the upload (``input<.ext>``, a server-c
 and the work folder ``work/`` of :func:`mosculp.pipeline.run`, which records each finished
 stage in ``work/run.json``. The database row holds the job's state (queued, running, done,
 failed), the state of each stage and the user's keypoint corrections. A server restart
-re-queues unfinished jobs; ``pipeline.run`` then skips the stages already finished.
+re-queues unfinished jobs; the pipeline then skips the stages already finished.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import queue
 import re
@@ -22,10 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import RunConfig
 from ..errors import MosculpError
+from ..workdir import STAGES, WorkDir
 from .config import ServeConfig
 
-STAGES = ("track", "fit", "sculpt", "render")
 JOB_ID = re.compile(r"^[0-9a-f]{12}$")
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
@@ -42,17 +44,6 @@ CREATE TABLE IF NOT EXISTS jobs (
     hmm_runs INTEGER NOT NULL,   -- HMM runs with corrections finished so far
     updated REAL NOT NULL
 )"""
-
-
-def stage_of_phase(phase: str) -> str | None:
-    """A progress phase name of the library (``detect``, ``hmm``, ``fit stage 1``,
-    ``sculpt: union``, ``render: still``, ...) -> its stage, or None."""
-    if phase in ("detect", "hmm", "overlay"):
-        return "track"
-    for s in ("fit", "sculpt", "render"):
-        if phase.startswith(s):
-            return s
-    return None
 
 
 def fresh_stages() -> dict:
@@ -211,17 +202,16 @@ class Worker:
                                   error=f"internal error: the job's process ended with exit code {proc.exitcode}")
 
 
-def job_configs(job: Job, config: ServeConfig):
-    """The job's stage settings: the library's defaults, its frame span and the server's device."""
-    from ..body.fit import FitConfig
-    from ..pipeline import TrackConfig
-    from ..render.stage import RenderConfig
-    from ..sculpture.build import SculptConfig
+def job_config(job: Job, config: ServeConfig) -> RunConfig:
+    """The job's settings: the library's defaults, its frame span and the server's device and size."""
     o = job.options
-    tc = TrackConfig(start=int(o.get("start", 0)), end=o.get("end"), overlay=False)
-    return (tc, FitConfig(device=config.device), SculptConfig(formats=("stl", "3mf", "glb")),
-            RenderConfig(size=config.render_size, turntable_size=min(RenderConfig.turntable_size, config.render_size),
-                         device=config.device))
+    base = RunConfig()
+    return base.replace(
+        track=dataclasses.replace(base.track, start=int(o.get("start", 0)), end=o.get("end")),
+        fit=dataclasses.replace(base.fit, device=config.device),
+        sculpt=dataclasses.replace(base.sculpt, formats=("stl", "3mf", "glb")),
+        render=dataclasses.replace(base.render, size=config.render_size, device=config.device,
+                                   turntable_size=min(base.render.turntable_size, config.render_size)))
 
 
 def _job_process(data: str, job_id: str, config: ServeConfig) -> None:
@@ -247,64 +237,67 @@ def _die_with_parent() -> None:
         os._exit(1)
 
 
-def run_job(store: JobStore, config: ServeConfig, job: Job) -> None:
-    """Run a job's stages: the corrected HMM first when asked, then :func:`mosculp.pipeline.run`
-    (which skips the stages already finished); progress and the outcome go to ``store``."""
-    from .. import pipeline
-    stages = job.stages
-    for s in STAGES:                       # a stage left running by a killed server runs again
-        if stages[s]["state"] == "running":
-            stages[s]["state"] = "pending"
-    store.update(job.id, status="running", stages=stages, error=None)
-    last = [0.0]
+class StageBoard:
+    """A job's per-stage states as the API shows them, written to the store (at most every 0.3 s
+    while a phase runs, at once when a stage or phase changes)."""
 
-    def set_stage(stage: str, state: str, phase: str = "", done: int = 0, total: int = 0, force=True):
+    def __init__(self, store: JobStore, job: Job):
+        self.store, self.job, self.stages, self.last = store, job, job.stages, 0.0
+        for s in STAGES:                   # a stage left running by a killed server runs again
+            if self.stages[s]["state"] == "running":
+                self.stages[s]["state"] = "pending"
+
+    def set(self, stage: str, state: str, phase: str = "", done: int = 0, total: int = 0, force=True) -> None:
+        """Set ``stage``'s state; every stage before it counts as done."""
         for s in STAGES[:STAGES.index(stage)]:
-            if stages[s]["state"] != "done":
-                stages[s].update(state="done", done=stages[s]["total"])
-        stages[stage].update(state=state, phase=phase, done=done, total=total)
+            if self.stages[s]["state"] != "done":
+                self.stages[s].update(state="done", done=self.stages[s]["total"])
+        self.stages[stage].update(state=state, phase=phase, done=done, total=total)
         now = time.monotonic()
-        if force or now - last[0] > 0.3:
-            last[0] = now
-            store.update(job.id, stages=stages)
+        if force or now - self.last > 0.3:
+            self.last = now
+            self.store.update(self.job.id, stages=self.stages)
 
-    def progress(phase: str, done: int, total: int) -> None:
-        stage = stage_of_phase(phase)
-        if stage:
-            changed = stages[stage]["phase"] != phase or stages[stage]["state"] != "running"
-            set_stage(stage, "running", phase, int(done), int(total or 0), force=changed)
+    def progress(self, stage: str, phase: str, done: int, total: int) -> None:
+        """The library's progress callback (:class:`mosculp.progress.CallbackProgress`)."""
+        if stage in STAGES:
+            st = self.stages[stage]
+            changed = st["phase"] != phase or st["state"] != "running"
+            self.set(stage, "running", phase, int(done), int(total or 0), force=changed)
 
-    def log(msg: str) -> None:             # "mosculp: fit: up to date (body.npz)"
-        m = re.match(r"mosculp: (\w+): up to date", msg)
-        if m and m.group(1) in STAGES:
-            set_stage(m.group(1), "done")
+    def finish(self, status: str, error: str | None = None) -> None:
+        """All stages done (``status`` done), or the running one failed."""
+        for s in STAGES:
+            if status == "done":
+                self.stages[s].update(state="done", done=self.stages[s]["total"])
+            elif self.stages[s]["state"] == "running":
+                self.stages[s]["state"] = "failed"
+        self.store.update(self.job.id, status=status, stages=self.stages, error=error)
 
-    video, wd = store.video(job), store.workdir(job.id)
-    tc, fc, sc, rc = job_configs(job, config)
+
+def run_job(store: JobStore, config: ServeConfig, job: Job) -> None:
+    """Run a job's stages: the corrected HMM first when asked, then the pipeline's stage events
+    (stages already finished come as ``cached``); progress and the outcome go to ``store``."""
+    from .. import pipeline
+    from ..progress import CallbackProgress
+    board = StageBoard(store, job)
+    store.update(job.id, status="running", stages=board.stages, error=None)
+    video, wd = store.video(job), WorkDir(store.workdir(job.id))
+    cfg = job_config(job, config)
+    progress = CallbackProgress(board.progress)
     try:
         if job.retrack:
-            set_stage("track", "running", "hmm")
-            pipeline.track(video, wd, tc, clamp=clamp_from_corrections(job.corrections), progress=progress)
-            _forget_after_track(wd)
+            board.set("track", "running", "hmm")
+            progress.stage = "track"
+            pipeline.track(video, wd, cfg.track, clamp=clamp_from_corrections(job.corrections), progress=progress)
+            wd.invalidate(after="track")   # fit, sculpt and render again from the corrected keypoints
             job.hmm_runs += 1
             store.update(job.id, retrack=False, hmm_runs=job.hmm_runs)
-        pipeline.run(video, wd, tc, fc, sc, rc, progress=progress, log=log)
-        for s in STAGES:
-            stages[s].update(state="done", done=stages[s]["total"])
-        store.update(job.id, status="done", stages=stages)
+        for ev in pipeline.stage_events(video, wd, cfg, progress):
+            if ev.status in ("cached", "done"):
+                board.set(ev.stage, "done", force=True)
+        board.finish("done")
     except Exception as e:               # the job fails with a message; the server goes on
         if not isinstance(e, MosculpError):
             traceback.print_exc(file=sys.stderr)
-        for s in STAGES:
-            if stages[s]["state"] == "running":
-                stages[s]["state"] = "failed"
-        store.update(job.id, status="failed", stages=stages, error=_user_message(e, job, store))
-
-
-def _forget_after_track(workdir: Path) -> None:
-    """After a corrected HMM run: drop the later stages from ``run.json`` so that
-    :func:`mosculp.pipeline.run` redoes fit, sculpt and render from the new keypoints
-    (the track stage's own record stays: its inputs are unchanged, its output is newer)."""
-    p = Path(workdir) / "run.json"
-    rec = json.loads(p.read_text()) if p.exists() else {}
-    p.write_text(json.dumps({k: v for k, v in rec.items() if k == "track"}, indent=1))
+        board.finish("failed", _user_message(e, job, store))

@@ -19,6 +19,8 @@ i.e. a logit-space Gaussian of sigma ~0.7 cells with a linear tail. Its
 probability map ``sigmoid(logit)`` is flat-topped, with a half-maximum
 radius of ~1.8 cells (it looks like a ~1.5-cell Gaussian).
 
+Last, ``swapped_pairs`` scores an estimate's left/right swaps against that truth.
+
 Only numpy and scipy; all functions are pure given their ``rng``.
 """
 from __future__ import annotations
@@ -123,18 +125,11 @@ def _up_rotation(axis: int, sign: float) -> np.ndarray:
     return np.stack([x, y, z])  # rows: new x, y, z in old coordinates; det = +1
 
 
-def blazepose_from_mocap(mocap: Mocap, leg_length_m: float = 0.85) -> np.ndarray:
-    """The 33 BlazePose joints ``(T, 33, 3)``, metres, z up, from a mocap skeleton.
+def _skeleton_joints(mocap: Mocap) -> tuple[dict[tuple[str, str], int | None], int, int | None]:
+    """Mocap joint indices: ``{(side, key): index}`` for the limbs, then the head and head-end.
 
-    Shoulders, elbows, wrists, hips, knees and ankles are mocap joints
-    (shoulder = parent of the elbow, hip = parent of the knee, so clavicle
-    and hip-root joints are skipped whatever their names). The face is a
-    rigid offset from the head centre (midpoint of head and head-end joints,
-    or 0.175 m above the neck-base head joint), oriented by the neck and the
-    shoulder line; hands are offsets along the forearm; heels and foot tips
-    come from the ankle and toe joints (or the body's facing when there are
-    none). The up axis is the one from ankles to head; the scale makes the
-    mean leg (hip-knee-ankle) ``leg_length_m`` long, so files in any unit work.
+    Shoulder = parent of the elbow and hip = parent of the knee, so clavicle and hip-root
+    joints are skipped whatever their names; toes may be None, the other limbs may not.
     """
     names, par = mocap.names, mocap.parents
     idx = {}
@@ -151,36 +146,39 @@ def blazepose_from_mocap(mocap: Mocap, leg_length_m: float = 0.85) -> np.ndarray
         raise ValueError(f"mocap skeleton has no head joint among {names}")
     head = base.index("head")
     head_end = base.index("headend") if "headend" in base else None
+    return idx, head, head_end
 
-    x = mocap.joints
+
+def _upright_metres(x: np.ndarray, idx: dict, head: int, leg_length_m: float) -> np.ndarray:
+    """Mocap joints ``(T, J, 3)`` turned so ankles-to-head is ``+z``, scaled so the mean leg
+    (hip-knee-ankle, first frame) is ``leg_length_m`` metres."""
     ankles = (x[:, idx["left", "ankle"]] + x[:, idx["right", "ankle"]]) / 2
     rise = np.mean(x[:, head] - ankles, axis=0)
     axis = int(np.argmax(np.abs(rise)))
     x = x @ _up_rotation(axis, float(np.sign(rise[axis]))).T
     leg = np.mean([np.linalg.norm(x[0, idx[s, "hip"]] - x[0, idx[s, "knee"]])
                    + np.linalg.norm(x[0, idx[s, "knee"]] - x[0, idx[s, "ankle"]]) for s in ("left", "right")])
-    x = x * (leg_length_m / leg)
+    return x * (leg_length_m / leg)
 
-    up = np.array([0.0, 0.0, 1.0])
-    out = np.zeros((len(x), NUM_JOINTS, 3))
-    for s in ("left", "right"):
-        for key in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"):
-            out[:, JOINT[f"{s}_{key}"]] = x[:, idx[s, key]]
-    p = lambda n: out[:, JOINT[n]]  # noqa: E731
-    left = (p("left_shoulder") - p("right_shoulder")) + (p("left_hip") - p("right_hip"))
-    body_fwd = _unit(np.cross(left, up))  # facing, horizontal (left x up = forward)
 
-    # Face: a head frame (forward f, left l, up u) at the head centre.
-    neck_up = _unit(x[:, head] - x[:, par[head]])
+# Face points (forward, left, up) metres from the head centre; mirrored for the right side.
+_FACE = {"nose": (0.10, 0.0, -0.01), "eye_inner": (0.085, 0.015, 0.03), "eye": (0.08, 0.032, 0.03),
+         "eye_outer": (0.07, 0.048, 0.03), "ear": (0.0, 0.075, 0.0), "mouth": (0.085, 0.025, -0.05)}
+
+
+def _add_face(out: np.ndarray, x: np.ndarray, head: int, head_end: int | None, parents: np.ndarray,
+              body_fwd: np.ndarray) -> None:
+    """Fill the face joints of ``out (T, 33, 3)`` in place: rigid offsets in a head frame.
+
+    The frame sits at the head centre (midpoint of head and head-end joints, or 0.175 m above
+    the neck-base head joint), up along the neck, forward from ``body_fwd (T, 3)``.
+    """
+    neck_up = _unit(x[:, head] - x[:, parents[head]])
     centre = (x[:, head] + x[:, head_end]) / 2 if head_end is not None else x[:, head] + 0.175 * neck_up
     u = neck_up
     f = _unit(body_fwd - (body_fwd * u).sum(-1, keepdims=True) * u)
     lft = np.cross(u, f)
-    face = {  # (forward, left, up) metres from the head centre; mirrored for the right side
-        "nose": (0.10, 0.0, -0.01), "eye_inner": (0.085, 0.015, 0.03), "eye": (0.08, 0.032, 0.03),
-        "eye_outer": (0.07, 0.048, 0.03), "ear": (0.0, 0.075, 0.0), "mouth": (0.085, 0.025, -0.05),
-    }
-    for part, (a, b, c) in face.items():
+    for part, (a, b, c) in _FACE.items():
         if part == "nose":
             out[:, JOINT["nose"]] = centre + a * f + c * u
             continue
@@ -188,6 +186,15 @@ def blazepose_from_mocap(mocap: Mocap, leg_length_m: float = 0.85) -> np.ndarray
             name = f"mouth_{s}" if part == "mouth" else f"{s}_{part}"
             out[:, JOINT[name]] = centre + a * f + sgn * b * lft + c * u
 
+
+def _add_hands_and_feet(out: np.ndarray, x: np.ndarray, idx: dict, body_fwd: np.ndarray) -> None:
+    """Fill the hand and foot joints of ``out (T, 33, 3)`` in place from its wrists and ankles.
+
+    Hands are offsets along the forearm; heels and foot tips come from the ankle and toe
+    joints, or from the body's facing ``body_fwd (T, 3)`` when the skeleton has no toes.
+    """
+    up = np.array([0.0, 0.0, 1.0])
+    p = lambda n: out[:, JOINT[n]]  # noqa: E731
     for s in ("left", "right"):
         # Hand: along the forearm, the thumb towards the body's front (arms-down rest pose).
         w, e = p(f"{s}_wrist"), p(f"{s}_elbow")
@@ -208,6 +215,32 @@ def blazepose_from_mocap(mocap: Mocap, leg_length_m: float = 0.85) -> np.ndarray
             fd = body_fwd
             out[:, JOINT[f"{s}_foot_index"]] = a + 0.15 * fd - 0.06 * up
         out[:, JOINT[f"{s}_heel"]] = a - 0.05 * fd - 0.06 * up
+
+
+def blazepose_from_mocap(mocap: Mocap, leg_length_m: float = 0.85) -> np.ndarray:
+    """The 33 BlazePose joints ``(T, 33, 3)``, metres, z up, from a mocap skeleton.
+
+    Shoulders, elbows, wrists, hips, knees and ankles are mocap joints
+    (shoulder = parent of the elbow, hip = parent of the knee, so clavicle
+    and hip-root joints are skipped whatever their names). The face is a
+    rigid offset from the head centre (midpoint of head and head-end joints,
+    or 0.175 m above the neck-base head joint), oriented by the neck and the
+    shoulder line; hands are offsets along the forearm; heels and foot tips
+    come from the ankle and toe joints (or the body's facing when there are
+    none). The up axis is the one from ankles to head; the scale makes the
+    mean leg (hip-knee-ankle) ``leg_length_m`` long, so files in any unit work.
+    """
+    idx, head, head_end = _skeleton_joints(mocap)
+    x = _upright_metres(mocap.joints, idx, head, leg_length_m)
+    out = np.zeros((len(x), NUM_JOINTS, 3))
+    for s in ("left", "right"):
+        for key in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle"):
+            out[:, JOINT[f"{s}_{key}"]] = x[:, idx[s, key]]
+    p = lambda n: out[:, JOINT[n]]  # noqa: E731
+    left = (p("left_shoulder") - p("right_shoulder")) + (p("left_hip") - p("right_hip"))
+    body_fwd = _unit(np.cross(left, np.array([0.0, 0.0, 1.0])))  # facing, horizontal (left x up = forward)
+    _add_face(out, x, head, head_end, mocap.parents, body_fwd)
+    _add_hands_and_feet(out, x, idx, body_fwd)
     return out
 
 
@@ -352,6 +385,121 @@ def _scatter_max(grid: np.ndarray, rows, cols, logit, channel, frames=None) -> N
     np.maximum.at(grid, (f[ok], rows[ok], cols[ok], ch[ok]), logit[ok])
 
 
+def _crop_frames(joints_2d: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each frame's crop, placed from the previous frame's joints ``(T, 33, 2)`` px (as MediaPipe tracks).
+
+    Returns ``crop_to_image (T, 2, 3) float32``, ``heat_to_image (T, 2, 3)`` (heatmap cells to
+    image px) and the cell size ``(T,)`` px.
+    """
+    rois = [_roi(joints_2d[max(t - 1, 0)], rng) for t in range(len(joints_2d))]
+    crop_to_image = np.stack([r.crop_to_image() for r in rois]).astype(np.float32)
+    return crop_to_image, heatmap_to_image(crop_to_image), np.array([r.size for r in rois]) / HEATMAP_SIZE
+
+
+@dataclass
+class _Blobs:
+    """Where each joint's blobs go (image px) and how high they peak (logits); all ``(T, 33, ...)``."""
+
+    centres: np.ndarray      # (T, 33, 2) the joint's blob, with localisation noise
+    peak: np.ndarray         # (T, 33) its peak logit
+    dropped: np.ndarray      # (T, 33) bool: the blob is missing, a weak bump at ``bump`` instead
+    bump: np.ndarray         # (T, 33, 2)
+    spurious: np.ndarray     # (T, 33) bool: a second blob at ``second``
+    second: np.ndarray       # (T, 33, 2)
+    second_peak: np.ndarray  # (T, 33)
+
+
+def _blob_places(joints_2d: np.ndarray, cell_px: np.ndarray, noise_px: float, peak_logit: tuple[float, float],
+                 max_logit: float, drop: float, spurious: float, rng: np.random.Generator) -> _Blobs:
+    """Blob places and heights for true joints ``(T, 33, 2)`` px (see :func:`synth_detections`)."""
+    t_n = len(joints_2d)
+    centres = joints_2d + rng.normal(0, noise_px, joints_2d.shape)
+    peak = np.clip(rng.normal(*peak_logit, (t_n, NUM_JOINTS)), 0.5, max_logit)
+    dropped = rng.random((t_n, NUM_JOINTS)) < drop
+    spur = (rng.random((t_n, NUM_JOINTS)) < spurious) & ~dropped
+
+    # Dropped: a weak, wide bump displaced by ~2 cells.
+    bump = centres + rng.normal(0, 2.0, joints_2d.shape) * cell_px[:, None, None]
+    # Spurious: half at the mirror joint, half at a random place within the person's radius.
+    flip = np.array(FLIP)
+    hips = (joints_2d[:, JOINT["left_hip"]] + joints_2d[:, JOINT["right_hip"]]) / 2
+    radius = np.linalg.norm(joints_2d - hips[:, None], axis=2).max(1)
+    ang = rng.uniform(0, 2 * np.pi, (t_n, NUM_JOINTS))
+    rad = np.sqrt(rng.random((t_n, NUM_JOINTS))) * radius[:, None]
+    elsewhere = hips[:, None] + np.stack([np.cos(ang), np.sin(ang)], -1) * rad[..., None]
+    mirror = joints_2d[:, flip] + rng.normal(0, noise_px, joints_2d.shape)
+    second = np.where((rng.random((t_n, NUM_JOINTS)) < 0.5)[..., None], mirror, elsewhere)
+    second_peak = np.clip(peak + rng.uniform(-1.5, 1.0, (t_n, NUM_JOINTS)), 0.5, max_logit)
+    return _Blobs(centres, peak, dropped, bump, spur, second, second_peak)
+
+
+def _swap_channels(t_n: int, swap_frac: float,
+                   rng: np.random.Generator) -> tuple[list[tuple[int, int, str]], np.ndarray, np.ndarray]:
+    """Injected left/right swaps: ``events``, ``swapped (T, 3) bool`` per SWAP_GROUP and
+    ``channel (T, 33) int``, the heatmap channel that shows joint j's blob at frame t."""
+    events = _swap_events(t_n, swap_frac, rng)
+    group_names = list(SWAP_GROUPS)
+    swapped = np.zeros((t_n, len(group_names)), bool)
+    for s, k, kind in events:
+        for g in SWAP_KINDS[kind]:
+            swapped[s:s + k, group_names.index(g)] = True
+    # A swap is its own inverse, so joint j also reads channel[t, j].
+    channel = np.tile(np.arange(NUM_JOINTS), (t_n, 1))
+    for g, pairs in enumerate(SWAP_GROUPS.values()):
+        for l, r in pairs:
+            sw = swapped[:, g]
+            channel[sw, l], channel[sw, r] = r, l
+    return events, swapped, channel
+
+
+def _draw_heatmaps(heat_to_image: np.ndarray, blobs: _Blobs, channel: np.ndarray, blob_sigma: float,
+                   background_noise: float, logit_range: tuple[float, float], chunk: int,
+                   rng: np.random.Generator) -> np.ndarray:
+    """The logit heatmaps ``(T, 64, 64, 33) float16`` of ``blobs``, ``chunk`` frames at a time.
+
+    Blobs are drawn on patches around their centres (beyond ~10 cells every logit is at the
+    floor) and max-combined into a floor-valued grid, then clipped to ``logit_range``.
+    """
+    t_n, n = len(channel), HEATMAP_SIZE
+    inv = np.linalg.inv(heat_to_image[:, :, :2])  # (T, 2, 2) image -> heatmap (linear part)
+
+    def to_heat(p):  # (T, K, 2) image px -> heatmap coords
+        return np.einsum("tij,tkj->tki", inv, p - heat_to_image[:, None, :, 2])
+
+    c_true, c_bump, c_second = to_heat(blobs.centres), to_heat(blobs.bump), to_heat(blobs.second)
+    lo, hi = logit_range
+    height = np.where(blobs.dropped, rng.uniform(-6, -3, (t_n, NUM_JOINTS)), blobs.peak)
+    heat = np.empty((t_n, n, n, NUM_JOINTS), np.float16)
+    for a in range(0, t_n, chunk):
+        b = min(a + chunk, t_n)
+        grid = np.full((b - a, n, n, NUM_JOINTS), lo, np.float32)
+        main = _patches(np.where(blobs.dropped[a:b, :, None], c_bump[a:b], c_true[a:b]), height[a:b],
+                        np.where(blobs.dropped[a:b], 2.0, 1.0), blob_sigma, rng, background_noise)
+        _scatter_max(grid, *main, channel[a:b])
+        t_s, j_s = np.nonzero(blobs.spurious[a:b])
+        if t_s.size:
+            extra = _patches(c_second[a:b][t_s, j_s][:, None], blobs.second_peak[a:b][t_s, j_s][:, None],
+                             np.ones((t_s.size, 1)), blob_sigma, rng, background_noise)
+            _scatter_max(grid, *extra, channel[a:b][t_s, j_s][:, None], frames=t_s)
+        heat[a:b] = np.clip(grid, lo, hi).astype(np.float16)
+    return heat
+
+
+def _argmax_landmarks(heat: np.ndarray, heat_to_image: np.ndarray) -> np.ndarray:
+    """Landmarks ``(T, 33, 5) float32``: each heatmap's argmax cell centre in image px (x, y; z 0)
+    and its probability as visibility and presence."""
+    t_n, n = len(heat), heat.shape[1]
+    flat = heat.reshape(t_n, n * n, NUM_JOINTS)
+    idx = flat.argmax(1)
+    best = np.take_along_axis(flat, idx[:, None], 1)[:, 0].astype(np.float32)
+    r_, c_ = np.divmod(idx, n)
+    hc = np.stack([c_ + 0.5, r_ + 0.5], -1)
+    lm = np.zeros((t_n, NUM_JOINTS, 5), np.float32)
+    lm[..., :2] = np.einsum("tij,tkj->tki", heat_to_image[:, :, :2], hc) + heat_to_image[:, None, :, 2]
+    lm[..., 3] = lm[..., 4] = 1.0 / (1.0 + np.exp(-best))
+    return lm
+
+
 def synth_detections(joints_2d: np.ndarray, image_size: tuple[int, int] = (1280, 720), fps: float = 30.0,
                      rng: np.random.Generator | None = None, noise: float = 3.0, drop: float = 0.05,
                      spurious: float = 0.03, swap_frac: float = 0.05, blob_sigma: float = 0.7,
@@ -391,84 +539,28 @@ def synth_detections(joints_2d: np.ndarray, image_size: tuple[int, int] = (1280,
     if joints_2d.shape != (t_n, NUM_JOINTS, 2):
         raise ValueError(f"joints_2d must be (T, {NUM_JOINTS}, 2) px, got {joints_2d.shape}")
     w, h = image_size
-    n = HEATMAP_SIZE
-
-    rois = [_roi(joints_2d[max(t - 1, 0)], rng) for t in range(t_n)]
-    crop_to_image = np.stack([r.crop_to_image() for r in rois]).astype(np.float32)
-    heat_to_image = heatmap_to_image(crop_to_image)
-    inv = np.linalg.inv(heat_to_image[:, :, :2])  # (T, 2, 2) image -> heatmap (linear part)
-    cell_px = np.array([r.size for r in rois]) / n
-
-    def to_heat(p):  # (T, K, 2) image px -> heatmap coords
-        return np.einsum("tij,tkj->tki", inv, p - heat_to_image[:, None, :, 2])
-
-    centres = joints_2d + rng.normal(0, noise * h / 720.0, joints_2d.shape)
-    peak = np.clip(rng.normal(*peak_logit, (t_n, NUM_JOINTS)), 0.5, logit_range[1])
-    dropped = rng.random((t_n, NUM_JOINTS)) < drop
-    spur = (rng.random((t_n, NUM_JOINTS)) < spurious) & ~dropped
-
-    # Dropped: a weak, wide bump displaced by ~2 cells.
-    bump = centres + rng.normal(0, 2.0, joints_2d.shape) * cell_px[:, None, None]
-    # Spurious: half at the mirror joint, half at a random place within the person's radius.
-    flip = np.array(FLIP)
-    hips = (joints_2d[:, JOINT["left_hip"]] + joints_2d[:, JOINT["right_hip"]]) / 2
-    radius = np.linalg.norm(joints_2d - hips[:, None], axis=2).max(1)
-    ang = rng.uniform(0, 2 * np.pi, (t_n, NUM_JOINTS))
-    rad = np.sqrt(rng.random((t_n, NUM_JOINTS))) * radius[:, None]
-    elsewhere = hips[:, None] + np.stack([np.cos(ang), np.sin(ang)], -1) * rad[..., None]
-    mirror = joints_2d[:, flip] + rng.normal(0, noise * h / 720.0, joints_2d.shape)
-    second = np.where((rng.random((t_n, NUM_JOINTS)) < 0.5)[..., None], mirror, elsewhere)
-    second_peak = np.clip(peak + rng.uniform(-1.5, 1.0, (t_n, NUM_JOINTS)), 0.5, logit_range[1])
-
-    # Left/right swaps: whole channels of a group, over a run of frames. Channel channel[t, j]
-    # shows joint j's blob (a swap is its own inverse, so joint j also reads channel[t, j]).
-    events = _swap_events(t_n, swap_frac, rng)
-    group_names = list(SWAP_GROUPS)
-    swapped = np.zeros((t_n, len(group_names)), bool)
-    for s, k, kind in events:
-        for g in SWAP_KINDS[kind]:
-            swapped[s:s + k, group_names.index(g)] = True
-    channel = np.tile(np.arange(NUM_JOINTS), (t_n, 1))
-    for g, pairs in enumerate(SWAP_GROUPS.values()):
-        for l, r in pairs:
-            sw = swapped[:, g]
-            channel[sw, l], channel[sw, r] = r, l
-
-    # Blobs are drawn on patches around their centres (beyond ~10 cells every logit is at the
-    # floor) and max-combined into a floor-valued grid.
-    c_true, c_bump, c_second = to_heat(centres), to_heat(bump), to_heat(second)
-    lo, hi = logit_range
-    height = np.where(dropped, rng.uniform(-6, -3, (t_n, NUM_JOINTS)), peak)
-    heat = np.empty((t_n, n, n, NUM_JOINTS), np.float16)
-    for a in range(0, t_n, chunk):
-        b = min(a + chunk, t_n)
-        grid = np.full((b - a, n, n, NUM_JOINTS), lo, np.float32)
-        main = _patches(np.where(dropped[a:b, :, None], c_bump[a:b], c_true[a:b]), height[a:b],
-                        np.where(dropped[a:b], 2.0, 1.0), blob_sigma, rng, background_noise)
-        _scatter_max(grid, *main, channel[a:b])
-        t_s, j_s = np.nonzero(spur[a:b])
-        if t_s.size:
-            extra = _patches(c_second[a:b][t_s, j_s][:, None], second_peak[a:b][t_s, j_s][:, None],
-                             np.ones((t_s.size, 1)), blob_sigma, rng, background_noise)
-            _scatter_max(grid, *extra, channel[a:b][t_s, j_s][:, None], frames=t_s)
-        heat[a:b] = np.clip(grid, lo, hi).astype(np.float16)
-
-    # Landmarks: per-frame argmax cell centre, mapped to the image.
-    flat = heat.reshape(t_n, n * n, NUM_JOINTS)
-    idx = flat.argmax(1)
-    best = np.take_along_axis(flat, idx[:, None], 1)[:, 0].astype(np.float32)
-    r_, c_ = np.divmod(idx, n)
-    hc = np.stack([c_ + 0.5, r_ + 0.5], -1)
-    lm = np.zeros((t_n, NUM_JOINTS, 5), np.float32)
-    lm[..., :2] = np.einsum("tij,tkj->tki", heat_to_image[:, :, :2], hc) + heat_to_image[:, None, :, 2]
-    lm[..., 3] = lm[..., 4] = 1.0 / (1.0 + np.exp(-best))
-
+    # The draws keep one order (crops, blobs, swaps, heights, patches): a seed gives the same clip.
+    crop_to_image, heat_to_image, cell_px = _crop_frames(joints_2d, rng)
+    blobs = _blob_places(joints_2d, cell_px, noise * h / 720.0, peak_logit, logit_range[1], drop, spurious, rng)
+    events, swapped, channel = _swap_channels(t_n, swap_frac, rng)
+    heat = _draw_heatmaps(heat_to_image, blobs, channel, blob_sigma, background_noise, logit_range, chunk, rng)
     det = Detections(
-        landmarks=lm, heatmaps=heat, crop_to_image=crop_to_image,
+        landmarks=_argmax_landmarks(heat, heat_to_image), heatmaps=heat, crop_to_image=crop_to_image,
         mask=np.zeros((t_n, CROP_SIZE, CROP_SIZE), np.uint8), present=np.ones(t_n, bool),
         score=np.ones(t_n, np.float32), image_size=(int(w), int(h)), fps=float(fps),
     )
-    info = {"truth": joints_2d, "centres": centres, "dropped": dropped, "spurious": spur, "swapped": swapped,
-            "events": events, "channel": channel, "cell_px": cell_px}
+    info = {"truth": joints_2d, "centres": blobs.centres, "dropped": blobs.dropped, "spurious": blobs.spurious,
+            "swapped": swapped, "events": events, "channel": channel, "cell_px": cell_px}
     return det, info
 
+
+
+# ----------------------------------------------------------------------------- scoring
+
+
+def swapped_pairs(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """``(T, P) bool``: for each of EVAL_PAIRS, the estimate is nearer the mirrored truth:
+    ``|L - R*| + |R - L*| < |L - L*| + |R - R*|``."""
+    li, ri = [p[0] for p in EVAL_PAIRS], [p[1] for p in EVAL_PAIRS]
+    d = lambda a, b: np.linalg.norm(est[:, a] - truth[:, b], axis=-1)  # noqa: E731
+    return d(li, ri) + d(ri, li) < d(li, li) + d(ri, ri)

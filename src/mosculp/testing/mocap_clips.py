@@ -1,25 +1,21 @@
-"""Clips of Anny driven by real mocap, rendered by the project, for the end-to-end benchmark.
+"""Anny driven by real mocap: a known body to render clips of, for the end-to-end benchmark.
 
 The AMP mocap joints (``../shared/data/mocap/joints``, 12 body joints, z up) are seen by the
-known camera of :mod:`mocap` (three-quarter view, 1280x720, focal = diagonal). Anny is
-retargeted to them: pose and translation per frame fitted to the 12 joints in the camera
-frame (least squares, the body's pose prior, a small temporal smoothness term; mean
+known camera of :mod:`mosculp.testing.mocap` (three-quarter view, 1280x720, focal = diagonal).
+Anny is retargeted to them: pose and translation per frame fitted to the 12 joints in the
+camera frame (least squares, the body's pose prior, a small temporal smoothness term; mean
 phenotype), and that body is the known truth the pipeline is compared against.
 """
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import mocap  # noqa: E402
-
-from mosculp.body.fit import BodyFit, Camera  # noqa: E402
-from mosculp.body.model import FREE_BONES, KP  # noqa: E402
+from mosculp.body.fit import BodyFit, Camera
+from mosculp.body.model import FREE_BONES, KP
+from mosculp.testing import mocap
 
 
 def retarget(X: np.ndarray, names: list[str], body, iters: int = 300) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,4 @@
-"""Synthetic 2D keypoints from real mocap (``../shared/data/mocap/joints``) for the fit benchmarks.
+"""Synthetic 2D keypoints from real mocap (``../shared/data/mocap/joints``) for the fit's tests and benchmarks.
 
 The 3D joints are seen by a known pinhole camera (1280x720, focal = diagonal)
 from a three-quarter view at 1.3 m height, far enough back that the whole clip
@@ -7,15 +7,15 @@ stays in the frame; 2D noise (sigma px) and dropped keypoints are added.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 
 from mosculp.body.model import KP
 from mosculp.keypoints.skeleton import JOINT
 from mosculp.keypoints.temporal import Track
+from mosculp.testing.data import SHARED_DATA
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap" / "joints"
+DATA = SHARED_DATA / "mocap" / "joints"
 CLIPS = ("walk", "run", "dance", "hop")
 # AMP humanoid joint -> COCO-23 keypoint of the same name
 AMP_TO_COCO = {"left_upper_arm": "left_shoulder", "right_upper_arm": "right_shoulder",
@@ -55,7 +55,8 @@ def camera_for(J: np.ndarray, f: float | None = None) -> tuple[np.ndarray, np.nd
         R = np.stack([right, down, fwd])
         X = (J - C) @ R.T
         uv = X[..., :2] / X[..., 2:] * f + [W / 2, H / 2]
-        if (uv[..., 0] > 40).all() and (uv[..., 0] < W - 40).all() and (uv[..., 1] > 30).all() and (uv[..., 1] < H - 30).all():
+        x, y = uv[..., 0], uv[..., 1]
+        if (x > 40).all() and (x < W - 40).all() and (y > 30).all() and (y < H - 30).all():
             return R, C, f
     raise RuntimeError("no camera distance fits the clip")
 
@@ -81,4 +82,5 @@ def synthetic_track(J: np.ndarray, names: list[str], fps: float, sigma: float = 
 
 
 def coco_index(names: list[str]) -> np.ndarray:
+    """``(J,) int``: the body model's COCO-23 keypoint index of each joint name."""
     return np.array([KP[n] for n in names])

@@ -1,0 +1,572 @@
+"""The settings of every stage, as one tree of frozen dataclasses.
+
+``RunConfig(track, fit, sculpt, render)`` holds everything ``mosculp run`` needs; each stage
+reads only its own branch. Every field has a docstring with its unit (read by the command
+line for its help texts, :func:`field_docs`); values are checked when a config is made
+(``__post_init__``), so a bad setting fails at entry with one line, before any work. Configs
+are never changed in place: :func:`dataclasses.replace` makes a changed copy.
+
+This module is a leaf: it imports nothing from the stages, so every module may import it.
+"""
+from __future__ import annotations
+
+import ast
+import dataclasses
+import functools
+import inspect
+from dataclasses import dataclass, field
+
+from .errors import MosculpError
+
+OUTPUTS = ("still", "video", "scene", "turntable")
+PRINT_FORMATS = ("stl", "3mf")
+VIEW_FORMATS = ("obj", "ply", "glb")
+DEVICES = ("auto", "cpu", "cuda")
+# the COCO-23 keypoints whose BlazePose depth the fit may use (FitConfig.depth_kp)
+DEPTH_NAMES = ("nose", "left_ear", "right_ear", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
+               "left_wrist", "right_wrist", "left_hip", "right_hip")
+
+
+def _check(ok: bool, message: str) -> None:
+    if not ok:
+        raise MosculpError(message)
+
+
+def _check_device(name: str, device: str) -> None:
+    _check(device in DEVICES or device.startswith("cuda:"), f"{name} {device!r}: choose cpu, cuda or auto")
+
+
+# ----------------------------------------------------------------------------- track
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Settings of the BlazePose stage (defaults are MediaPipe's)."""
+
+    min_detection_score: float = 0.5
+    """person detector's score threshold, 0-1"""
+    min_tracking_score: float = 0.5
+    """pose flag below this means tracking is lost: detect again, 0-1"""
+    nms_iou: float = 0.3
+    """overlap (IoU, 0-1) above which two person detections are one"""
+    roi_scale: float = 1.25
+    """side of the landmark crop / (2 x the detector's alignment radius)"""
+    num_threads: int = 2
+    """CPU threads of the LiteRT interpreter"""
+    person: int | None = None
+    """which person to follow: K-th of the first frame's detections, left to right (1-based); None: the largest"""
+
+    def __post_init__(self):
+        _check(self.person is None or self.person >= 1, f"--person {self.person}: give 1 or more")
+        _check(self.num_threads >= 1, f"detector threads {self.num_threads}: give 1 or more")
+
+
+@dataclass(frozen=True)
+class TemporalConfig:
+    """Settings of the temporal stage (the HMM). ``TemporalConfig.seed()`` is the paper's exact HMM."""
+
+    smoothing: str = "forward_backward"
+    """HMM marginal: forward (the paper), forward_backward, or none (per-frame argmax)"""
+    sigma_px: float | None = None
+    """transition std, px; None: estimated per joint from the clip"""
+    sigma_min_px: float = 3.0
+    """floor of the estimated sigma, px (the seed's value)"""
+    jump_fraction: float | None = None
+    """weight of the wide "burst" transition component, 0-1; None: from the clip; 0: off"""
+    jump_sigma_px: float | None = None
+    """the burst component's sigma, px; None: from the clip"""
+    jump_max: float = 0.06
+    """largest estimated burst sigma, as a fraction of the person's crop size"""
+    stride_px: float | None = None
+    """HMM grid spacing, px; None: the person's crop size / 160, at least 2 px"""
+    truncate: float = 4.0
+    """transition kernel radius, in sigmas"""
+    prune: float = 1e-6
+    """message cells below this fraction of the maximum are dropped (0: dense, exact)"""
+    min_peak: float = 0.2
+    """heatmap peak probability below which a joint counts as missing, 0-1"""
+    fix_swaps: bool = True
+    """repair left/right label swaps (face, arms, legs) with a Viterbi over frames"""
+    swap_penalty: float = 1.0
+    """cost of declaring a frame's labels swapped, in squared jumps / swap_scale^2"""
+    swap_scale: float = 0.05
+    """jump scale of the swap repair, as a fraction of the person's crop size"""
+    outside: float = 1e-9
+    """emission probability outside the detector's crop"""
+    workers: int = 2
+    """processes over joints (1: in this process)"""
+    window: int = 1800
+    """frames per HMM pass; longer stretches go in overlapping windows (memory)"""
+    window_overlap: int = 150
+    """frames each window runs past the part it keeps, on both sides"""
+
+    def __post_init__(self):
+        _check(self.smoothing in ("forward", "forward_backward", "none"),
+               f"smoothing {self.smoothing!r}: choose forward, forward_backward or none")
+        _check(self.sigma_px is None or self.sigma_px > 0, f"--sigma {self.sigma_px}: give a positive number of px")
+        _check(self.stride_px is None or self.stride_px > 0, f"--stride {self.stride_px}: give a positive number of px")
+        _check(self.workers >= 1 and self.window > 2 * self.window_overlap >= 0,
+               "temporal workers >= 1 and window > 2 x window_overlap")
+
+    @classmethod
+    def seed(cls) -> "TemporalConfig":
+        """Exactly the supplementary's HMM: forward marginal, sigma 3 px, no swap repair."""
+        return cls(smoothing="forward", sigma_px=3.0, jump_fraction=0.0, fix_swaps=False)
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """Settings of ``mosculp track``: frame range, detector, temporal model, overlay."""
+
+    start: int = 0
+    """first frame of the video to use (0-based)"""
+    end: int | None = None
+    """stop before this frame (exclusive); None: to the end"""
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    """the BlazePose stage"""
+    temporal: TemporalConfig = field(default_factory=TemporalConfig)
+    """the HMM over frames"""
+    overlay: bool = True
+    """write overlay.mp4, the keypoints drawn on the video (``mosculp run`` skips it)"""
+    image_fps: float = 30.0
+    """frame rate given to a folder of images, frames/s"""
+    max_side: int = 3840
+    """larger frames (8K) are processed scaled down to this longest side, px"""
+
+    def __post_init__(self):
+        _check(self.image_fps > 0, f"--fps {self.image_fps}: give a positive frame rate")
+        _check(self.max_side >= 64, f"max_side {self.max_side}: give at least 64 px")
+
+
+# ----------------------------------------------------------------------------- fit
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Weights and solver settings of the body fit (see :mod:`mosculp.body.fit`).
+
+    Residuals are in px scaled to a 1469 px diagonal (1280x720), so the weights do not depend
+    on the video's resolution. ``w_depth`` (BlazePose's own relative landmark depth, not in
+    the seed) is off by default: docs/experiments.md has the figures behind that choice.
+    """
+
+    device: str = "auto"
+    """torch device: cpu, cuda, or auto (cuda when torch sees one)"""
+    focal_px: float | None = None
+    """focal length, px; None: the image diagonal"""
+    gm_sigma_px: float = 50.0
+    """Geman-McClure scale of the keypoint residual, px"""
+    min_confidence: float = 0.2
+    """keypoints below this confidence (0-1) weigh nothing"""
+    interpolated_weight: float = 0.3
+    """weight of joints the tracker filled in, 0-1"""
+    w_pose: float = 20.0
+    """alpha1: weight of the pose prior (natural pose and joint limits)"""
+    w_pen: float = 5.0
+    """alpha1's share for interpenetration"""
+    w_shape: float = 10.0
+    """weight of the shape prior, per frame with data"""
+    flip_px: float = 100.0
+    """the seed's pose-flip threshold, px"""
+    flip_switch_cost: float = 500.0
+    """cost of changing the flip choice between frames (0: per frame, as the seed)"""
+    stage1_iters: int = 120
+    """L-BFGS iterations of stage 1 (per frame)"""
+    stage2_iters: int = 200
+    """L-BFGS iterations of stage 2 (the whole clip)"""
+    history1: int = 20
+    """L-BFGS pairs kept per frame in stage 1"""
+    history2: int = 100
+    """L-BFGS pairs kept for the clip in stage 2"""
+    alpha2: float = 2.0e5
+    """temporal weight at 30 fps (scaled by (fps/30)^2)"""
+    lam_global: float = 1.0
+    """eq. 11: smoothness of the root's motion, per m^2"""
+    lam_local: float = 1.0 / 13718
+    """eq. 12: smoothness of the vertices' local motion, per vertex"""
+    lam_rotation: float = 0.002
+    """eq. 13: smoothness of the joint rotations, per component, per rad^2"""
+    stage1_shape: bool = False
+    """a phenotype per frame in stage 1 (2x slower); else the mean body"""
+    stage2: bool = True
+    """run stage 2 (the temporal fit over the clip)"""
+    w_depth: float = 0.0
+    """weight of BlazePose's relative landmark depth in stage 2, per m^2 (0: off)"""
+    depth_sigma_m: float = 0.1
+    """Geman-McClure scale of the depth residual, m"""
+    depth_kp: tuple[str, ...] = DEPTH_NAMES
+    """the COCO-23 keypoints whose depth term is used"""
+    window: int = 300
+    """longer clips are fitted in windows of this many frames"""
+    overlap: int = 30
+    """frames by which windows overlap, blended across the overlap"""
+
+    def __post_init__(self):
+        _check_device("--device", self.device)
+        _check(self.focal_px is None or self.focal_px > 0, f"--focal {self.focal_px}: give a positive number of px")
+        _check(self.stage1_iters >= 1, f"--iters1 {self.stage1_iters}: give 1 or more")
+        _check(self.stage2_iters >= 0, f"--iters2 {self.stage2_iters}: give 0 or more")
+        _check(self.window > 2 * self.overlap >= 0, f"fit window {self.window} must exceed 2 x overlap {self.overlap}")
+
+
+# ----------------------------------------------------------------------------- sculpt
+
+@dataclass(frozen=True)
+class SculptConfig:
+    """What to sweep and how to build the sculpture."""
+
+    parts: str = "all"
+    """comma-separated parts or groups: all, body, arms, legs, upper_arm.L/R, lower_arm.L/R, upper_leg.L/R,
+    lower_leg.L/R, torso, head, hand.L/R, foot.L/R, ..."""
+    start: float | str | None = None
+    """first frame of the span (inclusive): a fit frame, or seconds as '2.5s'; None: the clip's start"""
+    end: float | str | None = None
+    """last frame of the span (inclusive): a fit frame, or seconds as '4s'; None: the clip's end"""
+    tol: float = 0.01
+    """largest vertex step between swept samples, m"""
+    detail: float = 0.005
+    """voxel size, m at body scale"""
+    method: str = "voxel"
+    """union method: voxel or manifold"""
+    smooth: float = 0.0
+    """extra blur of the occupancy before the surface, voxels"""
+    simplify_mm: float = 0.1
+    """the print mesh is simplified while no point moves more than this, mm at print size (0: off)"""
+    print_size: float = 0.30
+    """longest side of the print, m"""
+    base: bool = False
+    """add a base plate joined to the sculpture"""
+    base_mm: float = 4.0
+    """thickness of the base plate, mm at print size"""
+    min_wall_mm: float = 1.5
+    """thinnest printable wall, mm at print size (thinner spots are reported)"""
+    formats: tuple[str, ...] = ("stl", "3mf", "glb")
+    """files to write: stl, 3mf (print), obj, ply, glb (view)"""
+    collection: int = 8
+    """bodies in collection.glb, the "collection of humans" (0: none)"""
+    chunk_frames: int = 150
+    """the sweep is built this many frames at a time, so memory does not grow with the clip (same result)"""
+
+    def __post_init__(self):
+        for v in (self.start, self.end):
+            span_frame(v, 30.0)                 # the format only; the clip's rate is applied by the stage
+        _check(self.tol > 0, f"--tol {self.tol * 100:g} cm: give a positive step")
+        _check(self.detail > 0, f"--detail {self.detail * 1000:g} mm: give a positive voxel size")
+        _check(self.method in ("voxel", "manifold"), f"unknown union method {self.method!r} (voxel or manifold)")
+        _check(self.print_size > 0, f"--print-size {self.print_size * 100:g} cm: give a positive size")
+        for f in self.formats:
+            _check(f in PRINT_FORMATS + VIEW_FORMATS,
+                   f"unknown format {f!r}; choose from {', '.join(PRINT_FORMATS + VIEW_FORMATS)}")
+        _check(self.collection >= 0, f"--collection {self.collection}: give 0 or more")
+        _check(self.chunk_frames >= 2, f"chunk_frames {self.chunk_frames}: give 2 or more")
+
+
+def span_frame(value: float | str | None, fps: float) -> float | None:
+    """A span end as a frame position: a number is a frame, ``'2.5s'`` is seconds at ``fps`` frames/s."""
+    if value is None or isinstance(value, (int, float)):
+        return value
+    t = str(value).strip().lower()
+    try:
+        return float(t[:-1]) * fps if t.endswith("s") else float(t)
+    except ValueError:
+        raise MosculpError(f"--from/--to: {value!r} is neither a frame number nor seconds like 2.5s") from None
+
+
+# ----------------------------------------------------------------------------- render
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Style and outputs of the render stage."""
+
+    materials: str = "marble"
+    """leather, tarp, wood, marble, metal, glass, original, plain; per part: 'marble,arms=metal,torso=wood'"""
+    lights: str = "left,right,top"
+    """any of left, right, top (comma-separated)"""
+    specular: bool = True
+    """specular highlights (off: matte surfaces)"""
+    shadows: bool = True
+    """shadows of the sculpture"""
+    transparency: float = 0.0
+    """sculpture transparency, 0-0.8"""
+    keyframes: int = 4
+    """copies of the person in the still"""
+    size: int = 1280
+    """longest side of the images and the growing video, px"""
+    outputs: tuple[str, ...] = OUTPUTS
+    """any of still, video, scene, turntable"""
+    video_tol: float = 0.02
+    """sample spacing of the growing sculpture, m"""
+    lag: int = 3
+    """frames the growing sculpture trails the person"""
+    turntable_frames: int = 48
+    """frames of one turn of the turntable"""
+    turntable_size: int = 640
+    """longest side of the turntable video, px"""
+    device: str = "auto"
+    """OpenGL over EGL: auto (the GPU if any) or cpu"""
+    mrf_beta: float = 1.5
+    """Potts weight of the front/behind MRF, per pair of 4-neighbours"""
+    fill_fraction: float = 0.08
+    """how far the person's depth is carried into their mask, as a share of the body's height in the image"""
+
+    def __post_init__(self):
+        _check(0.0 <= self.transparency <= 0.8, f"transparency {self.transparency} is outside 0-0.8")
+        for o in self.outputs:
+            _check(o in OUTPUTS, f"unknown output {o!r}: choose from {', '.join(OUTPUTS)}")
+        _check(self.keyframes >= 0, f"--keyframes {self.keyframes}: give 0 or more")
+        _check(self.size >= 64, f"--size {self.size} px is too small (at least 64)")
+        _check(self.device in ("auto", "cpu", "gpu", "cuda"), f"--render-device {self.device!r}: choose auto or cpu")
+
+
+# ----------------------------------------------------------------------------- the tree
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Every stage's settings: what ``mosculp run`` uses."""
+
+    track: TrackConfig = field(default_factory=lambda: TrackConfig(overlay=False))
+    """video in, 2D keypoints over time out (no overlay video: it is for checking a track by eye)"""
+    fit: FitConfig = field(default_factory=FitConfig)
+    """2D keypoints in, the 3D body over time out"""
+    sculpt: SculptConfig = field(default_factory=SculptConfig)
+    """the body over time in, the swept sculpture out"""
+    render: RenderConfig = field(default_factory=RenderConfig)
+    """the sculpture in the video, in a scene and on a turntable"""
+
+    @classmethod
+    def demo(cls) -> "RunConfig":
+        """``mosculp demo``: the built-in clip, the arms swept."""
+        return cls(sculpt=SculptConfig(parts="arms"))
+
+    def replace(self, **stages) -> "RunConfig":
+        """A copy with some stages' configs replaced, e.g. ``cfg.replace(fit=FitConfig(device="cpu"))``."""
+        return dataclasses.replace(self, **stages)
+
+    @classmethod
+    def seed(cls) -> "RunConfig":
+        """The paper's exact HMM in the track stage; everything else as the defaults."""
+        return cls(track=TrackConfig(overlay=False, temporal=TemporalConfig.seed()))
+
+
+@dataclass(frozen=True)
+class BatchConfig:
+    """``mosculp batch``: many clips on Ray, each clip's stages as a chain of tasks."""
+
+    address: str | None = None
+    """an existing Ray cluster (ray://host:10001 or auto); None: start a local instance"""
+    workers: int = 2
+    """CPUs of the local Ray instance"""
+    retries: int = 3
+    """attempts per stage after a worker dies"""
+    threads: int = 1
+    """CPU threads each task may use (torch, numba)"""
+    run: RunConfig = field(default_factory=RunConfig)
+    """every clip's stage settings, as ``mosculp run``'s"""
+
+    def __post_init__(self):
+        _check(self.workers >= 1 and self.threads >= 1 and self.retries >= 0,
+               "batch: workers and threads 1 or more, retries 0 or more")
+
+
+@functools.cache
+def field_docs(cls) -> dict[str, str]:
+    """``{field name: its docstring}`` of a config dataclass (the string literal under each field)."""
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body
+    docs = {}
+    for a, b in zip(body, body[1:]):
+        if (isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name) and isinstance(b, ast.Expr)
+                and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)):
+            docs[a.target.id] = " ".join(b.value.value.split())
+    return docs
+
+
+def changed(cfg, **values):
+    """A copy of the frozen config ``cfg`` with ``values`` set (fields checked again)."""
+    return dataclasses.replace(cfg, **values)
+
+
+# ----------------------------------------------------------------------------- style
+
+BACKGROUNDS = ("video", "scene")
+
+
+@dataclass(frozen=True)
+class Style:
+    """How a sculpture is drawn: the render stage's look and what the rendering window changes.
+
+    Made by :meth:`Style.parse` from a dict (the web page's JSON, the preview's argument) or by
+    :meth:`Style.of` from a :class:`RenderConfig`; its defaults are the RenderConfig's. The part,
+    material and light names are those of :mod:`mosculp.sculpture.parts` and
+    :mod:`mosculp.render.materials` (both modules import nothing else of mosculp).
+    """
+
+    parts: tuple[str, ...]
+    """the atomic parts shown, in ATOMIC_NAMES order (at least one)"""
+    materials: tuple[tuple[str, str], ...]
+    """(atomic part, material name) for every atomic part, in ATOMIC_NAMES order"""
+    lights: tuple[str, ...]
+    """the lights on, in LIGHTS order (at least one of left, right, top)"""
+    specular: bool
+    """specular highlights"""
+    shadows: bool
+    """shadows of the sculpture"""
+    transparency: float
+    """sculpture transparency, 0-0.8"""
+    keyframes: int
+    """copies of the person in the still"""
+    background: str
+    """video (the clip's clean plate) or scene (the synthetic floor and wall)"""
+    span: tuple[int, int]
+    """first and last fit frame shown, inclusive"""
+
+    def __post_init__(self):
+        from .render.materials import LIGHTS, MATERIALS
+        from .sculpture.parts import ATOMIC_NAMES
+        _check(len(self.parts) > 0, "parts: the last part cannot be deselected (keep at least one body part)")
+        _check(all(p in ATOMIC_NAMES for p in self.parts), f"parts {self.parts}: choose from {', '.join(ATOMIC_NAMES)}")
+        _check(tuple(p for p, _ in self.materials) == ATOMIC_NAMES, "materials: give one per atomic part")
+        for _, m in self.materials:
+            _check(m in MATERIALS, f"materials: unknown material {m!r}: choose from {', '.join(MATERIALS)}")
+        _check(len(self.lights) > 0, "lights: the last light cannot be deselected (keep at least one light)")
+        _check(all(x in LIGHTS for x in self.lights), f"lights {self.lights}: choose from {', '.join(LIGHTS)}")
+        _check(0.0 <= self.transparency <= 0.8, f"transparency {self.transparency} is outside 0-0.8")
+        _check(self.keyframes >= 0, f"keyframes: {self.keyframes!r}: give a whole number >= 0")
+        _check(self.background in BACKGROUNDS,
+               f"background: {self.background!r}: choose 'video' (the clip's plate) or 'scene' (floor and wall)")
+        _check(self.span[0] <= self.span[1], f"span {list(self.span)}: the start is after the end")
+
+    @property
+    def material_of(self) -> dict[str, str]:
+        """{atomic part: material name}, every atomic part in ATOMIC_NAMES order."""
+        return dict(self.materials)
+
+    def to_dict(self) -> dict:
+        """The style as JSON values (lists, a dict of materials): what :meth:`parse` reads back."""
+        return {"parts": list(self.parts), "materials": self.material_of, "lights": list(self.lights),
+                "specular": self.specular, "shadows": self.shadows, "transparency": self.transparency,
+                "keyframes": self.keyframes, "background": self.background, "span": list(self.span)}
+
+    @classmethod
+    def of(cls, config: RenderConfig, parts, span: tuple[int, int]) -> "Style":
+        """The look a render stage ``config`` gives a sculpture of atomic ``parts`` over fit frames ``span``."""
+        return cls.parse({}, parts, span, config)
+
+    @classmethod
+    def parse(cls, style: dict | None, parts, span: tuple[int, int], defaults: RenderConfig | None = None,
+              max_keyframes: int | None = None) -> "Style":
+        """A style dict -> the checked Style; raises :class:`MosculpError` with a line for the user.
+
+        ``style``'s keys, all optional: ``parts`` (atomic or group names, a list or comma
+        separated), ``materials`` ({part or group: material} or ``"marble,arms=metal"``), ``lights``
+        (a list or ``"left,top"``), ``specular``, ``shadows`` (bool), ``transparency`` (0-0.8),
+        ``keyframes`` (int, at most ``max_keyframes`` when given), ``background`` (video or scene),
+        ``span`` ([start, end] fit frames). ``parts`` (atomic names) and ``span`` (first, last fit
+        frame) are the sculpture's: what the style may show and its default; the rest defaults to
+        ``defaults`` (a :class:`RenderConfig`, its defaults when None)."""
+        cfg = defaults or RenderConfig()
+        s = {} if style is None else style
+        _check(isinstance(s, dict), "a style is a JSON object")
+        unknown = sorted(set(s) - set(STYLE_KEYS))
+        _check(not unknown, f"unknown style keys {unknown}: use {sorted(STYLE_KEYS)}")
+        mats = parse_materials(cfg.materials)
+        if "materials" in s:
+            mats = parse_materials(s["materials"], mats)
+        return cls(parts=_shown_parts(s.get("parts"), parts), materials=tuple(mats.items()),
+                   lights=parse_lights(s.get("lights", cfg.lights)),
+                   specular=bool(s.get("specular", cfg.specular)), shadows=bool(s.get("shadows", cfg.shadows)),
+                   transparency=_number(s.get("transparency", cfg.transparency)),
+                   keyframes=_keyframes(s.get("keyframes", cfg.keyframes), max_keyframes),
+                   background=s.get("background", "video"), span=_span(s.get("span"), span))
+
+
+STYLE_KEYS = tuple(f.name for f in dataclasses.fields(Style))
+
+
+def parse_materials(spec, base: dict[str, str] | None = None) -> dict[str, str]:
+    """``"marble"``, ``"marble,hand.L=metal,torso=wood"`` or ``{part or group: material}`` ->
+    ``{atomic part: material}`` over every atomic part: a bare name sets every part, ``part=material``
+    its part or group; parts not named keep ``base`` (by default the RenderConfig's material)."""
+    from .render.materials import MATERIALS
+    from .sculpture.parts import ATOMIC_NAMES, resolve
+    # the default spec is one bare material name
+    out = dict(base) if base else dict.fromkeys(ATOMIC_NAMES, RenderConfig.materials)
+    if isinstance(spec, dict):
+        items = [(str(k), v) for k, v in spec.items()]
+    elif isinstance(spec, str):
+        items = [tuple(s.strip().rpartition("=")[::2]) for s in spec.split(",") if s.strip()]
+    else:
+        raise MosculpError(f"materials: {spec!r}: give a dict part -> material or a spec like 'marble,arms=metal'")
+    for name, mat in items:
+        _check(isinstance(mat, str) and mat in MATERIALS,
+               f"materials: unknown material {mat!r}: choose from {', '.join(MATERIALS)}")
+        try:
+            targets = ATOMIC_NAMES if not name else resolve(name)
+        except KeyError:
+            raise MosculpError(f"materials: unknown body part {name!r}") from None
+        for p in targets:
+            out[p] = mat
+    return out
+
+
+def parse_lights(spec) -> tuple[str, ...]:
+    """``"left,top"`` or ``["left", "top"]`` -> the lights on, in LIGHTS order (at least one)."""
+    from .render.materials import LIGHTS
+    if isinstance(spec, str):
+        names = [x.strip() for x in spec.split(",") if x.strip()]
+    elif isinstance(spec, (list, tuple)):
+        names = list(spec)
+    else:
+        raise MosculpError(f"lights: {spec!r}: give a list of lights or 'left,right,top'")
+    _check(len(names) > 0, "lights: the last light cannot be deselected (keep at least one light)")
+    unknown = [x for x in names if x not in LIGHTS]
+    _check(not unknown, f"lights: unknown light(s) {', '.join(map(repr, unknown))}: choose from {', '.join(LIGHTS)}")
+    return tuple(x for x in LIGHTS if x in names)
+
+
+def _shown_parts(given, available) -> tuple[str, ...]:
+    """A style's ``parts`` (None: all) -> the shown atomic parts of a sculpture of ``available`` ones."""
+    from .sculpture.parts import ATOMIC_NAMES, resolve
+    avail = tuple(a for a in ATOMIC_NAMES if a in set(available))
+    if given is None:
+        return avail
+    if isinstance(given, str):
+        given = [n.strip() for n in given.split(",") if n.strip()]
+    _check(isinstance(given, (list, tuple)), f"parts: {given!r}: give a list of body parts")
+    _check(len(given) > 0, "parts: the last part cannot be deselected (keep at least one body part)")
+    try:
+        chosen = resolve(list(given))
+    except (KeyError, TypeError) as e:
+        raise MosculpError(f"parts: unknown body part {e.args[0]!r}: choose from {', '.join(avail)}") from None
+    missing = [p for p in given if p in ATOMIC_NAMES and p not in avail]
+    _check(not missing, f"parts: unknown body parts {missing}: this sculpture has {', '.join(avail)}")
+    shown = tuple(p for p in avail if p in chosen)
+    _check(len(shown) > 0, f"parts {list(given)}: none is in this sculpture ({', '.join(avail)})")
+    return shown
+
+
+def _number(value) -> float:
+    """A style's transparency as a float; a one-line error when it is not a number."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise MosculpError(f"transparency: {value!r}: give a number 0-0.8") from None
+
+
+def _keyframes(value, most: int | None) -> int:
+    """A style's keyframes: a whole number 0 or more (at most ``most`` when given)."""
+    _check(not isinstance(value, bool) and hasattr(type(value), "__index__"),
+           f"keyframes: {value!r}: give a whole number >= 0")
+    _check(most is None or int(value) <= most, f"keyframes {value} is outside 0-{most}")
+    return int(value)
+
+
+def _span(given, available: tuple[int, int]) -> tuple[int, int]:
+    """A style's span ([start, end] fit frames; None: all) inside the sculpture's ``available`` frames."""
+    a, b = (int(x) for x in available)
+    if given is None:
+        return a, b
+    try:
+        s0, s1 = (round(float(x)) for x in given)
+    except (TypeError, ValueError, OverflowError):
+        raise MosculpError(f"span: {given!r}: give [start, end] fit frames") from None
+    _check(a <= s0 and s1 <= b, f"span {[s0, s1]} is outside the sculpture's frames [{a}, {b}]")
+    return s0, s1

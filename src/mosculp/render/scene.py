@@ -1,0 +1,231 @@
+"""What the renderer needs from a work folder, loaded once: :class:`Scene`.
+
+A Scene holds the fitted body and camera (scaled to the output size), the person masks, the
+video, the display sculpture and its :class:`~mosculp.config.Style`, the material slots and the
+light rig, and one OpenGL :class:`~mosculp.render.gl.Renderer`. The outputs
+(:mod:`mosculp.render.outputs`) and the rendering window (:mod:`mosculp.render.preview`) draw
+from it.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..config import RenderConfig, Style
+from ..errors import MosculpError
+from ..workdir import as_workdir
+from .composite import refine_depth, vertex_colours_from_image
+from .gl import ID_FLOOR, ID_WALL, MAX_PARTS, LightRig, Mesh, Renderer
+from .materials import CATCHER, MATERIALS, SCENE_FLOOR, SCENE_WALL, Material
+
+
+def material_slots(material_of: dict[str, str], backdrop: bool = False) -> tuple[list[Material], list]:
+    """The shader's MAX_PARTS material slots and base colours for ``{atomic part: material}``.
+
+    Slot i is ``ATOMIC_NAMES[i]``'s material (base colour: the part's colour for "plain", else
+    None: the material's own); the slots after the parts are plain. ``ID_FLOOR`` is the video's
+    shadow catcher, or with ``backdrop`` the synthetic scene's floor and ``ID_WALL`` its wall."""
+    from ..sculpture.parts import ATOMIC_NAMES, COLOURS
+    slots = [MATERIALS[material_of[a]] for a in ATOMIC_NAMES]
+    base: list = [COLOURS[a] if material_of[a] == "plain" else None for a in ATOMIC_NAMES]
+    slots += [MATERIALS["plain"]] * (MAX_PARTS - len(slots))
+    base += [None] * (MAX_PARTS - len(base))
+    if backdrop:
+        slots[ID_FLOOR], slots[ID_WALL] = SCENE_FLOOR, SCENE_WALL
+    else:
+        slots[ID_FLOOR] = CATCHER
+    return slots, base
+
+
+def part_of_vertex(faces: np.ndarray, face_part: np.ndarray, n: int) -> np.ndarray:
+    """(m, 3) faces and (m,) part per face -> (n,) part per vertex (a vertex takes its last face's)."""
+    part_v = np.zeros(n, np.int64)
+    for k in range(3):
+        part_v[faces[:, k]] = face_part
+    return part_v
+
+
+class Scene:
+    """Everything the outputs share, loaded once: fit, body, masks, camera at output size.
+
+    ``workdir``: a work folder (path or :class:`~mosculp.workdir.WorkDir`) where fit and sculpt
+    have run; ``config``: the render stage's settings; ``body``: a loaded
+    :class:`~mosculp.body.model.Body` to reuse (else one is made)."""
+
+    def __init__(self, workdir, config: RenderConfig, body=None):
+        from ..body.model import Body
+        from ..keypoints.detections import Detections
+        from ..sculpture.parts import PartSet
+
+        self.wd = wd = as_workdir(workdir)
+        self.cfg = config
+        for stage, p in (("fit", wd.body), ("sculpt", wd.display), ("track", wd.detections)):
+            if not p.exists():
+                raise MosculpError(f"{p} not found: run `mosculp {stage}` first")
+        self.fit = wd.load_body()
+        self.det = Detections.load(wd.detections)
+        self.track = wd.load_json(wd.track_json) if wd.track_json.exists() else {}
+        self.sculpt = wd.load_json(wd.sculpture_json)
+        with np.load(wd.display) as d:
+            self.dv, self.df, self.dpid = d["vertices"], d["faces"].astype(np.int64), d["part_id"].astype(np.int64)
+            self.dn = d["normals"] if "normals" in d.files else None
+        self.body = body or Body("cpu")
+        self.parts = PartSet.from_body(self.body)
+        self.whole = self.parts.part("all")
+        self.atomic = tuple(self.sculpt["parts"])
+        self.frames_span = (int(round(self.sculpt["frames"][0])), int(round(self.sculpt["frames"][1])))
+        self.style = Style.of(config, self.atomic, self.frames_span)
+        self.slots, self.base = material_slots(self.style.material_of)
+        self._camera()
+        self.renderer = Renderer(self.W, self.H, config.device)
+        self._colours = None
+
+    def _camera(self) -> None:
+        """The fit's camera at output size (W, H even px; K scaled), and the light rig around the sculpture."""
+        cam = self.fit.camera
+        s = min(1.0, self.cfg.size / max(cam.width, cam.height))
+        self.W, self.H = int(round(cam.width * s)) // 2 * 2, int(round(cam.height * s)) // 2 * 2
+        self.K = cam.K.copy()
+        self.K[0] *= self.W / cam.width
+        self.K[1] *= self.H / cam.height
+        self.wfc = self.fit.world_from_camera
+        self.cfw = np.linalg.inv(self.wfc)
+        lo, hi = self.dv.min(0), self.dv.max(0)
+        self.centre, self.radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
+        self.rig = LightRig.around(self.centre, self.radius, self.wfc, self.style.lights)
+
+    # ---- inputs per frame
+    def video_path(self) -> str:
+        """The input video recorded by the track stage (absolute, or relative to the work folder)."""
+        p = self.track.get("video")
+        for cand in (p, self.wd.root / str(p)) if p else ():
+            if cand and Path(cand).exists():
+                return str(cand)
+        raise MosculpError(f"the input video {p!r} recorded in {self.wd.track_json} is not found")
+
+    def frames(self, ts):
+        """RGB uint8 frames (H, W, 3) at output size for fit frames ``ts`` (sorted): yields (t, frame)."""
+        import cv2
+
+        from ..video import iter_frames
+        ts = list(ts)
+        want = set(ts)
+        base = self.fit.start
+        for i, img in enumerate(iter_frames(self.video_path(), base + ts[0], base + ts[-1] + 1)):
+            t = ts[0] + i
+            if t in want:
+                if img.shape[1] != self.W or img.shape[0] != self.H:
+                    img = cv2.resize(img, (self.W, self.H), interpolation=cv2.INTER_AREA)
+                yield t, img
+
+    def mask(self, t: int) -> np.ndarray:
+        """(H, W) bool person mask at fit frame ``t`` (empty outside the detections)."""
+        import cv2
+        i = t + self.fit.start - self.det.start
+        m = self.det.person_mask(i) if 0 <= i < self.det.num_frames else np.zeros(self.det.image_size[::-1], bool)
+        if m.shape != (self.H, self.W):
+            m = cv2.resize(m.astype(np.uint8), (self.W, self.H), interpolation=cv2.INTER_NEAREST).astype(bool)
+        return m
+
+    def body_vertices(self, ts) -> np.ndarray:
+        """(len(ts), n, 3) world vertices of the whole (closed) body at fit frames ``ts``."""
+        from ..sculpture.sweep import interpolate, world_vertices
+        ts = np.asarray(ts, float)
+        V = world_vertices(self.fit, self.body, *interpolate(self.fit, self.body, ts), self.whole.vertices)
+        return self.whole.close(V)
+
+    def to_camera(self, P: np.ndarray) -> np.ndarray:
+        """(n, 3) world points -> (n, 3) camera frame (OpenCV axes), m."""
+        return P @ self.cfw[:3, :3].T + self.cfw[:3, 3]
+
+    def body_depth(self, V: np.ndarray) -> np.ndarray:
+        """(n, 3) world body vertices -> (H, W) rendered depth (inf off the body)."""
+        return self.renderer.depth_map(self.K, self.wfc, V, self.whole.faces)
+
+    def person_depth(self, V: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(n, 3) world body vertices, (H, W) mask -> (raw body depth, depth refined to the mask), (H, W) m."""
+        raw = self.body_depth(V)
+        ys = np.nonzero(np.isfinite(raw).any(1))[0]
+        height = (ys.max() - ys.min()) if len(ys) else self.H
+        return raw, refine_depth(raw, mask, self.cfg.fill_fraction * height)
+
+    # ---- geometry
+    def floor_quad(self) -> Mesh:
+        """The video's floor (z = 0) under the sculpture, 8 radii wide: the shadow catcher (ID_FLOOR)."""
+        c, r = self.centre, max(self.radius, 0.5) * 4
+        v = np.array([[c[0] - r, c[1] - r, 0], [c[0] + r, c[1] - r, 0], [c[0] + r, c[1] + r, 0],
+                      [c[0] - r, c[1] + r, 0]], np.float32)
+        return Mesh(v, np.array([[0, 1, 2], [0, 2, 3]]), np.full(4, ID_FLOOR), normals=np.tile([0, 0, 1.0], (4, 1)))
+
+    def backdrop_quads(self) -> tuple[Mesh, Mesh]:
+        """The synthetic scene's floor (z = 0) and wall: the wall stands behind the sculpture,
+        facing the camera; part ids ID_FLOOR and ID_WALL."""
+        c, r = self.centre, max(self.radius, 0.5)
+        toward = self.wfc[:3, 3] - c
+        toward[2] = 0
+        toward /= max(np.linalg.norm(toward), 1e-9)
+        side = np.cross([0, 0, 1.0], toward)
+        back = c - toward * (r * 1.3)
+        back[2] = 0.0
+        big = r * 6
+        up = np.array([0, 0, 1.0])
+        quad = np.array([[0, 1, 2], [0, 2, 3]])
+        floor = Mesh(np.array([back - side * big, back + side * big, back + side * big + toward * 2 * big,
+                               back - side * big + toward * 2 * big], np.float32),
+                     quad, np.full(4, ID_FLOOR), normals=np.tile(up, (4, 1)))
+        wall = Mesh(np.array([back - side * big, back + side * big, back + side * big + up * big,
+                              back - side * big + up * big], np.float32),
+                    quad, np.full(4, ID_WALL), normals=np.tile(toward, (4, 1)))
+        return floor, wall
+
+    def display_mesh(self, colours: np.ndarray | None = None) -> Mesh:
+        """The display sculpture, each vertex in its part's slot; ``colours`` (n, 3) linear or None."""
+        return Mesh(self.dv, self.df, part_of_vertex(self.df, self.dpid, len(self.dv)), colours,
+                    normals=self.dn)
+
+    def uses_original(self) -> bool:
+        """Whether one of the sculpture's parts takes the "original" (video-coloured) material."""
+        mats = self.style.material_of
+        return any(mats[a] == "original" for a in self.atomic)
+
+    def display_colours(self) -> np.ndarray:
+        """(n, 3) float32 linear original-texture colours of the display vertices: each takes the
+        colour of the nearest body vertex over (up to 100 of) the span's frames, cast from those
+        frames. Cast on first use, then kept."""
+        if self._colours is None:
+            self._colours = _cast_display_colours(self)
+        return self._colours
+
+    def sculpture_mesh(self) -> Mesh:
+        """The display sculpture, with original-texture colours when a part uses them (cast once
+        per Scene and shared by the still, the scene and the turntable)."""
+        return self.display_mesh(self.display_colours() if self.uses_original() else None)
+
+    def sculpture_buffers(self, meshes: list[Mesh]):
+        """``meshes`` and the floor catcher rendered from the video's camera -> :class:`~mosculp.render.gl.Buffers`."""
+        kw = dict(base_colours=self.base, specular=self.style.specular, shadows=self.style.shadows)
+        return self.renderer.render(meshes + [self.floor_quad()], self.K, self.wfc, self.rig, self.slots, **kw)
+
+    def split(self, b):
+        """Buffers -> (sculpture depth (H, W) m (inf elsewhere), floor-shadow opacity (H, W) 0-1)."""
+        is_s = (b.part >= 0) & (b.part < ID_FLOOR)
+        return np.where(is_s, b.depth, np.inf), np.where(b.part == ID_FLOOR, b.alpha, 0.0)
+
+
+def _cast_display_colours(sc: Scene) -> np.ndarray:
+    """:meth:`Scene.display_colours`' cast: (n, 3) float32 linear colours of the display vertices."""
+    from scipy.spatial import cKDTree
+    a, b = sc.frames_span
+    ts = np.unique(np.linspace(a, b, min(100, b - a + 1)).round().astype(int))
+    V = sc.body_vertices(ts)
+    pts, cols = [], []
+    for t, img in sc.frames(ts):
+        k = int(np.searchsorted(ts, t))
+        depth = sc.body_depth(V[k])
+        cols.append(vertex_colours_from_image(sc.to_camera(V[k]), sc.K, img, depth, sc.mask(t)))
+        pts.append(V[k])
+    tree = cKDTree(np.concatenate(pts))
+    _, idx = tree.query(sc.dv, workers=2)
+    c = np.concatenate(cols)[idx]
+    return (c ** 2.2).astype(np.float32)                        # sRGB -> linear for the shader

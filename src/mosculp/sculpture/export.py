@@ -1,0 +1,86 @@
+"""The sculpture's files: print meshes (STL, 3MF), per-part viewing files (GLB, OBJ, PLY), the
+renderer's display meshes (npz) and the "collection of humans" (GLB).
+
+Print files are in millimetres, Z up; viewing files in glTF axes (Y up, metres); the display
+meshes in the fit's world frame (Z up, metres).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .mesh import vertex_normals
+from .parts import ATOMIC_NAMES, COLOURS, PartMesh
+from .sweep import interpolate, world_vertices
+
+
+def to_gltf(v: np.ndarray) -> np.ndarray:
+    """(n, 3) world (Z up) -> (n, 3) glTF (Y up)."""
+    return np.stack([v[:, 0], v[:, 2], -v[:, 1]], 1)
+
+
+def write_print_files(mesh, paths: dict[str, Path]) -> dict[str, float]:
+    """Write the trimesh ``mesh`` to each of ``paths`` ({format: path}, stl or 3mf); returns the
+    seconds of each, as ``write_{format}_s``."""
+    seconds = {}
+    for fmt, p in paths.items():
+        t0 = time.perf_counter()
+        mesh.export(p)
+        seconds[f"write_{fmt}_s"] = time.perf_counter() - t0
+    return seconds
+
+
+def write_display(path: Path, v: np.ndarray, f: np.ndarray, part_id: np.ndarray) -> None:
+    """The renderer's meshes as npz: ``vertices`` (n, 3) float32 m, ``faces`` (m, 3) int32,
+    ``normals`` (n, 3) float32, ``part_id`` (m,) int16 index into ``part_names``."""
+    v32 = v.astype(np.float32)
+    np.savez(path, vertices=v32, faces=f.astype(np.int32), normals=vertex_normals(v32, f),
+             part_id=part_id.astype(np.int16), part_names=np.array(ATOMIC_NAMES))
+
+
+def part_scene(v: np.ndarray, f: np.ndarray, part_id: np.ndarray, names: tuple[str, ...], pbr: bool):
+    """Display meshes ((n, 3) world m, (m, 3) faces, (m,) part index) -> a trimesh Scene in glTF
+    axes with one geometry per part of ``names`` (in that order), coloured per face; ``pbr``:
+    a PBR material of the part's colour as well (GLB)."""
+    import trimesh
+    scene = trimesh.Scene()
+    for a in names:
+        sel = part_id == ATOMIC_NAMES.index(a)
+        if not sel.any():
+            continue
+        fk = f[sel]
+        used, inv = np.unique(fk, return_inverse=True)
+        col = np.round(np.array(COLOURS[a] + (1.0,)) * 255).astype(np.uint8)
+        mk = trimesh.Trimesh(to_gltf(v[used]), inv.reshape(-1, 3), process=False,
+                             face_colors=np.tile(col, (len(fk), 1)))
+        if pbr:
+            mk.visual = trimesh.visual.TextureVisuals(material=trimesh.visual.material.PBRMaterial(
+                name=a, baseColorFactor=col, metallicFactor=0.0, roughnessFactor=0.6))
+        scene.add_geometry(mk, node_name=a, geom_name=a)
+    return scene
+
+
+def write_view_file(path: Path, fmt: str, v: np.ndarray, f: np.ndarray, part_id: np.ndarray,
+                    names: tuple[str, ...]) -> None:
+    """The display meshes as a viewing file: glb (a node and material per part), obj or ply (one
+    mesh, a colour per face). Arguments as :func:`part_scene`."""
+    import trimesh
+    scene = part_scene(v, f, part_id, names, pbr=fmt == "glb")
+    if fmt == "glb":
+        scene.export(path)
+    else:
+        trimesh.util.concatenate(list(scene.geometry.values())).export(path)
+
+
+def write_collection(path: Path, fit, body, part: PartMesh, times: np.ndarray) -> None:
+    """The "collection of humans": ``part`` (closed) of the body at each of ``times`` (K,) fit
+    frames, a node each, as a GLB. ``fit``: a BodyFit; ``body``: the Anny Body."""
+    import trimesh
+    V = world_vertices(fit, body, *interpolate(fit, body, times), part.vertices)
+    scene = trimesh.Scene()
+    for i, t in enumerate(times):
+        scene.add_geometry(trimesh.Trimesh(to_gltf(part.close(V[i])), part.faces, process=False),
+                           node_name=f"frame {t:.1f}")
+    scene.export(path)

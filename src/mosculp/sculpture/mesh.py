@@ -1,0 +1,128 @@
+"""The one triangle-mesh type of mosculp, shared by the sculpture and the renderer, and the
+sculpture's operations on closed triangle meshes: enclosed volumes, manifold3d's boolean union
+and simplification, and whether a mesh stays closed once written as positions only (STL).
+
+A :class:`Mesh` is vertices (metres, the fit's world frame: Z up, floor at z = 0), triangles,
+and per-vertex attributes the renderer reads: the material slot of each vertex's part, an
+optional colour (the "original texture" material) and optional normals.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(n, 3) vertices, (m, 3) faces -> (n, 3) unit area-weighted vertex normals."""
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.zeros((len(v), 3))
+    idx = f.ravel()
+    for c in range(3):
+        n[:, c] = np.bincount(idx, weights=np.repeat(fn[:, c], 3), minlength=len(v))
+    return (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)).astype(np.float32)
+
+
+@dataclass
+class Mesh:
+    """``vertices`` (n, 3) m world; ``faces`` (m, 3); ``part`` (n,) int material slot;
+    ``colours`` (n, 3) linear RGB 0-1 for the "original texture" material (or None)."""
+    vertices: np.ndarray
+    faces: np.ndarray
+    part: np.ndarray
+    colours: np.ndarray | None = None
+    normals: np.ndarray | None = None
+
+    def interleaved(self) -> np.ndarray:
+        """(n, 10) float32 per vertex: position, normal, colour, material slot (the renderer's layout)."""
+        n = self.normals if self.normals is not None else vertex_normals(self.vertices, self.faces)
+        c = self.colours if self.colours is not None else np.full((len(self.vertices), 3), 0.6, np.float32)
+        return np.hstack([self.vertices.astype(np.float32), n.astype(np.float32), c.astype(np.float32),
+                          self.part.reshape(-1, 1).astype(np.float32)])
+
+
+def to_manifold(v: np.ndarray, f: np.ndarray):
+    """(n, 3) vertices, (m, 3) faces -> a manifold3d Manifold (float32, as it stores them)."""
+    import manifold3d as m3d
+    return m3d.Manifold(m3d.Mesh(vert_properties=np.ascontiguousarray(v, np.float32),
+                                 tri_verts=np.ascontiguousarray(f, np.uint32)))
+
+
+def from_manifold(m) -> tuple[np.ndarray, np.ndarray]:
+    """A manifold3d Manifold -> ((n, 3) float64 vertices, (m, 3) int64 faces)."""
+    out = m.to_mesh()
+    return np.asarray(out.vert_properties)[:, :3].astype(np.float64), np.asarray(out.tri_verts).astype(np.int64)
+
+
+def simplify(v: np.ndarray, f: np.ndarray, tol: float, for_files: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Closed mesh (vertices (n, 3), faces (m, 3)) -> the same volume with fewer triangles:
+    manifold3d collapses edges while no point moves more than ``tol`` (vertex units).
+
+    manifold3d may bring two sheets together so that distinct vertices coincide; a file format
+    that stores positions only (STL) then merges them into an edge of four triangles. Such a
+    result is rejected and the tolerance halved (down to tol / 8, then the input is kept).
+    ``for_files=False`` (meshes only rendered, never written as STL) skips that check."""
+    import manifold3d as m3d
+    m = to_manifold(v, f)
+    if m.status() != m3d.Error.NoError:
+        return v, f
+    for t in (tol, tol / 2, tol / 4, tol / 8):
+        sv, sf = from_manifold(m.simplify(t))
+        if not for_files or closed_by_position(sv, sf):
+            return sv, sf
+    return v, f
+
+
+def closed_by_position(v: np.ndarray, f: np.ndarray) -> bool:
+    """Whether the mesh stays closed and manifold once vertices at equal float32 positions are
+    merged (as an STL reader does): every edge in exactly two triangles, in opposite directions."""
+    v32 = np.ascontiguousarray(v, np.float32)
+    _, inv = np.unique(v32.view(np.dtype((np.void, 12))).ravel(), return_inverse=True)
+    g = inv.reshape(-1)[f]
+    if (g[:, 0] == g[:, 1]).any() or (g[:, 1] == g[:, 2]).any() or (g[:, 0] == g[:, 2]).any():
+        return False
+    n = np.int64(g.max()) + 1
+    a, b = g.ravel(), g[:, [1, 2, 0]].ravel()
+    directed = np.sort(a * n + b)
+    if (np.diff(directed) == 0).any():
+        return False                                   # a directed edge twice: four triangles or a flip
+    rev = b * n + a
+    i = np.minimum(np.searchsorted(directed, rev), len(directed) - 1)
+    return bool((directed[i] == rev).all())
+
+
+def union_manifold(meshes: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Exact boolean union of closed meshes [((n, 3) vertices, (m, 3) faces)] with manifold3d
+    -> ((N, 3) float64 vertices, (M, 3) int64 faces)."""
+    import manifold3d as m3d
+    return from_manifold(m3d.Manifold.batch_boolean([to_manifold(v, f) for v, f in meshes], m3d.OpType.Add))
+
+
+def closed_volumes(P: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(S, n, 3) vertices of closed meshes with faces F (m, 3) -> (S,) enclosed volumes (m^3):
+    the sum of signed tetrahedra (origin, a, b, c) / 6, accumulated in float64 (compiled)."""
+    return _volume_kernel()(np.ascontiguousarray(P, np.float32), np.ascontiguousarray(F, np.int64))
+
+
+_VOLUME_KERNEL = None
+
+
+def _volume_kernel():
+    global _VOLUME_KERNEL
+    if _VOLUME_KERNEL is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def kernel(P, F):                                                  # pragma: no cover - compiled
+            out = np.zeros(P.shape[0])
+            for s in range(P.shape[0]):
+                acc = 0.0
+                for t in range(F.shape[0]):
+                    a, b, c = P[s, F[t, 0]], P[s, F[t, 1]], P[s, F[t, 2]]
+                    acc += (float(a[0]) * (float(b[1]) * c[2] - float(b[2]) * c[1])
+                            + float(a[1]) * (float(b[2]) * c[0] - float(b[0]) * c[2])
+                            + float(a[2]) * (float(b[0]) * c[1] - float(b[1]) * c[0]))
+                out[s] = acc / 6.0
+            return out
+        _VOLUME_KERNEL = kernel
+    return _VOLUME_KERNEL

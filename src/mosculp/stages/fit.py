@@ -1,0 +1,39 @@
+"""Stage ``fit``: 2D keypoints over time -> the 3D body over time (Anny), a camera and a floor.
+
+Reads ``keypoints.npz``; writes ``body.npz`` (:class:`~mosculp.body.fit.BodyFit`), ``body.glb``
+(a skinned, animated glTF, one key per frame) and ``fit.json`` (iterations, losses, times).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+from ..config import FitConfig
+from ..progress import NullProgress, Progress
+from ..workdir import WorkDir
+
+
+def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, body=None):
+    """Fit the body to ``workdir``'s keypoints; returns the :class:`~mosculp.body.fit.BodyFit`.
+
+    ``body``: an :class:`~mosculp.body.model.Body` already built on the config's device (saves
+    building Anny again when one process runs several fits)."""
+    from ..body.fit import fit_body, resolve_device
+    from ..body.gltf import write_glb
+    from ..body.model import Body
+
+    cfg = dataclasses.replace(config, device=resolve_device(config.device))
+    trk = workdir.load_track()
+    prog = progress or NullProgress()
+    body = body if body is not None else Body(cfg.device)
+    try:
+        result = fit_body(trk, cfg, progress=prog, body=body)
+    finally:
+        prog.close()
+    result.save(workdir.body, body)
+    t0 = time.perf_counter()
+    glb = write_glb(workdir.body_glb, body, result)
+    stats = dict(result.stats, glb=glb, glb_seconds=time.perf_counter() - t0, device=cfg.device)
+    workdir.fit_json.write_text(json.dumps(stats, indent=2, default=float))
+    return result

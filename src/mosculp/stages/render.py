@@ -1,0 +1,88 @@
+"""The render stage (``mosculp render``): the sculpture back in the video, in a synthetic scene
+and on a turntable.
+
+Reads the work folder (``body.npz``, ``detections.npz``, ``track.json`` for the video,
+``sculpture/display.npz`` and ``sculpture.json``) through a :class:`~mosculp.render.scene.Scene`;
+writes ``WORKDIR/render/``: the requested outputs of :mod:`mosculp.render.outputs` (``still.png``
+with ``still_layers.npz``, ``growing.mp4``, ``scene.png``, ``turntable.mp4``) and ``render.json``
+(:class:`RenderResult`: size, style, each output's figures, timings, settings).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from ..config import RenderConfig
+from ..errors import MosculpError
+from ..progress import Progress, as_progress
+from ..workdir import WorkDir, as_workdir
+
+# render.json's keys besides the outputs' own
+_META = ("size", "materials", "lights", "seconds", "config")
+
+
+@dataclass(frozen=True)
+class RenderResult:
+    """What the stage made, as ``render.json`` holds it, and the files written.
+
+    ``size``: (W, H) px of the still, scene and growing video; ``materials``: {atomic part:
+    material}; ``lights``: the lights on; ``outputs``: per output made (still, video, scene,
+    turntable) its figures, e.g. ``outputs["video"]["person_iou_refined"]``; ``seconds``: the
+    steps' timings, s; ``config``: the :class:`RenderConfig` as a dict; ``files``: {output name:
+    path} of the outputs made."""
+    size: tuple[int, int]
+    materials: dict[str, str]
+    lights: tuple[str, ...]
+    outputs: dict[str, dict]
+    seconds: dict[str, float]
+    config: dict
+    files: dict[str, Path] = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        """``render.json``'s content: size, materials, lights, each output's figures by its name, seconds, config."""
+        return {"size": list(self.size), "materials": self.materials, "lights": list(self.lights), **self.outputs,
+                "seconds": self.seconds, "config": self.config}
+
+    def save(self, path: Path) -> None:
+        """Write :meth:`to_json` to ``path`` (``render.json``)."""
+        Path(path).write_text(json.dumps(self.to_json(), indent=2, default=float))
+
+    @classmethod
+    def load(cls, workdir) -> "RenderResult":
+        """A work folder's ``render/render.json``; a one-line :class:`MosculpError` when it is missing or unreadable."""
+        wd = as_workdir(workdir)
+        st = wd.load_json(wd.require("render"))
+        if not isinstance(st, dict) or not all(k in st for k in _META):
+            raise MosculpError(f"{wd.render_json}: not a render summary from `mosculp render`")
+        outputs = {k: v for k, v in st.items() if k not in _META}
+        return cls(tuple(st["size"]), st["materials"], tuple(st["lights"]), outputs, st["seconds"], st["config"],
+                   {k: wd.output(k) for k in outputs})
+
+
+def run(workdir: WorkDir, config: RenderConfig = RenderConfig(), progress: Progress | None = None,
+        body=None) -> RenderResult:
+    """Render ``config.outputs`` of ``workdir``'s sculpture into ``workdir/render/`` and write
+    ``render.json``. ``body``: the Anny :class:`~mosculp.body.model.Body` to use (else one is
+    made on CPU). One-line :class:`MosculpError` for a missing fit or sculpture, a bad style or
+    no video."""
+    from ..render.outputs import OUTPUT_FUNCTIONS
+    from ..render.scene import Scene
+    wd, prog = as_workdir(workdir), as_progress(progress)
+    sc = Scene(wd, config, body)
+    wd.render_dir.mkdir(exist_ok=True)
+    times: dict = {}
+    outputs: dict = {}
+    try:
+        for name, fn in OUTPUT_FUNCTIONS.items():
+            if name in config.outputs:
+                n = sc.frames_span[1] - sc.frames_span[0] + 1 if name == "video" else 0
+                prog.phase(f"render: {name}", n or None)
+                outputs[name] = fn(sc, times, prog if n else None)
+                prog.close()
+    finally:
+        sc.renderer.release()
+    result = RenderResult((sc.W, sc.H), sc.style.material_of, sc.style.lights, outputs, times, asdict(config),
+                          {k: wd.output(k) for k in outputs})
+    result.save(wd.render_json)
+    return result

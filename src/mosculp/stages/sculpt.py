@@ -1,0 +1,193 @@
+"""The sculpt stage (``mosculp sculpt``): the fitted body in, the motion sculpture's files out.
+
+Steps: the chosen parts as closed surfaces (:mod:`~mosculp.sculpture.parts`); swept over the
+span and unioned part by part, chunk by chunk in time (:mod:`~mosculp.sculpture.union`);
+merged, cleaned and surfaced (:mod:`~mosculp.sculpture.voxel`); scaled to the print size,
+optionally on a base plate, and checked (:mod:`~mosculp.sculpture.printable`); written
+(:mod:`~mosculp.sculpture.export`), ``sculpture.json`` last.
+
+World frame: the fit's (floor z = 0, Z up, metres). Print files are in millimetres, Z up;
+viewing files (GLB) in glTF axes (Y up, metres).
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import PRINT_FORMATS, VIEW_FORMATS, SculptConfig, span_frame
+from ..errors import MosculpError
+from ..progress import Progress, as_progress
+from ..sculpture.export import write_collection, write_display, write_print_files, write_view_file
+from ..sculpture.mesh import simplify
+from ..sculpture.parts import ATOMIC_NAMES, PartSet, resolve
+from ..sculpture.printable import add_base, base_thickness, print_summary, print_warnings, scaled_to_print
+from ..sculpture.union import SweptParts, merge_parts, part_surfaces, sweep_parts
+from ..sculpture.voxel import VoxelGrid, clean_occupancy, surface, thin_spots
+from ..workdir import WorkDir, as_workdir
+
+
+@dataclass(frozen=True)
+class SculptResult:
+    """What the stage made. ``stats``: the content of ``sculpture.json``: ``parts``, ``method``,
+    ``tol_m``, ``detail_m``, ``frames`` [start, end], ``samples``, ``max_step_m``, ``chunks``,
+    ``islands_dropped``, ``triangles_swept``, ``triangles_marching_cubes``, ``print`` (checks of
+    the written print file), ``volume_m3``, ``warnings``, ``sample_volume_max_m3``,
+    ``sample_volume_sum_m3``, ``files``, ``seconds``, ``config``. ``files``: each written file by
+    format (stl, 3mf, obj, ply, glb, collection)."""
+    stats: dict
+    files: dict[str, Path]
+
+    @classmethod
+    def from_stats(cls, stats: dict) -> "SculptResult":
+        """A result from ``sculpture.json``'s content (made JSON-plain, so it equals what :meth:`load` reads)."""
+        stats = json.loads(json.dumps(stats, default=float))
+        return cls(stats, {k: Path(v) for k, v in stats.get("files", {}).items()})
+
+    def save(self, path: Path) -> None:
+        """Write ``stats`` as ``sculpture.json`` at ``path``."""
+        Path(path).write_text(json.dumps(self.stats, indent=2, default=float))
+
+    @classmethod
+    def load(cls, path: Path) -> "SculptResult":
+        """Read a ``sculpture.json``; a one-line :class:`MosculpError` when it is missing or unreadable."""
+        try:
+            stats = json.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise MosculpError(f"{path} not found: run `mosculp sculpt` first") from None
+        except ValueError as e:
+            raise MosculpError(f"{path}: not readable JSON ({e})") from None
+        if not isinstance(stats, dict) or not isinstance(stats.get("files", {}), dict):
+            raise MosculpError(f"{path}: not a sculpture summary from `mosculp sculpt`")
+        return cls.from_stats(stats)
+
+
+def run(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Progress | None = None,
+        body=None) -> SculptResult:
+    """Build the sculpture of ``workdir``'s fitted body and write its files into
+    ``workdir/sculpture/``. ``body``: the Anny :class:`~mosculp.body.model.Body` to use (else
+    one is made on CPU). One-line :class:`MosculpError` for a missing fit, unknown parts or a
+    span outside the clip."""
+    wd, prog = as_workdir(workdir), as_progress(progress)
+    fit = wd.load_body()
+    names = part_names(config.parts)
+    start, end = span(config, fit.fps, fit.num_frames)
+    if body is None:
+        from ..body.model import Body
+        body = Body("cpu")
+    parts = PartSet.from_body(body)
+    wd.sculpture_dir.mkdir(exist_ok=True)
+    stats = {"parts": list(names), "method": config.method, "tol_m": config.tol, "detail_m": config.detail,
+             "frames": [float(start), float(end)]}
+    swept = sweep_parts(fit, body, parts, names, start, end, config.tol, config.detail, config.method,
+                        config.chunk_frames, prog)
+    stats.update(samples=swept.samples, max_step_m=swept.max_step, chunks=swept.chunks)
+    grid, placed, occ, v, f, solid_stats, seconds = _solid(swept, config)
+    stats.update(solid_stats)
+    print_stats, files, print_seconds = _print(wd, v, f, occ, grid, config)
+    stats.update(print_stats)
+    vols = swept.sample_volumes
+    stats["sample_volume_max_m3"], stats["sample_volume_sum_m3"] = float(vols.max()), float(vols.sum())
+    seconds.update(print_seconds)
+    t0 = time.perf_counter()
+    # display meshes within half a voxel (2.5 mm): under a pixel at 720p
+    dv, df, dpid = part_surfaces(placed, grid, max(config.smooth, 0.6),
+                                 config.detail / 2 if config.simplify_mm > 0 else 0.0, prog)
+    write_display(wd.display, dv, df, dpid)
+    seconds["display_s"] = time.perf_counter() - t0
+    files.update(_view_files(wd, config, dv, df, dpid, names))
+    if config.collection > 0 and "glb" in config.formats:
+        write_collection(wd.collection_glb, fit, body, parts.part("all"),
+                         np.linspace(start, end, min(config.collection, fit.num_frames)))
+        files["collection"] = wd.collection_glb
+    stats["files"] = {k: str(p) for k, p in files.items()}
+    stats["seconds"] = seconds
+    result = SculptResult.from_stats({**stats, "config": asdict(config)})
+    result.save(wd.sculpture_json)
+    return result
+
+
+def part_names(spec: str) -> tuple[str, ...]:
+    """``SculptConfig.parts`` -> the atomic part names, in ``ATOMIC_NAMES`` order; a one-line
+    error for an unknown name."""
+    try:
+        return resolve(spec)
+    except KeyError as e:
+        raise MosculpError(f"unknown body part {e}; parts: {', '.join(ATOMIC_NAMES)}; groups: all, body, "
+                           "arms, legs, upper_arm.L/R, lower_arm.L/R, upper_leg.L/R, lower_leg.L/R") from None
+
+
+def span(config: SculptConfig, fps: float, num_frames: int) -> tuple[float, float]:
+    """The span [start, end] in fit frames (inclusive), from ``config.start``/``end`` (frames, or
+    seconds as '2.5s' at ``fps``); a one-line error when it is outside frames 0..num_frames - 1."""
+    start = span_frame(config.start, fps)
+    end = span_frame(config.end, fps)
+    start = 0 if start is None else start
+    end = num_frames - 1 if end is None else end
+    if not (0 <= start <= end <= num_frames - 1):
+        raise MosculpError(f"span [{start}, {end}] is outside the clip's frames 0..{num_frames - 1}")
+    return start, end
+
+
+def _solid(swept: SweptParts, config: SculptConfig):
+    """The parts merged on one grid, cleaned, optionally on a base plate, and its surface ->
+    (grid, placed parts, occupancy, (n, 3) m vertices, (m, 3) faces, stats, seconds)."""
+    seconds = dict(swept.seconds)
+    t0 = time.perf_counter()
+    lo, base_m = swept.lo, 0.0
+    if config.base:
+        base_m = base_thickness(swept.lo, swept.hi, config.base_mm, config.print_size)
+        lo = lo.copy()
+        lo[2] = min(lo[2], 0.0) - base_m
+    grid, placed, occ = merge_parts(swept.boxes, lo, swept.hi, swept.h)
+    occ, islands = clean_occupancy(occ)
+    seconds["union_clean_s"] = time.perf_counter() - t0
+    if config.base:
+        occ = add_base(occ, grid, base_m)
+    v, f = surface(occ, grid, max(config.smooth, 0.8))
+    seconds["union_s"] = time.perf_counter() - t0 + seconds["union_parts_s"]
+    return grid, placed, occ, v, f, {"islands_dropped": islands, "triangles_swept": swept.triangles}, seconds
+
+
+def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: VoxelGrid, config: SculptConfig):
+    """Scale the surface to the print size, simplify it, write the print files, and check what
+    was written (read back) -> (stats, {format: path}, seconds)."""
+    import trimesh
+    from scipy.ndimage import label
+
+    mesh = trimesh.Trimesh(v, f, process=False)
+    printed, scale = scaled_to_print(mesh, config.print_size)
+    stats = {"triangles_marching_cubes": int(len(printed.faces))}
+    t0 = time.perf_counter()
+    if config.simplify_mm > 0:
+        printed = trimesh.Trimesh(*simplify(printed.vertices, printed.faces, config.simplify_mm), process=False)
+    seconds = {"simplify_s": time.perf_counter() - t0}
+    t0 = time.perf_counter()
+    files = {fmt: wd.sculpture_file(fmt) for fmt in PRINT_FORMATS if fmt in config.formats}
+    seconds.update(write_print_files(printed, files))
+    t1 = time.perf_counter()
+    back = trimesh.load(files.get("stl") or files.get("3mf"), force="mesh") if files else printed
+    seconds["read_back_s"] = time.perf_counter() - t1
+    pieces = int(label(occ)[1])                                            # face-connected voxels
+    t1 = time.perf_counter()
+    thin = thin_spots(occ, grid, config.min_wall_mm / 1000 / scale)
+    seconds["thin_spots_s"] = time.perf_counter() - t1
+    stats["print"] = print_summary(back, pieces, scale, thin)
+    stats["volume_m3"] = float(mesh.volume)
+    stats["warnings"] = print_warnings(stats["print"], config.min_wall_mm)
+    seconds["print_files_and_checks_s"] = time.perf_counter() - t0
+    return stats, files, seconds
+
+
+def _view_files(wd: WorkDir, config: SculptConfig, v: np.ndarray, f: np.ndarray, part_id: np.ndarray,
+                names: tuple[str, ...]) -> dict[str, Path]:
+    """Write the viewing files ``config.formats`` asks for -> {format: path}."""
+    files = {}
+    for fmt in VIEW_FORMATS:
+        if fmt in config.formats:
+            write_view_file(wd.sculpture_file(fmt), fmt, v, f, part_id, names)
+            files[fmt] = wd.sculpture_file(fmt)
+    return files

@@ -1,0 +1,53 @@
+"""The jobs: ``GET /api/jobs`` (oldest first), ``GET /api/jobs/{id}``, and
+``GET /api/jobs/{id}/events`` (the same pushed as server-sent events until the job ends)."""
+from __future__ import annotations
+
+import asyncio
+import json
+
+from fastapi import APIRouter, Request
+from fastapi.responses import StreamingResponse
+
+from ..services import JobDep, Services, ServicesDep
+
+POLL_S = 0.3          # how often the event stream looks at the job
+KEEP_ALIVE_S = 15     # a comment line after this much quiet, so proxies keep the stream open
+
+router = APIRouter(prefix="/api/jobs")
+
+
+@router.get("")
+def list_jobs(services: ServicesDep):
+    """Every job, oldest first."""
+    return {"jobs": [services.view(j) for j in services.store.all()]}
+
+
+@router.get("/{job_id}")
+def get_job(job: JobDep, services: ServicesDep):
+    """One job: state, stages, downloads."""
+    return services.view(job)
+
+
+@router.get("/{job_id}/events")
+async def events(job: JobDep, services: ServicesDep, request: Request):
+    """The job as server-sent events: a message whenever it changes, until it is done or failed."""
+    return StreamingResponse(_changes(services, job.id, request), media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+async def _changes(services: Services, job_id: str, request: Request):
+    """The event stream's lines: ``data: <job JSON>`` on each change, keep-alive comments between."""
+    last, quiet = None, 0.0
+    while not await request.is_disconnected():
+        job = services.store.get(job_id)
+        data = json.dumps(services.view(job))
+        if data != last:
+            yield f"data: {data}\n\n"
+            last, quiet = data, 0.0
+        elif quiet > KEEP_ALIVE_S:
+            yield ": keep-alive\n\n"
+            quiet = 0.0
+        if job.status in ("done", "failed"):
+            return
+        await asyncio.sleep(POLL_S)
+        quiet += POLL_S

@@ -1,0 +1,257 @@
+"""The work folder: where every artifact of a job lives, how each is loaded, and the run record.
+
+One :class:`WorkDir` names every file the stages write, so no other module spells a file name.
+The run record (``run.json``) keeps, per finished stage, a short hash of everything its
+artifact was made from (the earlier stage's hash and the stage's settings); a stage whose
+hash matches and whose artifact exists is up to date. Changing a stage's settings makes it
+and every later stage stale (:meth:`WorkDir.invalidate`).
+
+A record from an older mosculp (no ``version``) is not trusted: its stages count as not done
+and run again (the detections are still reused when the video and detector are the same).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, is_dataclass
+from pathlib import Path
+
+from .errors import MosculpError
+
+STAGES = ("track", "fit", "sculpt", "render")
+RECORD_VERSION = 2
+# what to run to make each stage's artifact (for the "not found" message)
+_MAKE = {"track": "mosculp track VIDEO -o {wd}", "fit": "mosculp fit {wd}", "sculpt": "mosculp sculpt {wd}",
+         "render": "mosculp render {wd}"}
+
+
+def content_key(obj) -> str:
+    """A short, stable hash (12 hex digits) of ``obj``: dataclasses as dicts, paths with their
+    size and modification time, anything else JSON or its repr."""
+    def norm(o):
+        if is_dataclass(o):
+            return norm(asdict(o))
+        if isinstance(o, dict):
+            return {str(k): norm(v) for k, v in sorted(o.items(), key=lambda kv: str(kv[0]))}
+        if isinstance(o, (list, tuple)):
+            return [norm(v) for v in o]
+        if isinstance(o, Path):
+            st = o.stat() if o.exists() else None
+            return [str(o.resolve()), st.st_size if st else None, st.st_mtime_ns if st else None]
+        return o if isinstance(o, (int, float, str, bool, type(None))) else repr(o)
+    return hashlib.sha1(json.dumps(norm(obj), sort_keys=True).encode()).hexdigest()[:12]
+
+
+class WorkDir:
+    """A job's folder and the path of each artifact in it (nothing is created until asked)."""
+
+    def __init__(self, root):
+        self.root = Path(root)
+
+    def __repr__(self) -> str:
+        return f"WorkDir({str(self.root)!r})"
+
+    def __fspath__(self) -> str:
+        return str(self.root)
+
+    def make(self) -> "WorkDir":
+        """Create the folder (and its parents); returns self."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        return self
+
+    # --- track: video -> detections -> keypoints
+    @property
+    def detections(self) -> Path:
+        """BlazePose's outputs per frame (:class:`~mosculp.keypoints.detections.Detections`)."""
+        return self.root / "detections.npz"
+
+    @property
+    def detections_meta(self) -> Path:
+        """The detections' fingerprint: which video, range and detector settings they come from."""
+        return self.root / "detections.json"
+
+    @property
+    def detections_spool(self) -> Path:
+        """Heatmaps and masks on their way to ``detections.npz`` (removed after)."""
+        return self.root / "detections.spool"
+
+    @property
+    def keypoints(self) -> Path:
+        """The temporally refined keypoints (:class:`~mosculp.keypoints.temporal.Track`)."""
+        return self.root / "keypoints.npz"
+
+    @property
+    def keypoints_json(self) -> Path:
+        """The keypoints as JSON for the web app's correction window."""
+        return self.root / "keypoints.json"
+
+    @property
+    def track_json(self) -> Path:
+        """The track's summary: clip facts, frames with a person, swap repairs, timings."""
+        return self.root / "track.json"
+
+    @property
+    def overlay(self) -> Path:
+        """The keypoints drawn on the video."""
+        return self.root / "overlay.mp4"
+
+    # --- fit: keypoints -> body over time
+    @property
+    def body(self) -> Path:
+        """The fitted body over time (:class:`~mosculp.body.fit.BodyFit`)."""
+        return self.root / "body.npz"
+
+    @property
+    def body_glb(self) -> Path:
+        """The fitted body as a skinned, animated glTF."""
+        return self.root / "body.glb"
+
+    @property
+    def fit_json(self) -> Path:
+        """The fit's statistics: iterations, losses, times, device."""
+        return self.root / "fit.json"
+
+    # --- sculpt: body -> sculpture
+    @property
+    def sculpture_dir(self) -> Path:
+        return self.root / "sculpture"
+
+    @property
+    def sculpture_json(self) -> Path:
+        """The sculpture's summary: parts, span, samples, print checks, files."""
+        return self.sculpture_dir / "sculpture.json"
+
+    @property
+    def display(self) -> Path:
+        """The per-part display meshes the renderer draws."""
+        return self.sculpture_dir / "display.npz"
+
+    def sculpture_file(self, fmt: str) -> Path:
+        """The sculpture as ``fmt`` (stl, 3mf, obj, ply, glb)."""
+        return self.sculpture_dir / f"sculpture.{fmt}"
+
+    @property
+    def collection_glb(self) -> Path:
+        """The "collection of humans": bodies along the sweep."""
+        return self.sculpture_dir / "collection.glb"
+
+    # --- render: sculpture -> images and videos
+    @property
+    def render_dir(self) -> Path:
+        return self.root / "render"
+
+    @property
+    def render_json(self) -> Path:
+        """The render's settings, timings and checks."""
+        return self.render_dir / "render.json"
+
+    def output(self, name: str) -> Path:
+        """A render output by its name: still, video, scene, turntable."""
+        files = {"still": "still.png", "video": "growing.mp4", "scene": "scene.png", "turntable": "turntable.mp4"}
+        return self.render_dir / files[name]
+
+    @property
+    def still_layers(self) -> Path:
+        """The still's depth, part and person layers (for checks and the preview)."""
+        return self.render_dir / "still_layers.npz"
+
+    @property
+    def keyframes_cache(self) -> tuple[Path, Path]:
+        """The background plate and keyframe people (npz) and the key they were made from (json)."""
+        return self.render_dir / "keyframes.npz", self.render_dir / "keyframes.json"
+
+    @property
+    def plate_cache(self) -> tuple[Path, Path]:
+        """The still's clean background plate (png) and the key it was made from (json)."""
+        return self.render_dir / "plate.png", self.render_dir / "plate.json"
+
+    # --- the stages
+    @property
+    def record_path(self) -> Path:
+        return self.root / "run.json"
+
+    def artifact(self, stage: str) -> Path:
+        """The file whose presence marks ``stage`` finished."""
+        return {"track": self.keypoints, "fit": self.body, "sculpt": self.sculpture_json,
+                "render": self.render_json}[stage]
+
+    def require(self, stage: str) -> Path:
+        """``stage``'s artifact, or a one-line :class:`MosculpError` saying what to run first."""
+        p = self.artifact(stage)
+        if not p.exists():
+            raise MosculpError(f"{p} not found: run `{_MAKE[stage].format(wd=self.root)}` first")
+        return p
+
+    def load_track(self):
+        """The keypoints (:class:`~mosculp.keypoints.temporal.Track`); one-line errors for a missing or foreign file."""
+        from .keypoints.temporal import Track
+        p = self.require("track")
+        try:
+            return Track.load(p)
+        except Exception as e:  # a truncated or foreign file
+            raise MosculpError(f"{p}: not a keypoints file from `mosculp track` ({e})") from None
+
+    def load_body(self):
+        """The fitted body (:class:`~mosculp.body.fit.BodyFit`); one-line errors for a missing or foreign file."""
+        from .body.fit import BodyFit
+        p = self.require("fit")
+        try:
+            return BodyFit.load(p)
+        except Exception as e:
+            raise MosculpError(f"{p}: not a body file from `mosculp fit` ({e})") from None
+
+    def load_json(self, path: Path) -> dict:
+        """A JSON artifact; a one-line error when it is missing or unreadable."""
+        try:
+            return json.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise MosculpError(f"{path} not found") from None
+        except ValueError as e:
+            raise MosculpError(f"{path}: not readable JSON ({e})") from None
+
+    # --- the run record
+    def record(self) -> dict[str, str]:
+        """``{stage: key}`` of the finished stages ({} when none, or the record is from an older mosculp)."""
+        p = self.record_path
+        try:
+            rec = json.loads(p.read_text()) if p.exists() else {}
+        except ValueError:
+            return {}
+        if not isinstance(rec, dict) or rec.get("version") != RECORD_VERSION:
+            return {}
+        return dict(rec.get("stages", {}))
+
+    def is_legacy(self) -> bool:
+        """Whether ``run.json`` was written by an older mosculp (its stages then run again)."""
+        p = self.record_path
+        try:
+            rec = json.loads(p.read_text()) if p.exists() else None
+        except ValueError:
+            return True
+        return rec is not None and (not isinstance(rec, dict) or rec.get("version") != RECORD_VERSION)
+
+    def _write_record(self, stages: dict[str, str]) -> None:
+        self.make()
+        tmp = self.record_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps({"version": RECORD_VERSION, "stages": stages}, indent=1))
+        tmp.replace(self.record_path)
+
+    def up_to_date(self, stage: str, key: str) -> bool:
+        """Whether ``stage``'s artifact exists and was made from inputs with this key."""
+        return self.record().get(stage) == key and self.artifact(stage).exists()
+
+    def mark_done(self, stage: str, key: str) -> None:
+        """Record ``stage`` as made from ``key``; every later stage becomes stale."""
+        rec = {s: k for s, k in self.record().items() if STAGES.index(s) < STAGES.index(stage)}
+        rec[stage] = key
+        self._write_record(rec)
+
+    def invalidate(self, after: str | None = None) -> None:
+        """Forget the stages after ``after`` (all of them when None); their files stay until remade."""
+        keep = STAGES[:STAGES.index(after) + 1] if after else ()
+        self._write_record({s: k for s, k in self.record().items() if s in keep})
+
+
+def as_workdir(workdir) -> WorkDir:
+    """A :class:`WorkDir` from a path or a WorkDir."""
+    return workdir if isinstance(workdir, WorkDir) else WorkDir(workdir)

@@ -1,0 +1,76 @@
+"""The work folder's run record: keys per stage, later stages made stale, records of an older
+mosculp never trusted, and one-line messages for what is missing."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from mosculp import pipeline
+from mosculp.config import RenderConfig, RunConfig, SculptConfig
+from mosculp.errors import MosculpError
+from mosculp.workdir import RECORD_VERSION, STAGES, WorkDir, content_key
+
+
+def finished(wd: WorkDir, stages=STAGES) -> None:
+    """Put a placeholder artifact for each stage (the record is what is tested)."""
+    for s in stages:
+        wd.artifact(s).parent.mkdir(parents=True, exist_ok=True)
+        wd.artifact(s).write_text("{}")
+
+
+def test_keys_are_short_and_follow_every_setting(tmp_path):
+    video = tmp_path / "v.mp4"
+    video.write_bytes(b"x")
+    a = pipeline.stage_keys(video, RunConfig())
+    b = pipeline.stage_keys(video, RunConfig().replace(render=RenderConfig(keyframes=5)))
+    c = pipeline.stage_keys(video, RunConfig().replace(sculpt=SculptConfig(parts="arms")))
+    assert all(len(k) == 12 for k in a.values())
+    assert [a[s] == b[s] for s in STAGES] == [True, True, True, False]     # a style: only render
+    assert [a[s] == c[s] for s in STAGES] == [True, True, False, False]    # a span or parts: sculpt on
+    assert content_key([1, "x"]) == content_key([1, "x"]) != content_key([1, "y"])
+
+
+def test_mark_done_makes_later_stages_stale_and_invalidate_forgets(tmp_path):
+    wd = WorkDir(tmp_path / "w")
+    finished(wd)
+    for s in STAGES:
+        wd.mark_done(s, f"k{s}")
+    assert wd.record() == {s: f"k{s}" for s in STAGES}
+    wd.mark_done("fit", "new")
+    assert wd.record() == {"track": "ktrack", "fit": "new"}
+    assert wd.up_to_date("fit", "new") and not wd.up_to_date("fit", "kfit") and not wd.up_to_date("sculpt", "ksculpt")
+    wd.invalidate(after="track")
+    assert wd.record() == {"track": "ktrack"}
+    rec = json.loads(wd.record_path.read_text())
+    assert rec["version"] == RECORD_VERSION and len(wd.record_path.read_text()) < 200
+
+
+def test_a_record_from_an_older_mosculp_is_not_trusted(tmp_path):
+    wd = WorkDir(tmp_path / "old")
+    finished(wd)
+    # today's main wrote each stage's key as the JSON text of its inputs, nested stage by stage
+    old_key = json.dumps([["/clip.mp4", 10, 1], {"start": 0}])
+    wd.record_path.write_text(json.dumps({"track": old_key, "fit": json.dumps([old_key, {"device": "auto"}])}))
+    assert wd.is_legacy() and wd.record() == {}
+    video = tmp_path / "clip.mp4"
+    video.write_bytes(b"x")
+    assert not pipeline.up_to_date(video, wd, "track")
+    said = []
+    with pytest.raises(Exception):          # the clip is not a video: the stage runs and fails
+        pipeline.run(video, wd, progress=False, log=said.append)
+    assert said == [f"mosculp: {wd.record_path} is from an older mosculp: its stages run again"]
+
+
+def test_require_names_what_to_run(tmp_path):
+    wd = WorkDir(tmp_path / "w")
+    with pytest.raises(MosculpError, match=r"keypoints.npz not found: run `mosculp track VIDEO -o .*` first"):
+        wd.load_track()
+    with pytest.raises(MosculpError, match=r"body.npz not found: run `mosculp fit .*` first"):
+        wd.require("fit")
+    wd.make()
+    wd.keypoints.write_bytes(b"not an npz")
+    with pytest.raises(MosculpError, match="not a keypoints file from `mosculp track`"):
+        wd.load_track()
+    assert Path(wd) == tmp_path / "w"
