@@ -60,7 +60,8 @@ def main():
     from mosculp.keypoints.blazepose import BlazePose
     from mosculp.keypoints.temporal import TemporalConfig, refine
     from mosculp.keypoints.tracker import detect_clip
-    from mosculp.pipeline import track, write_overlay
+    from mosculp.pipeline import track
+    from mosculp.stages.track import write_overlay
     from mosculp.video import iter_frames, probe_video
 
     info = probe_video(args.clip)
@@ -101,7 +102,7 @@ def main():
         write_overlay(args.clip, ours, Path(tmp) / "overlay.mp4")
         t_overlay = time.perf_counter() - t0
         t0 = time.perf_counter()
-        from mosculp.pipeline import TrackConfig
+        from mosculp.config import TrackConfig
 
         track(args.clip, tmp + "/w", TrackConfig(end=n), progress=False)
         t_whole = time.perf_counter() - t0

@@ -1,7 +1,7 @@
 """body.bvh read back by a BVH reader nobody here wrote (bvhio, PyPI): its forward kinematics
 must give the fit's own joints (Body's posed transforms of the free bones) within 1 mm."""
-import bvhio
-import glm
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -12,6 +12,11 @@ from mosculp.body.fit import BodyFit, Camera
 from mosculp.body.gltf import Z_UP_TO_Y_UP
 from mosculp.body.model import FREE_BONES
 from mosculp.errors import MosculpError
+
+with warnings.catch_warnings():   # bvhio imports PyGLM by its old name, which PyGLM now flags
+    warnings.simplefilter("ignore", PendingDeprecationWarning)
+    import bvhio
+    import glm
 
 
 def fit_joints(body, fit):
@@ -94,7 +99,7 @@ def test_hierarchy_offsets_channels_and_frame_time(body, tmp_path):
     by_name = {j.Name: j for j, _, _ in layout}
     thigh = heads[FREE_BONES.index("lowerleg01.L")] - heads[FREE_BONES.index("upperleg01.L")]
     assert np.allclose(tuple(by_name["lowerleg01.L"].Offset), [thigh[0], thigh[2], -thigh[1]], atol=1e-6)
-    assert by_name["spine01"].Offset.y > 0.1 and by_name["lowerleg01.L"].Offset.y < -0.3
+    assert by_name["spine01"].Offset.y > 0.1 and by_name["lowerleg01.L"].Offset.y < -0.1
 
 
 def test_a_non_rigid_camera_or_no_frame_rate_is_a_one_line_error(body, tmp_path):

@@ -93,7 +93,9 @@ def test_configs_are_frozen_and_checked_at_entry():
 
 
 def test_every_config_field_has_a_docstring():
-    for cls in (TrackConfig, TemporalConfig, FitConfig, SculptConfig, RenderConfig, RunConfig, BatchConfig):
+    from mosculp.web.config import ServeConfig
+    for cls in (TrackConfig, TemporalConfig, FitConfig, SculptConfig, RenderConfig, RunConfig, BatchConfig,
+                ServeConfig):
         docs = field_docs(cls)
         missing = [f.name for f in dataclasses.fields(cls) if not docs.get(f.name)]
         assert not missing, (cls.__name__, missing)

@@ -150,7 +150,7 @@ def test_one_style_check_for_the_stage_the_preview_and_the_web(tmp_path):
     assert Style.parse({"materials": {"arms": "metal"}, "lights": ["left", "top"], "keyframes": 2},
                        arms, (3, 40)) == st
     for bad, words in (({"parts": []}, "last part"), ({"lights": []}, "last light"),
-                       ({"parts": ["tail"]}, "unknown body part"), ({"parts": ["torso"]}, "unknown body part"),
+                       ({"parts": ["tail"]}, "unknown body part"), ({"parts": ["torso"]}, "none is in this sculpture"),
                        ({"lights": ["moon"]}, "unknown light"), ({"materials": "gold"}, "unknown material"),
                        ({"materials": {"torso": "gold"}}, "materials"), ({"transparency": 0.9}, "0-0.8"),
                        ({"keyframes": -1}, "keyframes"), ({"background": "beach"}, "background"),

@@ -163,10 +163,10 @@ def run_batch(clips: list[str], out_dir, config: BatchConfig | None = None, prog
     """Run every clip's stages on Ray; returns the summary rows (also written to ``out_dir``)."""
     cfg = config or BatchConfig()
     check_clips(clips)
-    ray, started = start_ray(cfg)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     names = clip_names([str(c) for c in clips])
+    ray, started = start_ray(cfg)
     try:
         t_start = time.perf_counter()
         results = collect(ray, submit(ray, clips, names, out, cfg), progress)

@@ -118,7 +118,12 @@ SCULPT = (
     Option("--method", "method", choices=("voxel", "manifold")),
     Option("--smooth", "smooth", type=float, unit="voxels"),
     Option("--simplify", "simplify_mm", type=float, unit="mm"),
-    Option("--print-size", "print_size", 0.01, "cm", float, help="longest side of the print, cm"),
+    Option("--printer", "printer", type=str.lower),
+    Option("--bed", "bed", unit="mm", help="print volume WxDxH, mm, e.g. 220x220x250 (overrides --printer's)"),
+    Option("--print-size", "print_size", 0.01, "cm", float,
+           help="longest side of the print, cm (default: the largest that fits the bed, 5 mm from its edges)"),
+    Option("--upright", "upright", flag_true=True,
+           help="print standing as in the video instead of turned to the least overhang"),
     Option("--base", "base", flag_true=True, help="add a base plate joined to the sculpture"),
     Option("--format", "formats", csv=True), Option("--collection", "collection", type=int))
 
@@ -207,7 +212,7 @@ def _fit(args) -> int:
     rep = np.nanmedian(np.linalg.norm(res.reprojected - WorkDir(args.workdir).load_track().keypoints, axis=-1))
     print(f"fitted {st['frames']} frames ({st['frames_with_data']} with keypoints) in {st['seconds']:.1f} s: "
           f"height {st['height_m']:.2f} m, median reprojection {rep:.1f} px; "
-          f"wrote {args.workdir}/body.npz, body.glb, fit.json")
+          f"wrote {args.workdir}/body.npz, body.glb, body.bvh, fit.json")
     return 0
 
 
@@ -219,11 +224,11 @@ def _sculpt(args) -> int:
     wd.require("fit")
     cfg = config_from(args)
     st = sculpt.run(wd, cfg, as_progress(not args.quiet)).stats
-    _report_sculpt(st, cfg)
+    _report_sculpt(st, cfg, wd)
     return 0
 
 
-def _report_sculpt(st: dict, cfg) -> None:
+def _report_sculpt(st: dict, cfg, wd) -> None:
     pr = st["print"]
     print(f"swept {', '.join(st['parts'])} over frames {st['frames'][0]:g}-{st['frames'][1]:g}: {st['samples']} "
           f"samples, largest vertex step {st['max_step_m'] * 100:.2f} cm (tolerance {cfg.tol * 100:g} cm); "
@@ -232,7 +237,7 @@ def _report_sculpt(st: dict, cfg) -> None:
           f"{pr['triangles']:,} triangles")
     for w in st["warnings"]:
         print(f"mosculp: warning: {w}", file=sys.stderr)
-    print("wrote " + ", ".join(Path(p).name for p in st["files"].values()) + " in the sculpture folder")
+    print("wrote " + ", ".join(Path(p).name for p in st["files"].values()) + f" in {wd.sculpture_dir}/")
 
 
 def _render(args) -> int:
@@ -340,7 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     _command(sub, "run", "the whole job on a video: track, fit, sculpt, render (cached stages)", _run, RUN,
              run_cfg, (video, (("-o", "--output"), dict(required=True, help="work folder"))))
     _command(sub, "demo", "render a built-in clip of Anny dancing, then run the whole job on it", _demo, DEMO,
-             RunConfig.demo(), ((("-o", "--output"), dict(default="mosculp-demo", help="work folder")),))
+             RunConfig.demo(), ((("-o", "--output"), dict(default="mosculp-demo", help="work folder (default mosculp-demo)")),))
     _command(sub, "batch", "many clips on Ray: each clip's stages as Ray tasks, resumable, with a summary",
              _batch, BATCH, BatchConfig(), ((("clips",), dict(nargs="+", help="video files or image folders")),
                                             (("-o", "--output"), dict(required=True, help="folder for the "

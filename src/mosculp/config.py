@@ -32,7 +32,7 @@ def _check(ok: bool, message: str) -> None:
         raise MosculpError(message)
 
 
-def _check_device(name: str, device: str) -> None:
+def check_device(name: str, device: str) -> None:
     _check(device in DEVICES or device.startswith("cuda:"), f"{name} {device!r}: choose cpu, cuda or auto")
 
 
@@ -200,7 +200,7 @@ class FitConfig:
     """frames by which windows overlap, blended across the overlap"""
 
     def __post_init__(self):
-        _check_device("--device", self.device)
+        check_device("--device", self.device)
         _check(self.focal_px is None or self.focal_px > 0, f"--focal {self.focal_px}: give a positive number of px")
         _check(self.stage1_iters >= 1, f"--iters1 {self.stage1_iters}: give 1 or more")
         _check(self.stage2_iters >= 0, f"--iters2 {self.stage2_iters}: give 0 or more")
@@ -230,8 +230,17 @@ class SculptConfig:
     """extra blur of the occupancy before the surface, voxels"""
     simplify_mm: float = 0.1
     """the print mesh is simplified while no point moves more than this, mm at print size (0: off)"""
-    print_size: float = 0.30
-    """longest side of the print, m"""
+    printer: str = "ender-3"
+    """printer whose bed the print fits: ender-3 (Creality Ender-3, 220x220x250 mm), prusa-mk4 (250x210x220),
+    prusa-mk3s (250x210x210), prusa-mini (180x180x180), bambu-x1 and bambu-p1 (256x256x256),
+    bambu-a1-mini (180x180x180), form-3 (Formlabs Form 3, 145x145x185)"""
+    bed: str | None = None
+    """print volume width x depth x height, mm, e.g. '220x220x250' (overrides the printer's)"""
+    print_size: float | None = None
+    """longest side of the print, m; None: the largest that fits the bed, 5 mm from its edges"""
+    upright: bool = False
+    """print standing as in the video (Z up) instead of turned to the least overhang (with a base plate it
+    always stands on it)"""
     base: bool = False
     """add a base plate joined to the sculpture"""
     base_mm: float = 4.0
@@ -251,7 +260,10 @@ class SculptConfig:
         _check(self.tol > 0, f"--tol {self.tol * 100:g} cm: give a positive step")
         _check(self.detail > 0, f"--detail {self.detail * 1000:g} mm: give a positive voxel size")
         _check(self.method in ("voxel", "manifold"), f"unknown union method {self.method!r} (voxel or manifold)")
-        _check(self.print_size > 0, f"--print-size {self.print_size * 100:g} cm: give a positive size")
+        _check(self.print_size is None or self.print_size > 0,
+               f"--print-size {(self.print_size or 0) * 100:g} cm: give a positive size")
+        from .sculpture.printer import bed_of
+        bed_of(self.printer, self.bed)          # a one-line error for an unknown printer or a bad --bed
         for f in self.formats:
             _check(f in PRINT_FORMATS + VIEW_FORMATS,
                    f"unknown format {f!r}; choose from {', '.join(PRINT_FORMATS + VIEW_FORMATS)}")
@@ -313,7 +325,10 @@ class RenderConfig:
             _check(o in OUTPUTS, f"unknown output {o!r}: choose from {', '.join(OUTPUTS)}")
         _check(self.keyframes >= 0, f"--keyframes {self.keyframes}: give 0 or more")
         _check(self.size >= 64, f"--size {self.size} px is too small (at least 64)")
-        _check(self.device in ("auto", "cpu", "gpu", "cuda"), f"--render-device {self.device!r}: choose auto or cpu")
+        _check(self.device in ("auto", "cpu", "gpu") or self.device.startswith("cuda"),
+               f"--render-device {self.device!r}: choose auto or cpu")
+        parse_materials(self.materials)          # a bad material or light fails here, before any work
+        parse_lights(self.lights)
 
 
 # ----------------------------------------------------------------------------- the tree
@@ -369,7 +384,10 @@ class BatchConfig:
 @functools.cache
 def field_docs(cls) -> dict[str, str]:
     """``{field name: its docstring}`` of a config dataclass (the string literal under each field)."""
-    tree = ast.parse(inspect.getsource(cls))
+    try:
+        tree = ast.parse(inspect.getsource(cls))
+    except (OSError, TypeError):          # installed without sources: no help texts, still works
+        return {}
     body = tree.body[0].body
     docs = {}
     for a, b in zip(body, body[1:]):
@@ -378,10 +396,6 @@ def field_docs(cls) -> dict[str, str]:
             docs[a.target.id] = " ".join(b.value.value.split())
     return docs
 
-
-def changed(cfg, **values):
-    """A copy of the frozen config ``cfg`` with ``values`` set (fields checked again)."""
-    return dataclasses.replace(cfg, **values)
 
 
 # ----------------------------------------------------------------------------- style
@@ -523,7 +537,8 @@ def parse_lights(spec) -> tuple[str, ...]:
 
 
 def _shown_parts(given, available) -> tuple[str, ...]:
-    """A style's ``parts`` (None: all) -> the shown atomic parts of a sculpture of ``available`` ones."""
+    """A style's ``parts`` (None: all) -> the shown atomic parts of a sculpture of ``available`` ones
+    (named parts the sculpture lacks show nothing; at least one named part must be in it)."""
     from .sculpture.parts import ATOMIC_NAMES, resolve
     avail = tuple(a for a in ATOMIC_NAMES if a in set(available))
     if given is None:
@@ -536,8 +551,6 @@ def _shown_parts(given, available) -> tuple[str, ...]:
         chosen = resolve(list(given))
     except (KeyError, TypeError) as e:
         raise MosculpError(f"parts: unknown body part {e.args[0]!r}: choose from {', '.join(avail)}") from None
-    missing = [p for p in given if p in ATOMIC_NAMES and p not in avail]
-    _check(not missing, f"parts: unknown body parts {missing}: this sculpture has {', '.join(avail)}")
     shown = tuple(p for p in avail if p in chosen)
     _check(len(shown) > 0, f"parts {list(given)}: none is in this sculpture ({', '.join(avail)})")
     return shown

@@ -107,6 +107,11 @@ class WorkDir:
         return self.root / "body.glb"
 
     @property
+    def body_bvh(self) -> Path:
+        """The fitted motion as BVH (free bones, metres, Y up, floor at zero)."""
+        return self.root / "body.bvh"
+
+    @property
     def fit_json(self) -> Path:
         """The fit's statistics: iterations, losses, times, device."""
         return self.root / "fit.json"

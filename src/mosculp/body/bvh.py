@@ -73,7 +73,8 @@ def free_parents(body: Body) -> list[int]:
 def bvh_from_camera(world_from_camera: np.ndarray) -> np.ndarray:
     """(4, 4) rigid world_from_camera -> (4, 4) the file's frame from the camera frame (Y up)."""
     A = Z_UP_TO_Y_UP @ np.asarray(world_from_camera, dtype=np.float64)
-    if not np.allclose(A[:3, :3] @ A[:3, :3].T, np.eye(3), atol=1e-5) or abs(A[3, 3] - 1) > 1e-9:
+    R = A[:3, :3]
+    if not (np.allclose(R @ R.T, np.eye(3), atol=1e-5) and np.linalg.det(R) > 0 and np.allclose(A[3], [0, 0, 0, 1])):
         raise MosculpError("body.bvh: the fit's world_from_camera is not a rigid transform; fit the clip again")
     return A
 

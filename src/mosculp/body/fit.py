@@ -619,7 +619,7 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     """Track (2D keypoints over time) -> :class:`BodyFit` (stage 1, then stage 2).
 
     ``progress``: an object with ``phase(name, total) -> callable(i)`` and ``close()``
-    (:class:`mosculp.pipeline.Progress`), or None. ``phenotype`` (6,): keep this body shape
+    (:class:`mosculp.progress.Progress`), or None. ``phenotype`` (6,): keep this body shape
     (not fitted). A clip longer than ``config.window`` frames is fitted window by window
     (:func:`fit_windows`), so memory does not grow with its length.
     """

@@ -1,16 +1,23 @@
 """BlazePose (full) person detector and landmark model, run with ai-edge-litert.
 
-The models are the ``.tflite`` files inside the ``mediapipe==0.10.14`` wheel;
-nothing is downloaded. The pipeline follows MediaPipe's pose graph: the
+The models are two ``.tflite`` files of the ``mediapipe==0.10.14`` wheel:
+``install.sh`` downloads the wheel and reads them out of its archive into
+``models/`` beside this module (``python -m mosculp.keypoints.blazepose WHEEL``),
+their sizes and SHA-256 checked there and again when loaded. mediapipe itself
+is never installed or imported, and nothing is downloaded at run time.
+
+The pipeline follows MediaPipe's pose graph: the
 detector finds the person on the first frame (and whenever tracking is lost),
 its two alignment keypoints give a rotated square ROI, the landmark model runs
 on that crop, and the next frame's ROI comes from the current landmarks.
 """
 from __future__ import annotations
 
-import importlib.util
+import hashlib
 import math
 import os
+import sys
+import zipfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,22 +28,86 @@ from .detections import CROP_SIZE
 from .skeleton import NUM_JOINTS
 
 DETECTOR_SIZE = 224
-_MODELS = {
-    "detector": "modules/pose_detection/pose_detection.tflite",
-    "landmarks": "modules/pose_landmark/pose_landmark_full.tflite",
+MEDIAPIPE = "mediapipe==0.10.14"
+# name: (file, its path in the mediapipe wheel, bytes, SHA-256); the same in every platform's wheel
+MODELS = {
+    "detector": ("pose_detection.tflite", "mediapipe/modules/pose_detection/pose_detection.tflite", 2959046,
+                 "9ba9dd3d42efaaba86b4ff0122b06f29c4122e756b329d89dca1e297fd8f866c"),
+    "landmarks": ("pose_landmark_full.tflite", "mediapipe/modules/pose_landmark/pose_landmark_full.tflite", 6440512,
+                  "e9a5c5cb17f736fafd4c2ec1da3b3d331d6edbe8a0d32395855aeb2cdfd64b9f"),
 }
+# where the models live (package data); tests point it elsewhere
+MODELS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models")
+_checked: set[str] = set()  # model files whose size and hash matched, in this process
+
+
+def _sha256(f) -> str:
+    h = hashlib.sha256()
+    for block in iter(lambda: f.read(1 << 20), b""):
+        h.update(block)
+    return h.hexdigest()
 
 
 def model_path(name: str) -> str:
-    """Path of a BlazePose model (``detector`` or ``landmarks``) inside the mediapipe wheel."""
-    spec = importlib.util.find_spec("mediapipe")
-    if spec is None or spec.origin is None:
-        raise SetupError("the BlazePose models come in the mediapipe==0.10.14 wheel: run `bash install.sh` "
-                         "(or `pip install --no-deps mediapipe==0.10.14`)")
-    path = os.path.join(os.path.dirname(spec.origin), _MODELS[name])
-    if not os.path.exists(path):
-        raise SetupError(f"{path} is missing: mosculp needs mediapipe==0.10.14 (`bash install.sh`)")
+    """Path of a BlazePose model (``detector`` or ``landmarks``) in :data:`MODELS_DIR`.
+
+    Its size and SHA-256 are checked once per process; a missing or different file
+    raises a one-line :class:`SetupError` naming the fix.
+    """
+    file, _, size, sha = MODELS[name]
+    path = os.path.join(MODELS_DIR, file)
+    if path in _checked:
+        return path
+    if not os.path.isfile(path):
+        raise SetupError(f"the BlazePose {name} model {path} is missing: run `bash install.sh`")
+    got = os.path.getsize(path)
+    if got != size:
+        what = f"{got} bytes, expected {size}"
+    else:
+        with open(path, "rb") as f:
+            got_sha = _sha256(f)
+        what = None if got_sha == sha else f"SHA-256 {got_sha[:12]}..., expected {sha[:12]}..."
+    if what:
+        raise SetupError(f"the BlazePose {name} model {path} is not the expected file ({what}): run `bash install.sh`")
+    _checked.add(path)
     return path
+
+
+def install_models(wheel: str) -> str:
+    """Read the models out of a downloaded ``mediapipe==0.10.14`` wheel into :data:`MODELS_DIR`.
+
+    Each file's size and SHA-256 are checked before it replaces the one there.
+    Returns :data:`MODELS_DIR`.
+    """
+    os.makedirs(MODELS_DIR, exist_ok=True)
+    try:
+        archive = zipfile.ZipFile(wheel)
+    except (OSError, zipfile.BadZipFile) as e:
+        raise SetupError(f"cannot read the {MEDIAPIPE} wheel {wheel} ({e}): run `bash install.sh` again") from e
+    with archive:
+        for name, (file, member, size, sha) in MODELS.items():
+            try:
+                with archive.open(member) as f:
+                    got_sha = _sha256(f)
+                got = archive.getinfo(member).file_size
+            except KeyError:
+                raise SetupError(f"{wheel} has no {member}: is it the {MEDIAPIPE} wheel?") from None
+            if got != size or got_sha != sha:
+                raise SetupError(f"{member} in {wheel} is not the expected BlazePose {name} model "
+                                 f"({got} bytes, SHA-256 {got_sha[:12]}...)")
+            path = os.path.join(MODELS_DIR, file)
+            tmp = f"{path}.{os.getpid()}.tmp"
+            try:
+                with archive.open(member) as src, open(tmp, "wb") as dst:
+                    for block in iter(lambda: src.read(1 << 20), b""):
+                        dst.write(block)
+                os.replace(tmp, path)
+            finally:
+                if os.path.exists(tmp):
+                    os.remove(tmp)
+            _checked.discard(path)
+            model_path(name)  # what landed on disk is what was checked
+    return MODELS_DIR
 
 
 def _interpreter(name: str, num_threads: int):
@@ -223,3 +294,16 @@ class BlazePose:
         """Next frame's ROI from the auxiliary landmarks 33 (centre) and 34 (scale), as MediaPipe."""
         return roi_from_alignment(landmarks[33, :2].astype(np.float64), landmarks[34, :2].astype(np.float64),
                                   self.config.roi_scale)
+
+
+if __name__ == "__main__":  # install.sh: python -m mosculp.keypoints.blazepose [WHEEL]
+    # with a wheel: read the models out of it; without: check the installed ones (exit 1 if not there)
+    try:
+        if len(sys.argv) > 1:
+            install_models(sys.argv[1])
+        for _name in MODELS:
+            model_path(_name)
+    except SetupError as _e:
+        print(f"mosculp: {_e}", file=sys.stderr)
+        sys.exit(1)
+    print(MODELS_DIR)

@@ -21,7 +21,7 @@ from importlib import resources
 import numpy as np
 
 from ..errors import MosculpError
-from ..sculpture.mesh import Mesh, vertex_normals
+from ..sculpture.mesh import Mesh
 from .materials import FLOOR, SHADOW_CATCHER, WALL, Material  # noqa: F401  (FLOOR, WALL: callers import them from here)
 
 MAX_PARTS = 24

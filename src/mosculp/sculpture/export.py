@@ -1,8 +1,9 @@
 """The sculpture's files: print meshes (STL, 3MF), per-part viewing files (GLB, OBJ, PLY), the
 renderer's display meshes (npz) and the "collection of humans" (GLB).
 
-Print files are in millimetres, Z up; viewing files in glTF axes (Y up, metres); the display
-meshes in the fit's world frame (Z up, metres).
+Print files are in millimetres, Z up, oriented and placed on a printer's plate; viewing files
+in glTF axes (Y up, metres); the display meshes in the fit's world frame (Z up, metres): only
+the print files are turned.
 """
 from __future__ import annotations
 
@@ -21,13 +22,23 @@ def to_gltf(v: np.ndarray) -> np.ndarray:
     return np.stack([v[:, 0], v[:, 2], -v[:, 1]], 1)
 
 
-def write_print_files(mesh, paths: dict[str, Path]) -> dict[str, float]:
-    """Write the trimesh ``mesh`` to each of ``paths`` ({format: path}, stl or 3mf); returns the
-    seconds of each, as ``write_{format}_s``."""
+def write_print_files(mesh, paths: dict[str, Path], centre_mm: np.ndarray) -> dict[str, float]:
+    """Write the trimesh ``mesh`` (mm, placed on the plate, the bed's corner at the origin) to
+    each of ``paths`` ({format: path}, stl or 3mf); returns the seconds of each, as
+    ``write_{format}_s``. The 3MF holds the mesh about ``centre_mm`` (3,), the bed's centre at
+    plate level, and its build item moves it there: the placement on the plate, as 3MF keeps it."""
+    import trimesh
     seconds = {}
     for fmt, p in paths.items():
         t0 = time.perf_counter()
-        mesh.export(p)
+        if fmt == "3mf":
+            local = trimesh.Trimesh(mesh.vertices - centre_mm, mesh.faces, process=False)
+            scene = trimesh.Scene()
+            scene.add_geometry(local, node_name="sculpture", geom_name="sculpture",
+                               transform=trimesh.transformations.translation_matrix(centre_mm))
+            scene.export(p)
+        else:
+            mesh.export(p)
         seconds[f"write_{fmt}_s"] = time.perf_counter() - t0
     return seconds
 

@@ -1,7 +1,8 @@
-"""The sculpture as a print: the optional base plate, the scale to the print size, the checks.
+"""The sculpture as a print: the optional base plate, the checks.
 
 Occupancies and body-scale meshes are in the fit's world frame (floor z = 0, Z up, metres);
-the print mesh is in millimetres, its bounding box's corner at the origin.
+the print mesh is in millimetres, oriented and placed on a printer's plate
+(:mod:`~mosculp.sculpture.printer`).
 """
 from __future__ import annotations
 
@@ -10,10 +11,9 @@ import numpy as np
 from .voxel import VoxelGrid
 
 
-def base_thickness(lo: np.ndarray, hi: np.ndarray, base_mm: float, print_size: float) -> float:
-    """The world thickness (m) that prints as ``base_mm`` mm when the box [lo, hi] (m, (3,) each)
-    is scaled so its longest side is ``print_size`` m."""
-    return base_mm / 1000 * float((hi - lo).max()) / print_size
+def base_thickness(base_mm: float, mm_per_m: float) -> float:
+    """The world thickness (m) that prints as ``base_mm`` mm at ``mm_per_m`` print mm per world m."""
+    return base_mm / mm_per_m
 
 
 def add_base(occ: np.ndarray, grid: VoxelGrid, thickness: float) -> np.ndarray:
@@ -40,17 +40,6 @@ def add_base(occ: np.ndarray, grid: VoxelGrid, thickness: float) -> np.ndarray:
     return occ
 
 
-def scaled_to_print(mesh, print_size: float):
-    """A body-scale trimesh (m) -> (a copy in mm whose longest side is ``print_size`` m, its
-    bounding box's corner at the origin; the scale, print m per world m)."""
-    ext = float(mesh.extents.max())
-    scale = print_size / ext if ext > 0 else 1.0
-    printed = mesh.copy()
-    printed.apply_translation(-printed.bounds[0])
-    printed.apply_scale(scale * 1000.0)
-    return printed, scale
-
-
 def print_summary(back, pieces: int, scale: float, thin: tuple[int, np.ndarray | None]) -> dict:
     """The checks of the print: ``back``, the print mesh read back from its file (mm); ``pieces``,
     solid pieces of the occupancy; ``scale``, print m per world m; ``thin``, (count, (3,) world m
@@ -74,4 +63,7 @@ def print_warnings(checks: dict, min_wall_mm: float) -> list[str]:
                    f"({x:.2f}, {y:.2f}, {z:.2f}) m in the world frame")
     if not checks["watertight"] or checks["volume_mm3"] <= 0:
         out.append("the printable mesh is not a closed volume")
+    if not checks.get("fits_bed", True):
+        out.append(f"the print ({' x '.join(f'{x:.0f}' for x in checks['size_mm'])} mm) is outside the "
+                   f"{checks['bed']['name']} bed")
     return out

@@ -1,7 +1,8 @@
 """Stage ``fit``: 2D keypoints over time -> the 3D body over time (Anny), a camera and a floor.
 
 Reads ``keypoints.npz``; writes ``body.npz`` (:class:`~mosculp.body.fit.BodyFit`), ``body.glb``
-(a skinned, animated glTF, one key per frame) and ``fit.json`` (iterations, losses, times).
+(a skinned, animated glTF, one key per frame), ``body.bvh`` (the motion of the free bones as
+BVH, metres, Y up, floor at zero) and ``fit.json`` (iterations, losses, times).
 """
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ import json
 import time
 
 from ..config import FitConfig
-from ..progress import NullProgress, Progress
-from ..workdir import WorkDir
+from ..progress import Progress, as_progress
+from ..workdir import WorkDir, as_workdir
 
 
 def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, body=None):
@@ -19,13 +20,15 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
 
     ``body``: an :class:`~mosculp.body.model.Body` already built on the config's device (saves
     building Anny again when one process runs several fits)."""
+    from ..body.bvh import write_bvh
     from ..body.fit import fit_body, resolve_device
     from ..body.gltf import write_glb
     from ..body.model import Body
 
     cfg = dataclasses.replace(config, device=resolve_device(config.device))
+    workdir = as_workdir(workdir)
     trk = workdir.load_track()
-    prog = progress or NullProgress()
+    prog = as_progress(progress)
     body = body if body is not None else Body(cfg.device)
     try:
         result = fit_body(trk, cfg, progress=prog, body=body)
@@ -34,6 +37,8 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
     result.save(workdir.body, body)
     t0 = time.perf_counter()
     glb = write_glb(workdir.body_glb, body, result)
-    stats = dict(result.stats, glb=glb, glb_seconds=time.perf_counter() - t0, device=cfg.device)
+    glb_seconds = time.perf_counter() - t0
+    bvh = write_bvh(workdir.body_bvh, body, result)
+    stats = dict(result.stats, glb=glb, glb_seconds=glb_seconds, bvh=bvh, device=cfg.device)
     workdir.fit_json.write_text(json.dumps(stats, indent=2, default=float))
     return result

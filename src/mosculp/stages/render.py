@@ -16,6 +16,8 @@ from pathlib import Path
 from ..config import RenderConfig
 from ..errors import MosculpError
 from ..progress import Progress, as_progress
+from ..render.outputs import OUTPUT_FUNCTIONS
+from ..render.scene import Scene
 from ..workdir import WorkDir, as_workdir
 
 # render.json's keys besides the outputs' own
@@ -24,7 +26,7 @@ _META = ("size", "materials", "lights", "seconds", "config")
 
 @dataclass(frozen=True)
 class RenderResult:
-    """What the stage made, as ``render.json`` holds it, and the files written.
+    """What the stage made, as ``render.json`` holds it (JSON values), and the files written.
 
     ``size``: (W, H) px of the still, scene and growing video; ``materials``: {atomic part:
     material}; ``lights``: the lights on; ``outputs``: per output made (still, video, scene,
@@ -49,15 +51,21 @@ class RenderResult:
         Path(path).write_text(json.dumps(self.to_json(), indent=2, default=float))
 
     @classmethod
-    def load(cls, workdir) -> "RenderResult":
-        """A work folder's ``render/render.json``; a one-line :class:`MosculpError` when it is missing or unreadable."""
+    def from_json(cls, st: dict, workdir) -> "RenderResult":
+        """A result from ``render.json``'s content (made JSON-plain, so it equals what :meth:`load` reads)."""
         wd = as_workdir(workdir)
-        st = wd.load_json(wd.require("render"))
+        st = json.loads(json.dumps(st, default=float))
         if not isinstance(st, dict) or not all(k in st for k in _META):
             raise MosculpError(f"{wd.render_json}: not a render summary from `mosculp render`")
         outputs = {k: v for k, v in st.items() if k not in _META}
         return cls(tuple(st["size"]), st["materials"], tuple(st["lights"]), outputs, st["seconds"], st["config"],
                    {k: wd.output(k) for k in outputs})
+
+    @classmethod
+    def load(cls, workdir) -> "RenderResult":
+        """A work folder's ``render/render.json``; a one-line :class:`MosculpError` when it is missing or unreadable."""
+        wd = as_workdir(workdir)
+        return cls.from_json(wd.load_json(wd.require("render")), wd)
 
 
 def run(workdir: WorkDir, config: RenderConfig = RenderConfig(), progress: Progress | None = None,
@@ -66,8 +74,6 @@ def run(workdir: WorkDir, config: RenderConfig = RenderConfig(), progress: Progr
     ``render.json``. ``body``: the Anny :class:`~mosculp.body.model.Body` to use (else one is
     made on CPU). One-line :class:`MosculpError` for a missing fit or sculpture, a bad style or
     no video."""
-    from ..render.outputs import OUTPUT_FUNCTIONS
-    from ..render.scene import Scene
     wd, prog = as_workdir(workdir), as_progress(progress)
     sc = Scene(wd, config, body)
     wd.render_dir.mkdir(exist_ok=True)
@@ -82,7 +88,8 @@ def run(workdir: WorkDir, config: RenderConfig = RenderConfig(), progress: Progr
                 prog.close()
     finally:
         sc.renderer.release()
-    result = RenderResult((sc.W, sc.H), sc.style.material_of, sc.style.lights, outputs, times, asdict(config),
-                          {k: wd.output(k) for k in outputs})
+    result = RenderResult.from_json({"size": [sc.W, sc.H], "materials": sc.style.material_of,
+                                     "lights": list(sc.style.lights), **outputs, "seconds": times,
+                                     "config": asdict(config)}, wd)
     result.save(wd.render_json)
     return result

@@ -2,12 +2,16 @@
 
 Steps: the chosen parts as closed surfaces (:mod:`~mosculp.sculpture.parts`); swept over the
 span and unioned part by part, chunk by chunk in time (:mod:`~mosculp.sculpture.union`);
-merged, cleaned and surfaced (:mod:`~mosculp.sculpture.voxel`); scaled to the print size,
-optionally on a base plate, and checked (:mod:`~mosculp.sculpture.printable`); written
-(:mod:`~mosculp.sculpture.export`), ``sculpture.json`` last.
+merged, cleaned and surfaced (:mod:`~mosculp.sculpture.voxel`); optionally on a base plate,
+turned to the least overhang, scaled to the print size (default: the largest that fits the
+printer's bed), placed on the plate (:mod:`~mosculp.sculpture.printer`) and checked
+(:mod:`~mosculp.sculpture.printable`); written (:mod:`~mosculp.sculpture.export`),
+``sculpture.json`` last.
 
-World frame: the fit's (floor z = 0, Z up, metres). Print files are in millimetres, Z up;
-viewing files (GLB) in glTF axes (Y up, metres).
+World frame: the fit's (floor z = 0, Z up, metres). Print files are in millimetres, Z up, on the
+plate (print mm = mm_per_m * rotation @ world m + translation, as ``sculpture.json`` records);
+the display meshes and viewing files stay in the world frame (viewing files in glTF axes, Y up,
+metres).
 """
 from __future__ import annotations
 
@@ -22,9 +26,11 @@ from ..config import PRINT_FORMATS, VIEW_FORMATS, SculptConfig, span_frame
 from ..errors import MosculpError
 from ..progress import Progress, as_progress
 from ..sculpture.export import write_collection, write_display, write_print_files, write_view_file
-from ..sculpture.mesh import simplify
+from ..sculpture.mesh import closed_by_position, simplify
 from ..sculpture.parts import ATOMIC_NAMES, PartSet, resolve
-from ..sculpture.printable import add_base, base_thickness, print_summary, print_warnings, scaled_to_print
+from ..sculpture.printable import add_base, base_thickness, print_summary, print_warnings
+from ..sculpture.printer import MARGIN_MM, Bed, Placement, bed_of, fit_on_bed, place_on_bed, plan_print, \
+    plate_summary
 from ..sculpture.union import SweptParts, merge_parts, part_surfaces, sweep_parts
 from ..sculpture.voxel import VoxelGrid, clean_occupancy, surface, thin_spots
 from ..workdir import WorkDir, as_workdir
@@ -35,9 +41,10 @@ class SculptResult:
     """What the stage made. ``stats``: the content of ``sculpture.json``: ``parts``, ``method``,
     ``tol_m``, ``detail_m``, ``frames`` [start, end], ``samples``, ``max_step_m``, ``chunks``,
     ``islands_dropped``, ``triangles_swept``, ``triangles_marching_cubes``, ``print`` (checks of
-    the written print file), ``volume_m3``, ``warnings``, ``sample_volume_max_m3``,
-    ``sample_volume_sum_m3``, ``files``, ``seconds``, ``config``. ``files``: each written file by
-    format (stl, 3mf, obj, ply, glb, collection)."""
+    the written print file, with the ``bed``, the ``orientation``, ``overhang_area_mm2`` and
+    ``contact_area_mm2``: :func:`~mosculp.sculpture.printer.plate_summary`), ``volume_m3``,
+    ``warnings``, ``sample_volume_max_m3``, ``sample_volume_sum_m3``, ``files``, ``seconds``,
+    ``config``. ``files``: each written file by format (stl, 3mf, obj, ply, glb, collection)."""
     stats: dict
     files: dict[str, Path]
 
@@ -139,7 +146,7 @@ def _solid(swept: SweptParts, config: SculptConfig):
     t0 = time.perf_counter()
     lo, base_m = swept.lo, 0.0
     if config.base:
-        base_m = base_thickness(swept.lo, swept.hi, config.base_mm, config.print_size)
+        base_m = base_thickness(config.base_mm, _base_scale(swept.lo, swept.hi, config))
         lo = lo.copy()
         lo[2] = min(lo[2], 0.0) - base_m
     grid, placed, occ = merge_parts(swept.boxes, lo, swept.hi, swept.h)
@@ -152,32 +159,63 @@ def _solid(swept: SweptParts, config: SculptConfig):
     return grid, placed, occ, v, f, {"islands_dropped": islands, "triangles_swept": swept.triangles}, seconds
 
 
+def _base_scale(lo: np.ndarray, hi: np.ndarray, config: SculptConfig) -> float:
+    """Print mm per world m of the sculpture standing on its base plate, estimated from the box
+    [lo, hi] (3,) m of the swept vertices before the surface exists (the plate juts 1 cm out)."""
+    if config.print_size is not None:
+        return config.print_size * 1000 / float((hi - lo).max())
+    blo, bhi = lo - [0.01, 0.01, 0.0], hi + [0.01, 0.01, 0.0]
+    blo[2] = min(blo[2], 0.0)
+    corners = np.array([[x, y, z] for x in (blo[0], bhi[0]) for y in (blo[1], bhi[1]) for z in (blo[2], bhi[2])])
+    return fit_on_bed(corners, bed_of(config.printer, config.bed).usable(MARGIN_MM))[1]
+
+
+def _on_plate(v: np.ndarray, f: np.ndarray, plan: Placement, bed: Bed, simplify_mm: float):
+    """The world surface ((n, 3) m, (m, 3) faces) turned, scaled, simplified (``simplify_mm``) and
+    placed on the plate -> ((k, 3) mm, (l, 3) faces, (3,) mm translation after the turn and scale)."""
+    p, t = place_on_bed((v @ plan.rotation.T) * plan.mm_per_m, bed)
+    if simplify_mm > 0:
+        p, f = simplify(p, f, simplify_mm)
+        drop = np.array([0.0, 0.0, p[:, 2].min()])        # simplifying may take out the lowest vertex
+        if drop[2] != 0 and closed_by_position(p - drop, f):
+            p, t = p - drop, t - drop
+    return p, f, t
+
+
 def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: VoxelGrid, config: SculptConfig):
-    """Scale the surface to the print size, simplify it, write the print files, and check what
-    was written (read back) -> (stats, {format: path}, seconds)."""
+    """Turn the surface to the least overhang, scale it to the print size, simplify it, place it
+    on the plate, write the print files, and check what was written (read back) -> (stats,
+    {format: path}, seconds). A one-line error when the print size does not fit the bed."""
     import trimesh
     from scipy.ndimage import label
 
-    mesh = trimesh.Trimesh(v, f, process=False)
-    printed, scale = scaled_to_print(mesh, config.print_size)
-    stats = {"triangles_marching_cubes": int(len(printed.faces))}
+    bed = bed_of(config.printer, config.bed)
     t0 = time.perf_counter()
-    if config.simplify_mm > 0:
-        printed = trimesh.Trimesh(*simplify(printed.vertices, printed.faces, config.simplify_mm), process=False)
-    seconds = {"simplify_s": time.perf_counter() - t0}
+    # a base plate stays below
+    plan = plan_print(v, f, bed, config.print_size, upright_only=config.upright or config.base)
+    seconds = {"orient_s": time.perf_counter() - t0}
+    stats = {"triangles_marching_cubes": int(len(f))}
+    t0 = time.perf_counter()
+    pv, pf, shift = _on_plate(v, f, plan, bed, config.simplify_mm)
+    printed = trimesh.Trimesh(pv, pf, process=False)
+    seconds["simplify_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     files = {fmt: wd.sculpture_file(fmt) for fmt in PRINT_FORMATS if fmt in config.formats}
-    seconds.update(write_print_files(printed, files))
+    seconds.update(write_print_files(printed, files, np.array([bed.mm[0] / 2, bed.mm[1] / 2, 0.0])))
     t1 = time.perf_counter()
     back = trimesh.load(files.get("stl") or files.get("3mf"), force="mesh") if files else printed
     seconds["read_back_s"] = time.perf_counter() - t1
     pieces = int(label(occ)[1])                                            # face-connected voxels
     t1 = time.perf_counter()
-    thin = thin_spots(occ, grid, config.min_wall_mm / 1000 / scale)
+    thin = thin_spots(occ, grid, config.min_wall_mm / plan.mm_per_m)
     seconds["thin_spots_s"] = time.perf_counter() - t1
-    stats["print"] = print_summary(back, pieces, scale, thin)
-    stats["volume_m3"] = float(mesh.volume)
-    stats["warnings"] = print_warnings(stats["print"], config.min_wall_mm)
+    checks = print_summary(back, pieces, plan.mm_per_m / 1000, thin)
+    checks.update(plate_summary(np.asarray(back.vertices), np.asarray(back.faces), bed, plan, shift))
+    if thin[1] is not None:
+        checks["thinnest_at_mm"] = [float(x) for x in plan.mm_per_m * plan.rotation @ thin[1] + shift]
+    stats["print"] = checks
+    stats["volume_m3"] = float(trimesh.Trimesh(v, f, process=False).volume)
+    stats["warnings"] = print_warnings(checks, config.min_wall_mm)
     seconds["print_files_and_checks_s"] = time.perf_counter() - t0
     return stats, files, seconds
 

@@ -26,9 +26,9 @@ from ..keypoints.skeleton import JOINT_NAMES
 from ..keypoints.temporal import Track, refine
 from ..keypoints.tracker import detect_clip
 from ..overlay import draw_skeleton
-from ..progress import NullProgress, Progress
+from ..progress import Progress, as_progress
 from ..video import VideoInfo, VideoWriter, check_range, iter_frames, prefetch, probe_video
-from ..workdir import WorkDir
+from ..workdir import WorkDir, as_workdir
 
 
 def warn(msg: str) -> None:
@@ -108,9 +108,9 @@ def run(workdir: WorkDir, config: TrackConfig, progress: Progress | None = None,
     ``clamp``: frame (0-based within the range) -> ``(33, 2)`` px of joints known correct (NaN
     elsewhere). Raises :class:`~mosculp.errors.MosculpError` subclasses for bad input.
     """
-    prog = progress or NullProgress()
+    prog = as_progress(progress)
     info = probe_and_check(video, config)
-    wd = workdir.make()
+    wd = as_workdir(workdir).make()
     times = {}
     fp = fingerprint(info, config)
     det = cached_detections(wd, fp)

@@ -22,6 +22,8 @@ The shared state (store, worker, preview renderers, settings) is one
 """
 from __future__ import annotations
 
+import dataclasses
+
 from contextlib import asynccontextmanager
 from pathlib import Path
 
@@ -56,7 +58,7 @@ def create_app(config: ServeConfig | None = None) -> FastAPI:
 def serve(config: ServeConfig) -> None:
     """Run the app with uvicorn until interrupted."""
     import uvicorn
-    config.data = Path(config.data).resolve()
+    config = dataclasses.replace(config, data=Path(config.data).resolve())
     print(f"mosculp serve: http://{config.host}:{config.port}/ (data in {config.data})", flush=True)
     uvicorn.run(create_app(config), host=config.host, port=config.port, log_level="warning")
 

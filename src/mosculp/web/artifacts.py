@@ -14,7 +14,7 @@ import numpy as np
 from ..workdir import WorkDir
 
 #: file suffix -> the media type a download is served with
-MEDIA_TYPES = {".png": "image/png", ".mp4": "video/mp4", ".stl": "model/stl", ".3mf": "model/3mf",
+MEDIA_TYPES = {".bvh": "application/octet-stream", ".png": "image/png", ".mp4": "video/mp4", ".stl": "model/stl", ".3mf": "model/3mf",
                ".glb": "model/gltf-binary", ".npz": "application/octet-stream", ".json": "application/json"}
 _W = WorkDir("")      # paths relative to the work folder
 
@@ -49,7 +49,8 @@ ARTIFACTS: dict[str, Artifact] = {
                (_W.sculpture_file("3mf"), "printable mesh (3MF)"),
                (_W.sculpture_file("glb"), "the sculpture, a mesh per part"),
                (_W.collection_glb, "the collection of humans")),
-    **_made_by("fit", (_W.body_glb, "the fitted body, animated"), (_W.body, "body parameters per frame")),
+    **_made_by("fit", (_W.body_glb, "the fitted body, animated"),
+               (_W.body_bvh, "the fitted motion (BVH, metres, Y up)"), (_W.body, "body parameters per frame")),
     **_made_by("track", (_W.keypoints, "2D keypoints per frame")),
     **_made_by("track", (_W.keypoints, "2D keypoints per frame (JSON)"), name="keypoints.json"),
 }

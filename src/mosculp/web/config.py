@@ -1,8 +1,11 @@
-"""Settings of ``mosculp serve``."""
+"""Settings of ``mosculp serve`` (frozen, like the stages' configs in :mod:`mosculp.config`)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from ..config import check_device
+from ..errors import MosculpError
 
 
 def _default_three_dir() -> Path:
@@ -10,24 +13,31 @@ def _default_three_dir() -> Path:
     return Path(__file__).resolve().parents[3] / "web" / "node_modules" / "three"
 
 
-@dataclass
+@dataclass(frozen=True)
 class ServeConfig:
-    """Server settings.
+    """Server settings."""
 
-    - ``host``/``port``: where uvicorn listens (loopback by default: the app has no accounts);
-    - ``data``: folder holding ``jobs.sqlite`` and one folder per job (upload + work folder);
-    - ``max_upload_mb``: uploads larger than this are refused while they stream in (MB = 2**20 B);
-    - ``device``: fit and render device (auto: CUDA / the NVIDIA GL driver when present);
-    - ``render_size``: longest side of the job's renders and previews, px;
-    - ``three_dir``: the npm ``three`` package served at ``/vendor/three``.
-    """
     host: str = "127.0.0.1"
+    """address uvicorn listens on (loopback by default: the app has no accounts)"""
     port: int = 8000
+    """TCP port"""
     data: Path = field(default_factory=lambda: Path("mosculp-data"))
+    """folder holding jobs.sqlite and one folder per job (upload + work folder)"""
     max_upload_mb: float = 500.0
+    """uploads larger than this are refused while they stream in, MB (2**20 bytes)"""
     device: str = "auto"
+    """fit and render device: cpu, cuda or auto (CUDA and the NVIDIA GL driver when present)"""
     render_size: int = 1280
+    """longest side of each job's renders and previews, px"""
     three_dir: Path = field(default_factory=_default_three_dir)
+    """the npm ``three`` package, served at /vendor/three"""
+
+    def __post_init__(self):
+        if not 0 < self.port < 65536:
+            raise MosculpError(f"--port {self.port}: give 1-65535")
+        if self.max_upload_mb <= 0:
+            raise MosculpError(f"--max-upload-mb {self.max_upload_mb}: give a positive size")
+        check_device("--device", self.device)
 
     @property
     def max_upload_bytes(self) -> int:

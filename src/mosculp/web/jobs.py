@@ -258,6 +258,11 @@ class StageBoard:
             self.last = now
             self.store.update(self.job.id, stages=self.stages)
 
+    def done(self, stage: str) -> None:
+        """``stage`` finished (or was up to date): its progress shows complete."""
+        st = self.stages[stage]
+        self.set(stage, "done", st["phase"], st["total"], st["total"])
+
     def progress(self, stage: str, phase: str, done: int, total: int) -> None:
         """The library's progress callback (:class:`mosculp.progress.CallbackProgress`)."""
         if stage in STAGES:
@@ -283,19 +288,22 @@ def run_job(store: JobStore, config: ServeConfig, job: Job) -> None:
     board = StageBoard(store, job)
     store.update(job.id, status="running", stages=board.stages, error=None)
     video, wd = store.video(job), WorkDir(store.workdir(job.id))
-    cfg = job_config(job, config)
     progress = CallbackProgress(board.progress)
     try:
+        cfg = job_config(job, config)
         if job.retrack:
             board.set("track", "running", "hmm")
             progress.stage = "track"
             pipeline.track(video, wd, cfg.track, clamp=clamp_from_corrections(job.corrections), progress=progress)
-            wd.invalidate(after="track")   # fit, sculpt and render again from the corrected keypoints
+            # the corrected track counts as made from these settings: fit, sculpt and render run again
+            wd.mark_done("track", pipeline.stage_keys(video, cfg)["track"])
             job.hmm_runs += 1
             store.update(job.id, retrack=False, hmm_runs=job.hmm_runs)
         for ev in pipeline.stage_events(video, wd, cfg, progress):
-            if ev.status in ("cached", "done"):
-                board.set(ev.stage, "done", force=True)
+            if ev.status == "started":
+                board.set(ev.stage, "running", force=True)
+            else:
+                board.done(ev.stage)
         board.finish("done")
     except Exception as e:               # the job fails with a message; the server goes on
         if not isinstance(e, MosculpError):
