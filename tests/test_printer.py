@@ -18,8 +18,9 @@ from mosculp.body.model import FREE_BONES
 from mosculp.config import SculptConfig
 from mosculp.errors import MosculpError
 from mosculp.sculpture.mesh import union_manifold
-from mosculp.sculpture.printer import (PRINTERS, bed_of, choose_down, face_normals_areas, hull_candidates,
-                                       plan_print, support_areas)
+from mosculp.sculpture.printable import PART_MM, separate_pinches
+from mosculp.sculpture.printer import (PRINTERS, bed_of, choose_down, hull_candidates, plan_print,
+                                       support_areas)
 from mosculp.stages import sculpt as sculpt_stage
 from mosculp.workdir import WorkDir
 
@@ -108,7 +109,7 @@ def test_mushroom_stands_on_its_cap():
     v, q = _turned(v, seed=1)
     hull, downs = hull_candidates(v)
     over, contact = support_areas(v, f, downs, 0.01)
-    i = choose_down(over, contact, float(face_normals_areas(v, f)[1].sum()))
+    i = choose_down(over, contact, float(trimesh.Trimesh(v, f).area))
     assert downs[i] @ (q @ [0, 0, 1]) > 0.9999                    # the cap's top towards the plate
     assert over[i] == pytest.approx(0, abs=1e-6) and contact[i] == pytest.approx(6400, rel=1e-6)
     stem = int(np.argmax(downs @ (q @ [0, 0, -1])))               # on its stem, as it was built
@@ -117,7 +118,8 @@ def test_mushroom_stands_on_its_cap():
         o, c = _independent_overhang(_rested(v, f, d), 0.01)
         assert (o, c) == (pytest.approx(over[j], rel=1e-6, abs=1e-6), pytest.approx(contact[j], rel=1e-6, abs=1e-6))
     sphere = trimesh.creation.icosphere(4).vertices                # 2562 directions: none beats it
-    assert support_areas(v, f, sphere, 0.01)[0].min() >= over[i] - 1e-6
+    o, c = support_areas(v, f, sphere, 0.01)
+    assert o.min() >= over[i] - 1e-6 and (o - c).min() >= over[i] - contact[i] - 1e-6
 
 
 def test_l_shape_lies_on_its_widest_face():
@@ -129,17 +131,32 @@ def test_l_shape_lies_on_its_widest_face():
     plan = plan_print(v / 1000, f, bed_of("ender-3"), None)        # m, as the stage gives it
     assert abs(plan.down @ (q @ [0, 1, 0])) > 0.9999                # flat on one of its two L faces
     hull, downs = hull_candidates(v)
-    total = float(face_normals_areas(v, f)[1].sum())
-    brute = [_independent_overhang(_rested(v, f, d), 0.01) for d in downs]
-    least = min(o for o, _ in brute)
-    widest = max(c for o, c in brute if o <= least + 0.005 * total)
+    brute = [_independent_overhang(_rested(v, f, d), 0.01) for d in downs]     # every candidate, by trimesh
+    best = min(o - c for o, c in brute)
     o, c = _independent_overhang(_rested(v, f, plan.down), 0.01)
-    assert least == pytest.approx(0, abs=1e-6) and o == pytest.approx(least, abs=1e-6)
-    assert c == pytest.approx(widest) == pytest.approx(3600, rel=1e-6)
+    assert o - c == pytest.approx(best, abs=1e-6) and o == pytest.approx(0, abs=1e-6)
+    no_overhang = {round(c) for o, c in brute if o < 1e-6}          # standing, on its back, on a hull edge...
+    assert c == pytest.approx(3600, rel=1e-6) and {2000, 3600} <= no_overhang and max(no_overhang) == 3600
     upside = int(np.argmax(downs @ (q @ [0, 0, 1])))
     assert brute[upside][0] == pytest.approx(1600, rel=1e-6)
     up = plan_print(v / 1000, f, bed_of("ender-3"), None, upright_only=True)     # as it stands, turned about z only
     assert up.down == pytest.approx([0, 0, -1]) and up.rotation[2] == pytest.approx([0, 0, 1])
+
+
+def test_sheets_touching_along_an_edge_are_parted_for_the_stl(tmp_path):
+    """Two cubes sharing only an edge, as separate closed meshes: an STL reader merges the shared
+    positions into an edge of four triangles (not closed); parted by 1 um they read back closed."""
+    a, b = trimesh.creation.box(bounds=[(0, 0, 0), (10, 10, 10)]), trimesh.creation.box(bounds=[(10, 10, 0),
+                                                                                                (20, 20, 10)])
+    v, f = np.vstack([a.vertices, b.vertices]), np.vstack([a.faces, b.faces + len(a.vertices)])
+    trimesh.Trimesh(v, f, process=False).export(tmp_path / "touching.stl")
+    assert not trimesh.load(tmp_path / "touching.stl", force="mesh").is_watertight
+    parted = separate_pinches(v, f, PART_MM)
+    assert 0 < np.abs(parted - v).max() <= PART_MM + 1e-12 and (np.abs(parted - v).sum(1) > 0).sum() == 4
+    trimesh.Trimesh(parted, f, process=False).export(tmp_path / "parted.stl")
+    back = trimesh.load(tmp_path / "parted.stl", force="mesh")
+    assert back.is_watertight and back.body_count == 2 and back.volume == pytest.approx(2000, rel=1e-3)
+    assert separate_pinches(a.vertices, a.faces, PART_MM) is a.vertices          # nothing touching: unchanged
 
 
 def test_default_print_fits_the_default_bed(default_print):

@@ -123,7 +123,7 @@ SCULPT = (
     Option("--print-size", "print_size", 0.01, "cm", float,
            help="longest side of the print, cm (default: the largest that fits the bed, 5 mm from its edges)"),
     Option("--upright", "upright", flag_true=True,
-           help="print standing as in the video instead of turned to the least overhang"),
+           help="print standing as in the video instead of turned to need the least support"),
     Option("--base", "base", flag_true=True, help="add a base plate joined to the sculpture"),
     Option("--format", "formats", csv=True), Option("--collection", "collection", type=int))
 

@@ -239,7 +239,7 @@ class SculptConfig:
     print_size: float | None = None
     """longest side of the print, m; None: the largest that fits the bed, 5 mm from its edges"""
     upright: bool = False
-    """print standing as in the video (Z up) instead of turned to the least overhang (with a base plate it
+    """print standing as in the video (Z up) instead of turned to need the least support (with a base plate it
     always stands on it)"""
     base: bool = False
     """add a base plate joined to the sculpture"""

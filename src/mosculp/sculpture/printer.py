@@ -1,4 +1,4 @@
-"""The sculpture on a printer's plate: bed presets, the orientation with the least overhang, the
+"""The sculpture on a printer's plate: bed presets, the orientation that needs the least support, the
 largest size that fits, and the placement.
 
 Frames: the input mesh is in the fit's world frame (Z up, metres) or any frame in any unit; a
@@ -130,11 +130,13 @@ def hull_candidates(v: np.ndarray, hull_facets: int = 24) -> tuple[np.ndarray, n
     return v[hull.vertices], np.array(out)
 
 
-def choose_down(over: np.ndarray, contact: np.ndarray, total_area: float) -> int:
-    """The candidate with the least overhang; among those within 0.5% of the surface of it, the
-    one with the most contact (the widest low face). Areas (c,) each, ``total_area`` the mesh's."""
-    near = over <= over.min() + 0.005 * total_area
-    return int(np.flatnonzero(near)[np.argmax(contact[near])])
+def choose_down(over: np.ndarray, contact: np.ndarray, total_area: float, tie: float = 0.005) -> int:
+    """The candidate that needs the least support for what it stands on: the least overhang area
+    less contact area ((c,) each), so of two rests with equal overhang the widest low face wins,
+    and a wide face on the plate outweighs as much overhang elsewhere. Of those within ``tie`` of
+    the mesh's ``total_area`` of the least, the first: candidates come as it stands first."""
+    score = over - contact
+    return int(np.flatnonzero(score <= score.min() + tie * total_area)[0])
 
 
 def rotation_to_down(d: np.ndarray) -> np.ndarray:
@@ -207,19 +209,20 @@ class Placement:
 
 def plan_print(v: np.ndarray, f: np.ndarray, bed: Bed, print_size: float | None, upright_only: bool = False,
                margin_mm: float = MARGIN_MM, max_faces: int = 200_000) -> Placement:
-    """The world mesh ((n, 3) m, (m, 3) faces) on ``bed``: the orientation with the least
-    overhang (``upright_only``: as it stands, e.g. on its base plate), the turn about the vertical
-    that lets it be largest, and the scale for ``print_size`` (longest side, m; None: the largest
-    that fits). Areas are measured on every k-th face, at most ``max_faces`` (marching cubes
-    gives millions). A one-line error when ``print_size`` does not fit, naming the largest."""
+    """The world mesh ((n, 3) m, (m, 3) faces) on ``bed``: the orientation that needs the least
+    support (:func:`choose_down`; ``upright_only``: as it stands, e.g. on its base plate), the
+    turn about the vertical that lets it be largest, and the scale for ``print_size`` (longest
+    side, m; None: the largest that fits). Areas are measured on every k-th face, at most
+    ``max_faces`` (marching cubes gives millions). A one-line error when ``print_size`` does
+    not fit, naming the largest."""
     hull, downs = hull_candidates(v)
     if upright_only:
         downs = downs[:1]
     step = -(-len(f) // max_faces)
     used, fs = np.unique(f[::step], return_inverse=True)
     ext0 = float(np.ptp(hull, 0).max())
-    over, contact = support_areas(v[used], fs.reshape(-1, 3), downs, 1e-3 * ext0,    # the first layer at ~20 cm
-                                  lowest=(hull @ downs.T).max(0))
+    # on the plate: within 0.1% of the size, the first layer of a 20 cm print
+    over, contact = support_areas(v[used], fs.reshape(-1, 3), downs, 1e-3 * ext0, lowest=(hull @ downs.T).max(0))
     i = choose_down(over, contact, float(face_normals_areas(v[used], fs.reshape(-1, 3))[1].sum()))
     r0 = rotation_to_down(downs[i])
     yaw, mm_per_unit = fit_on_bed(hull @ r0.T, bed.usable(margin_mm))

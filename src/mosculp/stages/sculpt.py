@@ -3,7 +3,7 @@
 Steps: the chosen parts as closed surfaces (:mod:`~mosculp.sculpture.parts`); swept over the
 span and unioned part by part, chunk by chunk in time (:mod:`~mosculp.sculpture.union`);
 merged, cleaned and surfaced (:mod:`~mosculp.sculpture.voxel`); optionally on a base plate,
-turned to the least overhang, scaled to the print size (default: the largest that fits the
+turned to need the least support, scaled to the print size (default: the largest that fits the
 printer's bed), placed on the plate (:mod:`~mosculp.sculpture.printer`) and checked
 (:mod:`~mosculp.sculpture.printable`); written (:mod:`~mosculp.sculpture.export`),
 ``sculpture.json`` last.
@@ -28,7 +28,8 @@ from ..progress import Progress, as_progress
 from ..sculpture.export import write_collection, write_display, write_print_files, write_view_file
 from ..sculpture.mesh import closed_by_position, simplify
 from ..sculpture.parts import ATOMIC_NAMES, PartSet, resolve
-from ..sculpture.printable import add_base, base_thickness, print_summary, print_warnings
+from ..sculpture.printable import (PART_MM, add_base, base_thickness, print_summary, print_warnings,
+                                   separate_pinches)
 from ..sculpture.printer import MARGIN_MM, Bed, Placement, bed_of, fit_on_bed, place_on_bed, plan_print, \
     plate_summary
 from ..sculpture.union import SweptParts, merge_parts, part_surfaces, sweep_parts
@@ -166,24 +167,27 @@ def _base_scale(lo: np.ndarray, hi: np.ndarray, config: SculptConfig) -> float:
         return config.print_size * 1000 / float((hi - lo).max())
     blo, bhi = lo - [0.01, 0.01, 0.0], hi + [0.01, 0.01, 0.0]
     blo[2] = min(blo[2], 0.0)
-    corners = np.array([[x, y, z] for x in (blo[0], bhi[0]) for y in (blo[1], bhi[1]) for z in (blo[2], bhi[2])])
+    corners = np.array(np.meshgrid(*zip(blo, bhi), indexing="ij")).reshape(3, -1).T     # the box's 8 corners
     return fit_on_bed(corners, bed_of(config.printer, config.bed).usable(MARGIN_MM))[1]
 
 
 def _on_plate(v: np.ndarray, f: np.ndarray, plan: Placement, bed: Bed, simplify_mm: float):
     """The world surface ((n, 3) m, (m, 3) faces) turned, scaled, simplified (``simplify_mm``) and
-    placed on the plate -> ((k, 3) mm, (l, 3) faces, (3,) mm translation after the turn and scale)."""
+    placed on the plate -> ((k, 3) mm at float32 positions, as an STL stores them; (l, 3) faces;
+    (3,) mm translation after the turn and scale). Where two sheets of the surface touch at a
+    point they are parted by :data:`PART_MM`, so the STL stays closed once read back."""
     p, t = place_on_bed((v @ plan.rotation.T) * plan.mm_per_m, bed)
+    p = separate_pinches(p, f, PART_MM)
     if simplify_mm > 0:
         p, f = simplify(p, f, simplify_mm)
         drop = np.array([0.0, 0.0, p[:, 2].min()])        # simplifying may take out the lowest vertex
         if drop[2] != 0 and closed_by_position(p - drop, f):
             p, t = p - drop, t - drop
-    return p, f, t
+    return p.astype(np.float32).astype(np.float64), f, t     # normals from what the file holds
 
 
 def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: VoxelGrid, config: SculptConfig):
-    """Turn the surface to the least overhang, scale it to the print size, simplify it, place it
+    """Turn the surface to need the least support, scale it to the print size, simplify it, place it
     on the plate, write the print files, and check what was written (read back) -> (stats,
     {format: path}, seconds). A one-line error when the print size does not fit the bed."""
     import trimesh
