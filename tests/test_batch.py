@@ -27,12 +27,12 @@ def _batch(out: Path, clips: list[Path]) -> subprocess.Popen:
 
 
 def _stage_workers() -> list[int]:
-    """Pids of Ray workers running a stage task now (Ray titles them ``ray::_stage_task``)."""
+    """Pids of Ray workers running a stage task now (Ray titles them ``ray::stage_task``)."""
     pids = []
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
             try:
-                if (d / "cmdline").read_bytes().startswith(b"ray::_stage_task"):
+                if (d / "cmdline").read_bytes().startswith(b"ray::stage_task"):
                     pids.append(int(d.name))
             except OSError:
                 pass

@@ -19,8 +19,8 @@ from mosculp.config import SculptConfig
 from mosculp.errors import MosculpError
 from mosculp.sculpture.mesh import union_manifold
 from mosculp.sculpture.printable import PART_MM, separate_pinches
-from mosculp.sculpture.printer import (PRINTERS, bed_of, choose_down, hull_candidates, plan_print,
-                                       support_areas)
+from mosculp.sculpture.printer import (MIN_FOOT_MM2, PRINTERS, bed_of, choose_down, contact_areas,
+                                       hull_candidates, plan_print, support_areas)
 from mosculp.stages import sculpt as sculpt_stage
 from mosculp.workdir import WorkDir
 
@@ -117,6 +117,7 @@ def test_mushroom_stands_on_its_cap():
     for j, d in enumerate(downs):                                  # every candidate, by trimesh
         o, c = _independent_overhang(_rested(v, f, d), 0.01)
         assert (o, c) == (pytest.approx(over[j], rel=1e-6, abs=1e-6), pytest.approx(contact[j], rel=1e-6, abs=1e-6))
+    assert contact_areas(v, f, downs, 0.01) == pytest.approx(contact, rel=1e-6, abs=1e-6)
     sphere = trimesh.creation.icosphere(4).vertices                # 2562 directions: none beats it
     o, c = support_areas(v, f, sphere, 0.01)
     assert o.min() >= over[i] - 1e-6 and (o - c).min() >= over[i] - contact[i] - 1e-6
@@ -141,6 +142,14 @@ def test_l_shape_lies_on_its_widest_face():
     assert brute[upside][0] == pytest.approx(1600, rel=1e-6)
     up = plan_print(v / 1000, f, bed_of("ender-3"), None, upright_only=True)     # as it stands, turned about z only
     assert up.down == pytest.approx([0, 0, -1]) and up.rotation[2] == pytest.approx([0, 0, 1])
+
+
+def test_choice_weighs_overhang_against_contact_and_needs_a_foot():
+    over, contact = np.array([60.0, 10.0, 30.0, 12.0]), np.array([40.0, 0.0, 5.0, 0.0])   # less: 20, 10, 25, 12
+    assert choose_down(over, contact, 1000.0, tie=0.0) == 1             # the least support, on a point
+    assert choose_down(over, contact, 1000.0, contact >= 2, tie=0.0) == 0      # a foot is required
+    assert choose_down(over, contact, 1000.0, np.array([False] * 4), tie=0.0) == 1   # none has one: all may
+    assert choose_down(over, contact, 1000.0, tie=0.011) == 0           # within the tie, the first (as it stands)
 
 
 def test_sheets_touching_along_an_edge_are_parted_for_the_stl(tmp_path):
@@ -173,6 +182,7 @@ def test_default_print_fits_the_default_bed(default_print):
     assert stl.is_watertight and pr["watertight"] and pr["pieces"] == 1 and pr["fits_bed"]
     assert pr["longest_side_mm"] == pytest.approx(stl.extents.max(), abs=1e-3)
     assert pr["largest_fit_mm"] == pytest.approx(pr["longest_side_mm"], abs=0.2)
+    assert pr["contact_area_mm2"] >= MIN_FOOT_MM2                        # a first layer to print
     print(f"default print: {np.round(stl.extents, 1)} mm, overhang {pr['overhang_area_mm2']:.0f} mm^2, "
           f"contact {pr['contact_area_mm2']:.1f} mm^2, down (world) {np.round(pr['orientation']['down_world'], 3)}")
 
@@ -234,8 +244,8 @@ def test_a_print_that_cannot_fit_is_refused_naming_the_largest(tmp_path, body):
     msg = str(e.value)
     largest = float(re.search(r"the largest that fits is (\d+\.\d) cm", msg).group(1))
     assert "\n" not in msg and "Formlabs Form 3" in msg and "--print-size 30 cm" in msg
-    assert largest == pytest.approx(fitted["largest_fit_mm"] / 10, abs=0.1)      # rounded down to a mm
-    assert largest <= fitted["largest_fit_mm"] / 10 and fitted["longest_side_mm"] < 180 + 0.1
+    assert largest >= math.floor(fitted["largest_fit_mm"]) / 10                  # at least the default's size
+    assert fitted["longest_side_mm"] < 180 + 0.1
     st = sculpt_stage.run(WorkDir(tmp_path), SculptConfig(printer="form-3", print_size=largest / 100,
                                                           formats=("stl",), **SMALL), body=body).stats["print"]
     stl = trimesh.load(tmp_path / "sculpture" / "sculpture.stl", force="mesh")

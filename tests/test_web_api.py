@@ -107,7 +107,8 @@ def test_downloads(finished):
         assert sum(1 for _ in c.decode(video=0)) == 48
     stl = trimesh.load(io.BytesIO(fetch("sculpture.stl")), file_type="stl")
     assert stl.is_watertight and stl.volume > 0
-    assert max(stl.extents) == pytest.approx(300.0, abs=0.5)  # mm: the print size
+    room = np.array([210.0, 210.0, 245.0])                   # mm: the default bed (Ender-3) less its margins
+    assert (stl.extents <= room + 0.5).all() and (stl.extents / room).max() == pytest.approx(1, abs=3e-3)
     m3 = trimesh.load(io.BytesIO(fetch("sculpture.3mf")), file_type="3mf", force="mesh")
     assert abs(m3.volume - stl.volume) / stl.volume < 0.01
     glb = trimesh.load(io.BytesIO(fetch("sculpture.glb")), file_type="glb")

@@ -111,7 +111,9 @@ def test_three_windows(page):
     with pg.expect_download() as dl:
         pg.click("#files a[download='sculpture.stl']")
     stl = trimesh.load(io.BytesIO(Path(dl.value.path()).read_bytes()), file_type="stl")
-    assert stl.is_watertight and max(stl.extents) == pytest.approx(300.0, abs=0.5)
+    assert stl.is_watertight
+    room = np.array([210.0, 210.0, 245.0])                   # mm: the default bed (Ender-3) less its margins
+    assert (stl.extents <= room + 0.5).all() and (stl.extents / room).max() == pytest.approx(1, abs=3e-3)
 
     # 2D keypoint window: drag a joint, mark a frame correct, Done re-runs the HMM
     pg.wait_for_function("window.mosculp.kp && window.mosculp.img", timeout=0)

@@ -50,6 +50,7 @@ DEFAULT_PRINTER = "ender-3"           # the smallest of the common desktop FDM b
 MARGIN_MM = 5.0                       # clear of the plate's edges and clips, and of the gantry at the top
 OVERHANG_DEG = 45.0                   # steeper than this from below needs support (the FDM rule of thumb)
 CONTACT_MM = 0.2                      # within the first layer: the face lies on the plate
+MIN_FOOT_MM2 = 2.0                    # PrusaSlicer finds no first layer under a foot of ~0.3 mm^2: 6x that
 YAW_STEP_DEG = 1.0
 
 
@@ -90,19 +91,40 @@ def support_areas(v: np.ndarray, f: np.ndarray, downs: np.ndarray, contact_tol: 
     resting with that direction towards the plate -> ((c,) overhang area, (c,) contact area).
     Overhang: faces whose outward normal is within ``overhang_deg`` of straight down and that do
     not lie on the plate; contact: those that do (every vertex within ``contact_tol``, vertex
-    units, of the plate). ``lowest`` (c,): the plate's height along each direction, when the
-    faces are a sample and may miss the lowest vertex (default: the vertices' own)."""
+    units, of the plate; a number or one per direction). ``lowest`` (c,): the plate's height
+    along each direction, when the faces are a sample and may miss the lowest vertex (default:
+    the vertices' own)."""
     n, a = face_normals_areas(v, f)
     lim = math.cos(math.radians(overhang_deg))
+    tol = np.broadcast_to(np.asarray(contact_tol, float), (len(downs),))
     over, contact = np.zeros(len(downs)), np.zeros(len(downs))
     for i, d in enumerate(np.asarray(downs, float)):
         down = n @ d > lim
         h = v @ d
         plate = h.max() if lowest is None else lowest[i]
-        on_plate = (plate - h)[f[down]].max(1) <= contact_tol      # height above the plate
+        on_plate = (plate - h)[f[down]].max(1) <= tol[i]           # height above the plate
         contact[i] = a[down][on_plate].sum()
         over[i] = a[down][~on_plate].sum()
     return over, contact
+
+
+def contact_areas(v: np.ndarray, f: np.ndarray, downs: np.ndarray, contact_tol,
+                  overhang_deg: float = OVERHANG_DEG) -> np.ndarray:
+    """:func:`support_areas`'s contact alone -> (c,), on every face but cheaply: only the faces
+    whose centre lies within ``contact_tol`` (a number or (c,)) of the plate are looked at."""
+    tol = np.broadcast_to(np.asarray(contact_tol, float), (len(downs),))
+    lim = math.cos(math.radians(overhang_deg))
+    centre = v.astype(np.float32)[f].mean(1)
+    out = np.zeros(len(downs))
+    for i, d in enumerate(np.asarray(downs, float)):
+        h = v @ d
+        plate = h.max()
+        near = f[centre @ d.astype(np.float32) >= plate - tol[i] - 1e-6 * abs(plate)]   # float32 slack
+        low = near[(plate - h[near]).max(1) <= tol[i]]
+        if len(low):
+            n, a = face_normals_areas(v, low)
+            out[i] = a[n @ d > lim].sum()
+    return out
 
 
 def hull_candidates(v: np.ndarray, hull_facets: int = 24) -> tuple[np.ndarray, np.ndarray]:
@@ -130,12 +152,16 @@ def hull_candidates(v: np.ndarray, hull_facets: int = 24) -> tuple[np.ndarray, n
     return v[hull.vertices], np.array(out)
 
 
-def choose_down(over: np.ndarray, contact: np.ndarray, total_area: float, tie: float = 0.005) -> int:
+def choose_down(over: np.ndarray, contact: np.ndarray, total_area: float, allowed: np.ndarray | None = None,
+                tie: float = 0.005) -> int:
     """The candidate that needs the least support for what it stands on: the least overhang area
     less contact area ((c,) each), so of two rests with equal overhang the widest low face wins,
     and a wide face on the plate outweighs as much overhang elsewhere. Of those within ``tie`` of
-    the mesh's ``total_area`` of the least, the first: candidates come as it stands first."""
+    the mesh's ``total_area`` of the least, the first: candidates come as it stands first. Only
+    ``allowed`` (c,) bool ones, when given and any is."""
     score = over - contact
+    if allowed is not None and allowed.any():
+        score = np.where(allowed, score, np.inf)
     return int(np.flatnonzero(score <= score.min() + tie * total_area)[0])
 
 
@@ -207,35 +233,49 @@ class Placement:
                 "translation_mm": [float(x) for x in translation_mm], "candidates": self.candidates}
 
 
+def candidate_fits(hull: np.ndarray, downs: np.ndarray, room_mm: np.ndarray) -> tuple[np.ndarray, ...]:
+    """For each of ``downs`` (c, 3), the hull ((k, 3) world m) resting on it: ((c,) turn about
+    the vertical, degrees; (c,) largest scale that fits ``room_mm``, mm per m; (c,) longest side
+    of the turned box, m)."""
+    out = np.zeros((3, len(downs)))
+    for i, d in enumerate(downs):
+        r0 = rotation_to_down(d)
+        yaw, scale = fit_on_bed(hull @ r0.T, room_mm)
+        out[:, i] = yaw, scale, np.ptp(hull @ (rot_z(yaw) @ r0).T, 0).max()
+    return out[0], out[1], out[2]
+
+
 def plan_print(v: np.ndarray, f: np.ndarray, bed: Bed, print_size: float | None, upright_only: bool = False,
                margin_mm: float = MARGIN_MM, max_faces: int = 200_000) -> Placement:
     """The world mesh ((n, 3) m, (m, 3) faces) on ``bed``: the orientation that needs the least
-    support (:func:`choose_down`; ``upright_only``: as it stands, e.g. on its base plate), the
-    turn about the vertical that lets it be largest, and the scale for ``print_size`` (longest
-    side, m; None: the largest that fits). Areas are measured on every k-th face, at most
-    ``max_faces`` (marching cubes gives millions). A one-line error when ``print_size`` does
-    not fit, naming the largest."""
+    support (:func:`choose_down`) among those where ``print_size`` (longest side, m; None: the
+    largest that fits) fits and that stand on a foot of :data:`MIN_FOOT_MM2` at least (when
+    any does), turned about the vertical so it can be largest. ``upright_only``: as it stands
+    (e.g. on its base plate). Overhangs are summed over every k-th face, at most ``max_faces``
+    (marching cubes gives millions). A one-line error when ``print_size`` fits no way, naming
+    the largest that does."""
     hull, downs = hull_candidates(v)
-    if upright_only:
-        downs = downs[:1]
-    step = -(-len(f) // max_faces)
-    used, fs = np.unique(f[::step], return_inverse=True)
-    ext0 = float(np.ptp(hull, 0).max())
-    # on the plate: within 0.1% of the size, the first layer of a 20 cm print
-    over, contact = support_areas(v[used], fs.reshape(-1, 3), downs, 1e-3 * ext0, lowest=(hull @ downs.T).max(0))
-    i = choose_down(over, contact, float(face_normals_areas(v[used], fs.reshape(-1, 3))[1].sum()))
-    r0 = rotation_to_down(downs[i])
-    yaw, mm_per_unit = fit_on_bed(hull @ r0.T, bed.usable(margin_mm))
-    rot = rot_z(yaw) @ r0
-    longest = float(np.ptp(hull @ rot.T, 0).max())
-    largest = mm_per_unit * longest / 1000
-    if print_size is not None and print_size > largest * (1 + 1e-9):
+    downs = downs[:1] if upright_only else downs
+    yaw, fit_scale, longest = candidate_fits(hull, downs, bed.usable(margin_mm))
+    largest = fit_scale * longest / 1000                                       # m, per candidate
+    fits = np.ones(len(downs), bool) if print_size is None else print_size <= largest * (1 + 1e-9)
+    if not fits.any():
         raise MosculpError(f"--print-size {print_size * 100:g} cm does not fit the {bed.name} bed "
                            f"({bed.mm[0]:g}x{bed.mm[1]:g}x{bed.mm[2]:g} mm, {margin_mm:g} mm margin): "
-                           f"the largest that fits is {math.floor(largest * 1000 + 1e-6) / 10:.1f} cm")
-    size = largest if print_size is None else print_size
-    return Placement(rot, downs[i], yaw, size * 1000 / longest, largest, float(over[i]) * step,
-                     float(contact[i]) * step, len(downs))
+                           f"the largest that fits is {math.floor(largest.max() * 1000 + 1e-6) / 10:.1f} cm")
+    scale = fit_scale if print_size is None else print_size * 1000 / longest   # mm per m
+    step = -(-len(f) // max_faces)
+    used, fs = np.unique(f[::step], return_inverse=True)
+    fs = fs.reshape(-1, 3)
+    over = support_areas(v[used], fs, downs, CONTACT_MM / scale, lowest=(hull @ downs.T).max(0))[0] * step
+    contact = contact_areas(v, f, downs, CONTACT_MM / scale)
+    allowed = fits & (contact * scale ** 2 >= MIN_FOOT_MM2)
+    if not allowed.any():                                         # no foot where it fits: the widest there is
+        allowed = fits & (contact == contact[fits].max())
+    i = choose_down(over, contact, float(face_normals_areas(v[used], fs)[1].sum()) * step, allowed)
+    rot = rot_z(yaw[i]) @ rotation_to_down(downs[i])
+    return Placement(rot, downs[i], float(yaw[i]), float(scale[i]), float(largest[i]), float(over[i]),
+                     float(contact[i]), len(downs))
 
 
 def place_on_bed(p: np.ndarray, bed: Bed) -> tuple[np.ndarray, np.ndarray]:
