@@ -11,6 +11,8 @@ import zipfile
 
 import numpy as np
 import pytest
+
+from mosculp.testing.bodies import carried_fit
 import trimesh
 
 from mosculp.body.fit import BodyFit, Camera
@@ -28,19 +30,7 @@ COS45 = math.cos(math.radians(45))
 
 
 def _walking_fit(T=3, metres=0.3, fps=30.0):
-    """A body standing still on the floor (world z = 0) while carried ``metres`` along x over T
-    frames (as tests/test_sculpture.py's, lifted onto the floor)."""
-    tr = np.zeros((T, 3), np.float32)
-    tr[:, 0] = np.linspace(0, metres, T)
-    tr[:, 1] = -0.869                                       # camera y down: the soles at world z = 0
-    tr[:, 2] = 4.0
-    pose = np.zeros((T, len(FREE_BONES), 3), np.float32)
-    pose[:, 0] = (np.pi / 2, 0, 0)                          # upright in camera axes
-    wfc = np.eye(4)
-    wfc[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]         # world Z up = camera -y
-    return BodyFit(np.full(6, 0.5, np.float32), pose, tr, np.zeros((T, 23, 3), np.float32),
-                   np.zeros((T, 33, 2), np.float32), np.ones(T, bool), Camera.default(1280, 720),
-                   np.array([0, -1.0, 0, 0]), wfc, fps)
+    return carried_fit(T=T, metres=metres, fps=fps, camera_y=-0.869)
 
 
 SMALL = dict(parts="all", detail=0.008, collection=0)          # a whole body, cheaply

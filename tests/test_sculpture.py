@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from mosculp.testing.bodies import carried_fit
 import torch
 import trimesh
 
@@ -95,17 +97,7 @@ def test_compiled_union_equals_the_numpy_one(body, parts):
 
 
 def _moving_fit(T=5, metres=1.0, fps=30.0):
-    """A body standing still while translated ``metres`` along x over T frames at ``fps``."""
-    tr = np.zeros((T, 3), np.float32)
-    tr[:, 0] = np.linspace(0, metres, T)
-    tr[:, 2] = 4.0
-    pose = np.zeros((T, len(FREE_BONES), 3), np.float32)
-    pose[:, 0] = (np.pi / 2, 0, 0)                          # upright in camera axes
-    wfc = np.eye(4)
-    wfc[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]         # world Z up = camera -y
-    return BodyFit(np.full(6, 0.5, np.float32), pose, tr, np.zeros((T, 23, 3), np.float32),
-                   np.zeros((T, 33, 2), np.float32), np.ones(T, bool), Camera.default(1280, 720),
-                   np.array([0, -1.0, 0, 0]), wfc, fps)
+    return carried_fit(T=T, metres=metres, fps=fps)
 
 
 def _sculpt(wd, body, **config) -> SculptResult:
