@@ -3,7 +3,7 @@ and on a turntable.
 
 Reads the work folder (``body.npz``, ``detections.npz``, ``track.json`` for the video,
 ``sculpture/display.npz`` and ``sculpture.json``) through a :class:`~mosculp.render.scene.Scene`;
-writes ``WORKDIR/render/``: the requested outputs of :mod:`mosculp.render.outputs` (``still.png``
+writes ``WORKDIR/render/``: the requested outputs of :mod:`mosculp.render.outputs` and :mod:`~mosculp.render.views` (``still.png``
 with ``still_layers.npz``, ``growing.mp4``, ``scene.png``, ``turntable.mp4``) and ``render.json``
 (:class:`RenderResult`: size, style, each output's figures, timings, settings).
 """
@@ -17,6 +17,7 @@ from ..config import RenderConfig
 from ..errors import MosculpError
 from ..progress import Progress, as_progress
 from ..render.outputs import OUTPUT_FUNCTIONS
+from ..render.views import VIEW_FUNCTIONS
 from ..render.scene import Scene
 from ..workdir import WorkDir, as_workdir
 
@@ -80,7 +81,7 @@ def run(workdir: WorkDir, config: RenderConfig = RenderConfig(), progress: Progr
     times: dict = {}
     outputs: dict = {}
     try:
-        for name, fn in OUTPUT_FUNCTIONS.items():
+        for name, fn in {**OUTPUT_FUNCTIONS, **VIEW_FUNCTIONS}.items():
             if name in config.outputs:
                 n = sc.frames_span[1] - sc.frames_span[0] + 1 if name == "video" else 0
                 prog.phase(f"render: {name}", n or None)
