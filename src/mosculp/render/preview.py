@@ -16,7 +16,7 @@ What is cached (at construction, from the fitted camera at output size):
   synthetic floor and wall (sparse visibilities);
 - the clean plate, and for every keyframe count in ``keyframe_counts`` the keyframe people
   (video pixels and depth refined to the mask, cropped to the person);
-- the synthetic backdrop's G-buffer (floor and wall of ``outputs.scene``).
+- the synthetic backdrop's G-buffer (floor and wall of ``views.scene``).
 
 What each style recomputes (numpy, plus one full-screen GL pass):
 
@@ -37,7 +37,7 @@ Approximations (exact for the default style up to the shadow products, see below
   sculpture) the pixel shows what is behind, so cut ends look hollow; resolution one time bin;
 - keyframe people are the still's frames (``linspace`` over the whole sculpture), those
   outside the span dropped;
-- ``background="scene"``: floor and wall lit and shadowed like ``outputs.scene`` but without the
+- ``background="scene"``: floor and wall lit and shadowed like ``views.scene`` but without the
   floor's reflection, with the keyframe people as the video's cut-outs (not lit 3D bodies);
 - the "original" material costs, on first use, the colour cast of :meth:`Scene.display_colours` (seconds).
 """
@@ -258,7 +258,7 @@ class Preview:
         return m.vertices, m.normals, m.faces
 
     def _backdrop(self):
-        """Floor and wall of ``outputs.scene`` (the same quads)."""
+        """Floor and wall of ``views.scene`` (the same quads)."""
         quads = self.sc.backdrop_quads()
         return [(m.vertices, m.normals, m.faces) for m in quads], [ID_FLOOR, ID_WALL]
 
