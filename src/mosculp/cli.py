@@ -309,7 +309,10 @@ def serve_options() -> tuple[Option, ...]:
             Option("--max-upload-mb", "max_upload_mb", type=float, help="largest upload, MB"),
             Option("--device", "device", help="fit and render device: cpu, cuda or auto"),
             Option("--render-size", "render_size", type=_size,
-                   help="longest side of each job's renders and previews, px (smaller is faster)"))
+                   help="longest side of each job's renders and previews, px (smaller is faster)"),
+            Option("--allow-host", "allow_hosts", csv=True, help="other host names the page may be opened as, comma-separated"),
+            Option("--token", "token", help="a secret every request must carry (printed in the address)"),
+            Option("--body-timeout", "body_timeout_s", type=float, help="cut request bodies that stall this long, s"))
 
 
 def _command(sub, name: str, helptext: str, func, options, base, positional=(), quiet="no progress output"):

@@ -14,6 +14,7 @@ import ast
 import dataclasses
 import functools
 import inspect
+import math
 from dataclasses import dataclass, field
 
 from .errors import MosculpError
@@ -301,7 +302,7 @@ class RenderConfig:
     keyframes: int = 4
     """copies of the person in the still"""
     size: int = 1280
-    """longest side of the images and the growing video, px"""
+    """longest side of the still, the scene and the growing video, px (a smaller video is upscaled to it)"""
     outputs: tuple[str, ...] = OUTPUTS
     """any of still, video, scene, turntable"""
     video_tol: float = 0.02
@@ -486,7 +487,8 @@ class Style:
             mats = parse_materials(s["materials"], mats)
         return cls(parts=_shown_parts(s.get("parts"), parts), materials=tuple(mats.items()),
                    lights=parse_lights(s.get("lights", cfg.lights)),
-                   specular=bool(s.get("specular", cfg.specular)), shadows=bool(s.get("shadows", cfg.shadows)),
+                   specular=_flag("specular", s.get("specular", cfg.specular)),
+                   shadows=_flag("shadows", s.get("shadows", cfg.shadows)),
                    transparency=_number(s.get("transparency", cfg.transparency)),
                    keyframes=_keyframes(s.get("keyframes", cfg.keyframes), max_keyframes),
                    background=s.get("background", "video"), span=_span(s.get("span"), span))
@@ -557,11 +559,19 @@ def _shown_parts(given, available) -> tuple[str, ...]:
 
 
 def _number(value) -> float:
-    """A style's transparency as a float; a one-line error when it is not a number."""
+    """A style's transparency as a finite float; a one-line error when it is not a number."""
     try:
-        return float(value)
-    except (TypeError, ValueError):
+        x = float(value)
+    except (TypeError, ValueError, OverflowError):
         raise MosculpError(f"transparency: {value!r}: give a number 0-0.8") from None
+    _check(not isinstance(value, bool) and math.isfinite(x), f"transparency: {value!r}: give a number 0-0.8")
+    return x
+
+
+def _flag(name: str, value) -> bool:
+    """A style's on/off setting: true or false, nothing else (``"no"`` is not off by accident)."""
+    _check(isinstance(value, bool), f"{name}: {value!r}: give true or false")
+    return bool(value)
 
 
 def _keyframes(value, most: int | None) -> int:

@@ -32,6 +32,7 @@ from fastapi import FastAPI
 from ..workdir import STAGES
 from . import api_errors
 from .config import ServeConfig
+from .guard import Guard, Policy
 from .routes import ROUTERS
 from .routes.pages import mount_static
 from .services import Services
@@ -46,8 +47,11 @@ def create_app(config: ServeConfig | None = None) -> FastAPI:
         services.worker.start()
         yield
 
-    app = FastAPI(title="mosculp", lifespan=lifespan)
+    app = FastAPI(title="mosculp", lifespan=lifespan, docs_url=None, redoc_url=None,
+                  openapi_url="/api/openapi.json")           # no docs pages: they load from a CDN
     app.state.services = services
+    cfg = services.config
+    app.add_middleware(Guard, policy=Policy.of(cfg.host, cfg.allow_hosts, cfg.token, cfg.body_timeout_s))
     api_errors.install(app)
     for router in ROUTERS:
         app.include_router(router)
@@ -59,7 +63,11 @@ def serve(config: ServeConfig) -> None:
     """Run the app with uvicorn until interrupted."""
     import uvicorn
     config = dataclasses.replace(config, data=Path(config.data).resolve())
-    print(f"mosculp serve: http://{config.host}:{config.port}/ (data in {config.data})", flush=True)
+    query = f"?token={config.token}" if config.token else ""
+    print(f"mosculp serve: http://{config.host}:{config.port}/{query} (data in {config.data})", flush=True)
+    if not config.loopback:
+        print(f"mosculp serve: warning: listening on {config.host}: other machines can reach this server"
+              + ("" if config.token else "; it has no accounts: give --token SECRET"), flush=True)
     uvicorn.run(create_app(config), host=config.host, port=config.port, log_level="warning")
 
 

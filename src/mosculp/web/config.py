@@ -31,6 +31,12 @@ class ServeConfig:
     """longest side of each job's renders and previews, px"""
     three_dir: Path = field(default_factory=_default_three_dir)
     """the npm ``three`` package, served at /vendor/three"""
+    allow_hosts: tuple[str, ...] = ()
+    """host names served besides the loopback names and ``host`` (the Host header is checked)"""
+    token: str | None = None
+    """a secret every request must carry (for a server other machines can reach)"""
+    body_timeout_s: float = 30.0
+    """a request body that sends nothing for this long is cut, s"""
 
     def __post_init__(self):
         if not 0 < self.port < 65536:
@@ -38,6 +44,15 @@ class ServeConfig:
         if self.max_upload_mb <= 0:
             raise MosculpError(f"--max-upload-mb {self.max_upload_mb}: give a positive size")
         check_device("--device", self.device)
+        if not self.body_timeout_s > 0:
+            raise MosculpError(f"--body-timeout {self.body_timeout_s}: give a positive number of seconds")
+        if self.token is not None and len(self.token) < 8:
+            raise MosculpError("--token: give at least 8 characters")
+
+    @property
+    def loopback(self) -> bool:
+        """Whether only this machine can reach the server."""
+        return self.host in ("127.0.0.1", "localhost", "::1") or self.host.startswith("127.")
 
     @property
     def max_upload_bytes(self) -> int:

@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -44,6 +45,8 @@ class ServerProcess:
             try:
                 with urllib.request.urlopen(self.url + "/api/jobs", timeout=2) as r:
                     json.load(r)
+                return
+            except urllib.error.HTTPError:       # it answers, with a refusal (a server that needs its token)
                 return
             except OSError:
                 if time.monotonic() > t_end:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from fastapi import APIRouter
-from pydantic import BaseModel, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, field_validator, model_validator
 
 from ...keypoints.skeleton import JOINT_NAMES
 from ..api_errors import ApiError
@@ -18,7 +18,10 @@ router = APIRouter(prefix="/api/jobs/{job_id}")
 class Correction(BaseModel):
     """One edit of frame ``frame`` (0-based within the job's span): ``all_correct`` clamps every
     joint where it is; ``joint`` with ``x``, ``y`` (video px) clamps that joint there; ``clear``
-    drops the frame's corrections. A body with only ``frame`` records an empty correction."""
+    drops the frame's corrections. A body with only ``frame`` records an empty correction.
+    Strict: unknown keys, strings for numbers and non-finite numbers are refused (400)."""
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
     frame: int
     all_correct: bool = False
     clear: bool = False
