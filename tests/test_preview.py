@@ -118,3 +118,20 @@ def test_where_the_sculpture_is_nearer_it_shows_its_material(preview):
     blue = tarp[..., 2] - tarp[..., 0]
     assert (blue[s_near] > 20).mean() > 0.95
     assert np.abs(marble[..., 2] - marble[..., 0])[s_near].mean() < 15
+
+
+def test_server_keeps_previews_of_the_last_jobs_only(workdir, tmp_path):
+    """Issue 26 row 5: the server's previews are kept for the ``keep`` jobs viewed last; older
+    ones are released (each holds a few hundred MB at 1280 px)."""
+    from mosculp.web.styles import Previews
+    pv = Previews(size=640, device="cpu", keep=2)
+    jobs = {}
+    for k in "abc":
+        jobs[k] = tmp_path / k
+        shutil.copytree(workdir, jobs[k])
+    for k in ("a", "b", "a", "c"):
+        img = pv.submit(k, jobs[k], {}).result()
+        assert img.ndim == 3
+    assert pv._pool.submit(pv.held).result() == ["a", "c"]     # b, viewed least recently, went
+    pv.forget("a")
+    assert pv._pool.submit(pv.held).result() == ["c"]

@@ -22,6 +22,7 @@ The shared state (store, worker, preview renderers, settings) is one
 """
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 
 from contextlib import asynccontextmanager
@@ -33,6 +34,7 @@ from ..workdir import STAGES
 from . import api_errors
 from .config import ServeConfig
 from .guard import Guard, Policy
+from .jobs import DataLock
 from .routes import ROUTERS
 from .routes.pages import mount_static
 from .services import Services
@@ -46,6 +48,7 @@ def create_app(config: ServeConfig | None = None) -> FastAPI:
     async def lifespan(app):
         services.worker.start()
         yield
+        await asyncio.to_thread(services.worker.stop)     # the running job is queued again for the next start
 
     app = FastAPI(title="mosculp", lifespan=lifespan, docs_url=None, redoc_url=None,
                   openapi_url="/api/openapi.json")           # no docs pages: they load from a CDN
@@ -68,7 +71,9 @@ def serve(config: ServeConfig) -> None:
     if not config.loopback:
         print(f"mosculp serve: warning: listening on {config.host}: other machines can reach this server"
               + ("" if config.token else "; it has no accounts: give --token SECRET"), flush=True)
-    uvicorn.run(create_app(config), host=config.host, port=config.port, log_level="warning")
+    with DataLock(config.data):
+        uvicorn.run(create_app(config), host=config.host, port=config.port, log_level="warning",
+                    timeout_graceful_shutdown=5)
 
 
 __all__ = ["create_app", "serve", "STAGES"]

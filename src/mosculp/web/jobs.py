@@ -89,6 +89,40 @@ class Job:
                 "stage": next((s for s in STAGES if self.stages[s]["state"] == "running"), None)}
 
 
+class DataLock:
+    """One server per data folder: an exclusive ``flock`` on ``DATA/server.lock`` for as long as
+    the ``with`` block runs; a second server gets a one-line :class:`MosculpError`."""
+
+    def __init__(self, data: Path):
+        self.path = Path(data) / "server.lock"
+        self._f = None
+
+    def __enter__(self) -> "DataLock":
+        import fcntl
+        import os
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        f = open(self.path, "a+")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.seek(0)
+            pid = f.read().strip() or "?"
+            f.close()
+            raise MosculpError(f"another mosculp serve (pid {pid}) is using {self.path.parent}: stop it, "
+                               f"or give this one another --data folder") from None
+        f.seek(0)
+        f.truncate()
+        f.write(str(os.getpid()))
+        f.flush()
+        self._f = f
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+
 class JobStore:
     """The jobs table (stdlib sqlite3, one connection guarded by a lock) and the job folders."""
 
@@ -137,6 +171,32 @@ class JobStore:
             rows = self._db.execute("SELECT * FROM jobs ORDER BY created").fetchall()
         return [self._decode(r) for r in rows]
 
+    def claim(self, job_id: str) -> bool:
+        """Mark a queued job running, atomically: False when it was not queued (another
+        claim, a deletion or a retry took it first)."""
+        with self._lock:
+            n = self._db.execute("UPDATE jobs SET status = 'running', updated = ? WHERE id = ? AND status = 'queued'",
+                                 (time.time(), job_id)).rowcount
+            self._db.commit()
+        return n == 1
+
+    def requeue(self, job_id: str) -> None:
+        """A job stopped before its end (server shutdown, a crash): queued again, its running
+        stage pending; the pipeline skips the stages it finished."""
+        job = self.get(job_id)
+        if job is None:
+            return
+        st = {s: dict(v, state="pending") if v["state"] in ("running", "failed") else v for s, v in job.stages.items()}
+        self.update(job_id, status="queued", stages=st, error=None)
+
+    def delete(self, job_id: str) -> None:
+        """The job's row and folder, gone."""
+        import shutil
+        with self._lock:
+            self._db.execute("DELETE FROM jobs WHERE id = ?", (job_id,))
+            self._db.commit()
+        shutil.rmtree(self.folder(job_id), ignore_errors=True)
+
     def update(self, job_id: str, **fields) -> None:
         enc = {k: json.dumps(v) if k in ("options", "stages", "corrections") else
                int(v) if k == "retrack" else v for k, v in fields.items()}
@@ -162,17 +222,23 @@ def _user_message(e: Exception, job: Job, store: JobStore) -> str:
 
 
 class Worker:
-    """The single thread that runs queued jobs, one at a time, each in its own process."""
+    """The single thread that runs queued jobs, one at a time, each in its own process (and
+    process group: a Ctrl-C meant for the server does not reach it)."""
 
     def __init__(self, store: JobStore, config: ServeConfig):
         self.store, self.config = store, config
-        self._queue: queue.Queue[str] = queue.Queue()
+        self._queue: queue.Queue[str | None] = queue.Queue()
         self._thread = threading.Thread(target=self._loop, name="mosculp-worker", daemon=True)
         self.current: str | None = None
+        self._proc = None
+        self._stopping = False
 
     def start(self) -> None:
-        """Re-queue unfinished jobs (oldest first), then start the thread."""
+        """Re-queue unfinished jobs (oldest first; a job left running by a killed server runs
+        again from its last finished stage), then start the thread."""
         for job in self.store.all():
+            if job.status == "running":
+                self.store.requeue(job.id)
             if job.status in ("queued", "running"):
                 self._queue.put(job.id)
         self._thread.start()
@@ -180,26 +246,55 @@ class Worker:
     def submit(self, job_id: str) -> None:
         self._queue.put(job_id)
 
+    def stop(self, timeout_s: float = 20.0) -> None:
+        """Server shutdown: end the running job's process group (SIGTERM, then SIGKILL after
+        ``timeout_s``) and queue that job again for the next start."""
+        import os
+        import signal
+        self._stopping = True
+        self._queue.put(None)
+        proc = self._proc
+        if proc is not None and proc.is_alive():
+            for sig in (signal.SIGTERM, signal.SIGKILL):
+                try:
+                    os.killpg(proc.pid, sig)
+                except (ProcessLookupError, PermissionError):
+                    break
+                proc.join(timeout_s)
+                if not proc.is_alive():
+                    break
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+
     def _loop(self) -> None:
         import multiprocessing as mp
         ctx = mp.get_context("spawn")
-        while True:
+        while not self._stopping:
             job_id = self._queue.get()
-            job = self.store.get(job_id)
-            if job is None or job.status not in ("queued", "running"):
+            if job_id is None or self._stopping:
+                break
+            if not self.store.claim(job_id):
                 continue
             self.current = job_id
             # Each job runs in a fresh process: the library forks workers (the HMM's joints), and a
             # fork of this many-threaded server can hang; a crash there also cannot take the server.
-            proc = ctx.Process(target=_job_process, args=(str(self.store.data), job_id, self.config),
-                               name=f"mosculp-job-{job_id}")
+            self._proc = proc = ctx.Process(target=_job_process, args=(str(self.store.data), job_id, self.config),
+                                            name=f"mosculp-job-{job_id}")
             proc.start()
             proc.join()
-            self.current = None
-            job = self.store.get(job_id)
-            if proc.exitcode != 0 and job is not None and job.status == "running":
-                self.store.update(job_id, status="failed",
-                                  error=f"internal error: the job's process ended with exit code {proc.exitcode}")
+            self._proc, self.current = None, None
+            self._after(job_id, proc.exitcode)
+
+    def _after(self, job_id: str, exitcode: int | None) -> None:
+        """A job's process ended: stopped by a shutdown -> queued again; died -> failed."""
+        job = self.store.get(job_id)
+        if job is None or job.status != "running":
+            return
+        if self._stopping:
+            self.store.requeue(job_id)
+        elif exitcode != 0:
+            self.store.update(job_id, status="failed",
+                              error=f"internal error: the job's process ended with exit code {exitcode}")
 
 
 def job_config(job: Job, config: ServeConfig) -> RunConfig:
@@ -215,7 +310,9 @@ def job_config(job: Job, config: ServeConfig) -> RunConfig:
 
 
 def _job_process(data: str, job_id: str, config: ServeConfig) -> None:
-    """The body of a job's process: run it, recording progress in the database."""
+    """The body of a job's process (a session of its own): run it, recording progress in the database."""
+    import os
+    os.setsid()
     _die_with_parent()
     store = JobStore(Path(data))
     job = store.get(job_id)
@@ -286,7 +383,7 @@ def run_job(store: JobStore, config: ServeConfig, job: Job) -> None:
     from .. import pipeline
     from ..progress import CallbackProgress
     board = StageBoard(store, job)
-    store.update(job.id, status="running", stages=board.stages, error=None)
+    store.update(job.id, status="running", stages=board.stages, error=None)    # (claimed by the worker)
     video, wd = store.video(job), WorkDir(store.workdir(job.id))
     progress = CallbackProgress(board.progress)
     try:

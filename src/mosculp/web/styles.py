@@ -46,13 +46,15 @@ def check_style(style: dict, workdir: Path) -> dict:
 
 class Previews:
     """One preview renderer per job, all owned by one thread (an OpenGL context belongs to the
-    thread that made it), built on a job's first style change and kept in memory."""
+    thread that made it), built on a job's first style change; the ``keep`` jobs viewed last
+    keep theirs (each holds ~200 MB of buffers at 1280 px), older ones are released."""
 
-    def __init__(self, size: int = 1280, device: str = "auto"):
+    def __init__(self, size: int = 1280, device: str = "auto", keep: int = 2):
+        from collections import OrderedDict
         from concurrent.futures import ThreadPoolExecutor
-        self.size, self.device = size, device
+        self.size, self.device, self.keep = size, device, max(1, keep)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mosculp-preview")
-        self._by_job: dict[str, object] = {}
+        self._by_job: OrderedDict[str, object] = OrderedDict()
         self._lock = threading.Lock()
         self.engine = None
 
@@ -62,13 +64,27 @@ class Previews:
 
     def forget(self, job_id: str) -> None:
         """Drop a job's renderer (its sculpture changed)."""
-        self._pool.submit(self._by_job.pop, job_id, None)
+        self._pool.submit(self._release, job_id)
+
+    def held(self) -> list[str]:
+        """The jobs whose renderers are in memory, least recently viewed first."""
+        return list(self._by_job)
+
+    def _release(self, job_id: str) -> None:
+        p = self._by_job.pop(job_id, None)
+        if p is not None:
+            p.release()
 
     def _image(self, job_id: str, workdir: Path, style: dict) -> np.ndarray:
         p = self._by_job.get(job_id)
         if p is None:
             from ..render.preview import Preview
+            while len(self._by_job) >= self.keep:
+                self._release(next(iter(self._by_job)))
+            import gc
+            gc.collect()
             p = Preview(workdir, device=self.device, size=self.size, keyframe_counts=(4,))   # others on first use
             self.engine = "preview"
             self._by_job[job_id] = p
+        self._by_job.move_to_end(job_id)
         return p.image(style)

@@ -1,5 +1,7 @@
-"""The jobs: ``GET /api/jobs`` (oldest first), ``GET /api/jobs/{id}``, and
-``GET /api/jobs/{id}/events`` (the same pushed as server-sent events until the job ends)."""
+"""The jobs: ``GET /api/jobs`` (oldest first), ``GET /api/jobs/{id}``,
+``GET /api/jobs/{id}/events`` (the same pushed as server-sent events until the job ends),
+``POST /api/jobs/{id}/retry`` (a failed job queued again: it resumes after its last finished
+stage) and ``DELETE /api/jobs/{id}`` (a job not running, with its folder)."""
 from __future__ import annotations
 
 import asyncio
@@ -8,6 +10,7 @@ import json
 from fastapi import APIRouter, Request
 from fastapi.responses import StreamingResponse
 
+from ..api_errors import ApiError
 from ..services import JobDep, Services, ServicesDep
 
 POLL_S = 0.3          # how often the event stream looks at the job
@@ -26,6 +29,26 @@ def list_jobs(services: ServicesDep):
 def get_job(job: JobDep, services: ServicesDep):
     """One job: state, stages, downloads."""
     return services.view(job)
+
+
+@router.post("/{job_id}/retry")
+def retry(job: JobDep, services: ServicesDep):
+    """Queue a failed job again; the pipeline skips the stages it finished."""
+    if job.status != "failed":
+        raise ApiError(409, f"only a failed job can be retried; this one is {job.status}")
+    services.store.requeue(job.id)
+    services.worker.submit(job.id)
+    return services.view(services.store.get(job.id))
+
+
+@router.delete("/{job_id}")
+def delete(job: JobDep, services: ServicesDep):
+    """Remove a job that is not running, and its folder (upload and results)."""
+    if job.status in ("queued", "running"):
+        raise ApiError(409, f"the job is {job.status}: wait for it to end before deleting it")
+    services.previews.forget(job.id)
+    services.store.delete(job.id)
+    return {"deleted": job.id}
 
 
 @router.get("/{job_id}/events")
