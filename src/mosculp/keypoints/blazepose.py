@@ -175,6 +175,20 @@ def roi_from_alignment(p0: np.ndarray, p1: np.ndarray, scale: float, score: floa
     return PersonROI(float(p0[0]), float(p0[1]), float(2 * np.hypot(*d) * scale), rotation, score)
 
 
+def detector_to_image(width: int, height: int, turn: float = 0.0) -> np.ndarray:
+    """``(2, 3)`` affine from the detector's input (0..224, continuous) to image px: the frame
+    letterboxed (aspect kept, padded evenly) into the square input and turned so that the
+    image direction ``turn`` degrees clockwise from up (image y points down) is the input's up.
+
+    The square is the frame's longest side about its centre, so a quarter turn keeps the whole
+    frame inside it."""
+    k = max(width, height) / DETECTOR_SIZE
+    c, s = math.cos(math.radians(turn)), math.sin(math.radians(turn))
+    a = k * np.array([[c, -s], [s, c]])
+    t = np.array([width / 2, height / 2]) - a @ np.array([DETECTOR_SIZE / 2, DETECTOR_SIZE / 2])
+    return np.concatenate([a, t[:, None]], 1)
+
+
 def warp(image: np.ndarray, to_image: np.ndarray, size: int) -> np.ndarray:
     """Sample ``image`` on a ``size x size`` grid whose continuous coords map to the image by ``to_image``."""
     import cv2
@@ -229,11 +243,15 @@ class BlazePose:
         self._lmk_out = {d["name"]: d["index"] for d in self._lmk.get_output_details()}
 
     # -- person detector ------------------------------------------------------
-    def detect_people(self, image: np.ndarray) -> list[PersonDetection]:
-        """All people in an RGB frame ``(H, W, 3) uint8``, sorted left to right."""
+    def detect_people(self, image: np.ndarray, turn: float = 0.0) -> list[PersonDetection]:
+        """All people in an RGB frame ``(H, W, 3) uint8``, sorted left to right.
+
+        ``turn`` (degrees): the detector sees the frame turned so that the image direction
+        ``turn`` degrees clockwise from up is its up (:func:`detector_to_image`): 180 shows it
+        an upside-down person upright. Boxes and keypoints are in the frame's own px either way.
+        """
         h, w = image.shape[:2]
-        k = max(w, h) / DETECTOR_SIZE  # letterbox: keep aspect ratio, pad evenly
-        to_image = np.array([[k, 0, w / 2 - k * DETECTOR_SIZE / 2], [0, k, h / 2 - k * DETECTOR_SIZE / 2]])
+        to_image = detector_to_image(w, h, turn)
         x = warp(image, to_image, DETECTOR_SIZE).astype(np.float32) / 127.5 - 1.0
         self._det.set_tensor(self._det_in, x[None])
         self._det.invoke()
@@ -258,7 +276,8 @@ class BlazePose:
             box = (boxes[group] * wts[:, None]).sum(0)
             kp = (kps[group] * wts[:, None, None]).sum(0)
             order = [o for o in order if o not in group]
-            box_img = np.concatenate([to_image[:, :2] @ box[:2] + to_image[:, 2], to_image[:, :2] @ box[2:] + to_image[:, 2]])
+            corners = np.array([box[:2], box[2:], [box[0], box[3]], [box[2], box[1]]]) @ to_image[:, :2].T + to_image[:, 2]
+            box_img = np.concatenate([corners.min(0), corners.max(0)])
             kp_img = kp @ to_image[:, :2].T + to_image[:, 2]
             people.append(PersonDetection(box_img, kp_img, float(scores[i])))
         people.sort(key=lambda p: p.keypoints[0, 0])  # left to right by the hips

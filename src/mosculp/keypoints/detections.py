@@ -50,6 +50,11 @@ class Detections:
     - ``present``: ``(T,) bool``; ``score``: ``(T,) float32`` pose presence.
     - ``image_size``: ``(width, height)`` pixels; ``fps``; ``start``: index of
       the first frame in the source video.
+    - ``turn``: ``(T,) float32`` degrees (clockwise) the frame was turned for the person
+      detector to find the person there (0: found upright; 90, 180, 270: found only turned, as
+      in a cartwheel); NaN where the detector did not find them (followed from the frame
+      before, or absent). Everything else is in the frame's own coordinates either way: a
+      turned find only changes the crop's rotation (``crop_to_image``).
 
     ``heatmaps`` and ``mask`` (270 KB and 64 KB a frame: 6 GB for 10 minutes) may be
     :class:`numpy.memmap` views of a file (:meth:`load`, :func:`detect_clip` with a spool
@@ -66,6 +71,11 @@ class Detections:
     image_size: tuple[int, int]
     fps: float
     start: int = 0
+    turn: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.turn is None:                            # made before turns were recorded
+            self.turn = np.full(len(self.present), np.nan, np.float32)
 
     @property
     def num_frames(self) -> int:
@@ -74,6 +84,12 @@ class Detections:
     def heatmap_to_image(self) -> np.ndarray:
         """``(T, 2, 3)`` affine from heatmap coordinates (0..64) to image px."""
         return heatmap_to_image(self.crop_to_image)
+
+    def crop_rotation(self) -> np.ndarray:
+        """``(T,)`` degrees (clockwise, -180..180) the landmark crop is turned in the image: the
+        person's up, 0 upright and +-180 upside down; NaN where absent."""
+        a = np.asarray(self.crop_to_image, np.float64)
+        return np.degrees(np.arctan2(a[:, 1, 0], a[:, 0, 0]))
 
     def frames(self, name: str, a: int, b: int) -> np.ndarray:
         """Frames [a, b) of ``heatmaps`` or ``mask``, read into memory (a file read for memmaps)."""
@@ -96,7 +112,8 @@ class Detections:
         tmp = path.with_name(path.name + ".part")
         arrays = {"landmarks": self.landmarks, "heatmaps": self.heatmaps, "crop_to_image": self.crop_to_image,
                   "mask": self.mask, "present": self.present, "score": self.score,
-                  "image_size": np.array(self.image_size), "fps": np.array(self.fps), "start": np.array(self.start)}
+                  "image_size": np.array(self.image_size), "fps": np.array(self.fps), "start": np.array(self.start),
+                  "turn": np.asarray(self.turn, np.float32)}
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_STORED, allowZip64=True) as z:
             for name, arr in arrays.items():
                 with z.open(name + ".npy", "w", force_zip64=True) as f:
@@ -120,14 +137,16 @@ class Detections:
                 landmarks=z["landmarks"], heatmaps=big["heatmaps"], crop_to_image=z["crop_to_image"],
                 mask=big["mask"], present=z["present"], score=z["score"],
                 image_size=tuple(int(v) for v in z["image_size"]), fps=float(z["fps"]), start=int(z["start"]),
+                turn=z["turn"] if "turn" in z.files else None,
             )
 
-    def person_mask(self, t: int, threshold: float = 0.5) -> np.ndarray:
-        """Frame ``t``'s segmentation as an image-sized ``(H, W) bool`` mask (all False if absent)."""
+    def person_mask(self, t: int, threshold: float = 0.5, size: tuple[int, int] | None = None) -> np.ndarray:
+        """Frame ``t``'s segmentation as an image-sized ``(H, W) bool`` mask (all False if absent);
+        ``size``: (W, H) px to draw it at instead (the image scaled: the soft mask is warped, then thresholded)."""
         import cv2
 
-        w, h = self.image_size
-        a = self.crop_to_image[t].astype(np.float64)
+        w, h = size or self.image_size
+        a = self.crop_to_image[t].astype(np.float64) * [[w / self.image_size[0]], [h / self.image_size[1]]]
         if not self.present[t] or not np.isfinite(a).all():
             return np.zeros((h, w), bool)
         m = a.copy()  # continuous -> pixel-index convention on both sides

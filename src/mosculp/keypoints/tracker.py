@@ -1,6 +1,7 @@
 """Follow one person through a clip with BlazePose: ROI tracking, re-detection, identity."""
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 from typing import Callable, Iterable
@@ -11,6 +12,10 @@ from ..errors import NoPersonError
 from .blazepose import BlazePose, DetectorConfig, PersonDetection, PersonROI
 from .detections import CROP_SIZE, HEATMAP_SIZE, Detections, FrameSpool
 from .skeleton import NUM_JOINTS
+
+#: Degrees a frame above which a turn of the landmarks is a misread (a cartwheel filmed at 12 fps
+#: turns about 40 a frame), not a spin for :func:`lead_spin` to follow.
+MAX_SPIN = 60.0
 
 
 def _pick(people: list[PersonDetection], person: int | None) -> PersonDetection:
@@ -34,6 +39,58 @@ def _nearest(people: list[PersonDetection], last: PersonROI) -> PersonDetection 
     return best if best_d < 1.0 else None
 
 
+def tracked_landmarks(bp: BlazePose, frame: np.ndarray, roi: PersonROI, cfg: DetectorConfig) -> dict | None:
+    """The landmark model on ``roi`` (:meth:`BlazePose.landmarks`); None below the tracking score."""
+    out = bp.landmarks(frame, roi)
+    return out if out["score"] >= cfg.min_tracking_score else None
+
+
+def frame_spin(roi: PersonROI, before: PersonROI) -> float:
+    """Radians (clockwise, -pi..pi) ``roi`` is turned from ``before``."""
+    return float((roi.rotation - before.rotation + np.pi) % (2 * np.pi) - np.pi)
+
+
+def lead_spin(roi: PersonROI, spin: float, spin_before: float, min_deg: float | None) -> PersonROI:
+    """The next frame's ROI: ``roi`` (from this frame's landmarks) turned on by ``spin`` (radians,
+    :func:`frame_spin` from the frame before's ROI) when it and ``spin_before`` (the frame
+    before's; NaN if none) are both over ``min_deg`` degrees the same way round.
+
+    The landmark model reads a body tilted in its crop as if nearer the crop's up (24 degrees
+    of spin a frame, a fast cartwheel, gave landmarks turned 12), so a crop that only follows
+    the landmarks falls behind a spin until the pose is read upside down with a high flag;
+    turning it ahead at the spin's rate keeps the body upright in it. A single turn over
+    ``min_deg`` is a standing person's jitter (taiji has two in 120 frames), and one over
+    :data:`MAX_SPIN` a misread: the crop then stays as MediaPipe has it. None: never.
+    """
+    lo, hi = np.radians(min_deg if min_deg is not None else np.inf), np.radians(MAX_SPIN)
+    if not (lo < abs(spin) <= hi and lo < abs(spin_before) <= hi and spin * spin_before > 0):
+        return roi
+    return dataclasses.replace(roi, rotation=float((roi.rotation + spin + np.pi) % (2 * np.pi) - np.pi))
+
+
+def find_person(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: PersonROI | None
+                ) -> tuple[dict | None, float]:
+    """The person detector's pick and its landmarks: (:meth:`BlazePose.landmarks` dict, turn).
+
+    The frame is tried upright and then turned by each of ``cfg.turns`` (degrees clockwise)
+    until the pick's landmarks pass the tracking score: a person upside down is found by the
+    detector turned 180 degrees, and the ROI its keypoints give (in the frame's own px) turns
+    the crop so the landmark model sees them upright. The pick is ``cfg.person`` (or the
+    largest) while ``last`` is None, else the detection that continues ``last``.
+    Returns (None, NaN) when no turn finds them.
+    """
+    for turn in (0.0, *cfg.turns):
+        people = bp.detect_people(frame, turn)
+        if not people:
+            continue
+        pick = _pick(people, cfg.person) if last is None else _nearest(people, last)
+        if pick is not None:
+            out = tracked_landmarks(bp, frame, bp.roi_from_detection(pick), cfg)
+            if out is not None:
+                return out, float(turn)
+    return None, float("nan")
+
+
 def detect_clip(
     frames: Iterable[np.ndarray], image_size: tuple[int, int], fps: float, config: DetectorConfig | None = None,
     start: int = 0, progress: Callable[[int], None] | None = None, model: BlazePose | None = None,
@@ -45,7 +102,10 @@ def detect_clip(
     largest, or ``config.person`` (1-based, left to right). The ROI then
     follows the landmarks; when the pose flag drops, the detector runs again
     on the same frame and the detection nearest the last position continues
-    the track. Frames where the person is not found are flagged absent.
+    the track. When the detector finds nobody upright it tries the frame turned
+    (:func:`find_person`; ``Detections.turn`` records the turn), and a crop
+    followed through a fast spin turns ahead with it (:func:`lead_spin`). Frames where
+    the person is not found are flagged absent.
     Raises :class:`NoPersonError` when nobody is found in any frame.
 
     ``spool``: a folder for the heatmaps and masks as they are made (raw files); the result
@@ -66,39 +126,29 @@ def detect_clip(
 
 
 def _detect(frames, image_size, fps, cfg, bp, start, progress, store) -> Detections:
-    lm, hm, aff, mk, present, score = [], [], [], [], [], []
+    lm, hm, aff, mk, present, score, turns = [], [], [], [], [], [], []
     roi: PersonROI | None = None
     last: PersonROI | None = None
-    chosen = False
+    spun = np.nan                                        # radians the crop turned into this frame
     empty_heat = np.full((HEATMAP_SIZE, HEATMAP_SIZE, NUM_JOINTS), -60000, np.float16)
     empty_mask = np.zeros((CROP_SIZE, CROP_SIZE), np.uint8)
     for i, frame in enumerate(frames):
-        out = None
+        out, turn = None, float("nan")
         if roi is not None:
-            out = bp.landmarks(frame, roi)
-            if out["score"] < cfg.min_tracking_score:
-                out = None
+            out = tracked_landmarks(bp, frame, roi, cfg)
         if out is None:
-            people = bp.detect_people(frame)
-            pick = None
-            if people and not chosen:
-                pick = _pick(people, cfg.person)
-            elif people:
-                pick = _nearest(people, last)
-            if pick is not None:
-                out = bp.landmarks(frame, bp.roi_from_detection(pick))
-                if out["score"] < cfg.min_tracking_score:
-                    out = None
-                else:
-                    chosen = True
+            out, turn = find_person(bp, frame, cfg, last)
+        turns.append(turn)
         if out is None:
-            roi = None
+            roi, spun = None, np.nan
             lm.append(np.full((NUM_JOINTS, 5), np.nan, np.float32)); heat, mask = empty_heat, empty_mask
             aff.append(np.full((2, 3), np.nan, np.float32))
             present.append(False); score.append(0.0)
         else:
-            roi = bp.roi_from_landmarks(out["landmarks"])
-            last = roi
+            seen = bp.roi_from_landmarks(out["landmarks"])
+            # followed from the frame before (not found by the detector): lead a spin
+            spin = frame_spin(seen, last) if np.isnan(turn) else np.nan
+            roi, last, spun = lead_spin(seen, spin, spun, cfg.spin_ahead), seen, spin
             lm.append(out["landmarks"][:NUM_JOINTS]); heat, mask = out["heatmaps"], out["mask"]
             aff.append(out["crop_to_image"]); present.append(True); score.append(out["score"])
         if store is None:
@@ -115,7 +165,7 @@ def _detect(frames, image_size, fps, cfg, bp, start, progress, store) -> Detecti
         spooled = store.arrays()
         heatmaps, masks = spooled["heatmaps"], spooled["mask"]
     return Detections(np.stack(lm), heatmaps, np.stack(aff), masks, np.array(present),
-                      np.array(score, np.float32), image_size, fps, start)
+                      np.array(score, np.float32), image_size, fps, start, np.array(turns, np.float32))
 
 
 def detect_image(image: np.ndarray, model: BlazePose, refine_steps: int = 1) -> list[dict]:

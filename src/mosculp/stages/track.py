@@ -129,7 +129,7 @@ def run(workdir: WorkDir, config: TrackConfig, progress: Progress | None = None,
         write_overlay(video, trk, wd.overlay, prog.phase("overlay", trk.num_frames))
         prog.close()
         times["overlay_s"] = time.perf_counter() - t0
-    wd.track_json.write_text(json.dumps(track_summary(info, trk, times), indent=2))
+    wd.track_json.write_text(json.dumps(track_summary(info, trk, times, det), indent=2))
     return trk
 
 
@@ -154,8 +154,19 @@ def write_overlay(video, trk: Track, path: Path, progress=None, max_side: int = 
                 progress(i + 1)
 
 
-def track_summary(info: VideoInfo, trk: Track, times: dict) -> dict:
-    """The JSON summary of a track: clip facts, how many frames have a person, per-joint confidence."""
+def turn_summary(det: Detections) -> dict:
+    """Where the person was upside down or on a side: ``turned_detections`` (frame -> degrees
+    the detector needed the frame turned to find them, only frames found turned) and
+    ``upside_down_frames`` (frames whose landmark crop is turned more than 90 degrees)."""
+    turned = {str(int(t) + det.start): int(round(float(d))) for t, d in enumerate(det.turn) if np.isfinite(d) and d}
+    rot = det.crop_rotation()
+    upside = np.nonzero(det.present & (np.abs(np.nan_to_num(rot)) > 90))[0]
+    return {"turned_detections": turned, "upside_down_frames": [int(i) + det.start for i in upside]}
+
+
+def track_summary(info: VideoInfo, trk: Track, times: dict, det: Detections | None = None) -> dict:
+    """The JSON summary of a track: clip facts, how many frames have a person, per-joint confidence,
+    and (given the detections) the frames where the person was found turned (:func:`turn_summary`)."""
     present = trk.present
     return {
         "video": str(Path(info.path).resolve()) if Path(info.path).exists() else info.path,
@@ -163,6 +174,7 @@ def track_summary(info: VideoInfo, trk: Track, times: dict) -> dict:
         "start": trk.start, "frames": trk.num_frames,
         "frames_with_person": int(present.sum()),
         "absent_frames": [int(i) + trk.start for i in np.nonzero(~present)[0]],
+        **(turn_summary(det) if det is not None else {}),
         "swap_fixes": {g: int(n) for g, n in zip(("face", "arms", "legs"), trk.swapped.sum(0))},
         "interpolated_joint_frames": int(trk.interpolated.sum()),
         "mean_confidence": {n: round(float(trk.confidence[present, j].mean()), 3) if present.any() else 0.0
