@@ -47,8 +47,13 @@ fi
 command -v npm >/dev/null 2>&1 || apt_ "the 3D viewer needs three.js" nodejs npm
 if command -v npm >/dev/null 2>&1; then
   npm install --prefix web --no-audit --no-fund --silent >/dev/null || echo "install.sh: npm install failed"
+  # BlazePose heavy (mosculp track --detector heavy), from npm's @mediapipe/pose, size and SHA-256 checked
+  heavy=web/node_modules/@mediapipe/pose/pose_landmark_heavy.tflite
+  [ -f "$heavy" ] && { "$PY" -m mosculp.keypoints.blazepose --heavy "$heavy" >/dev/null ||
+    echo "install.sh: the heavy BlazePose model did not check out (--detector heavy will say so)"; }
 else
-  echo "install.sh: no npm: the 3D viewer needs three.js (web/node_modules); GLB tests with three.js skip"
+  echo "install.sh: no npm: the 3D viewer needs three.js (web/node_modules); GLB tests with three.js skip;" \
+       "--detector heavy needs npm's @mediapipe/pose"
 fi
 if [ -n "$extra" ]; then
   # Chromium for the browser tests of the web app (Playwright drives the system browser; it

@@ -101,3 +101,38 @@ def test_models_load_without_mediapipe():
             "print('ok')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+HEAVY_SRC = os.path.join(os.path.dirname(__file__), "..", "web", "node_modules", "@mediapipe", "pose",
+                         "pose_landmark_heavy.tflite")
+
+
+@pytest.mark.skipif(not os.path.exists(HEAVY_SRC), reason="npm's @mediapipe/pose is not installed (install.sh needs npm)")
+def test_heavy_model_installs_checked_and_gives_the_same_pose(tmp_path, monkeypatch):
+    """--detector heavy: the npm file is copied with its size and hash checked (a changed byte is
+    refused in one line), and on a rendered frame it finds the same joints as full within a few px."""
+    bad = tmp_path / "bad.tflite"
+    data = bytearray(open(HEAVY_SRC, "rb").read())
+    data[len(data) // 2] ^= 0xFF
+    bad.write_bytes(bytes(data))
+    monkeypatch.setattr(blazepose, "MODELS_DIR", str(tmp_path / "models"))
+    with pytest.raises(SetupError) as e:
+        blazepose.install_heavy(str(bad))
+    assert "\n" not in str(e.value) and "heavy" in str(e.value)
+    monkeypatch.setattr(blazepose, "MODELS_DIR", REAL_DIR)
+    blazepose.install_heavy(HEAVY_SRC)
+    from mosculp.config import DetectorConfig
+    from mosculp.demo import make_demo_clip
+    from mosculp.video import iter_frames
+    clip = make_demo_clip(tmp_path / "demo.mp4", frames=2, width=640, height=360, device="cpu")
+    img = list(iter_frames(clip))[1]
+    out = {}
+    for model in ("full", "heavy"):
+        bp = blazepose.BlazePose(DetectorConfig(model=model))
+        person = bp.detect_people(img)[0]
+        out[model] = bp.landmarks(img, bp.roi_from_detection(person))["landmarks"][:33, :2]
+    d = np.linalg.norm(out["full"] - out["heavy"], axis=-1)
+    print(f"full vs heavy on a rendered frame: median {np.median(d):.2f} px, max {d.max():.2f}")
+    assert np.median(d) < 6
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args(["track", "x.mp4", "-o", str(tmp_path), "--detector", "huge"])

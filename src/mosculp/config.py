@@ -55,6 +55,8 @@ class DetectorConfig:
     """CPU threads of the LiteRT interpreter"""
     person: int | None = None
     """which person to follow: K-th of the first frame's detections, left to right (1-based); None: the largest"""
+    model: str = "full"
+    """landmark model: full (the mediapipe wheel's) or heavy (npm's @mediapipe/pose; about 2.5x the time a crop)"""
     turns: tuple[float, ...] = (180.0, 90.0, 270.0)
     """frame turns (degrees clockwise) the detector tries, in order, when it finds nobody upright; (): none"""
     spin_ahead: float | None = 5.0
@@ -63,6 +65,7 @@ class DetectorConfig:
     def __post_init__(self):
         _check(self.person is None or self.person >= 1, f"--person {self.person}: give 1 or more")
         _check(self.num_threads >= 1, f"detector threads {self.num_threads}: give 1 or more")
+        _check(self.model in ("full", "heavy"), f"--detector {self.model}: choose full or heavy")
         _check(self.spin_ahead is None or self.spin_ahead >= 0, f"spin_ahead {self.spin_ahead}: give 0 or more degrees")
 
 
