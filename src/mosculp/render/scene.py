@@ -80,11 +80,13 @@ class Scene:
         self._camera()
         self.renderer = Renderer(self.W, self.H, config.device)
         self._colours = None
+        self._hull = None
 
     def _camera(self) -> None:
-        """The fit's camera at output size (W, H even px; K scaled), and the light rig around the sculpture."""
+        """The fit's camera at output size (W, H even px, the longer ``cfg.size``; K scaled), and
+        the light rig around the sculpture."""
         cam = self.fit.camera
-        s = min(1.0, self.cfg.size / max(cam.width, cam.height))
+        s = self.cfg.size / max(cam.width, cam.height)        # small inputs are upscaled (issue 21)
         self.W, self.H = int(round(cam.width * s)) // 2 * 2, int(round(cam.height * s)) // 2 * 2
         self.K = cam.K.copy()
         self.K[0] *= self.W / cam.width
@@ -105,7 +107,8 @@ class Scene:
         raise MosculpError(f"the input video {p!r} recorded in {self.wd.track_json} is not found")
 
     def frames(self, ts):
-        """RGB uint8 frames (H, W, 3) at output size for fit frames ``ts`` (sorted): yields (t, frame)."""
+        """RGB uint8 frames (H, W, 3) at output size for fit frames ``ts`` (sorted): yields (t, frame).
+        Upscaled with Lanczos, downscaled by area."""
         import cv2
 
         from ..video import iter_frames
@@ -116,17 +119,17 @@ class Scene:
             t = ts[0] + i
             if t in want:
                 if img.shape[1] != self.W or img.shape[0] != self.H:
-                    img = cv2.resize(img, (self.W, self.H), interpolation=cv2.INTER_AREA)
+                    up = self.W > img.shape[1]
+                    img = cv2.resize(img, (self.W, self.H), interpolation=cv2.INTER_LANCZOS4 if up else cv2.INTER_AREA)
                 yield t, img
 
     def mask(self, t: int) -> np.ndarray:
-        """(H, W) bool person mask at fit frame ``t`` (empty outside the detections)."""
-        import cv2
+        """(H, W) bool person mask at fit frame ``t`` (empty outside the detections): the soft
+        segmentation warped to output size, then thresholded (smooth edges when upscaled)."""
         i = t + self.fit.start - self.det.start
-        m = self.det.person_mask(i) if 0 <= i < self.det.num_frames else np.zeros(self.det.image_size[::-1], bool)
-        if m.shape != (self.H, self.W):
-            m = cv2.resize(m.astype(np.uint8), (self.W, self.H), interpolation=cv2.INTER_NEAREST).astype(bool)
-        return m
+        if 0 <= i < self.det.num_frames:
+            return self.det.person_mask(i, size=(self.W, self.H))
+        return np.zeros((self.H, self.W), bool)
 
     def body_vertices(self, ts) -> np.ndarray:
         """(len(ts), n, 3) world vertices of the whole (closed) body at fit frames ``ts``."""
@@ -158,17 +161,21 @@ class Scene:
                       [c[0] - r, c[1] + r, 0]], np.float32)
         return Mesh(v, np.array([[0, 1, 2], [0, 2, 3]]), np.full(4, ID_FLOOR), normals=np.tile([0, 0, 1.0], (4, 1)))
 
-    def backdrop_quads(self) -> tuple[Mesh, Mesh]:
-        """The synthetic scene's floor (z = 0) and wall: the wall stands behind the sculpture,
-        facing the camera; part ids ID_FLOOR and ID_WALL."""
+    def backdrop_quads(self, world_from_camera: np.ndarray | None = None) -> tuple[Mesh, Mesh]:
+        """The synthetic scene's floor (z = 0) and wall for a camera (4, 4) world_from_camera
+        (None: the video's): the wall stands behind the sculpture, square to the camera's view
+        (so a camera without roll sees the floor's far edge level), and both reach past what
+        that camera sees; part ids ID_FLOOR and ID_WALL."""
         c, r = self.centre, max(self.radius, 0.5)
-        toward = self.wfc[:3, 3] - c
+        wfc = self.wfc if world_from_camera is None else np.asarray(world_from_camera, float)
+        eye = wfc[:3, 3]
+        toward = -wfc[:3, 2].copy()
         toward[2] = 0
         toward /= max(np.linalg.norm(toward), 1e-9)
         side = np.cross([0, 0, 1.0], toward)
         back = c - toward * (r * 1.3)
         back[2] = 0.0
-        big = r * 6
+        big = max(r * 6, 2.0 * float(np.linalg.norm(eye - back)))
         up = np.array([0, 0, 1.0])
         quad = np.array([[0, 1, 2], [0, 2, 3]])
         floor = Mesh(np.array([back - side * big, back + side * big, back + side * big + toward * 2 * big,
@@ -178,6 +185,13 @@ class Scene:
                               back - side * big + up * big], np.float32),
                     quad, np.full(4, ID_WALL), normals=np.tile(toward, (4, 1)))
         return floor, wall
+
+    def sculpture_hull(self) -> np.ndarray:
+        """(m, 3) world m: the display sculpture's convex-hull vertices (what framing projects)."""
+        if self._hull is None:
+            from .framing import hull_points
+            self._hull = hull_points(self.dv)
+        return self._hull
 
     def display_mesh(self, colours: np.ndarray | None = None) -> Mesh:
         """The display sculpture, each vertex in its part's slot; ``colours`` (n, 3) linear or None."""

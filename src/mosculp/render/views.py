@@ -1,8 +1,11 @@
 """The views of the sculpture in its world, each drawn from a :class:`~mosculp.render.scene.Scene`:
 
 - :func:`scene` (``scene.png``): sculpture and keyframe bodies on a glossy floor before a
-  plaster wall;
-- :func:`turntable` (``turntable.mp4``): the sculpture alone, orbited.
+  plaster wall, seen from the video camera's side;
+- :func:`turntable` (``turntable.mp4``): the sculpture alone, orbited about the world's up axis.
+
+Both frame the sculpture from its points in the world (:mod:`mosculp.render.framing`) and
+record its box in their pixels, ``[x0, y0, x1, y1]`` (x1, y1 exclusive).
 
 Each takes ``(scene, times, progress)``, writes its file, adds its timings (s) to ``times`` and
 returns its figures for ``render.json``.
@@ -14,6 +17,8 @@ import time
 import numpy as np
 
 from .composite import over, vertex_colours_from_image
+from .framing import (SCENE_ELEVATION, TURNTABLE_ELEVATION, TURNTABLE_FOV, azimuth_elevation, hull_points, int_box,
+                      orbit_cameras, pixel_box, scene_camera)
 from .gl import ID_FLOOR, MAX_PARTS, LightRig, Mesh, Renderer
 from .materials import MATERIALS
 from .outputs import write_png
@@ -21,9 +26,28 @@ from .plate import keyframe_times
 from .scene import Scene, material_slots
 
 
+def scene_view(sc: Scene, bodies: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The scene's camera: from the video camera's side of the sculpture (its azimuth about the
+    world's up axis), looking down at an elevation within ``framing.SCENE_ELEVATION``, with the
+    video's focal length, as near as framing the sculpture, the keyframe ``bodies`` (k, n, 3)
+    world m and the floor under them allows (``framing.scene_camera``).
+    -> (K (3, 3) at output size, world_from_camera (4, 4))."""
+    P = sc.sculpture_hull()
+    if bodies is not None and len(bodies):
+        P = np.concatenate([P, hull_points(np.asarray(bodies).reshape(-1, 3))])
+    lo, hi = P.min(0), P.max(0)
+    lo[2] = min(lo[2], 0.0)                                   # the floor under them is in view
+    target = (lo + hi) / 2
+    P = np.concatenate([P, [[target[0], target[1], lo[2]]]])
+    az, el = azimuth_elevation(sc.wfc[:3, 3], target)
+    el = float(np.clip(el, *SCENE_ELEVATION))
+    return scene_camera(P, target, az, el, float(sc.K[0, 0] + sc.K[1, 1]) / 2, sc.W, sc.H)
+
+
 def scene(sc: Scene, times: dict, progress=None) -> dict:
     """Synthetic scene: sculpture and keyframe bodies on a glossy floor before a plaster wall,
-    lit by the chosen lights with shadows; the floor reflects what stands on it."""
+    lit by the chosen lights with shadows; the floor reflects what stands on it. Seen from
+    :func:`scene_view` (recorded as ``camera``, with the sculpture's box in px)."""
     st = sc.style
     t0 = time.perf_counter()
     K_ts = keyframe_times(sc.frames_span, st.keyframes)
@@ -31,66 +55,67 @@ def scene(sc: Scene, times: dict, progress=None) -> dict:
     slots, base = material_slots(st.material_of, backdrop=True)
     skin = MAX_PARTS - 3
     slots[skin], base[skin] = MATERIALS["original"], None
+    Vk = sc.body_vertices(K_ts) if len(K_ts) else np.zeros((0, 0, 3))
     if len(K_ts):
-        Vk = sc.body_vertices(K_ts)
         imgs = dict(sc.frames(K_ts))
         for k, t in enumerate(K_ts):
             cols = vertex_colours_from_image(sc.to_camera(Vk[k]), sc.K, imgs[t], sc.body_depth(Vk[k]), sc.mask(t))
             meshes.append(Mesh(Vk[k], sc.whole.faces, np.full(len(Vk[k]), skin), (cols ** 2.2).astype(np.float32)))
-    floor, wall = sc.backdrop_quads()
+    K, wfc = scene_view(sc, Vk)
+    floor, wall = sc.backdrop_quads(wfc)
+    rig = LightRig.around(sc.centre, sc.radius, wfc, st.lights)
     rnd = sc.renderer
     kw = dict(base_colours=base, specular=st.specular, shadows=st.shadows)
-    main = rnd.render(meshes + [floor, wall], sc.K, sc.wfc, sc.rig, slots, **kw)
-    mirror = rnd.render(meshes, sc.K, sc.wfc, sc.rig, slots, mirror=True, **kw)
+    main = rnd.render(meshes + [floor, wall], K, wfc, rig, slots, **kw)
+    mirror = rnd.render(meshes, K, wfc, rig, slots, mirror=True, **kw)
     img = np.where(np.isfinite(main.depth)[..., None], main.rgb, 0.0)
     on_floor = main.part == ID_FLOOR
     refl = on_floor & np.isfinite(mirror.depth)
     img[refl] = img[refl] * 0.62 + mirror.rgb[refl] * 0.38
     times["scene_s"] = time.perf_counter() - t0
     write_png(sc.wd.output("scene"), img)
-    return {"keyframe_bodies": len(K_ts)}
+    return {"keyframe_bodies": len(K_ts), "sculpture_box": int_box(pixel_box(sc.sculpture_hull(), K, wfc), sc.W, sc.H),
+            "camera": {"K": K.tolist(), "world_from_camera": wfc.tolist()}}
+
+
+def turntable_views(sc: Scene) -> tuple[np.ndarray, np.ndarray, int]:
+    """The turntable's cameras: ``cfg.turntable_frames`` views orbiting the world's up axis
+    through the sculpture's centre once, from the video camera's azimuth on, at
+    ``framing.TURNTABLE_ELEVATION``, at the one distance that frames every view
+    (``framing.orbit_cameras``). -> (K (3, 3), world_from_camera (k, 4, 4), side S px)."""
+    S = sc.cfg.turntable_size // 2 * 2
+    f = S / (2 * np.tan(TURNTABLE_FOV / 2))
+    az0, _ = azimuth_elevation(sc.wfc[:3, 3], sc.centre)
+    n = sc.cfg.turntable_frames
+    az = az0 + 2 * np.pi * np.arange(n) / n
+    K, wfcs = orbit_cameras(sc.sculpture_hull(), sc.centre, az, TURNTABLE_ELEVATION, f, S, S)
+    return K, wfcs, S
 
 
 def turntable(sc: Scene, times: dict, progress=None) -> dict:
-    """The sculpture alone, the camera orbiting it once at 15 degrees elevation (no shadows:
-    each view would need its own shadow maps)."""
+    """The sculpture alone, the camera orbiting it once (:func:`turntable_views`; no shadows:
+    each view would need its own shadow maps). Records the sculpture's box in px per frame
+    (``sculpture_boxes``) and their union (``sculpture_box``)."""
     from ..video import VideoWriter
-    cfg = sc.cfg
     t0 = time.perf_counter()
-    S = cfg.turntable_size // 2 * 2
+    K, wfcs, S = turntable_views(sc)
     rnd = Renderer(S, S, ctx=sc.renderer.ctx)
     mesh = sc.sculpture_mesh()
-    c, r = sc.centre, sc.radius
-    f = S / (2 * np.tan(np.radians(20)))
-    K = np.array([[f, 0, S / 2], [0, f, S / 2], [0, 0, 1.0]])
-    dist = r / np.sin(np.radians(20)) * 1.05
     yy = np.linspace(0, 1, S)[:, None, None]
     bg = (0.16 + 0.10 * (1 - yy)) * np.ones((S, S, 3))
+    boxes = []
     with VideoWriter(sc.wd.output("turntable"), 24) as vw:
-        for i in range(cfg.turntable_frames):
-            ang = 2 * np.pi * i / cfg.turntable_frames
-            el = np.radians(15)
-            eye = c + dist * np.array([np.cos(ang) * np.cos(el), np.sin(ang) * np.cos(el), np.sin(el)])
-            wfc = camera_at(eye, c)
-            rig = LightRig.around(c, r, wfc, sc.style.lights)
+        for wfc in wfcs:
+            rig = LightRig.around(sc.centre, sc.radius, wfc, sc.style.lights)
             b = rnd.render([mesh], K, wfc, rig, sc.slots, base_colours=sc.base, specular=sc.style.specular,
                            shadows=False)                      # self-shadows: 3 more passes a frame
             img = over(bg, b.rgb, b.alpha * np.isfinite(b.depth))
             vw.write((np.clip(img, 0, 1) * 255).astype(np.uint8))
+            boxes.append(int_box(pixel_box(sc.sculpture_hull(), K, wfc), S, S))
     times["turntable_s"] = time.perf_counter() - t0
-    return {"frames": cfg.turntable_frames}
-
-
-def camera_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """(4, 4) world_from_camera (OpenCV axes) for a camera at ``eye`` looking at ``target``, Z up."""
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0, 0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    M = np.eye(4)
-    M[:3, 0], M[:3, 1], M[:3, 2], M[:3, 3] = x, y, z, eye
-    return M
+    B = np.array(boxes)
+    return {"frames": len(wfcs), "size": [S, S], "sculpture_box": [*map(int, B[:, :2].min(0)), *map(int, B[:, 2:].max(0))],
+            "sculpture_boxes": boxes}
 
 
 VIEW_FUNCTIONS = {"scene": scene, "turntable": turntable}

@@ -16,6 +16,7 @@ from pathlib import Path
 from ..config import RenderConfig
 from ..errors import MosculpError
 from ..progress import Progress, as_progress
+from ..render.framing import int_box, pixel_box
 from ..render.outputs import OUTPUT_FUNCTIONS
 from ..render.views import VIEW_FUNCTIONS
 from ..render.scene import Scene
@@ -31,7 +32,10 @@ class RenderResult:
 
     ``size``: (W, H) px of the still, scene and growing video; ``materials``: {atomic part:
     material}; ``lights``: the lights on; ``outputs``: per output made (still, video, scene,
-    turntable) its figures, e.g. ``outputs["video"]["person_iou_refined"]``; ``seconds``: the
+    turntable) its figures, e.g. ``outputs["video"]["person_iou_refined"]``; the still, the
+    scene and the turntable give the sculpture's box in their pixels, ``sculpture_box``
+    ``[x0, y0, x1, y1]`` (x1, y1 exclusive; the turntable's: the union over its frames, each
+    frame's in ``sculpture_boxes``), the scene its ``camera`` (K, world_from_camera); ``seconds``: the
     steps' timings, s; ``config``: the :class:`RenderConfig` as a dict; ``files``: {output name:
     path} of the outputs made."""
     size: tuple[int, int]
@@ -87,6 +91,8 @@ def run(workdir: WorkDir, config: RenderConfig = RenderConfig(), progress: Progr
                 prog.phase(f"render: {name}", n or None)
                 outputs[name] = fn(sc, times, prog if n else None)
                 prog.close()
+        if "still" in outputs:                                  # the views record their own
+            outputs["still"]["sculpture_box"] = int_box(pixel_box(sc.sculpture_hull(), sc.K, sc.wfc), sc.W, sc.H)
     finally:
         sc.renderer.release()
     result = RenderResult.from_json({"size": [sc.W, sc.H], "materials": sc.style.material_of,
