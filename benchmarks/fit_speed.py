@@ -13,11 +13,17 @@ a keypoints.npz).
   does, with the same loss, solver and stage-1 iterations. It is timed on
   --baseline-frames frames spread over the clip and scaled to 300 frames.
 
-    python benchmarks/fit_speed.py [--workdir DIR] [--baseline-frames 12]
+- small video (issue 21): the first --small-frames frames of the same track scaled to
+  356x200 (a small person in a small video), fitted with ``flip_px`` in px at the 1469 px
+  reference diagonal (now) and in raw px (before: every frame "ambiguous", fitted twice in
+  stage 1), same run: bodies fitted in stage 1, evaluations, seconds and the ratio.
+
+    python benchmarks/fit_speed.py [--workdir DIR] [--baseline-frames 12] [--small-frames 94]
 """
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 
@@ -50,10 +56,35 @@ def subset(trk: Track, t: int) -> Track:
                  trk.sigma_px, trk.image_size, trk.fps, trk.start + t)
 
 
+def small_video(trk: Track, frames: int, width: int = 356, height: int = 200) -> Track:
+    """The first ``frames`` frames of a track as if filmed at ``width`` x ``height`` (px scaled)."""
+    k = width / trk.image_size[0]
+    s = slice(0, frames)
+    return Track(trk.keypoints[s] * k, trk.confidence[s], trk.present[s], trk.interpolated[s], trk.swapped[s],
+                 trk.sigma_px, (width, height), trk.fps, trk.start)
+
+
+def small_video_line(trk: Track, frames: int, body: Body) -> None:
+    """Issue 21's small-video fit, now and with the old raw-px flip threshold, timed in this run."""
+    small = small_video(trk, frames)
+    old_px = FitConfig().flip_px * 1469.0 / math.hypot(*small.image_size)     # the old rule, in today's units
+    res = {}
+    for name, cfg in (("now", FitConfig()), ("raw px (before)", FitConfig(flip_px=old_px))):
+        t = time.perf_counter()
+        f = fit_body(small, cfg, body=body)
+        s1 = f.stats["stage1"]
+        res[name] = time.perf_counter() - t
+        print(f"small video {small.image_size[0]}x{small.image_size[1]}, {frames} frames, flip threshold {name}: "
+              f"{res[name]:.1f} s (stage 1 {s1['seconds']:.1f} s, {s1['bodies']} bodies, {s1['ambiguous_frames']} "
+              f"ambiguous, {s1['turned_around']} turned around)")
+    print(f"small video ratio before / now: {res['raw px (before)'] / res['now']:.2f}x")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--workdir", default=None)
     ap.add_argument("--baseline-frames", type=int, default=12)
+    ap.add_argument("--small-frames", type=int, default=94, help="frames of the 356x200 fit (0: skip)")
     args = ap.parse_args()
     wd = clip_workdir(args.workdir, "keypoints.npz", ("track",), prefix="fit_speed_")
     if wd is None:
@@ -72,6 +103,9 @@ def main() -> int:
           f"stage 1 {s1['seconds']:.1f} s ({s1['iterations']} iterations, {s1['evaluations']} evaluations of "
           f"{trk.num_frames + s1['ambiguous_frames']} bodies), stage 2 {s2['seconds']:.1f} s "
           f"({s2['iterations']} iterations, final loss {s2['final_loss']:.0f} from {s2['initial_loss']:.0f})")
+
+    if args.small_frames:
+        small_video_line(trk, min(args.small_frames, trk.num_frames), body)
 
     full = FullMeshBody()
     frames = np.linspace(0, trk.num_frames - 1, args.baseline_frames).round().astype(int)

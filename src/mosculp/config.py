@@ -174,7 +174,7 @@ class FitConfig:
     w_shape: float = 10.0
     """weight of the shape prior, per frame with data"""
     flip_px: float = 100.0
-    """the seed's pose-flip threshold, px"""
+    """the seed's pose-flip threshold, px at a 1469 px image diagonal (1280x720; scaled with the video's size)"""
     flip_switch_cost: float = 500.0
     """cost of changing the flip choice between frames (0: per frame, as the seed)"""
     stage1_iters: int = 120

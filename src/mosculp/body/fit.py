@@ -8,7 +8,7 @@ down, z forward, metres); a static pinhole camera at the origin.
 Stage 1 (per frame, all frames in one batch): Geman-McClure robust,
 confidence-weighted reprojection error + alpha1 (pose prior + interpenetration)
 + shape prior. The seed's pose-flip heuristic: where the shoulders or the hips
-are less than ``flip_px`` apart in the image, the frame is fitted facing the
+are less than ``flip_px`` apart in the image (px at a 1469 px diagonal), the frame is fitted facing the
 camera and facing away, and the lower pose prior wins.
 
 Stage 2 (all frames jointly): the same plus
@@ -19,8 +19,8 @@ Stage 2 (all frames jointly): the same plus
 parameters. Solver: L-BFGS with a strong-Wolfe line search on the whole
 problem (stage 1 is block-separable, so this is the batched per-frame fit).
 
-After the fit, the floor: a plane through the foot keypoints of the frames
-where a foot rests (slow and lowest), "up" = its normal on the head's side.
+After the fit, the floor and up from the whole clip (:func:`mosculp.body.floor.fit_floor`):
+the plane the body rests on in every frame, never from the body's own orientation.
 """
 from __future__ import annotations
 
@@ -35,6 +35,7 @@ import torch
 from ..config import DEPTH_NAMES, FitConfig
 from ..errors import MosculpError
 from ..keypoints.temporal import Track
+from .floor import fit_floor
 from .model import BLAZEPOSE_OF_COCO23, FREE_BONES, KP, Body, PoseOut, height_of
 from .optim import lbfgs
 
@@ -432,12 +433,14 @@ class _Stage1:
 
 def _stage1_start(p: _Problem, cfg: FitConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Stage 1's problems: every frame with data as :func:`initial_guess` has it, then the
-    ambiguous ones (shoulders and hips under ``flip_px`` apart) turned around. Returns ((n,) frames
-    with data, (m,) ambiguous frames, (n + m, NP + 6) start parameters, phenotype logits 0)."""
+    ambiguous ones (shoulders and hips under ``flip_px`` apart, px at the 1469 px reference diagonal
+    like the residuals: a fixed px threshold called every frame of a small video ambiguous and fitted
+    it twice) turned around. Returns ((n,) frames with data, (m,) ambiguous frames, (n + m, NP + 6)
+    start parameters, phenotype logits 0)."""
     root0, trans0, sep = initial_guess(p.tgt, p.w, p.cam)
     root0 = np.where((sep < 0)[:, None], turn_around(root0), root0)
     idx = np.nonzero(p.valid)[0]
-    amb = np.nonzero(p.valid & (np.abs(sep) < cfg.flip_px))[0]
+    amb = np.nonzero(p.valid & (np.abs(sep) < cfg.flip_px * p.loss.scale))[0]
     rows = np.concatenate([idx, amb])
     pose0 = np.zeros((len(rows), NF, 3), np.float32)
     pose0[:, 0] = np.concatenate([root0[idx], turn_around(root0[amb])])
@@ -500,7 +503,7 @@ def _stage1(p: _Problem, cfg: FitConfig, progress=None) -> _Stage1:
     sel = np.arange(n)
     sel[pos[turned]] = n + np.nonzero(turned)[0]
     stats = {k: v for k, v in s1.items() if k not in ("loss_history", "final_losses")}
-    stats.update(seconds=time.perf_counter() - t0, ambiguous_frames=int(len(amb)),
+    stats.update(seconds=time.perf_counter() - t0, ambiguous_frames=int(len(amb)), bodies=int(len(x)),
                  turned_around=int(turned.sum()), per_frame_loss_mean=float(per_frame[sel].mean()))
     flips = {"frames": amb, "prior": np.stack([prior[pos], prior[n:]], 1),
              "data": np.stack([data[pos], data[n:]], 1), "turned": turned}
@@ -718,73 +721,6 @@ def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None =
              "contact_frames": int(contact.any(-1).sum()), "seconds": time.perf_counter() - t0}
     return BodyFit(phen.astype(np.float32), pose, trans, X, reproj, valid, cam, floor, wfc, float(track.fps),
                    int(track.start), stats)
-
-
-# --- floor ---------------------------------------------------------------------------------
-
-def fit_floor(X: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(T, 23, 3) camera-frame keypoints -> floor plane (4,), world_from_camera (4, 4),
-    contact (T, 2) bool (left/right foot resting).
-
-    "Up" starts as the mean hip-to-shoulder direction; a foot rests where its lowest
-    point is within 5 cm of the lowest foot point of the clip's window (1 s) and moves
-    less than 0.5 m/s; the plane is a least-squares fit (2 rounds, outliers beyond 5 cm
-    dropped) to those lowest points, oriented so that up points to the head.
-    """
-    T = len(X)
-    sh = (X[:, KP["left_shoulder"]] + X[:, KP["right_shoulder"]]) / 2
-    hp = (X[:, KP["left_hip"]] + X[:, KP["right_hip"]]) / 2
-    up = (sh - hp).mean(0)
-    up /= np.linalg.norm(up)
-    feet = {0: [KP["left_ankle"], KP["left_big_toe"], KP["left_heel"]],
-            1: [KP["right_ankle"], KP["right_big_toe"], KP["right_heel"]]}
-    low = np.zeros((T, 2, 3))
-    for s, ks in feet.items():
-        P = X[:, ks]                                                   # (T, 3, 3)
-        h = P @ up
-        low[:, s] = P[np.arange(T), h.argmin(1)]
-    for _ in range(2):
-        hgt = low @ up                                                 # (T, 2)
-        win = max(1, int(round(fps)))
-        ref = np.array([hgt[max(0, t - win):t + win + 1].min() for t in range(T)])
-        speed = np.zeros((T, 2))
-        if T > 1:
-            v = np.linalg.norm(np.diff(low, axis=0), axis=-1) * fps
-            speed[1:] = v
-            speed[0] = v[0]
-        contact = (hgt - ref[:, None] < 0.05) & (speed < 0.5)
-        pts = low[contact]
-        if len(pts) < 3:
-            pts = low.reshape(-1, 3)[np.argsort((low @ up).ravel())[:max(3, T // 10)]]
-        if len(pts) < 3:           # one frame: the floor under the lowest foot point, square to the body
-            n, d = up, float(-(low.reshape(-1, 3) @ up).min())
-            break
-        n, d = _plane(pts, up)
-        res = pts @ n + d
-        keep = np.abs(res) < 0.05
-        if keep.sum() >= 3:
-            n, d = _plane(pts[keep], up)
-        up = n
-    floor = np.array([*n, d])
-    # world: origin under the first frame's pelvis, Z = up, X = camera x on the floor
-    o = hp[0] - (hp[0] @ n + d) * n
-    x = np.array([1.0, 0, 0]) - n[0] * n
-    x /= np.linalg.norm(x)
-    y = np.cross(n, x)
-    Rwc = np.stack([x, y, n])                                          # rows: world axes in camera coords
-    wfc = np.eye(4)
-    wfc[:3, :3] = Rwc
-    wfc[:3, 3] = -Rwc @ o
-    return floor, wfc, contact
-
-
-def _plane(pts: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, float]:
-    c = pts.mean(0)
-    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)   # vt (3, 3); a full U would be N x N
-    n = vt[-1]
-    if n @ up < 0:
-        n = -n
-    return n, float(-n @ c)
 
 
 __all__ = ["Camera", "FitConfig", "BodyFit", "FitTerms", "fit_body", "fit_floor", "geman_mcclure", "data_term",

@@ -44,6 +44,15 @@ def scene_view(sc: Scene, bodies: np.ndarray | None = None) -> tuple[np.ndarray,
     return scene_camera(P, target, az, el, float(sc.K[0, 0] + sc.K[1, 1]) / 2, sc.W, sc.H)
 
 
+def proud(V: np.ndarray, faces: np.ndarray, by_m: float) -> np.ndarray:
+    """(n, 3) vertices moved ``by_m`` m out along their area-weighted normals (same shape); "out"
+    from the sign of the mesh's enclosed volume, so it holds for either face winding."""
+    from ..sculpture.mesh import vertex_normals
+    v = V[faces]
+    vol = np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6
+    return (V + np.sign(vol or 1.0) * by_m * vertex_normals(V, faces)).astype(V.dtype)
+
+
 def scene(sc: Scene, times: dict, progress=None) -> dict:
     """Synthetic scene: sculpture and keyframe bodies on a glossy floor before a plaster wall,
     lit by the chosen lights with shadows; the floor reflects what stands on it. Seen from
@@ -56,11 +65,15 @@ def scene(sc: Scene, times: dict, progress=None) -> dict:
     skin = MAX_PARTS - 3
     slots[skin], base[skin] = MATERIALS["original"], None
     Vk = sc.body_vertices(K_ts) if len(K_ts) else np.zeros((0, 0, 3))
+    # a keyframe body lies on its own sculpture's surface: raised by a voxel it is drawn over it
+    # instead of fighting it for depth (striped bodies), and it is its own moment of the sculpture
+    proud_m = float(sc.sculpt.get("detail_m", 0.005))
     if len(K_ts):
         imgs = dict(sc.frames(K_ts))
         for k, t in enumerate(K_ts):
             cols = vertex_colours_from_image(sc.to_camera(Vk[k]), sc.K, imgs[t], sc.body_depth(Vk[k]), sc.mask(t))
-            meshes.append(Mesh(Vk[k], sc.whole.faces, np.full(len(Vk[k]), skin), (cols ** 2.2).astype(np.float32)))
+            meshes.append(Mesh(proud(Vk[k], sc.whole.faces, proud_m), sc.whole.faces, np.full(len(Vk[k]), skin),
+                               (cols ** 2.2).astype(np.float32)))
     K, wfc = scene_view(sc, Vk)
     floor, wall = sc.backdrop_quads(wfc)
     rig = LightRig.around(sc.centre, sc.radius, wfc, st.lights)

@@ -2,7 +2,8 @@
 
 Reads ``keypoints.npz``; writes ``body.npz`` (:class:`~mosculp.body.fit.BodyFit`), ``body.glb``
 (a skinned, animated glTF, one key per frame), ``body.bvh`` (the motion of the free bones as
-BVH, metres, Y up, floor at zero) and ``fit.json`` (iterations, losses, times).
+BVH, metres, Y up, floor at zero) and ``fit.json`` (iterations, losses, times: the fit's wall-clock
+``seconds`` and ``cpu_seconds``, and ``body_seconds`` to build the body model).
 """
 from __future__ import annotations
 
@@ -29,16 +30,23 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
     workdir = as_workdir(workdir)
     trk = workdir.load_track()
     prog = as_progress(progress)
+    t0 = time.perf_counter()
     body = body if body is not None else Body(cfg.device)
+    body_seconds = time.perf_counter() - t0      # the first run on a machine builds Anny's cache (1-2 min)
+    c0 = time.process_time()
     try:
         result = fit_body(trk, cfg, progress=prog, body=body)
     finally:
         prog.close()
+    # CPU seconds beside the wall-clock ones: on a shared machine the wall clock alone cannot tell a slow fit
+    # from a busy machine (issue 21: a 94-frame fit took 326 s of wall clock and 20 s of CPU under load)
+    cpu_seconds = time.process_time() - c0
     result.save(workdir.body, body)
     t0 = time.perf_counter()
     glb = write_glb(workdir.body_glb, body, result)
     glb_seconds = time.perf_counter() - t0
     bvh = write_bvh(workdir.body_bvh, body, result)
-    stats = dict(result.stats, glb=glb, glb_seconds=glb_seconds, bvh=bvh, device=cfg.device)
+    stats = dict(result.stats, cpu_seconds=cpu_seconds, body_seconds=body_seconds, glb=glb,
+                 glb_seconds=glb_seconds, bvh=bvh, device=cfg.device)
     workdir.fit_json.write_text(json.dumps(stats, indent=2, default=float))
     return result

@@ -1,0 +1,196 @@
+"""The floor and up of a clip (mosculp.body.floor): known 3D points seen by pitched and rolled
+cameras (an upright person, a cartwheel upside down half the time, a handstand throughout, one
+frame), Anny's own cartwheel, and (slow) a rendered cartwheel through ``mosculp track`` and
+``mosculp fit``."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mosculp.body.floor import (CONTACT_OFFSET, below_floor_share, fit_floor, floor_angles, normal_of_angles)
+from mosculp.body.model import KP
+from mosculp.testing.acrobatics import camera_pose, floor_of, pivot_offsets, upside_down
+
+# A standing body (m): the height of each keypoint; the template puts left at -x, forward at +y, up at +z.
+STAND = {"nose": 1.6, "eye": 1.65, "ear": 1.62, "shoulder": 1.4, "elbow": 1.1, "wrist": 0.85, "hip": 0.9,
+         "knee": 0.5, "ankle": 0.09, "big_toe": 0.018, "small_toe": 0.015, "heel": 0.034}
+
+
+def template(kind: str) -> np.ndarray:
+    """(23, 3) keypoints of a body in its own frame (m, z up, the pelvis at x = 0): 'stand'
+    (arms down), 'star' (arms overhead and apart, legs apart) or 'handstand' (upside down on
+    the hands, palms flat)."""
+    X = np.zeros((23, 3))
+    for name, i in KP.items():
+        part = name.split("_", 1)[-1]
+        side = -1 if name.startswith("left") else 1 if name.startswith("right") else 0
+        z = STAND[part]
+        x = side * (0.12 + (0.1 if part in ("elbow", "wrist") else 0))
+        if kind == "star" and part in ("elbow", "wrist"):
+            x, z = side * (0.25 if part == "elbow" else 0.35), 1.75 if part == "elbow" else 2.05
+        if kind == "star" and part in ("knee", "ankle", "big_toe", "small_toe", "heel"):
+            x = side * (0.12 + 0.6 * (0.9 - z))
+        X[i] = [x, 0.1 if "toe" in part else -0.05 if part == "heel" else 0.0, z]
+    if kind == "handstand":                        # head down, on the hands over the shoulders
+        X[:, 2] = 2.2 - X[:, 2]
+        for s in ("left", "right"):
+            shoulder = X[KP[f"{s}_shoulder"]]
+            X[KP[f"{s}_elbow"]], X[KP[f"{s}_wrist"]] = shoulder * [1, 1, 0.55], shoulder * [1, 1, 0]
+        X[:, 2] += CONTACT_OFFSET[KP["left_wrist"]] - X[KP["left_wrist"], 2]
+    return X
+
+
+def to_camera(Xw: np.ndarray, pitch: float, roll: float, eye=(0.0, -5.0, 1.6)) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 23, 3) world points -> (camera-frame points, true floor (4,)) for a camera at ``eye``
+    looking along +Y, pitched down ``pitch`` and rolled ``roll`` deg."""
+    wfc = camera_pose(np.asarray(eye), pitch, roll)
+    R, t = wfc[:3, :3], wfc[:3, 3]
+    return (Xw - t) @ R, floor_of(wfc)
+
+
+def rotated(X: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """(23, 3) template, (T,) turn about its y axis (rad) -> (T, 23, 3), each frame resting on
+    its lowest point (less the contact offsets) and pivoting on it (no sliding)."""
+    c, s = np.cos(angle), np.sin(angle)
+    Ry = np.stack([np.stack([c, 0 * c, s], -1), np.stack([0 * c, 1 + 0 * c, 0 * c], -1),
+                   np.stack([-s, 0 * c, c], -1)], -2)                               # (T, 3, 3)
+    W = np.einsum("tij,kj->tki", Ry, X - [0, 0, 0.9])
+    low = W.copy()
+    low[..., 2] -= CONTACT_OFFSET
+    return W + pivot_offsets(low)[:, None]
+
+
+def floor_error(est: np.ndarray, true: np.ndarray, at: np.ndarray) -> tuple[float, float]:
+    """(angle between the normals in deg, the estimate's height (m) of the true floor under ``at``)."""
+    angle = float(np.degrees(np.arccos(np.clip(est[:3] @ true[:3], -1, 1))))
+    foot = at - (at @ true[:3] + true[3]) * true[:3]
+    return angle, float(foot @ est[:3] + est[3])
+
+
+def test_floor_angles_and_the_share_under_the_floor():
+    n = normal_of_angles(12.0, -25.0)
+    assert floor_angles(np.r_[n, 1.0]) == pytest.approx((12.0, -25.0))
+    assert floor_angles(np.array([0, -1.0, 0, 1.5])) == pytest.approx((0.0, 0.0))
+    up = np.array([0.0, -np.cos(0.3), -np.sin(0.3)])                       # a camera looking down 0.3 rad
+    assert floor_angles(np.r_[up, 1.0]) == pytest.approx((0.0, np.degrees(0.3)))
+    X = np.zeros((4, 2, 3))
+    X[:, 0, 1] = [1.4, 1.56, 1.54, 1.6]                                   # y down: 1.56 = 6 cm under a floor at y = 1.5
+    assert below_floor_share(X, np.array([0, -1.0, 0, 1.5])) == 0.5
+    assert below_floor_share(X, np.array([0, -1.0, 0, 1.5]), tol=0.08) == 0.25
+
+
+@pytest.mark.parametrize("pitch,roll", [(0.0, 0.0), (25.0, 8.0), (55.0, -4.0)])
+def test_upright_person_pitched_and_rolled_camera(pitch, roll):
+    rng = np.random.default_rng(1)
+    T, fps = 240, 24.0
+    t = np.arange(T) / fps
+    walk = np.stack([0.8 * np.sin(t / 6), 0.6 * np.cos(t / 9), np.zeros(T)], -1)      # shuffles about the room
+    Xw = template("stand")[None] + walk[:, None] + rng.normal(0, 0.004, (T, 23, 3))
+    X, true = to_camera(Xw, pitch, roll, eye=(0.0, -5.0, 1.2 + 2 * np.sin(np.radians(pitch))))
+    floor, wfc, contact = fit_floor(X, fps)
+    angle, dist = floor_error(floor, true, X.mean((0, 1)))
+    assert angle < 1.0 and abs(dist) < 0.01
+    assert floor_angles(floor) == pytest.approx(floor_angles(true), abs=1.0)
+    assert contact.all(-1).mean() > 0.9 and below_floor_share(X, floor) == 0
+    Xf = X @ wfc[:3, :3].T + wfc[:3, 3]
+    assert abs(np.median(Xf[:, KP["left_big_toe"], 2]) - CONTACT_OFFSET[KP["left_big_toe"]]) < 0.01
+
+
+def test_cartwheel_upside_down_half_the_time_keeps_the_world_upright():
+    """Two cartwheels in a row: the head is under the pelvis in half the frames, the mean torso
+    direction is ~0 (the old estimate's up), and the motion lies in one plane at one depth."""
+    rng = np.random.default_rng(2)
+    T, fps = 192, 24.0
+    turn = 4 * np.pi * np.arange(T) / T
+    Xw = rotated(template("star"), turn) + rng.normal(0, 0.01, (T, 23, 3))
+    Xw[..., 0] -= Xw[..., 0].mean()
+    X, true = to_camera(Xw, 15.0, -5.0, eye=(0.0, -9.0, 3.0))
+    assert 0.4 < upside_down(X, true).mean() < 0.6
+    floor, _, _ = fit_floor(X, fps)
+    angle, dist = floor_error(floor, true, X.mean((0, 1)))
+    # roll from the contacts along the way; the pitch (12.4 deg for 15) only from the feet's
+    # length (toe and heel down together) against the prior: nothing else is seen in depth
+    assert angle < 3.0 and abs(dist) < 0.02
+    assert abs(floor_angles(floor)[0] - floor_angles(true)[0]) < 1.0
+    assert below_floor_share(X, floor) == 0
+
+
+def test_a_person_who_never_stands_rests_on_the_hands():
+    """A handstand throughout (swaying, walking on the hands): the floor is the hands' plane."""
+    rng = np.random.default_rng(3)
+    T, fps = 120, 30.0
+    t = np.arange(T) / fps
+    sway = np.stack([0.5 * np.sin(t), 0.4 * np.sin(0.7 * t), np.zeros(T)], -1)
+    Xw = template("handstand")[None] + sway[:, None] + rng.normal(0, 0.01, (T, 23, 3))
+    X, true = to_camera(Xw, 30.0, 4.0, eye=(0.0, -4.5, 2.5))
+    floor, _, contact = fit_floor(X, fps)
+    angle, dist = floor_error(floor, true, X.mean((0, 1)))
+    assert angle < 2.0 and abs(dist) < 0.02
+    assert not contact.any()                                            # the feet are in the air
+
+
+def test_one_frame_and_bad_input():
+    X, true = to_camera(template("stand")[None], 10.0, 0.0)
+    floor, wfc, contact = fit_floor(X, 30.0)
+    angle, dist = floor_error(floor, true, X[0].mean(0))
+    assert angle < 10.0 and abs(dist) < 0.05 and contact.shape == (1, 2)
+    with pytest.raises(Exception, match=r"\(T, 23, 3\)"):
+        fit_floor(np.zeros((5, 17, 3)), 30.0)
+
+
+def test_anny_cartwheel_floor_from_its_true_keypoints(body):
+    from mosculp.testing.acrobatics import cartwheel_truth
+    truth = cartwheel_truth(body)
+    X = truth.keypoints3d.astype(np.float64)
+    assert upside_down(X, truth.floor).sum() >= 10
+    floor, _, _ = fit_floor(X, truth.fps)
+    angle, dist = floor_error(floor, truth.floor, X.mean((0, 1)))
+    assert angle < 2.0 and abs(dist) < 0.03
+
+
+@pytest.fixture(scope="module")
+def cartwheel_run(body, tmp_path_factory):
+    """The rendered cartwheel (camera 20 deg down, rolled 6 deg, 3.8 m up) through ``mosculp
+    track`` and ``mosculp fit``: (work folder, the truth)."""
+    from mosculp.body.fit import BodyFit
+    from mosculp.testing.acrobatics import make_cartwheel_clip
+    d = tmp_path_factory.mktemp("cartwheel")
+    clip = make_cartwheel_clip(d / "cartwheel.mp4", body)
+    wd = d / "wd"
+    for args in (["track", str(clip), "-o", str(wd), "--no-overlay", "-q"], ["fit", str(wd), "-q"]):
+        r = subprocess.run([sys.executable, "-m", "mosculp.cli", *args], capture_output=True, text=True,
+                           timeout=3600)
+        assert r.returncode == 0, r.stderr
+    return wd, BodyFit.load(d / "demo_truth.npz")
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=False, reason="measured on this clip: roll -6.0 deg (true -6.0) but pitch 11.2 deg "
+                   "(true 20.1), 8.9 deg off; the fitted body's depth scale is 14% off, so the camera height too")
+def test_rendered_cartwheel_floor_within_5_degrees_and_5_cm(cartwheel_run):
+    from mosculp.body.fit import BodyFit
+    wd, truth = cartwheel_run
+    fit = BodyFit.load(wd / "body.npz")
+    X = fit.keypoints3d.astype(np.float64)
+    angle, dist = floor_error(fit.floor, truth.floor, truth.keypoints3d.astype(np.float64).mean((0, 1)))
+    print(f"cartwheel floor: {angle:.2f} deg, {dist * 100:.1f} cm off; roll/pitch {floor_angles(fit.floor)} "
+          f"(true {floor_angles(truth.floor)}); lowest point > 5 cm under it in {below_floor_share(X, fit.floor):.1%}")
+    assert angle < 5.0 and abs(dist) < 0.05
+    assert below_floor_share(X, fit.floor) < 0.05
+
+
+@pytest.mark.slow
+def test_rendered_cartwheel_track_has_no_absent_frames_upside_down(cartwheel_run):
+    """Passes with the tracker as committed (6899e20: 0 absent frames of 72, 14 upside down)."""
+    from mosculp.keypoints.temporal import Track
+    wd, truth = cartwheel_run
+    track = Track.load(wd / "keypoints.npz")
+    down = upside_down(truth.keypoints3d.astype(np.float64), truth.floor)
+    listed = json.loads((wd / "track.json").read_text()).get("absent_frames")
+    print(f"absent frames upside down: {int((~track.present[down]).sum())} of {int(down.sum())}; "
+          f"in all: {int((~track.present).sum())} of {track.num_frames} (track.json: {listed})")
+    assert track.present[down].all()
