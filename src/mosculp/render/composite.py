@@ -77,6 +77,99 @@ def front_mrf(front_depth: np.ndarray, back_depth: np.ndarray, sigma: float = 0.
     return win
 
 
+def part_motion(V: np.ndarray, ref: np.ndarray, part_v: np.ndarray, n_parts: int) -> np.ndarray:
+    """How far each part is from where it is in ``ref``: (T, n, 3) vertices over frames, (n, 3)
+    the same vertices at the reference frame, (n,) part slot per vertex -> (T, n_parts) m, the
+    largest vertex distance of each part (0 for a part with no vertices)."""
+    order = np.argsort(part_v, kind="stable")
+    ps = np.asarray(part_v)[order]
+    starts = np.r_[0, np.nonzero(np.diff(ps))[0] + 1]
+    d = np.linalg.norm(np.asarray(V, np.float32)[:, order] - np.asarray(ref, np.float32)[order], axis=-1)
+    out = np.zeros((len(d), n_parts), np.float32)
+    out[:, ps[starts]] = np.maximum.reduceat(d, starts, axis=1)
+    return out
+
+
+def part_half_widths(V: np.ndarray, part_v: np.ndarray, n_parts: int) -> np.ndarray:
+    """Each part's half-width: (n, 3) posed vertices m, (n,) part slot per vertex -> (n_parts,) m,
+    the 95th percentile of the distance of a part's vertices from its long axis (its first
+    principal axis through its centroid): a limb's radius, the torso's half-width; 0 for a part
+    with no vertices."""
+    out = np.zeros(n_parts, np.float32)
+    for j in np.unique(part_v):
+        P = np.asarray(V[part_v == j], np.float64)
+        if len(P) < 3:
+            continue
+        P = P - P.mean(0)
+        axis = np.linalg.svd(P, full_matrices=False)[2][0]
+        out[j] = np.percentile(np.linalg.norm(P - np.outer(P @ axis, axis), axis=1), 95)
+    return out
+
+
+def own_spans(motion: np.ndarray, at: int, tol: np.ndarray) -> np.ndarray:
+    """The span of frames around frame index ``at`` in which each part is still its own surface
+    there: (T, P) :func:`part_motion` from frame ``at``, (P,) tolerance m -> (P, 2) float32 first
+    and last frame index of the contiguous run around ``at`` where the part stays within its
+    tolerance, each end carried (linearly) to where the motion crosses the tolerance (swept
+    samples fall between frames)."""
+    T, P = motion.shape
+    out = np.empty((P, 2), np.float32)
+    for j in range(P):
+        m = motion[:, j]
+        far = np.nonzero(m > tol[j])[0]
+        before, after = far[far < at], far[far > at]
+        lo, hi = 0.0, float(T - 1)
+        if len(before):
+            o = before[-1]
+            lo = o + 1 - (tol[j] - m[o + 1]) / max(m[o] - m[o + 1], 1e-9)
+        if len(after):
+            o = after[0]
+            hi = o - 1 + (tol[j] - m[o - 1]) / max(m[o] - m[o - 1], 1e-9)
+        out[j] = lo, hi
+    return out
+
+
+def own_tolerance(V: np.ndarray, part_v: np.ndarray, n_parts: int, resolution: float) -> np.ndarray:
+    """(n_parts,) m: how far a part may move from its pose at a person's moment and still be
+    that person's own surface, from the whole body's vertices ``V`` (n, 3) at one frame and
+    their part slots ``part_v`` (n,): the part's half-width (:func:`part_half_widths`), at least
+    ``resolution`` m (what the display mesh and the sample tags can tell apart).
+
+    Why the half-width: the sculpture is the union of the part over time, so over a pixel at
+    distance x from the part's axis the nearest sample is often the part moved by about x (its
+    thickest middle over that pixel). Counting moves up to the half-width as the person's own
+    moment reaches every pixel of the part; what moved farther (another pass, another limb)
+    is compared by depth. A resolution-sized tolerance (2 cm) left 47-60% of an unoccluded
+    sideways-carried body shown (tests/test_time_aware.py), the half-width 87-93%."""
+    return np.maximum(part_half_widths(V, part_v, n_parts), resolution).astype(np.float32)
+
+
+def own_moment(person_k: np.ndarray, tags: np.ndarray, spans: np.ndarray) -> np.ndarray:
+    """Where a person is before sculpture of their own moment: ``person_k`` (H, W) int index of
+    the person shown at each pixel (-1: none), ``tags`` (H, W, 2) time (frames) and part slot of
+    the nearest sculpture sample (nan: none), ``spans`` (K, P, 2) frames, each person's own span
+    per part (:func:`own_spans`) -> (H, W) bool: the nearest sample's time is within person
+    k's span for the sample's part."""
+    t, j = tags[..., 0], np.rint(tags[..., 1])
+    K, P = spans.shape[:2]
+    with np.errstate(invalid="ignore"):                 # (nan compares False: no sample there)
+        ok = (person_k >= 0) & (person_k < K) & np.isfinite(t) & (j >= 0) & (j < P)
+    out = np.zeros(person_k.shape, bool)
+    if ok.any():
+        k, jj = person_k[ok], j[ok].astype(np.int64)
+        out[ok] = (t[ok] >= spans[k, jj, 0]) & (t[ok] <= spans[k, jj, 1])
+    return out
+
+
+def time_aware_front(sculpture_depth: np.ndarray, person_depth: np.ndarray, own: np.ndarray,
+                     beta: float = 1.5) -> np.ndarray:
+    """Where the sculpture is shown over the person: (H, W) depths m (inf: absent) and ``own``
+    (H, W) bool (:func:`own_moment`) -> (H, W) bool. At ``own`` pixels the person is shown
+    (the sculpture there is their own surface); elsewhere :func:`front_mrf` decides by depth,
+    with the own pixels as the person's fixed neighbours."""
+    return front_mrf(np.where(own, np.inf, sculpture_depth), person_depth, beta=beta) & ~own
+
+
 def background_plate(frames: np.ndarray, masks: np.ndarray, dilate_px: int = 9) -> np.ndarray:
     """(N, H, W, 3) frames and (N, H, W) person masks -> (H, W, 3) clean background: the per-pixel
     temporal median of the frames where the (dilated) person is absent; pixels the person never

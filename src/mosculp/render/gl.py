@@ -343,6 +343,57 @@ class Renderer:
         return self.read()
 
 
+class NearestTags:
+    """Per pixel, two tags of the nearest surface drawn (e.g. a swept sample's time and part),
+    accumulated over draws until the next :meth:`begin`: nearest wins, as in :class:`Renderer`.
+
+    ``NearestTags(width, height, ctx)``; ``begin(K, world_from_camera)``; ``draw(vertices (n, 3)
+    world m, faces (m, 3), tags (n, 2))`` any number of times; ``read()`` -> (H, W, 2) float32,
+    top row first, ``nan`` where nothing is drawn. A face takes the tags of its last vertex.
+    One depth test and two float channels: a fraction of a shaded pass, so the growing video can
+    tag its new samples every frame."""
+
+    def __init__(self, width: int, height: int, ctx):
+        import moderngl
+        self.ctx, self.width, self.height = ctx, int(width), int(height)
+        self.prog = ctx.program(vertex_shader=shader("tags_vs"), fragment_shader=shader("tags_fs"))
+        self.tex = ctx.texture((self.width, self.height), 2, dtype="f4")
+        self.fbo = ctx.framebuffer([self.tex], ctx.depth_renderbuffer((self.width, self.height)))
+        self._mgl = moderngl
+
+    def begin(self, K: np.ndarray, world_from_camera: np.ndarray, near: float = 0.05, far: float = 100.0) -> None:
+        """Clears the tags and sets the camera (OpenCV intrinsics ``K``, ``world_from_camera``)."""
+        mvp = projection(K, self.width, self.height, near, far) @ gl_view(world_from_camera)
+        self.prog["u_mvp"].write(mvp.T.astype("f4").tobytes())
+        self.fbo.clear(float("nan"), float("nan"), 0.0, 0.0, depth=1.0)
+
+    def draw(self, vertices: np.ndarray, faces: np.ndarray, tags: np.ndarray) -> None:
+        """Adds a mesh: ``vertices`` (n, 3), ``faces`` (m, 3), ``tags`` (n, 2) per vertex."""
+        if len(faces) == 0:
+            return
+        mgl = self._mgl
+        data = np.hstack([np.asarray(vertices, np.float32), np.asarray(tags, np.float32).reshape(-1, 2)])
+        vbo = self.ctx.buffer(np.ascontiguousarray(data).tobytes())
+        ibo = self.ctx.buffer(np.ascontiguousarray(faces, "i4").tobytes())
+        vao = self.ctx.vertex_array(self.prog, [(vbo, "3f 2f", "in_pos", "in_tags")], ibo)
+        self.fbo.use()
+        self.ctx.viewport = (0, 0, self.width, self.height)
+        self.ctx.enable(mgl.DEPTH_TEST)
+        self.ctx.disable(mgl.CULL_FACE)
+        self.ctx.disable(mgl.BLEND)
+        vao.render()
+        for o in (vao, vbo, ibo):
+            o.release()
+
+    def read(self) -> np.ndarray:
+        """(H, W, 2) float32 tags of the nearest surface, top row first; nan where none."""
+        return np.frombuffer(self.tex.read(), np.float32).reshape(self.height, self.width, 2)[::-1].copy()
+
+    def release(self) -> None:
+        for o in (self.fbo, self.tex, self.prog):
+            o.release()
+
+
 # ---- G-buffers and deferred shading (render/preview.py restyles the still from these) ------------
 #
 # A G-buffer pass draws geometry once and keeps, per pixel, what shading needs: world position,

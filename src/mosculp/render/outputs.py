@@ -18,23 +18,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .composite import front_mrf, iou, over, vertex_colours_from_image
-from .gl import Mesh, Renderer
+from .composite import (iou, own_moment, own_spans, own_tolerance, over, part_motion, time_aware_front,
+                        vertex_colours_from_image)
+from .gl import MAX_PARTS, Mesh, NearestTags, Renderer
 from .plate import keyframe_times, plate_and_keyframes
 from .scene import Scene, part_of_vertex
 
 GROW_CHUNK = 60           # frames of sweep and of body vertices the growing video holds at a time
+MOMENT_FRAMES = 60        # frames back the growing video looks for the person's own moment
+MOMENT_STRIDE = 4         # every how many body vertices the growing video measures the parts' moves with
 
 
 def still(sc: Scene, times: dict, progress=None) -> dict:
-    """The still: plate + keyframe people + the whole sculpture, depth-ordered."""
+    """The still: plate + keyframe people + the whole sculpture. A keyframe person is shown over
+    sculpture of their own moment (the nearest sample's time within their span for its part,
+    :func:`keyframe_spans`); elsewhere depth decides (the MRF)."""
     st = sc.style
     t0 = time.perf_counter()
     K_ts = keyframe_times(sc.frames_span, st.keyframes)
     plate, imgs, masks = plate_and_keyframes(sc, K_ts)
     times["plate_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    person_d, person_rgb = _keyframe_people(sc, K_ts, imgs, masks)
+    person_d, person_rgb, person_k = _keyframe_people(sc, K_ts, imgs, masks)
     times["keyframes_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     mesh = sc.sculpture_mesh()
@@ -43,8 +48,12 @@ def still(sc: Scene, times: dict, progress=None) -> dict:
     buf = sc.sculpture_buffers([mesh])
     times["sculpture_render_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    tags = sample_tags(sc, times) if len(K_ts) else np.full((sc.H, sc.W, 2), np.nan, np.float32)
+    own = own_moment(person_k, tags, keyframe_spans(sc, K_ts))
+    times["time_tags_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     s_depth, shadow = sc.split(buf)
-    front = front_mrf(s_depth, person_d, beta=sc.cfg.mrf_beta)
+    front = time_aware_front(s_depth, person_d, own, beta=sc.cfg.mrf_beta)
     img = plate.astype(np.float32) / 255
     person = np.isfinite(person_d)
     img = np.where(shadow[..., None] > 0, img * (1 - shadow[..., None]), img)
@@ -55,16 +64,19 @@ def still(sc: Scene, times: dict, progress=None) -> dict:
     np.savez_compressed(sc.wd.still_layers, sculpture_depth=s_depth.astype(np.float16),
                         person_depth=person_d.astype(np.float16), sculpture_front=front,
                         sculpture_rgb=(buf.rgb * 255).astype(np.uint8), person_rgb=(person_rgb * 255).astype(np.uint8),
-                        K=sc.K)
+                        K=sc.K, person_front=person & ~front, person_keyframe=person_k.astype(np.int16),
+                        sample_time=tags[..., 0], own_moment=own)
     return {"keyframes": [int(t) for t in K_ts], "sculpture_pixels": int(np.isfinite(s_depth).sum()),
-            "sculpture_front_pixels": int(front.sum())}
+            "sculpture_front_pixels": int(front.sum()), "own_moment_pixels": int(own.sum()),
+            "person_shown_share": float((person & ~front).sum() / max(person.sum(), 1))}
 
 
-def _keyframe_people(sc: Scene, ts, imgs: dict, masks: dict) -> tuple[np.ndarray, np.ndarray]:
+def _keyframe_people(sc: Scene, ts, imgs: dict, masks: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The keyframe people at fit frames ``ts``: (depth refined to the mask (H, W) m, inf where
-    none; rgb (H, W, 3) 0-1 of the nearest one)."""
+    none; rgb (H, W, 3) 0-1 of the nearest one; (H, W) int index into ``ts`` of the nearest, -1)."""
     person_d = np.full((sc.H, sc.W), np.inf, np.float32)
     person_rgb = np.zeros((sc.H, sc.W, 3), np.float32)
+    person_k = np.full((sc.H, sc.W), -1, np.int64)
     if len(ts):
         Vk = sc.body_vertices(ts)
         for k, t in enumerate(ts):
@@ -72,7 +84,71 @@ def _keyframe_people(sc: Scene, ts, imgs: dict, masks: dict) -> tuple[np.ndarray
             near = d < person_d
             person_d[near] = d[near]
             person_rgb[near] = imgs[t][near].astype(np.float32) / 255
-    return person_d, person_rgb
+            person_k[near] = k
+    return person_d, person_rgb, person_k
+
+
+def own_resolution(sc: Scene) -> float:
+    """m: the finest motion the time-aware rule can tell apart: a voxel of the display mesh, or
+    the growing sweep's step between samples (``video_tol``), whichever is coarser."""
+    return max(float(sc.sculpt.get("detail_m", 0.005)), float(sc.cfg.video_tol))
+
+
+def _whole_part_v(sc: Scene) -> np.ndarray:
+    """(n,) part slot of each vertex of the whole closed body (:meth:`Scene.body_vertices`)."""
+    n = len(sc.whole.vertices) + len(sc.whole.loops)
+    return part_of_vertex(sc.whole.faces, sc.whole.part_id, n)
+
+
+def keyframe_spans(sc: Scene, ts) -> np.ndarray:
+    """(K, MAX_PARTS, 2) fit frames, first and last (inclusive), of each keyframe person's own
+    moment per part (:func:`~mosculp.render.composite.own_spans`): the frames around ``ts[k]``
+    in which that part stays within its :func:`~mosculp.render.composite.own_tolerance` of its
+    pose at ``ts[k]`` (from the first keyframe's body)."""
+    a, b = sc.frames_span
+    ts = np.asarray(ts, int)
+    if len(ts) == 0:
+        return np.zeros((0, MAX_PARTS, 2), np.float32)
+    part_v = _whole_part_v(sc)
+    ref = sc.body_vertices(ts)
+    tol = own_tolerance(ref[0], part_v, MAX_PARTS, own_resolution(sc))
+    motion = [[] for _ in ts]
+    for c0 in range(a, b + 1, GROW_CHUNK):
+        V = sc.body_vertices(np.arange(c0, min(c0 + GROW_CHUNK, b + 1)))
+        for k in range(len(ts)):
+            motion[k].append(part_motion(V, ref[k], part_v, MAX_PARTS))
+    return np.stack([own_spans(np.concatenate(m), int(t) - a, tol) + a for m, t in zip(motion, ts)])
+
+
+def sample_tags(sc: Scene, times: dict) -> np.ndarray:
+    """(H, W, 2) float32 time (fit frames) and part slot of the nearest swept sample of the
+    sculpture's parts over the span, seen from the video's camera (nan: none), drawn a chunk
+    of samples at a time (the display mesh is what is shown; the samples only say when)."""
+    sp = _SweptParts.of(sc)
+    tagger = NearestTags(sc.W, sc.H, sc.renderer.ctx)
+    tagger.begin(sc.K, sc.wfc)
+    times.setdefault("still_densify_s", 0.0)
+    batch: list = []
+    for st, P in _sweep_samples(sc, sp, times, "still_densify_s"):
+        batch.append((st, P))
+        if len(batch) == 64:
+            _draw_tags(tagger, sp, batch)
+            batch = []
+    _draw_tags(tagger, sp, batch)
+    out = tagger.read()
+    tagger.release()
+    return out
+
+
+def _draw_tags(tagger: NearestTags, sp: "_SweptParts", batch: list) -> None:
+    """Draws samples ``[(time, (n_closed, 3) vertices)]`` into ``tagger`` in one call, each vertex
+    tagged with its sample's time and its part slot."""
+    if not batch:
+        return
+    n = len(batch)
+    faces = (sp.mesh.faces[None] + sp.n_closed * np.arange(n)[:, None, None]).reshape(-1, 3)
+    tags = np.stack([np.repeat([t for t, _ in batch], sp.n_closed), np.tile(sp.part_v, n)], 1)
+    tagger.draw(np.concatenate([P for _, P in batch]), faces, tags)
 
 
 @dataclass
@@ -96,16 +172,16 @@ class _SweptParts:
                    np.searchsorted(sc.whole.vertices, sel.vertices))
 
 
-def _sweep_samples(sc: Scene, sp: _SweptParts, times: dict):
+def _sweep_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_densify_s"):
     """(time, (n_closed, 3) closed part meshes) of the growing sculpture's samples in time order,
-    densified a chunk of frames at a time."""
+    densified a chunk of frames at a time (seconds added to ``times[key]``)."""
     from ..sculpture.sweep import densify, time_chunks
     a, b = sc.frames_span
     for k, (c0, c1) in enumerate(time_chunks(a, b, GROW_CHUNK)):
         t1 = time.perf_counter()
         sw = densify(sc.fit, sc.body, sp.mesh.vertices, c0, c1, sc.cfg.video_tol)
         P = sp.mesh.close(sw.vertices[:, sp.lookup[sp.mesh.vertices]])
-        times["video_densify_s"] += time.perf_counter() - t1
+        times[key] += time.perf_counter() - t1
         for s in range(1 if k else 0, len(sw.times)):      # a chunk's first sample ended the last one
             yield float(sw.times[s]), P[s]
 
@@ -133,6 +209,8 @@ class _Growth:
         self.acc.begin(sc.K, sc.wfc, sc.rig, sc.slots, base_colours=sc.base, specular=sc.style.specular,
                        shadows=sc.style.shadows)
         self.acc.draw(sc.floor_quad(), cast_shadows=False)       # a shadow catcher: at the far plane, see gl.py
+        self.tags = NearestTags(sc.W, sc.H, sc.renderer.ctx)      # the drawn samples' times and parts
+        self.tags.begin(sc.K, sc.wfc)
 
     def add(self, t: int, img: np.ndarray, Vb: np.ndarray, raw: np.ndarray, mask: np.ndarray) -> None:
         """Draws the samples up to ``t - lag`` (fit frames) in one draw; ``img``, body vertices
@@ -141,10 +219,11 @@ class _Growth:
         a, lag = sc.frames_span[0], sc.cfg.lag
         if self.original:
             self.frame_cols[t] = vertex_colours_from_image(sc.to_camera(Vb), sc.K, img, raw, mask)
-        new_v, new_c = [], []
+        new_v, new_c, new_t = [], [], []
         while self.nxt is not None and self.nxt[0] <= t - lag:    # the samples that are now in the past
             st, Ps = self.nxt
             new_v.append(Ps)
+            new_t.append(st)
             if self.original:
                 src = self.frame_cols.get(int(np.clip(round(st), a, t)), self.frame_cols[t])
                 cols = np.concatenate([src[sp.in_whole], np.full((sp.n_closed - len(sp.mesh.vertices), 3), 0.6)])
@@ -156,6 +235,8 @@ class _Growth:
             faces = (sp.mesh.faces[None] + sp.n_closed * np.arange(n_new)[:, None, None]).reshape(-1, 3)
             self.acc.draw(Mesh(np.concatenate(new_v), faces, np.tile(sp.part_v, n_new),
                                np.concatenate(new_c) if self.original else None))
+            self.tags.draw(np.concatenate(new_v), faces, np.stack([np.repeat(new_t, sp.n_closed),
+                                                                    np.tile(sp.part_v, n_new)], 1))
         for old in [k for k in self.frame_cols if k < t - lag - 2]:
             del self.frame_cols[old]
 
@@ -164,13 +245,40 @@ class _Growth:
         return self.n_samples + (self.nxt is not None) + sum(1 for _ in self.samples)
 
 
+class _OwnMoment:
+    """The growing video's own moment of the current person: the last ``MOMENT_FRAMES`` frames'
+    bodies (every ``MOMENT_STRIDE``-th vertex: the parts' largest moves barely change) and,
+    per frame, from which time on each part is still within its tolerance of where it is now."""
+
+    def __init__(self, sc: Scene):
+        self.whole_part_v = _whole_part_v(sc)
+        self.part_v = self.whole_part_v[::MOMENT_STRIDE]
+        self.res = own_resolution(sc)
+        self.tol = None
+        self.past: list[np.ndarray] = []
+
+    def spans(self, t: int, Vb: np.ndarray) -> np.ndarray:
+        """(1, MAX_PARTS, 2) fit frames: the current person's own span per part at frame ``t``,
+        body vertices ``Vb`` (n, 3); the span ends at ``t`` (the sculpture trails the person)."""
+        v = Vb[::MOMENT_STRIDE]
+        if self.tol is None:
+            self.tol = own_tolerance(Vb, self.whole_part_v, MAX_PARTS, self.res)     # (the first frame's body)
+        self.past = (self.past + [v])[-MOMENT_FRAMES:]
+        at = len(self.past) - 1
+        sp = own_spans(part_motion(np.stack(self.past), v, self.part_v, MAX_PARTS), at, self.tol)
+        sp[:, 1] = at
+        return (sp + (t - at))[None]
+
+
 def growing(sc: Scene, times: dict, progress=None) -> dict:
     """The video: each frame adds the samples up to ``t - lag`` to the accumulated sculpture
-    buffers (never redrawing earlier ones) and composites them with the frame and the person."""
+    buffers (never redrawing earlier ones) and composites them with the frame and the person,
+    who is shown over sculpture of their own moment (:class:`_OwnMoment`)."""
     from ..video import VideoWriter
     a, b = sc.frames_span
     times["video_densify_s"] = 0.0
     grow = _Growth(sc, times)
+    moment = _OwnMoment(sc)
     bodies = _body_frames(sc)
     ious_raw, ious = [], []
     t0 = time.perf_counter()
@@ -184,20 +292,23 @@ def growing(sc: Scene, times: dict, progress=None) -> dict:
             ious_raw.append(iou(np.isfinite(raw), m))
             ious.append(iou(np.isfinite(pd), m))
             grow.add(t, img, Vb, raw, m)
-            vw.write(_growing_frame(sc, img, grow.acc.read(), pd))
+            own = own_moment(np.where(np.isfinite(pd), 0, -1), grow.tags.read(), moment.spans(t, Vb))
+            vw.write(_growing_frame(sc, img, grow.acc.read(), pd, own))
             if progress:
                 progress(t - a + 1)
     n_samples = grow.total_samples()
+    grow.tags.release()
     times["video_s"] = time.perf_counter() - t0
     return {"frames": b - a + 1, "samples": int(n_samples), "person_iou_raw": float(np.mean(ious_raw)),
             "person_iou_refined": float(np.mean(ious))}
 
 
-def _growing_frame(sc: Scene, img: np.ndarray, buf, person_d: np.ndarray) -> np.ndarray:
+def _growing_frame(sc: Scene, img: np.ndarray, buf, person_d: np.ndarray, own: np.ndarray) -> np.ndarray:
     """One frame of the growing video: video frame ``img`` (H, W, 3) uint8, the accumulated
-    sculpture's buffers and the person's depth (H, W) m -> (H, W, 3) uint8."""
+    sculpture's buffers, the person's depth (H, W) m and where the sculpture is of their own
+    moment (H, W) bool -> (H, W, 3) uint8."""
     s_depth, shadow = sc.split(buf)
-    front = front_mrf(s_depth, person_d, beta=sc.cfg.mrf_beta)
+    front = time_aware_front(s_depth, person_d, own, beta=sc.cfg.mrf_beta)
     out = img.astype(np.float32) / 255
     no_person = ~np.isfinite(person_d)
     out = np.where((shadow > 0)[..., None] & no_person[..., None], out * (1 - shadow[..., None]), out)

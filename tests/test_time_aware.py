@@ -1,0 +1,88 @@
+"""The still's time-aware compositing (issue 21): a keyframe person is shown over sculpture of
+their own moment; elsewhere depth decides. Small synthetic bodies, rendered at 320x180."""
+import numpy as np
+import pytest
+
+from mosculp.render.composite import (front_mrf, own_moment, own_spans, own_tolerance, part_motion,
+                                      time_aware_front)
+
+W, H = 320, 180
+
+
+def test_own_spans_end_where_the_motion_crosses_the_tolerance():
+    m = np.array([[0.30, 0.0], [0.10, 0.0], [0.0, 0.0], [0.05, 0.2], [0.20, 0.4]], np.float32)   # (T=5, P=2)
+    s = own_spans(m, 2, np.array([0.15, 0.1], np.float32))
+    assert s[0, 0] == pytest.approx(0.75) and s[0, 1] == pytest.approx(3 + 0.1 / 0.15)
+    assert s[1, 0] == pytest.approx(0.0) and s[1, 1] == pytest.approx(2.5)
+
+
+def test_own_moment_looks_up_the_persons_span_for_the_samples_part():
+    spans = np.array([[[0, 4], [0, 1]], [[8, 12], [9, 11]]], np.float32)            # (K=2, P=2, 2)
+    person_k = np.array([[0, 0, 1, 1, -1]])
+    tags = np.array([[[3, 0], [3, 1], [10, 1], [13, 0], [3, 0]]], np.float32)
+    assert own_moment(person_k, tags, spans).tolist() == [[True, False, True, False, False]]
+    tags[0, 0] = np.nan                                                                # no sample: depth decides
+    assert not own_moment(person_k, tags, spans)[0, 0]
+
+
+@pytest.fixture(scope="module")
+def carried(body):
+    """A whole-body sculpture of the mean body carried 2 m sideways over 31 frames, seen from
+    4 m at 320x180 px, and four keyframe people in it (frames 0, 10, 20, 30): dict of the
+    sculpture's depth, its samples' tags, the people's depth and index, their own spans per
+    part, and per keyframe the depth of the samples outside that person's own moment."""
+    from mosculp.render.gl import MAX_PARTS, NearestTags, Renderer
+    from mosculp.render.scene import part_of_vertex
+    from mosculp.sculpture.parts import PartSet
+    from mosculp.sculpture.sweep import densify, world_vertices
+    from mosculp.testing.bodies import carried_fit
+    fit = carried_fit(T=31, metres=2.0)
+    fit.translation[:, 0] -= 1.0                                                    # centred in the view
+    whole = PartSet.from_body(body).part("all")
+    part_v = part_of_vertex(whole.faces, whole.part_id, len(whole.vertices) + len(whole.loops))
+    K, wfc = fit.camera.K.copy(), fit.world_from_camera
+    K[:2] *= W / fit.camera.width
+    sw = densify(fit, body, whole.vertices, 0, 30, 0.02)
+    lookup = np.full(int(whole.vertices.max()) + 1, -1)
+    lookup[sw.index] = np.arange(len(sw.index))
+    S = whole.close(sw.vertices[:, lookup[whole.vertices]])                         # (S, n, 3)
+    n = S.shape[1]
+    faces = (whole.faces[None] + n * np.arange(len(S))[:, None, None]).reshape(-1, 3)
+    s_time, s_part = np.repeat(sw.times, n), np.tile(part_v, len(S))
+    r = Renderer(W, H, "cpu")
+    tagger = NearestTags(W, H, r.ctx)
+    tagger.begin(K, wfc)
+    tagger.draw(S.reshape(-1, 3), faces, np.stack([s_time, s_part], 1))
+    out = {"s_depth": r.depth_map(K, wfc, S.reshape(-1, 3), faces), "tags": tagger.read()}
+    V = whole.close(world_vertices(fit, body, fit.pose, fit.translation, whole.vertices))     # (31, n, 3)
+    ts = [0, 10, 20, 30]
+    out["person_d"] = np.full((H, W), np.inf, np.float32)
+    out["person_k"] = np.full((H, W), -1)
+    for k, t in enumerate(ts):
+        d = r.depth_map(K, wfc, V[t], whole.faces)
+        near = d < out["person_d"]
+        out["person_d"][near], out["person_k"][near] = d[near], k
+    tol = own_tolerance(V[0], part_v, MAX_PARTS, 0.02)
+    out["spans"] = spans = np.stack([own_spans(part_motion(V, V[t], part_v, MAX_PARTS), t, tol) for t in ts])
+    last = faces[:, 2]                                          # (a face takes its last vertex's tags)
+    out["other_d"] = [r.depth_map(K, wfc, S.reshape(-1, 3), faces[(s_time[last] < spans[k, s_part[last], 0])
+                                                                  | (s_time[last] > spans[k, s_part[last], 1])])
+                      for k in range(len(ts))]
+    r.release()
+    return out
+
+
+def test_a_whole_body_sculpture_shows_its_keyframe_people(carried):
+    """Where nothing but the person's own moment is over them (no sample from outside their
+    span nearer by 3 cm), the time-aware still shows >= 80% of each keyframe person; depth
+    alone shows none of them."""
+    c = carried
+    own = own_moment(c["person_k"], c["tags"], c["spans"])
+    front = time_aware_front(c["s_depth"], c["person_d"], own)
+    depth_only = front_mrf(c["s_depth"], c["person_d"])
+    for k in range(4):
+        person = c["person_k"] == k
+        free = person & ~(c["other_d"][k] < c["person_d"] - 0.03)
+        assert free.sum() > 0.6 * person.sum() > 1000
+        assert (free & ~front).sum() / free.sum() >= 0.8
+        assert (free & ~depth_only).sum() / free.sum() < 0.05
