@@ -140,3 +140,256 @@ def test_three_windows(page):
     status = pg.get_attribute("#job-status", "data-status")
     assert status in ("queued", "running", "done")             # fit, sculpt and render follow the HMM
     assert errors == [], errors
+
+
+# ------------------------------------------------------------------ issue 26: the friendly first screen
+FEW = 4             # frames of the job below: the stages in minutes on a loaded 2-core machine
+SHOTS = Path(os.environ["MOSCULP_SCREENSHOTS"]) if os.environ.get("MOSCULP_SCREENSHOTS") else None   # a copy too
+
+
+class App:
+    """One server and one browser page for the tests below, which run in order on one real job
+    (and copies of it: the stages take long on a loaded 2-core machine)."""
+
+    def __init__(self, server, browser, shots: Path):
+        self.server, self.browser, self.shots = server, browser, shots
+        self.errors: list[str] = []
+        self.pg = self.new_page()
+
+    def new_page(self):
+        pg = self.browser.new_page(viewport={"width": 1500, "height": 1300}, accept_downloads=True)
+        pg.on("pageerror", lambda e: self.errors.append(str(e)))
+        pg.goto(self.server.url + "/")
+        return pg
+
+    def shot(self, name: str, locator=None) -> Path:
+        """A screenshot into the test's folder (and ``$MOSCULP_SCREENSHOTS`` when set)."""
+        p = self.shots / name
+        (locator.screenshot(path=str(p)) if locator is not None else self.pg.screenshot(path=str(p), full_page=True))
+        if SHOTS is not None:
+            SHOTS.mkdir(parents=True, exist_ok=True)
+            shutil.copy(p, SHOTS / name)
+        return p
+
+    def api(self, path: str, method: str = "GET", **kw):
+        import requests
+        r = requests.request(method, self.server.url + path, timeout=120, **kw)
+        assert r.ok, r.text
+        return r.json()
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    if not CLIP.exists():
+        pytest.skip(f"{CLIP} is absent (the shared clips are not on this machine)")
+    tmp = tmp_path_factory.mktemp("web-friendly")
+    shots = tmp / "screenshots"
+    shots.mkdir()
+    print(f"\nbrowser test screenshots: {shots} (and {SHOTS})")
+    with ServerProcess(tmp / "data", "--render-size", "640") as server, sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=[
+            "--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
+        a = App(server, browser, shots)
+        a.jobs = {}
+        yield a
+        browser.close()
+
+
+def test_first_screen_explains(app):
+    pg = app.pg
+    pg.wait_for_function("document.querySelectorAll('#estimate-table tbody tr').length === 3", timeout=60000)
+    works = pg.inner_text("#works")
+    for words in ("One person", "whole body", "static camera", "turns or zooms", "walks with the person", "approximate"):
+        assert words in works, works
+    assert not pg.is_visible("main") and not pg.is_visible("#preview")       # no empty windows, no broken image
+    assert pg.is_visible("#no-jobs")
+    est = app.api("/api/jobs/estimate?frames=300")
+    assert est["total"] > 0 and "measured" in est["basis"] and set(est["stages"]) == {"track", "fit", "sculpt", "render"}
+    assert "measured" in pg.inner_text("#estimate-basis")
+    # the times shown for 3, 10 and 30 s clips grow with the clip's length
+    rows = [app.api(f"/api/jobs/estimate?frames={30 * s}")["total"] for s in (3, 10, 30)]
+    assert rows[0] < rows[1] < rows[2]
+    # a picked clip gets its own estimate: FEW frames asked for
+    pg.fill("#end", str(FEW))
+    pg.set_input_files("#file", str(CLIP))
+    pg.wait_for_selector("#estimate-total", timeout=30000)
+    text = pg.inner_text("#estimate-pick")
+    assert "dance_studio.mp4" in text and f"{FEW} frames" in text, text
+    app.shot("first_screen.png")
+
+
+def test_stage_names_and_time_left(app):
+    pg = app.pg
+    pg.click("#upload")                        # the clip and span picked on the first screen
+    pg.wait_for_selector("#stages li[data-stage=track]", timeout=60000)
+    names, lefts, shot = set(), [], False
+    while (status := pg.get_attribute("#job-status", "data-status")) not in ("done", "failed"):
+        names |= set(pg.locator("#stages li b").all_inner_texts())
+        if (s := pg.get_attribute("#time-left", "data-seconds")):
+            lefts.append(int(s))
+            assert "left" in pg.inner_text("#time-left")
+        if not shot and pg.get_attribute("#stages li[data-stage=fit]", "class") == "running":
+            assert "left" in pg.inner_text("#stages li[data-stage=fit]")
+            app.shot("stages_running.png", pg.locator("#status"))
+            shot = True
+        pg.wait_for_timeout(500)
+    assert status == "done", pg.inner_text("#error")
+    assert names == {"finding the person", "fitting the body", "carving the sculpture", "rendering"}
+    assert shot and len(lefts) >= 3 and lefts[0] > lefts[-1] > 0       # the time left counts down
+    assert pg.inner_text("#time-left") == ""                            # done: nothing left
+    app.jobs["dance"] = pg.get_attribute("body", "data-job")
+    row = pg.locator(f"#job-list tr[data-job='{app.jobs['dance']}']")
+    assert "dance_studio.mp4" in row.inner_text() and row.get_attribute("data-status") == "done"
+    assert row.locator("button.delete").count() == 1 and row.locator("button.retry").count() == 0
+
+
+def joint_on_screen(pg, t: int, j: int) -> tuple[float, float]:
+    return tuple(pg.evaluate("""([t, j]) => { const s = window.mosculp, c = document.querySelector('#kp-canvas');
+        const r = c.getBoundingClientRect(), k = c.width / s.kp.image_size[0], p = s.kp.keypoints[t][j];
+        return [r.left + p[0] * k * r.width / c.width, r.top + p[1] * k * r.height / c.height]; }""", [t, j]))
+
+
+def test_undo_of_a_correction(app):
+    pg = app.pg
+    jid = app.jobs["dance"]
+    pg.wait_for_function("window.mosculp.kp && window.mosculp.img", timeout=0)
+    pg.evaluate("(t) => { const s = document.querySelector('#scrub'); s.value = t; s.dispatchEvent(new Event('input')); }", 2)
+    pg.wait_for_function("window.mosculp.frame === 2 && window.mosculp.img.src.endsWith('/frames/2')", timeout=0)
+    assert pg.evaluate("window.mosculp.JOINT_R") >= 6 and pg.evaluate("window.mosculp.GRAB_R") >= 14
+    before = pg.evaluate("window.mosculp.kp.keypoints[2][15]")
+    x, y = joint_on_screen(pg, 2, 15)
+    pg.mouse.move(x + 9, y + 7)                                    # 11 px off the joint: within the grab radius
+    pg.wait_for_function("window.mosculp.hover === 15", timeout=5000)
+    assert pg.evaluate("document.querySelector('#kp-canvas').style.cursor") == "grab"
+    app.shot("keypoints_hover.png", pg.locator("#kp-window"))
+    pg.mouse.down()
+    pg.mouse.move(x + 40, y + 25, steps=5)
+    pg.mouse.up()
+    pg.wait_for_function("document.querySelector('#n-corrections').textContent === '1'", timeout=30000)
+    moved = app.api(f"/api/jobs/{jid}/keypoints?frame=2")["corrections"]["2"]["joints"]["15"]
+    assert np.hypot(moved[0] - before[0], moved[1] - before[1]) > 5
+    pg.click("#all-correct")
+    pg.wait_for_function("window.mosculp.kp.corrections['2'] && window.mosculp.kp.corrections['2'].all", timeout=30000)
+    assert "re-runs" in pg.inner_text("#done-hint") and "about" in pg.inner_text("#done")
+    app.shot("keypoints_corrected.png", pg.locator("#kp-window"))
+    pg.click("#undo")                                              # takes back "all correct"
+    pg.wait_for_function("!window.mosculp.kp.corrections['2'].all", timeout=30000)
+    assert app.api(f"/api/jobs/{jid}/keypoints?frame=2")["corrections"]["2"]["joints"]["15"] == moved
+    pg.keyboard.press("Control+z")                                 # takes back the move
+    pg.wait_for_function("document.querySelector('#n-corrections').textContent === '0'", timeout=30000)
+    assert app.api(f"/api/jobs/{jid}/keypoints?frame=2")["corrections"] == {}
+    assert pg.evaluate("window.mosculp.kp.keypoints[2][15]") == before          # the joint is drawn back
+    assert pg.is_disabled("#undo") and pg.is_disabled("#done")
+    app.shot("keypoints_undone.png", pg.locator("#kp-window"))
+
+
+def copy_job(app, job_id: str, name: str) -> str:
+    """A done copy of job ``job_id`` (its folder copied into a new record of the server's store)."""
+    from mosculp.web.jobs import JobStore
+    store = JobStore(app.server.data)
+    src = store.get(job_id)
+    jid = store.new_id()
+    shutil.copytree(store.folder(job_id), store.folder(jid), ignore=shutil.ignore_patterns("frames", "previous"))
+    store.add(jid, name, src.input, src.options)
+    store.update(jid, status="done", stages=src.stages)
+    return jid
+
+
+def test_retry_of_a_failed_job(app):
+    from mosculp.web.jobs import JobStore
+    pg = app.pg
+    jid = app.jobs["dance"]
+    # the job's render failed (as a renderer crash would leave it): its stages before stay finished
+    store = JobStore(app.server.data)
+    stages = store.get(jid).stages
+    stages["render"]["state"] = "failed"
+    store.update(jid, status="failed", stages=stages, error="render: the GL context was lost")
+    pg.reload()
+    row = pg.locator(f"#job-list tr[data-job='{jid}']")
+    row.wait_for(timeout=30000)
+    assert row.get_attribute("data-status") == "failed" and row.locator("button.retry").count() == 1
+    assert row.locator("button.delete").count() == 1
+    pg.wait_for_function("document.querySelector('#error').textContent.includes('GL context')", timeout=30000)
+    app.shot("job_failed.png")
+    row.locator("button.retry").click()
+    pg.wait_for_selector("#job-status[data-status=queued], #job-status[data-status=running]", state="attached",
+                         timeout=30000)
+    assert pg.locator(f"#job-list tr[data-job='{jid}'] button.retry").count() == 0
+    wait_job(pg)
+    assert pg.locator(f"#job-list tr[data-job='{jid}']").get_attribute("data-status") == "done"
+    assert pg.get_attribute("#stages li[data-stage=render]", "class") == "done"
+    assert pg.is_hidden("#error")
+    app.shot("job_retried_done.png")
+
+
+SLOW_PREVIEWS = """
+// before the page's own scripts: the previews of job window.slowJob reach the page 4 s late (as a
+// job's first preview can) and as a 7x5 image, and each preview image drawn is logged with the
+// job selected then
+(() => {
+  const TINY_PNG = "data:image/png;base64,iVBORw0KGgoAAAANSUhEUgAAAAcAAAAFCAIAAAAG+GGPAAAAHklEQVQIHWXBAQEAAAABIP4fa5YBqsgpcoqcIqfIGe/WC77JHjvgAAAAAElFTkSuQmCC";
+  const real = window.fetch;
+  window.fetch = async (url, opts) => {
+    const r = await real(url, opts);
+    if (!window.slowJob || !String(url).includes(`/jobs/${window.slowJob}/preview`)) return r;
+    await new Promise((s) => setTimeout(s, 4000));
+    const tiny = await (await real(TINY_PNG)).blob();
+    return new Response(tiny, { status: 200, headers: r.headers });
+  };
+  window.loads = [];
+  document.addEventListener('load', (e) => {
+    if (e.target.id === 'preview') window.loads.push({w: e.target.naturalWidth, h: e.target.naturalHeight,
+                                                      shown: document.querySelector('#jobs').value});
+  }, true);
+})();
+"""
+
+
+def test_wrong_job_preview_is_dropped(app):
+    dance = app.jobs["dance"]
+    other = copy_job(app, dance, "copy_of_dance.mp4")
+    pg = app.browser.new_page(viewport={"width": 1500, "height": 1300})
+    pg.on("pageerror", lambda e: app.errors.append(str(e)))
+    pg.add_init_script(f"window.slowJob = '{other}';" + SLOW_PREVIEWS)
+    pg.goto(app.server.url + "/")                                          # opens the newest job: the copy
+    pg.wait_for_function(f"document.querySelector('#jobs').value === '{other}' && window.mosculp.previewBusy",
+                         timeout=0)                                        # its preview is on its way
+    pg.wait_for_timeout(300)
+    assert pg.is_visible("#preview-spinner")
+    app.shot("preview_in_flight.png", pg.locator("#render-window"))
+    pg.select_option("#jobs", dance)                                       # switch while it is in flight
+    pg.wait_for_function(f"window.loads.some((l) => l.shown === '{dance}')", timeout=0)
+    pg.wait_for_function("!window.mosculp.previewBusy", timeout=0)
+    pg.wait_for_timeout(4500)                                              # past any late reply
+    loads = pg.evaluate("window.loads")
+    assert loads and all(l["shown"] == dance for l in loads), loads
+    assert all((l["w"], l["h"]) == (640, 360) for l in loads), loads      # the dance job's previews only
+    assert pg.evaluate("window.mosculp.dropped") >= 1
+    assert not pg.is_visible("#preview-spinner")
+    app.shot("preview_after_switch.png", pg.locator("#render-window"))
+    pg.close()
+
+
+def test_done_keeps_the_old_results(app):
+    pg = app.pg
+    jid = app.jobs["dance"]
+    pg.select_option("#jobs", jid)
+    pg.wait_for_function(f"window.mosculp.job && window.mosculp.job.id === '{jid}' && window.mosculp.kp"
+                         " && window.mosculp.img && window.mosculp.style", timeout=0)
+    wait_preview(pg, 0)
+    v = preview_version(pg)
+    pg.click("#all-correct")
+    pg.wait_for_function("!document.querySelector('#done').disabled", timeout=30000)
+    hint = pg.inner_text("#done-hint")
+    assert "re-runs" in hint and "fitting the body, carving the sculpture and rendering" in hint and "stay" in hint
+    pg.click("#done")
+    pg.wait_for_selector("#job-status[data-status=queued], #job-status[data-status=running]", state="attached", timeout=30000)
+    files = [a.get_attribute("download") for a in pg.locator("#files a").all()]
+    assert "sculpture.stl" in files and "still.png" in files                # the last results stay
+    pg.uncheck("input.part[value=torso]")                                 # a style change while it re-runs
+    wait_preview(pg, v)
+    assert "torso" not in pg.evaluate("window.mosculp.goodStyle.parts")
+    assert pg.get_attribute("#job-status", "data-status") in ("queued", "running")
+    assert "left" in pg.inner_text("#time-left")
+    app.shot("rerun_keeps_results.png")
+    assert app.errors == [], app.errors

@@ -6,6 +6,8 @@ router per concern in :mod:`.routes`:
 - ``GET /``: the page (``static/index.html``); ``/static/*`` its files; ``/vendor/three/*`` three.js
   (:mod:`.routes.pages`);
 - ``GET /api/jobs``: the jobs, oldest first; ``GET /api/jobs/{id}``: state and stages;
+  ``GET /api/jobs/estimate?frames=N``: how long a job of N frames takes on this machine;
+  ``POST /api/jobs/{id}/retry``, ``DELETE /api/jobs/{id}``;
   ``GET /api/jobs/{id}/events``: the same pushed as server-sent events whenever it changes,
   until the job ends (:mod:`.routes.jobs`);
 - ``POST /api/jobs?name=&start=&end=``: the video as the request body (streamed; refused past

@@ -13,6 +13,7 @@ from ..workdir import STAGES, WorkDir
 from .api_errors import ApiError
 from .artifacts import available
 from .config import ServeConfig
+from .estimate import job_estimate, server_table
 from .jobs import Job, JobStore, Worker
 from .styles import Previews
 
@@ -26,6 +27,10 @@ class Services:
     previews: Previews
     #: one decoder at a time writes a job's frame images
     frame_lock: threading.Lock = field(default_factory=threading.Lock)
+    #: job id -> the folder its rendering window last read (its work folder, or the copy a re-run keeps)
+    window_source: dict[str, Path] = field(default_factory=dict)
+    #: (the finished jobs it was fitted over, :func:`mosculp.web.estimate.server_table`'s answer)
+    _table: tuple = (None, None)
 
     @classmethod
     def build(cls, config: ServeConfig) -> "Services":
@@ -34,18 +39,54 @@ class Services:
         return cls(config, store, Worker(store, config), Previews(config.render_size, config.device))
 
     def finished(self, job: Job) -> set[str]:
-        """The job's stages that are done."""
-        return {s for s in STAGES if job.stages[s]["state"] == "done"}
+        """The job's stages whose files are complete: those done and, while a re-run after Done
+        goes, those it has not reached yet (their files are the last run's; a running stage's are not)."""
+        rerun = job.retrack or job.hmm_runs > 0
+        return {s for s in STAGES if job.stages[s]["state"] == "done" or (rerun and job.stages[s]["state"] == "pending")}
 
     def view(self, job: Job) -> dict:
-        """The job as the API shows it: its public fields and its downloads so far."""
-        return dict(job.public(), files=available(self.store.workdir(job.id), self.finished(job)))
+        """The job as the API shows it: its public fields, whether Done re-runs it (``retrack``),
+        its downloads so far and the estimated seconds of each stage (:func:`mosculp.web.estimate.job_estimate`)."""
+        return dict(job.public(), retrack=job.retrack, files=available(self.store.workdir(job.id), self.finished(job)),
+                    estimate=self.estimate(job.options["frames"]))
+
+    def estimate(self, frames: int) -> dict:
+        """:func:`mosculp.web.estimate.job_estimate` for ``frames`` frames at this server's render
+        size, from its finished jobs' stage records (refitted when they change) or the measured table."""
+        done = [j for j in self.store.all() if j.status == "done"]
+        key = tuple((j.id, j.updated) for j in done)
+        if self._table[0] != key:
+            self._table = (key, server_table([self.store.workdir(j.id) for j in reversed(done)], self.config.render_size))
+        table, size, basis = self._table[1]
+        return job_estimate(frames, self.config.render_size, table, size, basis)
+
+    def previous(self, job: Job) -> Path:
+        """The copy of a job's results that its rendering window reads while Done re-runs it."""
+        return self.store.folder(job.id) / "previous"
+
+    def keep_previous(self, job: Job) -> None:
+        """Before a re-run: copy the finished job's work folder to :meth:`previous`, so its
+        rendering window works until the new results exist (the renderer reads the fit, the
+        sculpture, the renders and the detector's masks)."""
+        import shutil
+        dst = self.previous(job)
+        shutil.rmtree(dst, ignore_errors=True)
+        shutil.copytree(self.store.workdir(job.id), dst)
 
     def need_done(self, job: Job, what: str) -> Path:
-        """The work folder of a finished job; 409 naming ``what`` otherwise."""
-        if job.status != "done":
+        """The folder ``what`` (the rendering window) reads: a finished job's work folder, or while
+        Done re-runs it, the copy of its last results; 409 naming ``what`` otherwise. A job whose
+        folder changed since its last preview has its preview renderer dropped."""
+        if job.status == "done":
+            src = self.store.workdir(job.id)
+        elif job.status in ("queued", "running") and (job.retrack or job.hmm_runs > 0) and self.previous(job).is_dir():
+            src = self.previous(job)
+        else:
             raise ApiError(409, f"{what} needs a finished job; this one is {job.status}")
-        return self.store.workdir(job.id)
+        if self.window_source.get(job.id, src) != src:
+            self.previews.forget(job.id)
+        self.window_source[job.id] = src
+        return src
 
     def keypoints_ready(self, job: Job) -> Path:
         """The work folder once the job's keypoints are there and not being re-tracked; 409 otherwise."""

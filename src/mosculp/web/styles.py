@@ -47,9 +47,10 @@ def check_style(style: dict, workdir: Path) -> dict:
 class Previews:
     """One preview renderer per job, all owned by one thread (an OpenGL context belongs to the
     thread that made it), built on a job's first style change; the ``keep`` jobs viewed last
-    keep theirs (each holds ~200 MB of buffers at 1280 px), older ones are released."""
+    keep theirs (each holds ~250 MB of buffers at 1280 px), older ones are released: with the
+    default 1 the server's memory stays flat however many jobs are viewed."""
 
-    def __init__(self, size: int = 1280, device: str = "auto", keep: int = 2):
+    def __init__(self, size: int = 1280, device: str = "auto", keep: int = 1):
         from collections import OrderedDict
         from concurrent.futures import ThreadPoolExecutor
         self.size, self.device, self.keep = size, device, max(1, keep)

@@ -18,7 +18,9 @@ router = APIRouter(prefix="/api/jobs/{job_id}")
 class Correction(BaseModel):
     """One edit of frame ``frame`` (0-based within the job's span): ``all_correct`` clamps every
     joint where it is; ``joint`` with ``x``, ``y`` (video px) clamps that joint there; ``clear``
-    drops the frame's corrections. A body with only ``frame`` records an empty correction.
+    drops the frame's corrections. Undo: ``unset_all`` takes back the frame's "all correct",
+    ``unset_joint`` (0-32 or a name) takes back that joint's move; a frame left with nothing
+    corrected is dropped. A body with only ``frame`` records an empty correction.
     Strict: unknown keys, strings for numbers and non-finite numbers are refused (400)."""
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
@@ -28,8 +30,10 @@ class Correction(BaseModel):
     joint: int | None = None
     x: float | None = None
     y: float | None = None
+    unset_all: bool = False
+    unset_joint: int | None = None
 
-    @field_validator("joint", mode="before")
+    @field_validator("joint", "unset_joint", mode="before")
     @classmethod
     def joint_index(cls, j):
         """A joint name (``left_wrist``) -> its index; an index stays as given."""
@@ -65,6 +69,8 @@ async def corrections(body: Correction, job: JobDep, services: ServicesDep):
         c["all"] = np.where(np.isfinite(kp), kp, np.nan).tolist()
     if body.joint is not None:
         c["joints"][str(body.joint)] = _joint_position(body, job)
+    if body.unset_all or body.unset_joint is not None:
+        _undo(corr, t, body)
     services.store.update(job.id, corrections=corr)
     return {"corrections": corr}
 
@@ -78,15 +84,33 @@ def _joint_position(body: Correction, job: Job) -> list[float]:
     return [x, y]
 
 
+def _undo(corr: dict, t: int, body: Correction) -> None:
+    """Take back frame ``t``'s "all correct" and / or one joint's move (in place); a frame left
+    with nothing corrected is dropped. 400 for a joint index outside the skeleton."""
+    if body.unset_joint is not None and not 0 <= body.unset_joint < len(JOINT_NAMES):
+        raise ApiError(400, f"unset_joint {body.unset_joint} is outside 0-{len(JOINT_NAMES) - 1}")
+    c = corr.get(str(t))
+    if c is None:
+        return
+    if body.unset_all:
+        c["all"] = None
+    if body.unset_joint is not None:
+        c["joints"].pop(str(body.unset_joint), None)
+    if c["all"] is None and not c["joints"]:
+        corr.pop(str(t))
+
+
 @router.post("/done")
 def done(job: JobDep, services: ServicesDep):
-    """Re-run the job from the HMM on, with the corrections as clamped observations."""
+    """Re-run the job from the HMM on, with the corrections as clamped observations; the
+    rendering window reads a copy of the last results meanwhile (:meth:`mosculp.web.services.Services.need_done`)."""
     services.keypoints_ready(job)
     if job.status in ("queued", "running"):
         raise ApiError(409, "the job is still running: wait for it to finish, then press Done")
     if not job.corrections:
         raise ApiError(400, "no corrections yet: mark a frame correct or drag a joint first")
-    services.previews.forget(job.id)
+    if job.status == "done":
+        services.keep_previous(job)      # the rendering window and downloads stay until the new results exist
     st = fresh_stages()
     st["track"]["state"] = "pending"
     store = services.store

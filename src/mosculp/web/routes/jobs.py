@@ -1,7 +1,9 @@
 """The jobs: ``GET /api/jobs`` (oldest first), ``GET /api/jobs/{id}``,
 ``GET /api/jobs/{id}/events`` (the same pushed as server-sent events until the job ends),
 ``POST /api/jobs/{id}/retry`` (a failed job queued again: it resumes after its last finished
-stage) and ``DELETE /api/jobs/{id}`` (a job not running, with its folder)."""
+stage), ``DELETE /api/jobs/{id}`` (a job not running, with its folder) and
+``GET /api/jobs/estimate?frames=N`` (how long a job of N frames takes on this machine, from
+measured figures: :mod:`mosculp.web.estimate`)."""
 from __future__ import annotations
 
 import asyncio
@@ -23,6 +25,14 @@ router = APIRouter(prefix="/api/jobs")
 def list_jobs(services: ServicesDep):
     """Every job, oldest first."""
     return {"jobs": [services.view(j) for j in services.store.all()]}
+
+
+@router.get("/estimate")
+def estimate(services: ServicesDep, frames: int):
+    """Seconds per stage, in all and for a re-run after Done, of a job of ``frames`` frames."""
+    if not 2 <= frames <= 1_000_000:
+        raise ApiError(400, f"frames={frames}: give the clip's length in frames, 2 or more")
+    return dict(services.estimate(frames), frames=frames)
 
 
 @router.get("/{job_id}")

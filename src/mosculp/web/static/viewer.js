@@ -1,6 +1,8 @@
 // The 3D window: a job's GLB files in three.js (served from web/node_modules, never a CDN).
 // "sculpture": sculpture.glb, a mesh per part with its colour; "collection": collection.glb;
 // "body": body.glb, the fitted body, skinned, one animation key per video frame.
+// It draws only when something changes (the camera moved, the window resized, a model arrived, the
+// body plays or is scrubbed): an idle page costs no GPU or CPU time. `renders` counts the draws.
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
@@ -30,9 +32,10 @@ export class Viewer {
     this.clock = new THREE.Clock();
     this.loader = new GLTFLoader();
     this.requestId = 0;
+    this.renders = 0; this.pending = false;
+    this.controls.addEventListener("change", () => this.redraw());
     new ResizeObserver(() => this.resize()).observe(el);
     this.resize();
-    this.renderer.setAnimationLoop(() => this.frame());
   }
 
   resize() {
@@ -40,6 +43,14 @@ export class Viewer {
     this.renderer.setSize(w, h, false);
     this.camera.aspect = w / h;
     this.camera.updateProjectionMatrix();
+    this.redraw();
+  }
+
+  redraw() {
+    // one draw at the next animation frame, however many changes come before it
+    if (this.pending) return;
+    this.pending = true;
+    requestAnimationFrame(() => { this.pending = false; this.frame(); });
   }
 
   show(jobId, what) {
@@ -47,7 +58,7 @@ export class Viewer {
     this.el.dataset.state = "loading";
     this.loader.load(`/api/jobs/${jobId}/files/${FILES[what]}?v=${Date.now()}`, (gltf) => {
       if (id !== this.requestId) return;
-      if (this.model) this.scene.remove(this.model);
+      if (this.model) { this.scene.remove(this.model); dispose(this.model); }
       this.model = gltf.scene;
       this.scene.add(this.model);
       this.mixer = null; this.action = null; this.playing = false;
@@ -61,6 +72,7 @@ export class Viewer {
       this.frameModel();
       this.el.dataset.state = "ready";
       this.el.dataset.model = what;
+      this.redraw();
     }, undefined, (err) => { this.el.dataset.state = "error"; console.error(err); });
   }
 
@@ -79,12 +91,14 @@ export class Viewer {
     if (!this.action) return false;
     this.playing = !this.playing;
     this.clock.getDelta();
+    this.redraw();
     return this.playing;
   }
 
   seek(u) {
     if (!this.action) return;
     this.mixer.setTime(u * this.action.getClip().duration);
+    this.redraw();
   }
 
   frame() {
@@ -94,7 +108,19 @@ export class Viewer {
       const d = this.action.getClip().duration;
       this.onTime((this.mixer.time % d) / d, true);
     }
-    this.controls.update();
     this.renderer.render(this.scene, this.camera);
+    this.renders++;
+    if (this.playing) this.redraw();             // playing: the next frame of the motion
   }
+}
+
+function dispose(obj) {
+  // a replaced model's GPU buffers and textures, freed
+  obj.traverse((o) => {
+    if (o.geometry) o.geometry.dispose();
+    for (const m of [].concat(o.material || [])) {
+      for (const v of Object.values(m)) if (v && v.isTexture) v.dispose();
+      m.dispose();
+    }
+  });
 }
