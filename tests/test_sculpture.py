@@ -239,3 +239,75 @@ def test_thin_spots_are_found_where_the_wall_is_thin():
     assert n > 0 and 0.039 <= where[0] <= 0.042
     n, _ = thin_spots(occ[:30], VoxelGrid(np.zeros(3), 0.001, (30, 60, 60)), 0.004)
     assert n == 0                          # the block alone is thick everywhere
+
+
+@pytest.mark.parametrize("min_wall", [0.004, 0.007, 0.013])
+def test_band_thin_spots_equal_the_whole_grid_check(min_wall):
+    """The surface-band check finds the same spots, count and thinnest, as the whole-grid
+    distance transform, on a random blobby solid cut by the grid's edge, in a grid most of whose
+    tiles are empty (so the band path runs)."""
+    from scipy.ndimage import gaussian_filter
+
+    from mosculp.sculpture.voxel import band_distance, solid_tiles, thin_spots, thin_spots_whole
+    rng = np.random.default_rng(3)
+    occ = np.zeros((250, 61, 53), bool)
+    occ[:45] = gaussian_filter(rng.random((45, 61, 53)), 2.5) > 0.5
+    occ[:45, :, :3] = True                                   # solid against the grid's side
+    assert solid_tiles(occ) < 0.25
+    g = VoxelGrid(np.array([0.1, -0.2, 0.3]), 0.001, occ.shape)
+    n, where = thin_spots(occ, g, min_wall)
+    n0, where0 = thin_spots_whole(occ, g, min_wall)
+    assert n0 > 0 and n == n0 and np.array_equal(where, where0)
+    from scipy.ndimage import distance_transform_edt
+    full = distance_transform_edt(np.pad(occ, 1))[1:-1, 1:-1, 1:-1]
+    d = band_distance(occ, 4, tile=16)
+    assert np.array_equal(d, np.minimum(full, 4))            # exact below the depth, tile by tile
+
+
+def test_label_grid_holds_the_per_part_unions_voxel_for_voxel():
+    """The labelled grid is solid exactly where the parts' union is, and each voxel's label is a
+    part whose own occupancy fills it (the last in ATOMIC_NAMES order where several do)."""
+    from mosculp.sculpture.display import label_grid
+    rng = np.random.default_rng(0)
+    grid = VoxelGrid(np.zeros(3), 0.01, (30, 25, 20))
+    names = ("torso", "hand.L", "forearm.R", "foot.L")
+    placed = {}
+    for a in names:
+        i0 = rng.integers(0, 10, 3)
+        placed[a] = (i0, rng.random((12, 10, 9)) > 0.6)
+    full = {}
+    for a, (i0, o) in placed.items():
+        g = np.zeros(grid.shape, bool)
+        g[i0[0]:i0[0] + o.shape[0], i0[1]:i0[1] + o.shape[1], i0[2]:i0[2] + o.shape[2]] = o
+        full[a] = g
+    lab = label_grid(placed, grid)
+    assert np.array_equal(lab >= 0, np.logical_or.reduce(list(full.values())))
+    for a, g in full.items():
+        k = ATOMIC_NAMES.index(a)
+        later = [full[b] for b in names if ATOMIC_NAMES.index(b) > k]
+        top = g & ~np.logical_or.reduce(later) if later else g
+        assert np.array_equal(lab == k, top), a
+
+
+def test_labelled_display_lies_on_each_parts_own_surface(tmp_path, body):
+    """The display from one labelled grid (the print surface, each triangle labelled by part) lies on
+    the per-part surfaces of the old path: per part, the median distance of its vertices to that
+    part's own old surface under a quarter voxel, 90 % within 3/4 voxel, under 4 % beyond a voxel;
+    the print is the same file either way."""
+    from scipy.spatial import cKDTree
+    fit = _moving_fit(T=3, metres=0.3)
+    fit.save(tmp_path / "body.npz")
+    h, d = 0.008, {}
+    for mode in ("parts", "labelled"):
+        st = _sculpt(tmp_path, body, parts="all", formats=("stl",), collection=0, detail=h, display=mode).stats
+        with np.load(tmp_path / "sculpture" / "display.npz") as z:
+            d[mode] = {k: z[k] for k in z.files} | {"print": st["print"]}
+    old, new = d["parts"], d["labelled"]
+    assert new["print"] == old["print"]
+    assert set(np.unique(new["part_id"])) == set(range(len(ATOMIC_NAMES)))
+    for p in range(len(ATOMIC_NAMES)):
+        m = trimesh.Trimesh(old["vertices"], old["faces"][old["part_id"] == p], process=False)
+        samples, _ = trimesh.sample.sample_surface(m, 150000, seed=0)
+        dist, _ = cKDTree(samples).query(new["vertices"][np.unique(new["faces"][new["part_id"] == p])])
+        assert np.median(dist) < 0.25 * h and np.percentile(dist, 90) < 0.75 * h and (dist > h).mean() < 0.04, \
+            (ATOMIC_NAMES[p], np.percentile(dist, [50, 90]), (dist > h).mean())

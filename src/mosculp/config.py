@@ -262,6 +262,9 @@ class SculptConfig:
     """bodies in collection.glb, the "collection of humans" (0: none)"""
     chunk_frames: int = 150
     """the sweep is built this many frames at a time, so memory does not grow with the clip (same result)"""
+    display: str = "labelled"
+    """display meshes: labelled (the print surface, simplified once, each triangle labelled by part) or parts
+    (each part's own surface, as before issue 23; always with a base plate)"""
 
     def __post_init__(self):
         for v in (self.start, self.end):
@@ -278,6 +281,7 @@ class SculptConfig:
                    f"unknown format {f!r}; choose from {', '.join(PRINT_FORMATS + VIEW_FORMATS)}")
         _check(self.collection >= 0, f"--collection {self.collection}: give 0 or more")
         _check(self.chunk_frames >= 2, f"chunk_frames {self.chunk_frames}: give 2 or more")
+        _check(self.display in ("labelled", "parts"), f"unknown display mode {self.display!r} (labelled or parts)")
 
 
 def span_frame(value: float | str | None, fps: float) -> float | None:

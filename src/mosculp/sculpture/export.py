@@ -43,11 +43,14 @@ def write_print_files(mesh, paths: dict[str, Path], centre_mm: np.ndarray) -> di
     return seconds
 
 
-def write_display(path: Path, v: np.ndarray, f: np.ndarray, part_id: np.ndarray) -> None:
+def write_display(path: Path, v: np.ndarray, f: np.ndarray, part_id: np.ndarray,
+                  normals: np.ndarray | None = None) -> None:
     """The renderer's meshes as npz: ``vertices`` (n, 3) float32 m, ``faces`` (m, 3) int32,
-    ``normals`` (n, 3) float32, ``part_id`` (m,) int16 index into ``part_names``."""
+    ``normals`` (n, 3) float32 (given, or the area-weighted ones of these faces), ``part_id`` (m,)
+    int16 index into ``part_names``."""
     v32 = v.astype(np.float32)
-    np.savez(path, vertices=v32, faces=f.astype(np.int32), normals=vertex_normals(v32, f),
+    n = vertex_normals(v32, f) if normals is None else np.asarray(normals, np.float32)
+    np.savez(path, vertices=v32, faces=f.astype(np.int32), normals=n,
              part_id=part_id.astype(np.int16), part_names=np.array(ATOMIC_NAMES))
 
 

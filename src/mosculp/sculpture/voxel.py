@@ -198,28 +198,89 @@ def merge_box(old: tuple[np.ndarray, np.ndarray] | None, i0: np.ndarray,
     return lo, out
 
 
-def clean_occupancy(occ: np.ndarray, keep_fraction: float = 0.01) -> tuple[np.ndarray, int]:
+def clean_occupancy(occ: np.ndarray, keep_fraction: float = 0.01) -> tuple[np.ndarray, int, int]:
     """(nx, ny, nz) bool -> (the same with sealed cavities filled and islands smaller than
-    ``keep_fraction`` of the largest piece dropped, islands dropped). The islands are voxel crumbs
-    of fingers thinner than a voxel."""
+    ``keep_fraction`` of the largest piece dropped, islands dropped, face-connected pieces kept).
+    The islands are voxel crumbs of fingers thinner than a voxel."""
     from scipy.ndimage import label
     occ = fill_voids(occ)
     lab, n = label(occ)
     if n <= 1:
-        return occ, 0
+        return occ, 0, int(n)
     size = np.bincount(lab.ravel())
     size[0] = 0
     small = size < keep_fraction * size.max()
     small[0] = True
-    return ~small[lab], int(small[1:].sum())
+    dropped = int(small[1:].sum())
+    return ~small[lab], dropped, int(n) - dropped
 
 
 def thin_spots(occ: np.ndarray, grid: VoxelGrid, min_wall: float) -> tuple[int, np.ndarray | None]:
     """Voxels on the medial ridge of the solid whose local thickness (2 x distance to the
-    outside) is below ``min_wall`` m: (count, (3,) world position of the thinnest, or None)."""
-    from scipy.ndimage import distance_transform_edt, maximum_filter
+    outside) is below ``min_wall`` m: (count, (3,) world position of the thinnest, or None).
+
+    Only the surface band matters: such a voxel lies within ``min_wall / 2`` of the outside, and
+    so do its neighbours but for one voxel diagonal. The distances are computed tile by tile
+    (:func:`band_distance`), exact up to that depth, on the tiles that hold solid; the result
+    equals :func:`thin_spots_whole`'s. Where solid fills more than ``1 / 4`` of the tiles (a dense
+    solid: the halos and the neighbour tests would cost more than they save, 3x on a solid half
+    full) the whole grid's check runs instead."""
     if not occ.any() or min_wall <= 2 * grid.h:
         return 0, None            # every solid voxel is >= 1 voxel from the outside: >= 2 h thick
+    if solid_tiles(occ) > 0.25:
+        return thin_spots_whole(occ, grid, min_wall)
+    depth = int(np.ceil(min_wall / 2 / grid.h)) + 2                     # voxels: r + a diagonal
+    dist = band_distance(occ, depth)
+    cand = np.flatnonzero((dist < depth) & occ)
+    ijk = np.stack(np.unravel_index(cand, occ.shape), 1)
+    d = dist.ravel()[cand] * grid.h
+    best = np.full(len(cand), -np.inf)
+    for off in np.ndindex(3, 3, 3):                   # maximum_filter(size=3), reflect: clipped neighbours
+        nb = np.clip(ijk + np.array(off) - 1, 0, np.array(occ.shape) - 1)
+        best = np.maximum(best, dist[nb[:, 0], nb[:, 1], nb[:, 2]] * grid.h)
+    thick = 2 * d
+    bad = (d >= best) & (thick < min_wall)
+    if not bad.any():
+        return 0, None
+    worst = ijk[bad][np.argmin(thick[bad])]
+    return int(bad.sum()), grid.origin + worst * grid.h
+
+
+def solid_tiles(occ: np.ndarray, tile: int = 48) -> float:
+    """(nx, ny, nz) bool -> the share of its ``tile``-voxel tiles that hold solid."""
+    n = [int(np.ceil(x / tile)) for x in occ.shape]
+    pad = np.pad(occ, [(0, k * tile - x) for k, x in zip(n, occ.shape)])
+    return float(pad.reshape(n[0], tile, n[1], tile, n[2], tile).any((1, 3, 5)).mean())
+
+
+def band_distance(occ: np.ndarray, depth: int, tile: int = 48) -> np.ndarray:
+    """(nx, ny, nz) bool -> (nx, ny, nz) float64 distance (voxels) of each solid voxel to the
+    nearest empty one, the grid's outside counting as empty (scipy's exact Euclidean distance
+    transform), exact where it is below ``depth`` and ``depth`` elsewhere (empty voxels: 0).
+    Computed on ``tile``-voxel tiles that hold solid, each with a ``depth``-voxel halo."""
+    from scipy.ndimage import distance_transform_edt
+    out = np.zeros(occ.shape)
+    pad = np.pad(occ, 1)
+    n = np.array(occ.shape)
+    for t in np.ndindex(*(int(x) for x in np.ceil(n / tile))):
+        a = np.array(t) * tile
+        b = np.minimum(a + tile, n)
+        if not occ[a[0]:b[0], a[1]:b[1], a[2]:b[2]].any():
+            continue
+        lo, hi = np.maximum(a - depth, -1), np.minimum(b + depth, n + 1)      # in grid voxels
+        win = pad[lo[0] + 1:hi[0] + 1, lo[1] + 1:hi[1] + 1, lo[2] + 1:hi[2] + 1]
+        d = distance_transform_edt(win) if not win.all() else np.full(win.shape, float(depth))
+        c = a - lo
+        out[a[0]:b[0], a[1]:b[1], a[2]:b[2]] = np.minimum(
+            d[c[0]:c[0] + b[0] - a[0], c[1]:c[1] + b[1] - a[1], c[2]:c[2] + b[2] - a[2]], depth)
+    return out
+
+
+def thin_spots_whole(occ: np.ndarray, grid: VoxelGrid, min_wall: float) -> tuple[int, np.ndarray | None]:
+    """:func:`thin_spots` by the distance transform of the whole grid (the reference it equals)."""
+    from scipy.ndimage import distance_transform_edt, maximum_filter
+    if not occ.any() or min_wall <= 2 * grid.h:
+        return 0, None
     dist = distance_transform_edt(np.pad(occ, 1))[1:-1, 1:-1, 1:-1] * grid.h
     ridge = occ & (dist >= maximum_filter(dist, size=3))
     thick = 2 * dist

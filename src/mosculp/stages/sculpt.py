@@ -5,8 +5,10 @@ span and unioned part by part, chunk by chunk in time (:mod:`~mosculp.sculpture.
 merged, cleaned and surfaced (:mod:`~mosculp.sculpture.voxel`); optionally on a base plate,
 turned to need the least support, scaled to the print size (default: the largest that fits the
 printer's bed), placed on the plate (:mod:`~mosculp.sculpture.printer`) and checked
-(:mod:`~mosculp.sculpture.printable`); written (:mod:`~mosculp.sculpture.export`),
-``sculpture.json`` last.
+(:mod:`~mosculp.sculpture.printable`); written (:mod:`~mosculp.sculpture.export`);
+the display meshes: that print surface back in the world frame, each triangle labelled by part
+(:mod:`~mosculp.sculpture.display`); ``sculpture.json`` last. ``docs/sculpture.md`` has the
+phases and what each costs.
 
 World frame: the fit's (floor z = 0, Z up, metres). Print files are in millimetres, Z up, on the
 plate (print mm = mm_per_m * rotation @ world m + translation, as ``sculpture.json`` records);
@@ -25,6 +27,7 @@ import numpy as np
 from ..config import PRINT_FORMATS, VIEW_FORMATS, SculptConfig, span_frame
 from ..errors import MosculpError
 from ..progress import Progress, as_progress
+from ..sculpture.display import labelled_display
 from ..sculpture.export import write_collection, write_display, write_print_files, write_view_file
 from ..sculpture.mesh import closed_by_position, simplify
 from ..sculpture.parts import ATOMIC_NAMES, PartSet, resolve
@@ -93,18 +96,16 @@ def run(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Progr
     swept = sweep_parts(fit, body, parts, names, start, end, config.tol, config.detail, config.method,
                         config.chunk_frames, prog)
     stats.update(samples=swept.samples, max_step_m=swept.max_step, chunks=swept.chunks)
-    grid, placed, occ, v, f, solid_stats, seconds = _solid(swept, config)
+    grid, placed, occ, v, f, solid_stats, seconds, pieces = _solid(swept, config)
     stats.update(solid_stats)
-    print_stats, files, print_seconds = _print(wd, v, f, occ, grid, config)
+    print_stats, files, print_seconds, world_mesh = _print(wd, v, f, occ, grid, config, pieces)
     stats.update(print_stats)
     vols = swept.sample_volumes
     stats["sample_volume_max_m3"], stats["sample_volume_sum_m3"] = float(vols.max()), float(vols.sum())
     seconds.update(print_seconds)
     t0 = time.perf_counter()
-    # display meshes within half a voxel (2.5 mm): under a pixel at 720p
-    dv, df, dpid = part_surfaces(placed, grid, max(config.smooth, 0.6),
-                                 config.detail / 2 if config.simplify_mm > 0 else 0.0, prog)
-    write_display(wd.display, dv, df, dpid)
+    dv, df, dpid, dn = _display(world_mesh, placed, grid, config, prog)
+    write_display(wd.display, dv, df, dpid, dn)
     seconds["display_s"] = time.perf_counter() - t0
     files.update(_view_files(wd, config, dv, df, dpid, names))
     if config.collection > 0 and "glb" in config.formats:
@@ -142,7 +143,9 @@ def span(config: SculptConfig, fps: float, num_frames: int) -> tuple[float, floa
 
 def _solid(swept: SweptParts, config: SculptConfig):
     """The parts merged on one grid, cleaned, optionally on a base plate, and its surface ->
-    (grid, placed parts, occupancy, (n, 3) m vertices, (m, 3) faces, stats, seconds)."""
+    (grid, placed parts, occupancy, (n, 3) m vertices, (m, 3) faces, stats, seconds, pieces);
+    ``pieces``: the occupancy's face-connected pieces, counted when cleaning (None with a base
+    plate, which may join them)."""
     seconds = dict(swept.seconds)
     t0 = time.perf_counter()
     lo, base_m = swept.lo, 0.0
@@ -151,13 +154,14 @@ def _solid(swept: SweptParts, config: SculptConfig):
         lo = lo.copy()
         lo[2] = min(lo[2], 0.0) - base_m
     grid, placed, occ = merge_parts(swept.boxes, lo, swept.hi, swept.h)
-    occ, islands = clean_occupancy(occ)
+    occ, islands, pieces = clean_occupancy(occ)
     seconds["union_clean_s"] = time.perf_counter() - t0
     if config.base:
-        occ = add_base(occ, grid, base_m)
+        occ, pieces = add_base(occ, grid, base_m), None
     v, f = surface(occ, grid, max(config.smooth, 0.8))
     seconds["union_s"] = time.perf_counter() - t0 + seconds["union_parts_s"]
-    return grid, placed, occ, v, f, {"islands_dropped": islands, "triangles_swept": swept.triangles}, seconds
+    return (grid, placed, occ, v, f, {"islands_dropped": islands, "triangles_swept": swept.triangles}, seconds,
+            pieces)
 
 
 def _base_scale(lo: np.ndarray, hi: np.ndarray, config: SculptConfig) -> float:
@@ -186,10 +190,13 @@ def _on_plate(v: np.ndarray, f: np.ndarray, plan: Placement, bed: Bed, simplify_
     return p.astype(np.float32).astype(np.float64), f, t     # normals from what the file holds
 
 
-def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: VoxelGrid, config: SculptConfig):
+def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: VoxelGrid, config: SculptConfig,
+           pieces: int | None = None):
     """Turn the surface to need the least support, scale it to the print size, simplify it, place it
     on the plate, write the print files, and check what was written (read back) -> (stats,
-    {format: path}, seconds). A one-line error when the print size does not fit the bed."""
+    {format: path}, seconds, the simplified print mesh back in the world frame ((n, 3) m, (m, 3)
+    faces)). ``pieces``: the occupancy's face-connected pieces when already counted. A one-line
+    error when the print size does not fit the bed."""
     import trimesh
     from scipy.ndimage import label
 
@@ -209,7 +216,8 @@ def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: Vox
     t1 = time.perf_counter()
     back = trimesh.load(files.get("stl") or files.get("3mf"), force="mesh") if files else printed
     seconds["read_back_s"] = time.perf_counter() - t1
-    pieces = int(label(occ)[1])                                            # face-connected voxels
+    if pieces is None:
+        pieces = int(label(occ)[1])                                        # face-connected voxels
     t1 = time.perf_counter()
     thin = thin_spots(occ, grid, config.min_wall_mm / plan.mm_per_m)
     seconds["thin_spots_s"] = time.perf_counter() - t1
@@ -221,7 +229,26 @@ def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: Vox
     stats["volume_m3"] = float(trimesh.Trimesh(v, f, process=False).volume)
     stats["warnings"] = print_warnings(checks, config.min_wall_mm)
     seconds["print_files_and_checks_s"] = time.perf_counter() - t0
-    return stats, files, seconds
+    world = (((pv - shift) / plan.mm_per_m) @ plan.rotation, pf)          # print mm = s R v + shift
+    return stats, files, seconds, world
+
+
+def _display(world_mesh: tuple[np.ndarray, np.ndarray], placed: dict, grid: VoxelGrid, config: SculptConfig,
+             prog: Progress):
+    """The renderer's meshes -> ((n, 3) m vertices, (m, 3) faces, (m,) part index, (n, 3) normals or
+    None). ``config.display`` "labelled": the print's surface, simplified once at print scale, back
+    in the world frame, each triangle labelled by part (:mod:`~mosculp.sculpture.display`);
+    "parts" (and with a base plate, which belongs to no part): each part's own surface, blurred,
+    marching cubes and simplified within half a voxel (2.5 mm), part by part."""
+    if config.display == "labelled" and not config.base:
+        prog.phase("sculpt: display", 1)
+        out = labelled_display(*world_mesh, placed, grid)
+        prog(1)
+        prog.close()
+        return out
+    dv, df, dpid = part_surfaces(placed, grid, max(config.smooth, 0.6),
+                                 config.detail / 2 if config.simplify_mm > 0 else 0.0, prog)
+    return dv, df, dpid, None
 
 
 def _view_files(wd: WorkDir, config: SculptConfig, v: np.ndarray, f: np.ndarray, part_id: np.ndarray,
