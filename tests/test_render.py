@@ -204,7 +204,8 @@ def test_demo_makes_a_still_a_video_and_a_printable_mesh(demo):
 
 
 def test_demo_still_shows_what_is_nearer(demo, body):
-    """Pixels where the sculpture is nearer than the person show the sculpture, and the reverse;
+    """Pixels where the sculpture is nearer than the person (outside the person's own moment, where
+    the time-aware rule shows the person) show the sculpture, and the reverse;
     and the front/behind decision against the known (rendered) body's depth order."""
     from mosculp.body.fit import BodyFit
     from mosculp.render.evaluate import still_depth_order

@@ -97,8 +97,9 @@ def still_depth_order(workdir, truth, body, margin: float = 0.03) -> dict:
     mp = np.isfinite(L["person_depth"].astype(np.float32)) & np.isfinite(gt)
     near = lambda a, b: np.abs(a - b).max(-1) <= 3       # noqa: E731  (8-bit rounding and PNG)
     pd = L["person_depth"].astype(np.float32)
+    own = L["own_moment"].astype(bool) if "own_moment" in L.files else np.zeros_like(ours)
     with np.errstate(invalid="ignore"):                  # our own layers: nearer by more than the margin
-        s_nearer = ours & (s_depth < pd - margin)
+        s_nearer = ours & (s_depth < pd - margin) & ~own  # (a person's own moment shows the person)
         p_nearer = ours & (pd < s_depth - margin)
     # where the errors come from: each of our layers swapped for the true one, our overlap only,
     # and the layers' signed depth errors (m; > 0: ours too far)

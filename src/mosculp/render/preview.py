@@ -21,7 +21,7 @@ What is cached (at construction, from the fitted camera at output size):
 What each style recomputes (numpy, plus one full-screen GL pass):
 
 - the visible sculpture: per pixel the nearest cached surface of a shown part whose time bits
-  meet the span; the front/behind decision against the keyframe people (``front_mrf``, as the
+  meet the span; the front/behind decision against the keyframe people (``time_aware_front``, as the
   still; cached per parts, span and keyframes); deferred shading of materials, lights and
   specularity with the forward shader's own code (gl.py ``GBufferRenderer.shade``); the floor
   shadow as the product of the shown parts' visibilities; the composite, as ``outputs.still``.
@@ -50,7 +50,7 @@ import numpy as np
 from ..config import RenderConfig, Style
 from ..errors import MosculpError
 from ..sculpture.mesh import vertex_normals
-from .composite import front_mrf, over, refine_depth
+from .composite import over, refine_depth, time_aware_front
 from .gl import ID_FLOOR, ID_WALL, MAX_PARTS, GBufferRenderer, LightRig
 from .materials import LIGHTS
 from .plate import cached_frames, cached_plate, frames_key, keyframe_times, make_plate, plate_times
@@ -130,6 +130,7 @@ class Preview:
         self.full_rig = LightRig.around(sc.centre, sc.radius, sc.wfc, LIGHTS)
         self._people: dict[int, tuple] = {}
         self._cache: dict = {}
+        self._own = self._still_own_moment()
         self._load_plate_and_people(sorted({int(t) for k in keyframe_counts for t in self._keyframe_times(k)}))
         self._part_meshes = self._split_parts()
         self._sculpture_layers()
@@ -353,9 +354,35 @@ class Preview:
         sculpt = self._cached(("sculpt",) + geo_key, lambda: self._assemble(*geo_key))
         ppl_key = (s.keyframes, s.span)
         people = self._cached(("people",) + ppl_key, lambda: self._people_layer(*ppl_key))
+        own = self._own_for(s)
         front = self._cached(("front",) + geo_key + ppl_key,
-                             lambda: front_mrf(sculpt["depth"], people[0], beta=self.cfg.mrf_beta))
+                             lambda: time_aware_front(sculpt["depth"], people[0], own & np.isfinite(sculpt["depth"]),
+                                                      beta=self.cfg.mrf_beta))
         return sculpt, people, front
+
+    def _still_own_moment(self) -> tuple[tuple[int, ...], np.ndarray] | None:
+        """The still's keyframes and its time-aware ``own_moment`` pixels (``still_layers.npz``;
+        None when the still predates them or has another size)."""
+        wd = self.sc.wd
+        try:
+            with np.load(wd.still_layers) as L:
+                own = L["own_moment"] if "own_moment" in L.files else None
+            kts = tuple(int(t) for t in wd.load_json(wd.render_json)["still"]["keyframes"])
+        except (OSError, KeyError, ValueError, MosculpError):
+            return None
+        if own is None or own.shape != (self.H, self.W):
+            return None
+        return kts, own.astype(bool)
+
+    def _own_for(self, s: Style) -> np.ndarray:
+        """(H, W) bool: the pixels where a keyframe person is shown over their own moment of the
+        sculpture (the still's time-aware rule), for a style with the still's keyframes; none
+        for other keyframes (depth alone decides there, as before the rule)."""
+        none = np.zeros((self.H, self.W), bool)
+        if self._own is None:
+            return none
+        kts = tuple(int(t) for t in self._keyframe_times(s.keyframes) if s.span[0] <= t <= s.span[1])
+        return self._own[1] if kts == self._own[0] else none
 
     def _cached(self, key, make, keep: int = 12):
         if key not in self._cache:
