@@ -99,7 +99,8 @@ def _span(text: str) -> str | float:
 
 TRACK_RANGE = (Option("--start", "start", type=int), Option("--end", "end", type=int),
                Option("--person", "detector.person", type=int),
-               Option("--detector", "detector.model", choices=("full", "heavy")))
+               Option("--detector", "detector.model", choices=("full", "heavy")),
+               Option("--camera", "camera.mode", choices=("auto", "static")))
 TRACK = TRACK_RANGE + (
     Option("--smoothing", "temporal.smoothing", choices=("forward", "forward_backward", "none")),
     Option("--sigma", "temporal.sigma_px", type=float, unit="px"),

@@ -123,6 +123,49 @@ class TemporalConfig:
 
 
 @dataclass(frozen=True)
+class CameraConfig:
+    """Settings of the camera-motion estimate (:mod:`mosculp.camera`): background features, the
+    rotation-and-zoom model and the thresholds that name static, moving and bad cases."""
+
+    mode: str = "auto"
+    """auto: estimate the camera's rotation and zoom from the background; static: assume it does not move"""
+    max_side: int = 640
+    """frames are analysed scaled so their longest side is this, px"""
+    max_corners: int = 400
+    """background corners followed per frame"""
+    mask_dilate: float = 0.03
+    """the person's mask is grown by this share of the frame's diagonal before features are taken outside it"""
+    static_px: float = 1.0
+    """a static camera's background moves less than this a frame (the clip's mean; and see static_drift), px"""
+    static_drift: float = 0.03
+    """a static camera's background stays within this share of the image diagonal of where it was in the first
+    frame (a phone held still drifts: taiji.mp4 by 1.6%)"""
+    moving_px: float = 1.0
+    """a quarter of the background off the turning-camera model by more than this is a travelling camera, px
+    at max_side"""
+    min_features: int = 30
+    """fewer background corners than this in most frames: too few to estimate the motion"""
+    cut_fraction: float = 0.25
+    """a frame keeping less than this share of the previous frame's background corners is a cut, 0-1"""
+    fill_fraction: float = 0.8
+    """a person whose grown mask covers more than this share of most frames fills the frame, 0-1"""
+    focal_min_deg: float = 10.0
+    """the focal length is estimated when the camera turns at least this far, degrees; else assumed"""
+    ba_points: int = 150
+    """observations per frame kept for the joint refinement of rotations and focals"""
+    corner_strength: float = 3e-4
+    """a corner weaker than this (its structure tensor's smaller eigenvalue, OpenCV's cornerMinEigenVal over
+    7 px) is sensor noise, not texture"""
+
+    def __post_init__(self):
+        _check(self.mode in ("auto", "static"), f"--camera {self.mode}: choose auto or static")
+        _check(self.max_side >= 64, f"camera max_side {self.max_side}: give at least 64 px")
+        _check(0 < self.cut_fraction < 1 and 0 < self.fill_fraction <= 1,
+               "camera cut_fraction and fill_fraction: give shares between 0 and 1")
+        _check(self.min_features >= 8, f"camera min_features {self.min_features}: give at least 8")
+
+
+@dataclass(frozen=True)
 class TrackConfig:
     """Settings of ``mosculp track``: frame range, detector, temporal model, overlay."""
 
@@ -140,6 +183,8 @@ class TrackConfig:
     """frame rate given to a folder of images, frames/s"""
     max_side: int = 3840
     """larger frames (8K) are processed scaled down to this longest side, px"""
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    """the camera's motion, estimated from the background"""
 
     def __post_init__(self):
         _check(self.image_fps > 0, f"--fps {self.image_fps}: give a positive frame rate")

@@ -82,11 +82,18 @@ def make_demo_clip(path, frames: int = 90, width: int = 1280, height: int = 720,
     return render_body_clip(truth, path, body, device, align_floor=True)
 
 
-def render_body_clip(truth: BodyFit, path, body, device: str = "auto", align_floor: bool = False) -> Path:
+def render_body_clip(truth: BodyFit, path, body, device: str = "auto", align_floor: bool = False,
+                     cameras: tuple[np.ndarray, np.ndarray] | None = None,
+                     backdrop: list | None = None) -> Path:
     """Renders a known body over time (a BodyFit: pose, camera-frame translation, camera,
     world_from_camera with the floor at z = 0) textured by part, in a room of floor and wall,
     to ``path`` (mp4); writes the truth to ``demo_truth.npz`` beside it. ``align_floor``
-    first lifts the world so the lowest foot over the clip touches the floor."""
+    first lifts the world so the lowest foot over the clip touches the floor.
+
+    A moving camera: ``cameras`` = ((T, 3, 3) K px, (T, 4, 4) world_from_camera) per frame at
+    the truth camera's image size (the truth's own camera then places the body and the lights
+    only). ``backdrop``: world-frame meshes (slot 0 draws their vertex colours) in place of the
+    plain floor and wall."""
     from .render.gl import FLOOR, ID_FLOOR, ID_WALL, MAX_PARTS, WALL, LightRig, Mesh, Renderer
     from .render.materials import MATERIALS, Material
     from .sculpture.parts import PartSet
@@ -114,7 +121,27 @@ def render_body_clip(truth: BodyFit, path, body, device: str = "auto", align_flo
     lo, hi = V.reshape(-1, 3).min(0), V.reshape(-1, 3).max(0)
     centre, radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
     rig = LightRig.around(centre, max(radius, 1.0), wfc, ("left", "top"))
-    eye = wfc[:3, 3]
+    room = list(backdrop) if backdrop is not None else plain_room(wfc[:3, 3], centre, radius)
+    Ks, wfcs = cameras if cameras is not None else (np.repeat(cam.K[None], len(V), 0), np.repeat(wfc[None], len(V), 0))
+    r = Renderer(cam.width, cam.height, device)
+    try:
+        with VideoWriter(path, truth.fps, crf=18) as vw:
+            for i in range(len(V)):
+                b = r.render([Mesh(V[i], whole.faces, np.zeros(len(V[i])), colours)] + room, Ks[i], wfcs[i], rig,
+                             slots, specular=True, shadows=True)
+                vw.write((np.clip(b.rgb, 0, 1) * 255).astype(np.uint8))
+    finally:
+        r.release()
+    truth.save(path.with_name("demo_truth.npz"))
+    return path
+
+
+def plain_room(eye: np.ndarray, centre: np.ndarray, radius: float) -> list:
+    """The default backdrop: a floor (z = 0) from under the camera ``eye`` to a wall ``radius`` +
+    2 m beyond the scene's ``centre`` (world, m), both 60 m wide, as two Meshes of one quad in
+    the renderer's floor and wall slots."""
+    from .render.gl import ID_FLOOR, ID_WALL
+    from .sculpture.mesh import Mesh
     fwd = centre - eye
     fwd[2] = 0
     fwd /= max(np.linalg.norm(fwd), 1e-9)
@@ -128,14 +155,4 @@ def render_body_clip(truth: BodyFit, path, body, device: str = "auto", align_flo
     wall = Mesh(np.array([back - side * big, back + side * big, back + side * big + up * 8, back - side * big + up * 8],
                          np.float32), np.array([[0, 1, 2], [0, 2, 3]]), np.full(4, ID_WALL),
                 normals=np.tile(-fwd, (4, 1)))
-    r = Renderer(cam.width, cam.height, device)
-    try:
-        with VideoWriter(path, truth.fps, crf=18) as vw:
-            for i in range(len(V)):
-                b = r.render([Mesh(V[i], whole.faces, np.zeros(len(V[i])), colours), floor, wall], cam.K, wfc, rig,
-                             slots, specular=True, shadows=True)
-                vw.write((np.clip(b.rgb, 0, 1) * 255).astype(np.uint8))
-    finally:
-        r.release()
-    truth.save(path.with_name("demo_truth.npz"))
-    return path
+    return [floor, wall]

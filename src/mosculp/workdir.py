@@ -76,6 +76,11 @@ class WorkDir:
         return self.root / "detections.spool"
 
     @property
+    def camera(self) -> Path:
+        """The camera's rotation and focal per frame (:class:`~mosculp.camera.motion.CameraMotion`)."""
+        return self.root / "camera.npz"
+
+    @property
     def keypoints(self) -> Path:
         """The temporally refined keypoints (:class:`~mosculp.keypoints.temporal.Track`)."""
         return self.root / "keypoints.npz"
@@ -195,6 +200,18 @@ class WorkDir:
             return Track.load(p)
         except Exception as e:  # a truncated or foreign file
             raise MosculpError(f"{p}: not a keypoints file from `mosculp track` ({e})") from None
+
+    def load_camera(self):
+        """The camera's motion (:class:`~mosculp.camera.motion.CameraMotion`); one-line errors for a missing or
+        foreign file."""
+        from .camera.motion import CameraMotion
+        p = self.camera
+        if not p.exists():
+            raise MosculpError(f"{p} not found: run `{_MAKE['track'].format(wd=self.root)}` first")
+        try:
+            return CameraMotion.load(p)
+        except Exception as e:
+            raise MosculpError(f"{p}: not a camera file from `mosculp track` ({e})") from None
 
     def load_body(self):
         """The fitted body (:class:`~mosculp.body.fit.BodyFit`); one-line errors for a missing or foreign file."""

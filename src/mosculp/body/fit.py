@@ -87,6 +87,10 @@ class BodyFit:
     - ``camera``; ``floor`` (4,) plane (n, d) with n . x + d = 0 in the camera frame, n = up;
       ``world_from_camera`` (4, 4): world = floor at z = 0, Z up;
     - ``fps``, ``start``, ``stats`` (iterations, losses, times, chosen flips);
+    - a moving camera (issue 25; None for a static one): ``camera_rotation`` (T, 3, 3)
+      camera_t_from_reference, where ``camera`` is the reference camera (the world's: every 3D field
+      is in its frame), and ``camera_focal`` (T,) px of each frame's camera (principal point as
+      ``camera``'s); ``reprojected`` is then in each frame's own pixels;
     - from :func:`fit_body` on one window only (not saved): ``stage1_keypoints3d`` (T, 23, 3) stage 1's
       keypoints (m), ``flips`` the facing choice on the ambiguous frames: ``frames`` (m,), ``prior`` and
       ``data`` (m, 2) as initialised / turned around, ``turned`` (m,) bool.
@@ -103,12 +107,29 @@ class BodyFit:
     fps: float
     start: int = 0
     stats: dict = field(default_factory=dict)
+    camera_rotation: np.ndarray | None = None
+    camera_focal: np.ndarray | None = None
     stage1_keypoints3d: np.ndarray | None = field(default=None, repr=False, compare=False)
     flips: dict | None = field(default=None, repr=False, compare=False)
 
     @property
     def num_frames(self) -> int:
         return int(self.pose.shape[0])
+
+    @property
+    def moving_camera(self) -> bool:
+        """True when each frame has its own camera (:attr:`camera_rotation`)."""
+        return self.camera_rotation is not None
+
+    def frame_camera(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """Fit frame ``t``'s camera at the fit's image size: (K (3, 3) px, R (3, 3)
+        camera_t_from_reference); the reference camera and identity for a static camera."""
+        K = self.camera.K
+        if not self.moving_camera:
+            return K, np.eye(3)
+        K = K.copy()
+        K[0, 0] = K[1, 1] = float(self.camera_focal[t])
+        return K, np.asarray(self.camera_rotation[t], np.float64)
 
     def save(self, path, body: Body | None = None) -> None:
         import json
@@ -117,11 +138,14 @@ class BodyFit:
             with torch.no_grad():
                 p = torch.as_tensor(self.pose, dtype=body.dtype, device=body.device)
                 extra["deltas_rotvec"] = body.world_rotvecs(p).cpu().numpy()
+        if self.moving_camera:
+            extra.update(camera_rotation=self.camera_rotation, camera_focal=self.camera_focal)
         np.savez(path, phenotype=self.phenotype, pose=self.pose, translation=self.translation,
                  keypoints3d=self.keypoints3d, reprojected=self.reprojected, valid=self.valid,
                  K=self.camera.K, image_size=np.array([self.camera.width, self.camera.height]),
                  floor=self.floor, world_from_camera=self.world_from_camera, fps=self.fps, start=self.start,
                  free_bones=np.array(FREE_BONES), stats=json.dumps(self.stats), **extra)
+
 
     @classmethod
     def load(cls, path) -> "BodyFit":
@@ -129,9 +153,11 @@ class BodyFit:
         with np.load(path) as z:
             K, (w, h) = z["K"], z["image_size"]
             cam = Camera(float(K[0, 0]), float(K[0, 2]), float(K[1, 2]), int(w), int(h))
+            moving = "camera_rotation" in z.files
             return cls(z["phenotype"], z["pose"], z["translation"], z["keypoints3d"], z["reprojected"],
                        z["valid"], cam, z["floor"], z["world_from_camera"], float(z["fps"]), int(z["start"]),
-                       json.loads(str(z["stats"])))
+                       json.loads(str(z["stats"])), z["camera_rotation"] if moving else None,
+                       z["camera_focal"] if moving else None)
 
 
 # --- loss terms (pure functions; tests check each against hand values) -----------------

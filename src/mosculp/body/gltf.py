@@ -137,6 +137,27 @@ def _animation(buf: _Buffer, quat: np.ndarray, trans: np.ndarray, times: int) ->
     return {"name": "fit", "channels": channels, "samplers": samplers}
 
 
+def camera_poses(fit: BodyFit) -> np.ndarray:
+    """(T, 4, 4) each frame's world_from_camera (the fit's world, Z up, OpenCV camera axes): the
+    reference camera turned by the frame's rotation (:attr:`BodyFit.camera_rotation`)."""
+    T = fit.num_frames
+    ref_from_t = np.repeat(np.eye(4)[None], T, 0)
+    if fit.moving_camera:
+        ref_from_t[:, :3, :3] = np.transpose(np.asarray(fit.camera_rotation, np.float64), (0, 2, 1))
+    return fit.world_from_camera[None] @ ref_from_t
+
+
+def _animate_camera(buf: "_Buffer", animation: dict, fit: BodyFit, times: int, node: int) -> None:
+    """Adds the camera node's rotation per frame to ``animation`` (glTF cannot animate the field of
+    view without an extension: each frame's focal, px, goes in the animation's extras)."""
+    cq, _ = _rigid_parts(Z_UP_TO_Y_UP @ camera_poses(fit) @ OPENCV_TO_GLTF_CAMERA)
+    out = buf.add(cq.astype(np.float32), F32, "VEC4")
+    animation["samplers"].append({"input": times, "output": out, "interpolation": "LINEAR"})
+    animation["channels"].append({"sampler": len(animation["samplers"]) - 1, "target": {"node": node, "path": "rotation"}})
+    animation["extras"] = {"camera_focal_px": [float(f) for f in fit.camera_focal],
+                           "image_size": [fit.camera.width, fit.camera.height]}
+
+
 def _camera(cam) -> dict:
     """The video's pinhole camera (:class:`~mosculp.body.fit.Camera`) as a glTF perspective camera."""
     return {"type": "perspective", "perspective": {
@@ -167,6 +188,8 @@ def write_glb(path: str | Path, body: Body, fit: BodyFit) -> dict:
     ibm = buf.add(np.transpose(np.linalg.inv(rest), (0, 2, 1)).astype(np.float32), F32, "MAT4")   # column-major
     times = buf.add((np.arange(T) / fit.fps).astype(np.float32), F32, "SCALAR", minmax=True)
     animation = _animation(buf, quat, trans, times)
+    if fit.moving_camera:                     # a turning camera (issue 25): its node turns frame by frame
+        _animate_camera(buf, animation, fit, times, J + 1)
     gltf = {
         "asset": {"version": "2.0", "generator": "mosculp"},
         "scene": 0,

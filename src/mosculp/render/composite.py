@@ -170,21 +170,25 @@ def time_aware_front(sculpture_depth: np.ndarray, person_depth: np.ndarray, own:
     return front_mrf(np.where(own, np.inf, sculpture_depth), person_depth, beta=beta) & ~own
 
 
-def background_plate(frames: np.ndarray, masks: np.ndarray, dilate_px: int = 9) -> np.ndarray:
+def background_plate(frames: np.ndarray, masks: np.ndarray, dilate_px: int = 9,
+                     seen: np.ndarray | None = None) -> np.ndarray:
     """(N, H, W, 3) frames and (N, H, W) person masks -> (H, W, 3) clean background: the per-pixel
     temporal median of the frames where the (dilated) person is absent; pixels the person never
-    leaves are inpainted from their surroundings."""
+    leaves are inpainted from their surroundings. ``seen`` (N, H, W) bool: the pixels each frame
+    holds at all (a panorama's footprints; default all); pixels no frame holds stay black."""
     import cv2
     N, H, W, _ = frames.shape
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1))
     free = np.stack([~cv2.dilate(m.astype(np.uint8), k).astype(bool) for m in masks])      # (N, H, W)
+    if seen is not None:
+        free &= seen
     data = np.where(free[..., None], frames.astype(np.float32), np.nan)
     with np.errstate(all="ignore"):
         import warnings
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             plate = np.nanmedian(data, axis=0)
-    hole = ~free.any(0)
+    hole = ~free.any(0) if seen is None else ~free.any(0) & seen.any(0)
     plate = np.where(np.isfinite(plate), plate, 0).astype(np.uint8 if frames.dtype == np.uint8 else np.float32)
     if hole.any():
         u8 = plate if plate.dtype == np.uint8 else np.clip(plate * 255, 0, 255).astype(np.uint8)

@@ -302,10 +302,13 @@ class Renderer:
         for o in (vao, vbo, ibo):
             o.release()
 
-    def read(self) -> Buffers:
-        """The accumulated frame, top row first."""
-        rgba = np.frombuffer(self.color.read(), np.uint8).reshape(self.height, self.width, 4)[::-1]
-        info = np.frombuffer(self.info.read(), np.float32).reshape(self.height, self.width, 4)[::-1]
+    def read(self, box: tuple[int, int, int, int] | None = None) -> Buffers:
+        """The accumulated frame, top row first; ``box`` [x0, y0, x1, y1) px (top-down): that crop only."""
+        x0, y0, x1, y1 = box or (0, 0, self.width, self.height)
+        vp = (x0, self.height - y1, x1 - x0, y1 - y0)
+        h, w = y1 - y0, x1 - x0
+        rgba = np.frombuffer(self.fbo.read(vp, 4, attachment=0), np.uint8).reshape(h, w, 4)[::-1]
+        info = np.frombuffer(self.fbo.read(vp, 4, attachment=1, dtype="f4"), np.float32).reshape(h, w, 4)[::-1]
         part = np.where(np.isfinite(info[..., 0]), np.rint(info[..., 1]), -1).astype(np.int16)
         return Buffers(rgba[..., :3].astype(np.float32) / 255, rgba[..., 3].astype(np.float32) / 255,
                        np.ascontiguousarray(info[..., 0]), part)
@@ -385,9 +388,12 @@ class NearestTags:
         for o in (vao, vbo, ibo):
             o.release()
 
-    def read(self) -> np.ndarray:
-        """(H, W, 2) float32 tags of the nearest surface, top row first; nan where none."""
-        return np.frombuffer(self.tex.read(), np.float32).reshape(self.height, self.width, 2)[::-1].copy()
+    def read(self, box: tuple[int, int, int, int] | None = None) -> np.ndarray:
+        """(H, W, 2) float32 tags of the nearest surface, top row first; nan where none; ``box``
+        [x0, y0, x1, y1) px (top-down): that crop only."""
+        x0, y0, x1, y1 = box or (0, 0, self.width, self.height)
+        raw = self.fbo.read((x0, self.height - y1, x1 - x0, y1 - y0), 2, dtype="f4")
+        return np.frombuffer(raw, np.float32).reshape(y1 - y0, x1 - x0, 2)[::-1].copy()
 
     def release(self) -> None:
         for o in (self.fbo, self.tex, self.prog):

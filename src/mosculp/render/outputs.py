@@ -205,12 +205,13 @@ class _Growth:
         self.n_samples = 0
         self.original = sc.uses_original()
         self.frame_cols: dict[int, np.ndarray] = {}
-        self.acc = Renderer(sc.W, sc.H, ctx=sc.renderer.ctx)
-        self.acc.begin(sc.K, sc.wfc, sc.rig, sc.slots, base_colours=sc.base, specular=sc.style.specular,
+        K, (W, H) = (sc.K, (sc.W, sc.H)) if sc.grow_pano is None else (sc.grow_pano.K, sc.grow_pano.size)
+        self.acc = Renderer(W, H, ctx=sc.renderer.ctx)
+        self.acc.begin(K, sc.wfc, sc.rig, sc.slots, base_colours=sc.base, specular=sc.style.specular,
                        shadows=sc.style.shadows)
         self.acc.draw(sc.floor_quad(), cast_shadows=False)       # a shadow catcher: at the far plane, see gl.py
-        self.tags = NearestTags(sc.W, sc.H, sc.renderer.ctx)      # the drawn samples' times and parts
-        self.tags.begin(sc.K, sc.wfc)
+        self.tags = NearestTags(W, H, sc.renderer.ctx)      # the drawn samples' times and parts
+        self.tags.begin(K, sc.wfc)
 
     def add(self, t: int, img: np.ndarray, Vb: np.ndarray, raw: np.ndarray, mask: np.ndarray) -> None:
         """Draws the samples up to ``t - lag`` (fit frames) in one draw; ``img``, body vertices
@@ -218,7 +219,9 @@ class _Growth:
         sc, sp = self.sc, self.sp
         a, lag = sc.frames_span[0], sc.cfg.lag
         if self.original:
-            self.frame_cols[t] = vertex_colours_from_image(sc.to_camera(Vb), sc.K, img, raw, mask)
+            K, wfc = sc.video_camera(t)
+            cfw = np.linalg.inv(wfc)
+            self.frame_cols[t] = vertex_colours_from_image(Vb @ cfw[:3, :3].T + cfw[:3, 3], K, img, raw, mask)
         new_v, new_c, new_t = [], [], []
         while self.nxt is not None and self.nxt[0] <= t - lag:    # the samples that are now in the past
             st, Ps = self.nxt
@@ -283,17 +286,18 @@ def growing(sc: Scene, times: dict, progress=None) -> dict:
     ious_raw, ious = [], []
     t0 = time.perf_counter()
     with VideoWriter(sc.wd.output("video"), sc.fit.fps) as vw:
-        for t, img in sc.frames(range(a, b + 1)):
+        for t, img in sc.video_frames(range(a, b + 1)):
             tb, Vb = next(bodies)
             while tb < t:               # (frames are consecutive; this only guards the pairing)
                 tb, Vb = next(bodies)
-            m = sc.mask(t)
-            raw, pd = sc.person_depth(Vb, m)
+            m = sc.video_mask(t)
+            raw, pd = sc.person_depth(Vb, m, t=None if sc.pano is None else t)
             ious_raw.append(iou(np.isfinite(raw), m))
             ious.append(iou(np.isfinite(pd), m))
             grow.add(t, img, Vb, raw, m)
-            own = own_moment(np.where(np.isfinite(pd), 0, -1), grow.tags.read(), moment.spans(t, Vb))
-            vw.write(_growing_frame(sc, img, grow.acc.read(), pd, own))
+            buf, tags = _grown_view(sc, grow, t)
+            own = own_moment(np.where(np.isfinite(pd), 0, -1), tags, moment.spans(t, Vb))
+            vw.write(_growing_frame(sc, img, buf, pd, own))
             if progress:
                 progress(t - a + 1)
     n_samples = grow.total_samples()
@@ -301,6 +305,19 @@ def growing(sc: Scene, times: dict, progress=None) -> dict:
     times["video_s"] = time.perf_counter() - t0
     return {"frames": b - a + 1, "samples": int(n_samples), "person_iou_raw": float(np.mean(ious_raw)),
             "person_iou_refined": float(np.mean(ious))}
+
+
+def _grown_view(sc: Scene, grow: _Growth, t: int):
+    """The grown sculpture as fit frame ``t``'s camera sees it: (Buffers, (H, W, 2) time tags) at
+    the video's size; under a turning camera, the panorama's crop under the frame, warped."""
+    from .panorama import box_of, depth_factor, warp_buffers
+    if sc.grow_pano is None:
+        return grow.acc.read(), grow.tags.read()
+    H = sc.grow_pano.from_frame[t]
+    box = box_of(H, sc.video_size, sc.grow_pano.size)
+    K, _ = sc.video_camera(t)
+    factor = depth_factor(K, sc.fit.camera_rotation[t], sc.video_size)
+    return warp_buffers(grow.acc.read(box), grow.tags.read(box), box, H, sc.video_size, factor)
 
 
 def _growing_frame(sc: Scene, img: np.ndarray, buf, person_d: np.ndarray, own: np.ndarray) -> np.ndarray:

@@ -45,11 +45,13 @@ def cached_plate(wd, key: dict) -> np.ndarray | None:
     return None
 
 
-def make_plate(wd, key: dict, ts, imgs: dict, masks: dict) -> np.ndarray:
+def make_plate(wd, key: dict, ts, imgs: dict, masks: dict, seen: dict | None = None) -> np.ndarray:
     """Temporal-median plate (H, W, 3) uint8 of frames ``imgs[t]`` and person masks ``masks[t]``
-    over fit frames ``ts``; written to ``wd``'s plate cache with ``key``."""
+    over fit frames ``ts`` (``seen[t]``: the pixels frame t holds, a panorama's; None: all);
+    written to ``wd``'s plate cache with ``key``."""
     import cv2
-    plate = background_plate(np.stack([imgs[t] for t in ts]), np.stack([masks[t] for t in ts]))
+    plate = background_plate(np.stack([imgs[t] for t in ts]), np.stack([masks[t] for t in ts]),
+                             seen=None if seen is None else np.stack([seen[t] for t in ts]))
     p, meta = wd.plate_cache
     p.parent.mkdir(exist_ok=True)
     cv2.imwrite(str(p), cv2.cvtColor(plate, cv2.COLOR_RGB2BGR))
@@ -101,5 +103,6 @@ def plate_and_keyframes(sc, key_ts) -> tuple[np.ndarray, dict, dict]:
         imgs = dict(sc.frames(want))
         save_keyframes(sc.wd, kkey, imgs)
     masks = {t: sc.mask(t) for t in imgs}
-    plate = cached if cached is not None else make_plate(sc.wd, key, plate_ts, imgs, masks)
+    seen = None if sc.pano is None or cached is not None else {t: sc.footprint(t) for t in plate_ts}
+    plate = cached if cached is not None else make_plate(sc.wd, key, plate_ts, imgs, masks, seen)
     return plate, imgs, masks

@@ -19,6 +19,11 @@ from .composite import refine_depth, vertex_colours_from_image
 from .gl import ID_FLOOR, ID_WALL, MAX_PARTS, LightRig, Mesh, Renderer
 from .materials import CATCHER, MATERIALS, SCENE_FLOOR, SCENE_WALL, Material
 
+#: the panorama's longer side at most this many times ``RenderConfig.size`` (a still of a long pan)
+PANORAMA_SIDE = 2.5
+#: the growing video's panorama (drawn into, then warped into each frame): finer, so frames stay sharp
+GROW_PANORAMA_SIDE = 4.0
+
 
 def material_slots(material_of: dict[str, str], backdrop: bool = False) -> tuple[list[Material], list]:
     """The shader's MAX_PARTS material slots and base colours for ``{atomic part: material}``.
@@ -84,18 +89,48 @@ class Scene:
 
     def _camera(self) -> None:
         """The fit's camera at output size (W, H even px, the longer ``cfg.size``; K scaled), and
-        the light rig around the sculpture."""
+        the light rig around the sculpture. Under a turning camera (issue 25) the still's camera
+        (``W``, ``H``, ``K``) is the panorama's (:mod:`~mosculp.render.panorama`), and each video
+        frame has its own (:meth:`video_camera`, at ``video_size``)."""
+        from .panorama import frame_intrinsics, panorama
         cam = self.fit.camera
         s = self.cfg.size / max(cam.width, cam.height)        # small inputs are upscaled (issue 21)
         self.W, self.H = int(round(cam.width * s)) // 2 * 2, int(round(cam.height * s)) // 2 * 2
         self.K = cam.K.copy()
         self.K[0] *= self.W / cam.width
         self.K[1] *= self.H / cam.height
+        self.video_size = (self.W, self.H)
+        self.reference_K = self.K
         self.wfc = self.fit.world_from_camera
         self.cfw = np.linalg.inv(self.wfc)
+        self.pano = self.grow_pano = None
+        if self.fit.moving_camera:
+            self.video_K = frame_intrinsics(self.K, self.fit.camera_focal, self.W / cam.width, self.H / cam.height)
+            self.pano = panorama(self.K, self.video_K, self.fit.camera_rotation, self.video_size,
+                                 int(PANORAMA_SIDE * self.cfg.size))
+            self.grow_pano = panorama(self.K, self.video_K, self.fit.camera_rotation, self.video_size,
+                                      int(GROW_PANORAMA_SIDE * self.cfg.size))
+            self.K = self.pano.K.copy()
+            self.W, self.H = self.pano.size
         lo, hi = self.dv.min(0), self.dv.max(0)
         self.centre, self.radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
         self.rig = LightRig.around(self.centre, self.radius, self.wfc, self.style.lights)
+
+    def video_camera(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """Fit frame ``t``'s camera at ``video_size``: (K (3, 3), world_from_camera (4, 4))."""
+        if self.pano is None:
+            return self.K, self.wfc
+        ref_from_t = np.eye(4)
+        ref_from_t[:3, :3] = np.asarray(self.fit.camera_rotation[t], np.float64).T
+        return self.video_K[t], self.wfc @ ref_from_t
+
+    def video_renderer(self) -> Renderer:
+        """A renderer at ``video_size`` (the Scene's own when the still has the video's size)."""
+        if self.pano is None:
+            return self.renderer
+        if getattr(self, "_video_renderer", None) is None:
+            self._video_renderer = Renderer(*self.video_size, ctx=self.renderer.ctx)
+        return self._video_renderer
 
     # ---- inputs per frame
     def video_path(self) -> str:
@@ -106,8 +141,8 @@ class Scene:
                 return str(cand)
         raise MosculpError(f"the input video {p!r} recorded in {self.wd.track_json} is not found")
 
-    def frames(self, ts):
-        """RGB uint8 frames (H, W, 3) at output size for fit frames ``ts`` (sorted): yields (t, frame).
+    def video_frames(self, ts):
+        """RGB uint8 frames (H, W, 3) at ``video_size`` for fit frames ``ts`` (sorted): yields (t, frame).
         Upscaled with Lanczos, downscaled by area."""
         import cv2
 
@@ -115,21 +150,46 @@ class Scene:
         ts = list(ts)
         want = set(ts)
         base = self.fit.start
+        W, H = self.video_size
         for i, img in enumerate(iter_frames(self.video_path(), base + ts[0], base + ts[-1] + 1)):
             t = ts[0] + i
             if t in want:
-                if img.shape[1] != self.W or img.shape[0] != self.H:
-                    up = self.W > img.shape[1]
-                    img = cv2.resize(img, (self.W, self.H), interpolation=cv2.INTER_LANCZOS4 if up else cv2.INTER_AREA)
+                if img.shape[1] != W or img.shape[0] != H:
+                    up = W > img.shape[1]
+                    img = cv2.resize(img, (W, H), interpolation=cv2.INTER_LANCZOS4 if up else cv2.INTER_AREA)
                 yield t, img
 
-    def mask(self, t: int) -> np.ndarray:
-        """(H, W) bool person mask at fit frame ``t`` (empty outside the detections): the soft
-        segmentation warped to output size, then thresholded (smooth edges when upscaled)."""
+    def frames(self, ts):
+        """The frames as the still's camera sees them (:meth:`video_frames`, warped into the
+        panorama under a turning camera; black outside the frame's footprint): yields (t, frame)."""
+        from .panorama import warp_into
+        for t, img in self.video_frames(ts):
+            yield t, img if self.pano is None else warp_into(img, self.pano.from_frame[t], (self.W, self.H))
+
+    def video_mask(self, t: int) -> np.ndarray:
+        """(H, W) bool person mask at fit frame ``t`` at ``video_size`` (empty outside the
+        detections): the soft segmentation warped to that size, then thresholded (smooth edges
+        when upscaled)."""
         i = t + self.fit.start - self.det.start
         if 0 <= i < self.det.num_frames:
-            return self.det.person_mask(i, size=(self.W, self.H))
-        return np.zeros((self.H, self.W), bool)
+            return self.det.person_mask(i, size=self.video_size)
+        return np.zeros(self.video_size[::-1], bool)
+
+    def mask(self, t: int) -> np.ndarray:
+        """(H, W) bool person mask at fit frame ``t`` in the still's camera (:meth:`video_mask`,
+        warped into the panorama under a turning camera)."""
+        from .panorama import warp_into
+        m = self.video_mask(t)
+        if self.pano is None:
+            return m
+        return warp_into(m.astype(np.float32), self.pano.from_frame[t], (self.W, self.H)) > 0.5
+
+    def footprint(self, t: int) -> np.ndarray | None:
+        """(H, W) bool: the still's pixels fit frame ``t`` sees (None: all, a static camera)."""
+        from .panorama import footprint
+        if self.pano is None:
+            return None
+        return footprint(self.pano.from_frame[t], self.video_size, (self.W, self.H))
 
     def body_vertices(self, ts) -> np.ndarray:
         """(len(ts), n, 3) world vertices of the whole (closed) body at fit frames ``ts``."""
@@ -146,11 +206,15 @@ class Scene:
         """(n, 3) world body vertices -> (H, W) rendered depth (inf off the body)."""
         return self.renderer.depth_map(self.K, self.wfc, V, self.whole.faces)
 
-    def person_depth(self, V: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(n, 3) world body vertices, (H, W) mask -> (raw body depth, depth refined to the mask), (H, W) m."""
-        raw = self.body_depth(V)
+    def person_depth(self, V: np.ndarray, mask: np.ndarray, t: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(n, 3) world body vertices, (H, W) mask -> (raw body depth, depth refined to the mask), (H, W) m;
+        seen by the still's camera, or by fit frame ``t``'s (:meth:`video_camera`) when given."""
+        if t is None:
+            raw = self.body_depth(V)
+        else:
+            raw = self.video_renderer().depth_map(*self.video_camera(t), V, self.whole.faces)
         ys = np.nonzero(np.isfinite(raw).any(1))[0]
-        height = (ys.max() - ys.min()) if len(ys) else self.H
+        height = (ys.max() - ys.min()) if len(ys) else raw.shape[0]
         return raw, refine_depth(raw, mask, self.cfg.fill_fraction * height)
 
     # ---- geometry

@@ -41,7 +41,8 @@ def scene_view(sc: Scene, bodies: np.ndarray | None = None) -> tuple[np.ndarray,
     P = np.concatenate([P, [[target[0], target[1], lo[2]]]])
     az, el = azimuth_elevation(sc.wfc[:3, 3], target)
     el = float(np.clip(el, *SCENE_ELEVATION))
-    return scene_camera(P, target, az, el, float(sc.K[0, 0] + sc.K[1, 1]) / 2, sc.W, sc.H)
+    K = sc.reference_K                                        # the video's camera, not a panorama's
+    return scene_camera(P, target, az, el, float(K[0, 0] + K[1, 1]) / 2, *sc.video_size)
 
 
 def proud(V: np.ndarray, faces: np.ndarray, by_m: float) -> np.ndarray:
@@ -77,7 +78,7 @@ def scene(sc: Scene, times: dict, progress=None) -> dict:
     K, wfc = scene_view(sc, Vk)
     floor, wall = sc.backdrop_quads(wfc)
     rig = LightRig.around(sc.centre, sc.radius, wfc, st.lights)
-    rnd = sc.renderer
+    rnd = sc.video_renderer()
     kw = dict(base_colours=base, specular=st.specular, shadows=st.shadows)
     main = rnd.render(meshes + [floor, wall], K, wfc, rig, slots, **kw)
     mirror = rnd.render(meshes, K, wfc, rig, slots, mirror=True, **kw)
@@ -87,7 +88,7 @@ def scene(sc: Scene, times: dict, progress=None) -> dict:
     img[refl] = img[refl] * 0.62 + mirror.rgb[refl] * 0.38
     times["scene_s"] = time.perf_counter() - t0
     write_png(sc.wd.output("scene"), img)
-    return {"keyframe_bodies": len(K_ts), "sculpture_box": int_box(pixel_box(sc.sculpture_hull(), K, wfc), sc.W, sc.H),
+    return {"keyframe_bodies": len(K_ts), "sculpture_box": int_box(pixel_box(sc.sculpture_hull(), K, wfc), *sc.video_size),
             "camera": {"K": K.tolist(), "world_from_camera": wfc.tolist()}}
 
 

@@ -11,7 +11,10 @@ import dataclasses
 import json
 import time
 
+import numpy as np
+
 from ..config import FitConfig
+from ..errors import MosculpError
 from ..progress import Progress, as_progress
 from ..workdir import WorkDir, as_workdir
 
@@ -29,6 +32,12 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
     cfg = dataclasses.replace(config, device=resolve_device(config.device))
     workdir = as_workdir(workdir)
     trk = workdir.load_track()
+    motion = camera_motion(workdir, trk)
+    if motion is not None:                   # a camera that turns: fit in the reference camera's frame
+        from ..body.moving import track_in_reference
+        f_ref = float(motion.focal[motion.reference])
+        trk = track_in_reference(trk, motion.rotation, motion.focal, f_ref)
+        cfg = dataclasses.replace(cfg, focal_px=f_ref)
     prog = as_progress(progress)
     t0 = time.perf_counter()
     body = body if body is not None else Body(cfg.device)
@@ -41,6 +50,8 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
     # CPU seconds beside the wall-clock ones: on a shared machine the wall clock alone cannot tell a slow fit
     # from a busy machine (issue 21: a 94-frame fit took 326 s of wall clock and 20 s of CPU under load)
     cpu_seconds = time.process_time() - c0
+    if motion is not None:
+        result = with_camera_motion(result, motion)
     result.save(workdir.body, body)
     t0 = time.perf_counter()
     glb = write_glb(workdir.body_glb, body, result)
@@ -49,4 +60,31 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
     stats = dict(result.stats, cpu_seconds=cpu_seconds, body_seconds=body_seconds, glb=glb,
                  glb_seconds=glb_seconds, bvh=bvh, device=cfg.device)
     workdir.fit_json.write_text(json.dumps(stats, indent=2, default=float))
+    return result
+
+
+def camera_motion(workdir: WorkDir, track):
+    """The track stage's :class:`~mosculp.camera.motion.CameraMotion` when the camera turns
+    (None when it is static or was not estimated), at the track's image size."""
+    if not workdir.camera.exists():
+        return None
+    motion = workdir.load_camera()
+    if motion.is_static:
+        return None
+    if tuple(motion.image_size) != tuple(track.image_size):
+        raise MosculpError(f"{workdir.camera}: camera motion is for {motion.image_size} px frames, the keypoints "
+                           f"for {track.image_size}: run `mosculp track` again")
+    return motion
+
+
+def with_camera_motion(result, motion):
+    """``result`` (fitted in the reference camera) with each frame's camera recorded and its
+    reprojected keypoints back in each frame's own pixels."""
+    from ..body.moving import reference_to_frames
+    f_ref = float(motion.focal[motion.reference])
+    result.reprojected = reference_to_frames(result.reprojected, motion.rotation, motion.focal,
+                                             (result.camera.width, result.camera.height), f_ref)
+    result.camera_rotation = np.asarray(motion.rotation, np.float32)
+    result.camera_focal = np.asarray(motion.focal, np.float32)
+    result.stats["camera"] = {"kind": motion.kind, "reference": int(motion.reference), "focal_px": f_ref}
     return result

@@ -93,6 +93,10 @@ def run(workdir: WorkDir, config: RenderConfig = RenderConfig(), progress: Progr
                 prog.close()
         if "still" in outputs:                                  # the views record their own
             outputs["still"]["sculpture_box"] = int_box(pixel_box(sc.sculpture_hull(), sc.K, sc.wfc), sc.W, sc.H)
+            if sc.pano is not None:                             # a turning camera's still is a panorama
+                outputs["still"]["panorama"] = sc.pano.to_json()
+        if "video" in outputs:
+            outputs["video"]["size"] = list(sc.video_size)
     finally:
         sc.renderer.release()
     result = RenderResult.from_json({"size": [sc.W, sc.H], "materials": sc.style.material_of,

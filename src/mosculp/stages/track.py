@@ -1,14 +1,18 @@
 """Stage ``track``: video -> BlazePose per frame -> temporally clean 2D keypoints.
 
 Writes ``detections.npz`` (BlazePose's heatmaps, landmarks and masks per frame),
-``keypoints.npz`` (:class:`~mosculp.keypoints.temporal.Track`), ``track.json`` (summary) and,
-when asked, ``overlay.mp4``. The detections are the expensive part; they are reused when the
-video, the frame range and the detector settings are the ones they were made from (their
-fingerprint in ``detections.json``), so a keypoint correction re-runs from the HMM on.
+``camera.npz`` (the camera's rotation and zoom per frame, from the background outside the
+person: :class:`~mosculp.camera.motion.CameraMotion`), ``keypoints.npz``
+(:class:`~mosculp.keypoints.temporal.Track`), ``track.json`` (summary) and, when asked,
+``overlay.mp4``. The detections are the expensive part; they are reused when the video, the
+frame range and the detector settings are the ones they were made from (their fingerprint in
+``detections.json``), and so is the camera (its key: that fingerprint and the camera settings),
+so a keypoint correction re-runs from the HMM on.
 """
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import os
 import shutil
@@ -19,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..camera.features import working_size
+from ..camera.motion import CameraMotion, estimate_motion, saved_key
 from ..config import TrackConfig
 from ..errors import NoPersonError
 from ..keypoints.detections import Detections
@@ -101,6 +107,35 @@ def detect(video, info: VideoInfo, wd: WorkDir, cfg: TrackConfig, progress: Prog
     return Detections.load(wd.detections)
 
 
+def camera_key(fp: str, cfg: TrackConfig) -> str:
+    """Identifies the input of the camera estimate: the detections' fingerprint and the camera settings."""
+    key = dict(detections=fp, camera=asdict(cfg.camera))
+    return hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()
+
+
+def camera_motion(video, wd: WorkDir, cfg: TrackConfig, det: Detections, fp: str, progress: Progress) -> CameraMotion:
+    """The camera's motion over the range (``wd.camera``): reused when made from the same detections and
+    camera settings, else estimated from the frames (decoded again, as ``detect`` did) outside the person's
+    masks; ``--camera static`` writes the static camera without looking."""
+    key = camera_key(fp, cfg)
+    if saved_key(wd.camera) == key:
+        return wd.load_camera()
+    T = len(det.present)
+    if cfg.camera.mode == "static":
+        cam = CameraMotion.static(T, det.image_size)
+    else:
+        size = working_size(det.image_size, cfg.camera.max_side)
+        frames = itertools.islice(iter_frames(video, cfg.start, cfg.end), T)
+        masks = (det.person_mask(t, size=size) for t in range(T))
+        try:
+            cam = estimate_motion(prefetch(frames), masks, det.image_size, det.fps, cfg.camera,
+                                  progress.phase("camera", max(T, 1)), start=cfg.start)
+        finally:
+            progress.close()
+    cam.save(wd.camera, key=key)
+    return cam
+
+
 def run(workdir: WorkDir, config: TrackConfig, progress: Progress | None = None, *, video,
         clamp: dict[int, np.ndarray] | None = None) -> Track:
     """Video in, temporally clean 2D keypoints out (``mosculp track``).
@@ -120,6 +155,11 @@ def run(workdir: WorkDir, config: TrackConfig, progress: Progress | None = None,
         wd.detections_meta.write_text(json.dumps({"fingerprint": fp, "video": str(video)}))
         times["detect_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    cam = camera_motion(video, wd, config, det, fp, prog)
+    times["camera_s"] = time.perf_counter() - t0
+    for note in cam.notes:
+        warn(note)
+    t0 = time.perf_counter()
     trk = refine(det, config.temporal, clamp=clamp, progress=prog.phase("hmm", len(JOINT_NAMES)))
     prog.close()
     times["hmm_s"] = time.perf_counter() - t0
@@ -129,7 +169,7 @@ def run(workdir: WorkDir, config: TrackConfig, progress: Progress | None = None,
         write_overlay(video, trk, wd.overlay, prog.phase("overlay", trk.num_frames))
         prog.close()
         times["overlay_s"] = time.perf_counter() - t0
-    wd.track_json.write_text(json.dumps(track_summary(info, trk, times, det), indent=2))
+    wd.track_json.write_text(json.dumps(track_summary(info, trk, times, det, cam), indent=2))
     return trk
 
 
@@ -164,9 +204,11 @@ def turn_summary(det: Detections) -> dict:
     return {"turned_detections": turned, "upside_down_frames": [int(i) + det.start for i in upside]}
 
 
-def track_summary(info: VideoInfo, trk: Track, times: dict, det: Detections | None = None) -> dict:
+def track_summary(info: VideoInfo, trk: Track, times: dict, det: Detections | None = None,
+                  camera: CameraMotion | None = None) -> dict:
     """The JSON summary of a track: clip facts, how many frames have a person, per-joint confidence,
-    and (given the detections) the frames where the person was found turned (:func:`turn_summary`)."""
+    (given the detections) the frames where the person was found turned (:func:`turn_summary`) and
+    (given it) the camera's motion (:meth:`~mosculp.camera.motion.CameraMotion.summary`)."""
     present = trk.present
     return {
         "video": str(Path(info.path).resolve()) if Path(info.path).exists() else info.path,
@@ -181,4 +223,5 @@ def track_summary(info: VideoInfo, trk: Track, times: dict, det: Detections | No
                             for j, n in enumerate(JOINT_NAMES)},
         "seconds": {k: round(v, 2) for k, v in times.items()},
         "temporal": trk.config,
+        **({"camera": camera.summary(trk.start)} if camera is not None else {}),
     }

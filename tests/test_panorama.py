@@ -1,0 +1,103 @@
+"""A turning camera's geometry (issue 25): keypoints moved into the reference camera, the panorama's
+camera, the frame <-> panorama warps and the depth conversion, checked against direct projection."""
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from mosculp.body.moving import apply_homographies, intrinsics, reference_to_frames, to_reference
+from mosculp.render.panorama import (box_of, depth_factor, footprint, frame_intrinsics, frame_to_reference,
+                                     panorama, warp_into)
+
+W, H = 640, 360
+
+
+def pan(T: int = 9, degrees: float = 40.0, zoom: float = 0.2):
+    """(T, 3, 3) camera_t_from_reference panning about y (and tilting a little), (T,) focal px."""
+    a = np.linspace(-degrees / 2, degrees / 2, T)
+    R = Rotation.from_euler("yx", np.stack([a, 0.1 * a], 1), degrees=True).as_matrix()
+    f = 700.0 * (1 + zoom * np.linspace(0, 1, T))
+    return R, f
+
+
+def project(K, X):
+    p = X @ K.T
+    return p[..., :2] / p[..., 2:3]
+
+
+def test_keypoints_move_into_the_reference_camera_exactly():
+    R, f = pan()
+    rng = np.random.default_rng(0)
+    X = rng.uniform([-2, -1, 4], [2, 1, 8], (len(f), 5, 3))                  # reference camera frame, m
+    c = (W / 2, H / 2)
+    f_ref = 800.0
+    seen = np.stack([project(intrinsics(ft, c), X[t] @ R[t].T) for t, ft in enumerate(f)])   # each frame's px
+    moved = apply_homographies(to_reference(R, f, c, f_ref), seen)
+    assert np.abs(moved - project(intrinsics(f_ref, c), X)).max() < 1e-6
+    back = reference_to_frames(moved.astype(np.float32), R, f, (W, H), f_ref)
+    assert np.abs(back - seen).max() < 1e-2
+    seen[2, 1] = np.nan
+    assert np.isnan(apply_homographies(to_reference(R, f, c, f_ref), seen)[2, 1]).all()
+
+
+def test_panorama_camera_sees_what_each_frame_sees():
+    R, f = pan()
+    K_ref = intrinsics(750.0, (W / 2, H / 2))
+    Kf = frame_intrinsics(K_ref, f, 1.0, 1.0)
+    pano = panorama(K_ref, Kf, R, (W, H), max_side=100000)
+    assert pano.scale == 1.0 and pano.size[0] > W * 1.5          # a 40 degree pan widens the view
+    rng = np.random.default_rng(1)
+    for t in (0, 4, 8):
+        X = rng.uniform([-1, -0.5, 3], [1, 0.5, 6], (20, 3)) @ R[t]          # in view of frame t (its axis +z)
+        in_frame = project(Kf[t], X @ R[t].T)
+        in_pano = project(pano.K, X)
+        assert np.abs(apply_homographies(pano.from_frame[t][None], in_frame[None])[0] - in_pano).max() < 1e-6
+        x0, y0, x1, y1 = box_of(pano.from_frame[t], (W, H), pano.size)
+        assert (in_pano[:, 0] >= x0).all() and (in_pano[:, 0] < x1).all()
+        assert (in_pano[:, 1] >= y0).all() and (in_pano[:, 1] < y1).all()
+    capped = panorama(K_ref, Kf, R, (W, H), max_side=800)
+    assert max(capped.size) <= 800 and capped.scale < 1
+    # every frame's footprint lies inside the canvas, and together they cover most of it
+    cover = np.zeros(pano.size[::-1], bool)
+    for t in range(len(f)):
+        cover |= footprint(pano.from_frame[t], (W, H), pano.size)
+    assert 0.6 < cover.mean() <= 1.0
+
+
+def test_depth_factor_turns_reference_depth_into_the_frames():
+    R, f = pan(T=3, degrees=50)
+    K_ref = intrinsics(750.0, (W / 2, H / 2))
+    Kf = frame_intrinsics(K_ref, f, 1.0, 1.0)
+    fac = depth_factor(Kf[2], R[2], (W, H))
+    rng = np.random.default_rng(2)
+    X = rng.uniform([-1, -0.5, 3], [1, 0.5, 6], (50, 3)) @ R[2]             # reference frame
+    Xt = X @ R[2].T
+    u = project(Kf[2], Xt)
+    ok = (u[:, 0] > 0) & (u[:, 0] < W - 1) & (u[:, 1] > 0) & (u[:, 1] < H - 1)
+    px = np.floor(u[ok]).astype(int)
+    z_t = fac[px[:, 1], px[:, 0]] * X[ok, 2]
+    assert np.abs(z_t / Xt[ok, 2] - 1).max() < 2e-3                       # (a pixel's ray, not the point's)
+
+
+def test_warp_into_round_trip():
+    R, f = pan(T=3, degrees=30, zoom=0.1)
+    K_ref = intrinsics(700.0, (W / 2, H / 2))
+    Kf = frame_intrinsics(K_ref, f, 1.0, 1.0)
+    Hs = frame_to_reference(K_ref, Kf, R)
+    yy, xx = np.mgrid[0:H, 0:W]
+    img = ((np.sin(xx / 9.0) + np.cos(yy / 7.0)) * 60 + 128).astype(np.float32)
+    M = np.array([[1, 0, W / 2], [0, 1, H / 2], [0, 0, 1.0]]) @ Hs[2]       # the whole frame on the target
+    there = warp_into(img, M, (2 * W, 2 * H))
+    back = warp_into(there, np.linalg.inv(M), (W, H))
+    inner = (slice(40, H - 40), slice(40, W - 40))
+    assert np.abs(back[inner] - img[inner]).mean() < 1.5
+    assert np.isinf(warp_into(np.zeros((H, W), np.float32), Hs[2], (W, H), nearest=True, fill=np.inf)).any()
+
+
+@pytest.mark.parametrize("zoom", [0.0, 0.25])
+def test_static_camera_is_the_identity(zoom):
+    K_ref = intrinsics(700.0, (W / 2, H / 2))
+    R = np.repeat(np.eye(3)[None], 4, 0)
+    f = np.full(4, 700.0)
+    pano = panorama(K_ref, frame_intrinsics(K_ref, f, 1.0, 1.0), R, (W, H), max_side=10000)
+    assert pano.size == (W, H)
+    assert np.allclose(pano.from_frame, np.eye(3)) and np.allclose(pano.K, K_ref)
