@@ -110,7 +110,8 @@ TRACK = TRACK_RANGE + (
 FIT = (Option("--device", "device", help="fit device: cpu, cuda or auto (cuda when available)"),
        Option("--focal", "focal_px", type=float, unit="px"),
        Option("--iters1", "stage1_iters", type=int),
-       Option("--iters2", "stage2_iters", type=int, help="stage 2 iterations (0: skip stage 2)"))
+       Option("--iters2", "stage2_iters", type=int, help="stage 2 iterations (0: skip stage 2)"),
+       Option("--limb-depth", "limb_depth"))
 SCULPT = (
     Option("--parts", "parts"),
     Option("--from", "start", type=_span, help="start of the span: frame number or seconds (e.g. 2.5s)"),

@@ -193,6 +193,10 @@ class TrackConfig:
 
 # ----------------------------------------------------------------------------- fit
 
+#: the limb-depth choice's cues (:mod:`mosculp.body.limbdepth`)
+LIMB_DEPTH_CUES = ("prior", "blazepose", "occlusion", "crossing")
+
+
 @dataclass(frozen=True)
 class FitConfig:
     """Weights and solver settings of the body fit (see :mod:`mosculp.body.fit`).
@@ -248,6 +252,10 @@ class FitConfig:
     """Geman-McClure scale of the depth residual, m"""
     depth_kp: tuple[str, ...] = DEPTH_NAMES
     """the COCO-23 keypoints whose depth term is used"""
+    limb_depth: str = "occlusion,crossing"
+    """limb depth as an explicit choice after stage 1 (mosculp.body.limbdepth): off, all, continuity,
+    or a comma-separated subset of the cues prior, blazepose, occlusion, crossing (continuity is always
+    on; occlusion and crossing need BlazePose's visibility, which the fit stage reads from the detections)"""
     window: int = 300
     """longer clips are fitted in windows of this many frames"""
     overlap: int = 30
@@ -256,6 +264,10 @@ class FitConfig:
     def __post_init__(self):
         check_device("--device", self.device)
         _check(self.focal_px is None or self.focal_px > 0, f"--focal {self.focal_px}: give a positive number of px")
+        cues = [c.strip() for c in self.limb_depth.lower().split(",") if c.strip()]
+        _check(self.limb_depth.strip().lower() in ("", "off", "none", "all")
+               or all(c in LIMB_DEPTH_CUES + ("continuity",) for c in cues),
+               f"--limb-depth {self.limb_depth}: use off, all, continuity or cues of {', '.join(LIMB_DEPTH_CUES)}")
         _check(self.stage1_iters >= 1, f"--iters1 {self.stage1_iters}: give 1 or more")
         _check(self.stage2_iters >= 0, f"--iters2 {self.stage2_iters}: give 0 or more")
         _check(self.window > 2 * self.overlap >= 0, f"fit window {self.window} must exceed 2 x overlap {self.overlap}")

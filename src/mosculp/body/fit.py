@@ -35,6 +35,7 @@ import torch
 from ..config import DEPTH_NAMES, FitConfig
 from ..errors import MosculpError
 from ..keypoints.temporal import Track
+from . import limbdepth
 from .floor import fit_floor
 from .model import BLAZEPOSE_OF_COCO23, FREE_BONES, KP, Body, PoseOut, height_of
 from .optim import lbfgs
@@ -411,6 +412,12 @@ class _FrameLoss:
         return FitTerms(terms, X, proj, out)
 
 
+def frame_loss(body: Body, cam: Camera, cfg: FitConfig) -> _FrameLoss:
+    """The fit's per-frame loss (data, pose prior, interpenetration), for callers outside the fit
+    (benchmarks/limb_depth.py gives it to :func:`limbdepth.choose_limbs` as stage 1 does)."""
+    return _FrameLoss(body, cam, cfg)
+
+
 @dataclass
 class _Problem:
     """One clip's fit: the body, the camera, the per-frame loss and the 2D data, ``tgt`` (T, 23, 2)
@@ -537,6 +544,39 @@ def _stage1(p: _Problem, cfg: FitConfig, progress=None) -> _Stage1:
     return _Stage1(xs, idx, final.X.cpu().numpy()[sel], flips, stats)
 
 
+def _limb_depth(p: _Problem, cfg: FitConfig, track: Track, s1: _Stage1,
+                visibility: np.ndarray | None = None) -> _Stage1:
+    """Stage 1's frames with each limb's depth chosen over time (:func:`limbdepth.choose_limbs`
+    with the cues of ``cfg.limb_depth``; ``visibility`` (T, 33) BlazePose's landmark visibility, for
+    the occlusion cue): the chosen poses replace stage 1's, and ``stats`` gains ``limb_depth``: per
+    chain the frames' states and margins (fit loss units)."""
+    t0 = time.perf_counter()
+    idx = s1.idx
+    pose, trans = unpack(s1.x[:, :NP])
+    ph = torch.sigmoid(s1.x[:, NP:].median(0).values[None]) if cfg.stage1_shape else p.mean_body()
+    conf = np.zeros((len(idx), 23))
+    conf[:, FIT_KP] = np.nan_to_num(track.confidence[idx][:, BLAZEPOSE_OF_COCO23[FIT_KP]])
+    dpx, vis = None, None
+    if visibility is not None:
+        vis = np.zeros((len(idx), 23))
+        vis[:, FIT_KP] = np.nan_to_num(np.asarray(visibility)[idx][:, BLAZEPOSE_OF_COCO23[FIT_KP]])
+    if track.depth is not None:
+        dpx = np.full((len(idx), 23), np.nan)
+        dpx[:, FIT_KP] = track.depth[idx][:, BLAZEPOSE_OF_COCO23[FIT_KP]]
+    new, chosen = limbdepth.choose_limbs(p.body, p.loss, pose.detach(), trans.detach(), ph, p.tensor(p.tgt[idx]),
+                                         p.tensor(p.w[idx]), conf, dpx, p.cam.f, track.fps,
+                                         limbdepth.parse_cues(cfg.limb_depth), visibility=vis)
+    x = s1.x.clone()
+    x[:, :3 * NF] = new.reshape(len(idx), -1)
+    with torch.no_grad():
+        X = (p.body.forward(new, ph).keypoints + trans[:, None]).cpu().numpy()
+    rec = {c: {"states": v["states"].tolist(), "margins": np.round(v["margins"], 3).tolist()}
+           for c, v in chosen.items()}
+    stats = dict(s1.stats, limb_depth={"cues": cfg.limb_depth, "seconds": time.perf_counter() - t0,
+                                       "frames": idx.tolist(), **rec})
+    return dataclasses.replace(s1, x=x, X=X, stats=stats)
+
+
 def nearest_rows(idx: np.ndarray, num_frames: int) -> np.ndarray:
     """(n,) sorted frame indices (n >= 1) -> (num_frames,) for each frame the position in ``idx``
     of the nearest of them (ties: the later)."""
@@ -644,23 +684,27 @@ def _body_fit(loss: _ClipLoss, z: torch.Tensor, track: Track, stats: dict, t0: f
 
 
 def fit_body(track: Track, config: FitConfig | None = None, progress=None, body: Body | None = None,
-             phenotype: np.ndarray | None = None) -> BodyFit:
+             phenotype: np.ndarray | None = None, visibility: np.ndarray | None = None) -> BodyFit:
     """Track (2D keypoints over time) -> :class:`BodyFit` (stage 1, then stage 2).
 
     ``progress``: an object with ``phase(name, total) -> callable(i)`` and ``close()``
     (:class:`mosculp.progress.Progress`), or None. ``phenotype`` (6,): keep this body shape
-    (not fitted). A clip longer than ``config.window`` frames is fitted window by window
-    (:func:`fit_windows`), so memory does not grow with its length.
+    (not fitted). ``visibility`` (T, 33): BlazePose's landmark visibility (the detections'), for
+    the limb depth choice's occlusion cues (``config.limb_depth``). A clip longer than
+    ``config.window`` frames is fitted window by window (:func:`fit_windows`), so memory does not
+    grow with its length.
     """
     cfg = config or FitConfig()
     body = body or Body(resolve_device(cfg.device))
     if track.num_frames > cfg.window:
-        return fit_windows(track, cfg, progress, body)
+        return fit_windows(track, cfg, progress, body, visibility)
     p = _problem(track, cfg, body)
     T = p.num_frames
     stats: dict = {"frames": int(T), "frames_with_data": int(p.valid.sum()), "camera_f_px": p.cam.f}
     t0 = time.perf_counter()
     s1 = _stage1(p, cfg, progress)
+    if limbdepth.usable(limbdepth.parse_cues(cfg.limb_depth), visibility is not None):
+        s1 = _limb_depth(p, cfg, track, s1, visibility)
     stats["stage1"] = s1.stats
     z, shape_u, row = _stage2_start(s1, T, cfg.stage1_shape)
     loss = _ClipLoss(p, cfg, track, shape_u, phenotype)
@@ -694,7 +738,8 @@ def _track_slice(track: Track, a: int, b: int) -> Track:
                  None if track.depth is None else track.depth[a:b])
 
 
-def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None = None) -> BodyFit:
+def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None = None,
+                visibility: np.ndarray | None = None) -> BodyFit:
     """A long clip fitted in overlapping windows of ``cfg.window`` frames (each the two stages of
     :func:`fit_body`), one body shape for all (the first window's), joined smoothly: across each
     overlap the poses are slerped and the translations and keypoints interpolated linearly
@@ -714,7 +759,8 @@ def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None =
     t0 = time.perf_counter()
     for k, (a, b) in enumerate(spans):
         try:
-            f = fit_body(_track_slice(track, a, b), sub_cfg, progress, body, phenotype=phen)
+            f = fit_body(_track_slice(track, a, b), sub_cfg, progress, body, phenotype=phen,
+                         visibility=None if visibility is None else visibility[a:b])
         except MosculpError:
             if k == 0 or not track.present[a:b].any():
                 raise

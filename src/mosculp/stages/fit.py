@@ -44,7 +44,7 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
     body_seconds = time.perf_counter() - t0      # the first run on a machine builds Anny's cache (1-2 min)
     c0 = time.process_time()
     try:
-        result = fit_body(trk, cfg, progress=prog, body=body)
+        result = fit_body(trk, cfg, progress=prog, body=body, visibility=limb_visibility(workdir, trk, cfg))
     finally:
         prog.close()
     # CPU seconds beside the wall-clock ones: on a shared machine the wall clock alone cannot tell a slow fit
@@ -61,6 +61,18 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
                  glb_seconds=glb_seconds, bvh=bvh, device=cfg.device)
     workdir.fit_json.write_text(json.dumps(stats, indent=2, default=float))
     return result
+
+
+def limb_visibility(workdir: WorkDir, track, cfg: FitConfig):
+    """(T, 33) BlazePose's landmark visibility under the track's labels, for the limb depth
+    choice's occlusion cues (:mod:`mosculp.body.limbdepth`); None when it is off or the
+    detections are not there (or not the track's frames)."""
+    from ..body import limbdepth
+    if not limbdepth.parse_cues(cfg.limb_depth) or not workdir.detections.exists():
+        return None
+    with np.load(workdir.detections) as z:
+        vis = z["landmarks"][:, :, 3]
+    return limbdepth.track_visibility(vis, track.swapped) if len(vis) == track.num_frames else None
 
 
 def camera_motion(workdir: WorkDir, track):

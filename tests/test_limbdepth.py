@@ -1,0 +1,268 @@
+"""Limb depth as an explicit choice (mosculp.body.limbdepth): the mirror geometry, the Viterbi
+and its margins against brute force, a constructed ambiguous sequence that only a cue resolves,
+and the hypotheses realised as body poses."""
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+from mosculp.body import limbdepth as ld
+from mosculp.body.model import KP
+from mosculp.errors import MosculpError
+
+
+def proj(X):
+    return X[..., :2] / X[..., 2:3]
+
+
+def test_mirror_keeps_projection_and_bone_length():
+    rng = np.random.default_rng(0)
+    P = rng.normal([0, 0, 4], [0.5, 0.5, 0.3], (200, 3))
+    D = P + rng.normal(0, 0.3, (200, 3))
+    M = ld.mirror_point(P, D)
+    assert np.abs(proj(M) - proj(D)).max() < 1e-12
+    assert np.abs(np.linalg.norm(M - P, axis=-1) - np.linalg.norm(D - P, axis=-1)).max() < 1e-9
+    # the other side: along the ray, the offsets from the parent are opposite (the reflection
+    # through the plane through the parent perpendicular to the ray)
+    r = D / np.linalg.norm(D, axis=-1, keepdims=True)
+    assert np.abs(((M - P) * r).sum(-1) + ((D - P) * r).sum(-1)).max() < 1e-9
+    assert np.abs(ld.mirror_point(P, M) - D).max() < 1e-9            # an involution
+
+
+def test_chain_states_keep_projections_and_lengths():
+    rng = np.random.default_rng(1)
+    X = rng.normal([0, 0, 4], [0.4, 0.4, 0.2], (50, 23, 3))
+    H = ld.chain_states(X, "arm.L")
+    i, j, k = (KP[n] for n in ld.CHAINS["arm.L"])
+    assert np.allclose(H[:, 0], X[:, [i, j, k]])                      # state 0: the fit's own
+    assert np.abs(proj(H) - proj(X[:, None, [i, j, k]])).max() < 1e-9
+    L1 = np.linalg.norm(X[:, j] - X[:, i], axis=-1)
+    assert np.abs(np.linalg.norm(H[:, :, 1] - H[:, :, 0], axis=-1) - L1[:, None]).max() < 1e-9
+    # the end keeps its bone length wherever its ray reaches that far from the mirrored middle joint
+    L2 = np.linalg.norm(X[:, k] - X[:, j], axis=-1)
+    r = X[:, k] / np.linalg.norm(X[:, k], axis=-1, keepdims=True)
+    Mm = H[:, 2, 1]
+    reach = np.linalg.norm(Mm - (r * Mm).sum(-1, keepdims=True) * r, axis=-1) < L2
+    err = np.abs(np.linalg.norm(H[:, 2:, 2] - H[:, 2:, 1], axis=-1) - L2[:, None])
+    assert reach.sum() > 20 and err[reach].max() < 1e-9
+    with pytest.raises(MosculpError, match="limb chain"):
+        ld.chain_states(X, "tail")
+
+
+def brute(unary, pair):
+    T, S = unary.shape
+    best = {}
+    for path in itertools.product(range(S), repeat=T):
+        c = unary[np.arange(T), path].sum() + sum(pair[t, path[t], path[t + 1]] for t in range(T - 1))
+        best[path] = c
+    return best
+
+
+def test_viterbi_and_margins_match_brute_force():
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        unary, pair = rng.uniform(0, 10, (5, 4)), rng.uniform(0, 10, (4, 4, 4))
+        costs = brute(unary, pair)
+        path = min(costs, key=costs.get)
+        states, margins = ld.choose(unary, pair)
+        assert tuple(states) == path
+        for t in range(5):
+            other = min(c for p, c in costs.items() if p[t] != path[t])
+            assert margins[t] == pytest.approx(other - costs[path], abs=1e-9)
+        mm = ld.min_marginals(unary, pair)
+        for t in range(5):
+            for s in range(4):
+                assert mm[t, s] == pytest.approx(min(c for p, c in costs.items() if p[t] == s), abs=1e-9)
+
+
+def ambiguous_sequence(T=30, stretch=True):
+    """A left arm swinging: the elbow and wrist in front of the shoulder in truth; the fit got the
+    forearm behind (state 1) for frames 10-19 (``stretch``) or all. Returns (X fit (T, 23, 3), truth
+    state per frame, (T,) the wrong frames)."""
+    X = np.zeros((T, 23, 3))
+    X[:, :, 2] = 4.0
+    t = np.arange(T)
+    S = np.stack([0.2 + 0 * t, -0.3 + 0 * t, 4.0 + 0 * t], -1)
+    E = S + np.stack([0.05 + 0 * t, 0.25 + 0 * t, -0.10 - 0.002 * t], -1)
+    W = E + np.stack([0.05 + 0 * t, 0.05 + 0 * t, -0.22 + 0 * t], -1)
+    X[:, KP["left_shoulder"]], X[:, KP["left_elbow"]], X[:, KP["left_wrist"]] = S, E, W
+    for n, xy in (("right_shoulder", (-0.2, -0.3)), ("left_hip", (0.12, 0.2)), ("right_hip", (-0.12, 0.2))):
+        X[:, KP[n], :2] = xy
+    truth = np.zeros(T, int)
+    wrong = (t >= 10) & (t < 20) if stretch else np.ones(T, bool)
+    X[wrong, KP["left_wrist"]] = ld.chain_states(X, "arm.L")[wrong, 1, 2]   # the forearm mirrored
+    return X, truth, wrong
+
+
+def test_continuity_repairs_a_stretch_mirrored_between_right_ones():
+    X, _, wrong = ambiguous_sequence()
+    H = ld.chain_states(X, "arm.L")
+    xy = proj(X) * 1000 + 500
+    u = ld.unary_costs(("continuity",), {"arm.L": H}, X, None, None, xy, np.ones((len(X), 23)), 1000.0)["arm.L"]
+    s, m = ld.choose(u, 5.0 * ld.continuity_cost(H, 0.05))
+    assert (s[wrong] == 1).all() and (s[~wrong] == 0).all()
+
+
+def test_a_cue_resolves_what_continuity_alone_keeps_wrong():
+    X, truth, wrong = ambiguous_sequence(stretch=False)
+    H = ld.chain_states(X, "arm.L")
+    xy = proj(X) * 1000 + 500
+    conf = np.ones((len(X), 23))
+    pair = 5.0 * ld.continuity_cost(H, 0.05)
+    # without a cue: the fit's own state everywhere (its wrong stretch included)
+    u0 = ld.unary_costs(("continuity",), {"arm.L": H}, X, None, None, xy, conf, 1000.0)["arm.L"]
+    s0, _ = ld.choose(u0, pair)
+    assert (s0[wrong] == 0).all()                       # state 0 there is the wrong forearm
+    # BlazePose says the wrist is nearer than the elbow in every frame (as the truth)
+    depth = np.zeros((len(X), 23))
+    depth[:, KP["left_elbow"]], depth[:, KP["left_wrist"]] = -60.0, -120.0
+    u1 = ld.unary_costs(("blazepose",), {"arm.L": H}, X, None, depth, xy, conf, 1000.0)["arm.L"]
+    s1, m1 = ld.choose(u1, pair)
+    assert (s1 == 1).all() and m1.min() > 0
+    fixed = H[np.arange(len(H)), s1, 2]
+    assert (fixed[:, 2] < H[:, 0, 1, 2]).all()          # the wrist back in front of the elbow
+
+
+def test_occlusion_cue_puts_a_hidden_joint_behind_the_torso():
+    X, _, _ = ambiguous_sequence(4)
+    xy = proj(X) * 1000 + 500
+    # the elbow seen over the torso: move it in 2D onto the torso's middle, in front (z 3.8)
+    X[:, KP["left_elbow"]] = [0.0, 0.0, 3.8]
+    X[:, KP["left_wrist"]] = [0.35, 0.1, 3.75]                  # outside the torso in 2D
+    xy = proj(X) * 1000 + 500
+    H = ld.chain_states(X, "arm.L")
+    conf = np.ones((4, 23))
+    conf[:, KP["left_elbow"]] = 0.05                   # but the tracker barely saw it: hidden
+    c = ld.occlusion_cost(H, "arm.L", X, xy, conf)
+    assert (c[:, 0] > 0.8).all()                       # in front while hidden: penalised
+    assert (c[:, 2] < c[:, 0]).all() or (c[:, 3] < c[:, 0]).all()   # a mirrored elbow behind costs less
+    conf[:, KP["left_elbow"]] = 0.95
+    assert (ld.occlusion_cost(H, "arm.L", X, xy, conf)[:, 0] == 0).all()
+
+
+def test_visibility_cues_need_visibility():
+    assert not ld.usable(("occlusion", "crossing"), False) and ld.usable(("occlusion", "crossing"), True)
+    assert ld.usable(("continuity",), False) and ld.usable(("prior", "occlusion"), False)
+    assert not ld.usable((), True)
+
+
+def test_parse_cues():
+    assert ld.parse_cues("off") == () and ld.parse_cues("all") == ld.CUES
+    assert ld.parse_cues("continuity") == ("continuity",)
+    assert ld.parse_cues("prior, blazepose") == ("prior", "blazepose")
+    with pytest.raises(MosculpError, match="unknown cue"):
+        ld.parse_cues("prior,heatmap")
+
+
+def test_pose_states_realise_the_mirrored_arm(body):
+    """The hypotheses as body poses: the upper arm turned about its head puts the elbow at the
+    mirrored point (to the keypoint's offset from the bone), and the 2D projection holds."""
+    pose = torch.zeros(1, 18, 3, dtype=body.dtype)
+    pose[0, 0] = torch.tensor([np.pi / 2, 0, 0])                      # facing the camera
+    pose[0, 7] = torch.tensor([-0.8, 0.3, 0.0])                       # left upper arm forwards
+    pose[0, 8] = torch.tensor([0.9, 0.0, 0.0])                        # elbow bent
+    ph = torch.full((1, 6), 0.5, dtype=body.dtype)
+    trans = torch.tensor([[0.0, 0.0, 4.0]], dtype=body.dtype)
+    with torch.no_grad():
+        X = (body.forward(pose, ph).keypoints + trans[:, None]).double().numpy()
+    H = ld.chain_states(X, "arm.L")
+    for s in range(4):
+        new = ld.pose_states(body, pose, trans, ph, "arm.L", H, np.array([s]))
+        with torch.no_grad():
+            Y = (body.forward(new, ph).keypoints + trans[:, None]).double().numpy()
+        got = Y[0, [KP[n] for n in ld.CHAINS["arm.L"]]]
+        assert np.linalg.norm(got - H[0, s], axis=-1).max() < 0.03, s
+        assert np.abs(Y[0, KP["right_wrist"]] - X[0, KP["right_wrist"]]).max() < 1e-5   # other limbs kept
+
+
+def test_fit_records_each_limbs_choice_and_margin(body):
+    """The hook in the fit: with ``limb_depth`` on, stage 1's stats hold per chain the frames' states
+    and margins; off, nothing is recorded and the fit is the one it was."""
+    from mosculp.body import fit as F
+    from mosculp.body.model import COCO23, FREE_BONES
+    from mosculp.config import FitConfig
+    from mosculp.keypoints.temporal import Track
+    T = 6
+    cam = F.Camera.default(640, 360)
+    pose = torch.zeros(T, len(FREE_BONES), 3)
+    pose[:, 0] = torch.tensor(F.FACING)
+    pose[:, FREE_BONES.index("upperarm01.L"), 0] = torch.linspace(-0.4, -0.9, T)   # swinging forwards
+    pose[:, FREE_BONES.index("lowerarm01.L"), 0] = 0.8
+    with torch.no_grad():
+        uv = cam.project(body.forward(pose, torch.full((1, 6), 0.5)).keypoints + torch.tensor([0.0, 0.2, 3.2])).numpy()
+    kp, conf = np.full((T, 33, 2), np.nan, np.float32), np.zeros((T, 33), np.float32)
+    for i in range(len(COCO23)):
+        j = F.BLAZEPOSE_OF_COCO23[i]
+        if j >= 0:
+            kp[:, j], conf[:, j] = uv[:, i], 1.0
+    track = Track(kp, conf, np.ones(T, bool), np.zeros((T, 33), bool), np.zeros((T, 3), bool),
+                  np.full(33, 3.0, np.float32), (640, 360), 30.0)
+    cfg = FitConfig(device="cpu", stage1_iters=30, stage2_iters=5)
+    on = F.fit_body(track, dataclasses_replace(cfg, limb_depth="continuity"), body=body)
+    rec = on.stats["stage1"]["limb_depth"]
+    assert rec["frames"] == list(range(T))
+    for c in ld.CHAINS:
+        assert len(rec[c]["states"]) == T and len(rec[c]["margins"]) == T
+        assert min(rec[c]["margins"]) >= 0 and set(rec[c]["states"]) <= {0, 1, 2, 3}
+    off = F.fit_body(track, dataclasses_replace(cfg, limb_depth="off"), body=body)
+    assert "limb_depth" not in off.stats["stage1"]
+    reproj = lambda f: np.nanmedian(np.linalg.norm(f.reprojected - kp, axis=-1))  # noqa: E731
+    assert reproj(on) < 8.0 and reproj(off) < 8.0                   # px: the choice keeps the image explained
+
+
+def dataclasses_replace(cfg, **kw):
+    import dataclasses
+    return dataclasses.replace(cfg, **kw)
+
+
+def test_track_visibility_follows_the_swap_repair():
+    from mosculp.keypoints.skeleton import JOINT
+    v = np.zeros((3, 33))
+    v[:, JOINT["left_elbow"]] = 0.9
+    sw = np.zeros((3, 3), bool)
+    sw[1, 1] = True                                                  # frame 1: the arms swapped back
+    out = ld.track_visibility(v, sw)
+    assert out[0, JOINT["left_elbow"]] == 0.9 and out[1, JOINT["right_elbow"]] == 0.9
+    assert out[1, JOINT["left_elbow"]] == 0.0 and out[2, JOINT["left_elbow"]] == 0.9
+    with pytest.raises(MosculpError, match="visibility"):
+        ld.track_visibility(v[:, :20], sw)
+
+
+def test_crossing_cost_puts_a_hidden_joint_behind_the_limb_it_crosses():
+    X, _, _ = ambiguous_sequence(3)
+    # the right forearm crosses the left elbow in 2D, behind it as fitted, yet the elbow is hidden
+    X[:, KP["left_elbow"]] = [0.25, -0.05, 3.9]
+    X[:, KP["left_wrist"]] = [0.3, 0.2, 3.95]                    # away from the crossing
+    X[:, KP["right_shoulder"]] = [-0.2, -0.3, 4.0]
+    X[:, KP["right_elbow"]] = [0.05, -0.05, 4.05]
+    X[:, KP["right_wrist"]] = [0.45, -0.05, 4.02]
+    xy = proj(X) * 1000 + 500
+    vis = np.ones((3, 23))
+    vis[:, KP["left_elbow"]] = 0.0
+    H = ld.chain_states(X, "arm.L")
+    c = ld.crossing_cost(H, "arm.L", X, xy, vis)
+    assert (c[:, 0] >= 1).all()                       # hidden, yet in front of the forearm there
+    assert (c[:, 2:].min(1) < c[:, 0]).all()          # the mirrored elbow (behind) costs less
+    vis[:, KP["left_elbow"]] = 1.0
+    assert (ld.crossing_cost(H, "arm.L", X, xy, vis)[:, 0] == 0).all()
+
+
+def test_the_fit_stage_reads_visibility_only_when_the_choice_is_on(tmp_path):
+    from types import SimpleNamespace
+
+    from mosculp.config import FitConfig
+    from mosculp.stages.fit import limb_visibility
+    from mosculp.workdir import WorkDir
+    wd = WorkDir(tmp_path)
+    lm = np.zeros((4, 33, 5), np.float32)
+    lm[:, :, 3] = 0.25
+    np.savez(wd.detections, landmarks=lm)
+    track = SimpleNamespace(num_frames=4, swapped=np.zeros((4, 3), bool))
+    assert limb_visibility(wd, track, FitConfig(limb_depth="off")) is None
+    vis = limb_visibility(wd, track, FitConfig(limb_depth="occlusion"))
+    assert vis.shape == (4, 33) and np.all(vis == 0.25)
+    assert limb_visibility(wd, SimpleNamespace(num_frames=5, swapped=np.zeros((5, 3), bool)),
+                           FitConfig(limb_depth="occlusion")) is None       # not the track's frames
