@@ -19,8 +19,9 @@ from mosculp.body.fit import BodyFit, Camera
 from mosculp.body.model import FREE_BONES
 from mosculp.config import SculptConfig
 from mosculp.errors import MosculpError
-from mosculp.sculpture.mesh import union_manifold
-from mosculp.sculpture.printable import PART_MM, separate_pinches
+from mosculp.sculpture.mesh import (SIMPLIFY_STEPS, closed_by_position, count_shells, from_manifold,
+                                    separate_pinches, shells, simplify, simplify_closed, union_manifold)
+from mosculp.sculpture.printable import PART_MM
 from mosculp.sculpture.printer import (MIN_FOOT_MM2, PRINTERS, bed_of, choose_down, contact_areas,
                                        hull_candidates, plan_print, support_areas)
 from mosculp.stages import sculpt as sculpt_stage
@@ -156,6 +157,50 @@ def test_sheets_touching_along_an_edge_are_parted_for_the_stl(tmp_path):
     back = trimesh.load(tmp_path / "parted.stl", force="mesh")
     assert back.is_watertight and back.body_count == 2 and back.volume == pytest.approx(2000, rel=1e-3)
     assert separate_pinches(a.vertices, a.faces, PART_MM) is a.vertices          # nothing touching: unchanged
+
+
+def _pocket(cavity_mm: float):
+    """A 10 mm cube with a cubic cavity, open to the top through a 0.03 mm slot as wide as it."""
+    import manifold3d as m3d
+    c = cavity_mm
+    slot = m3d.Manifold.cube((c, 0.03, 6), False).translate((-c / 2, -0.015, 0))
+    return m3d.Manifold.cube((10, 10, 10), True) - (m3d.Manifold.cube((c, c, c), True) + slot)
+
+
+def test_simplifying_that_seals_a_big_pocket_is_rejected_for_a_finer_tolerance(tmp_path):
+    """manifold3d's simplify within 0.1 mm closes the slot of a 3 mm cavity (2.8 % of the volume),
+    leaving a sealed void: a second shell, still closed by position, so only the shells see it
+    (seen on whole-body sculptures at print scale). Too big to fill: the print's simplification
+    takes the largest tolerance that keeps the pocket open."""
+    solid = _pocket(3.0)
+    v, f = from_manifold(solid)
+    sealed_v, sealed_f = from_manifold(solid.simplify(0.1))
+    assert count_shells(f, len(v)) == 1 and count_shells(sealed_f, len(sealed_v)) == 2
+    assert closed_by_position(sealed_v, sealed_f) and shells(sealed_v, sealed_f)[1].min() == pytest.approx(-27)
+    sv, sf, used = simplify_closed(v, f, 0.1, PART_MM)
+    steps = 0.1 * 2.0 ** (-np.arange(SIMPLIFY_STEPS) / 2)                 # tol, tol / sqrt(2), ..., tol / 8
+    k = int(np.argmin(np.abs(steps - used)))
+    assert k > 0 and used == pytest.approx(steps[k])
+    cv, cf = from_manifold(solid.simplify(steps[k - 1]))
+    assert count_shells(cf, len(cv)) == 2                               # one step coarser seals it
+    trimesh.Trimesh(sv, sf, process=False).export(tmp_path / "pocket.stl")
+    back = trimesh.load(tmp_path / "pocket.stl", force="mesh")
+    assert back.is_watertight and back.body_count == 1
+    assert back.volume == pytest.approx(solid.volume(), abs=0.03 * 3 * 5)  # within the slot's volume
+    assert simplify(v, f, 0.1, gap=PART_MM)[1].shape == sf.shape
+
+
+def test_a_small_void_sealed_by_simplifying_is_filled():
+    """A 0.5 mm cavity (1.3e-4 of the volume) sealed at 0.1 mm is filled, as the cleaning fills
+    sealed cavities: one shell, the tolerance asked for, the volume up by the cavity's."""
+    solid = _pocket(0.5)
+    v, f = from_manifold(solid)
+    assert count_shells(*(lambda s: (s[1], len(s[0])))(from_manifold(solid.simplify(0.1)))) == 2
+    sv, sf, used = simplify_closed(v, f, 0.1, PART_MM)
+    lab, vol = shells(sv, sf)
+    assert used == 0.1 and len(vol) == 1 and closed_by_position(sv, sf)
+    assert solid.volume() + 0.5 ** 3 - 1e-3 <= vol[0] <= 1000 + 1e-6        # the cavity filled, the slot closed or not
+    assert len(np.unique(sf)) == len(sv)                                # no vertex left unused
 
 
 def test_default_print_fits_the_default_bed(default_print):

@@ -182,6 +182,7 @@ def test_simplify_and_smooth_keep_a_closed_volume(tmp_path, body):
         assert m.is_watertight and m.is_winding_consistent and m.body_count == 1, name
         assert len(m.faces) == st[name]["print"]["triangles"]
     raw, simp, smooth = (st[k]["print"] for k in ("raw", "simplified", "smoothed"))
+    assert st["raw"]["simplified_mm"] == 0 and 0 < st["simplified"]["simplified_mm"] <= 0.1   # the tolerance used
     assert simp["triangles"] < 0.7 * raw["triangles"]                   # fewer triangles ...
     assert simp["volume_mm3"] == pytest.approx(raw["volume_mm3"], rel=0.005)   # ... the same solid
     assert smooth["volume_mm3"] == pytest.approx(raw["volume_mm3"], rel=0.10)

@@ -1,6 +1,7 @@
 """The one triangle-mesh type of mosculp, shared by the sculpture and the renderer, and the
-sculpture's operations on closed triangle meshes: enclosed volumes, manifold3d's boolean union
-and simplification, and whether a mesh stays closed once written as positions only (STL).
+sculpture's operations on closed triangle meshes: enclosed volumes, shells, manifold3d's boolean
+union and simplification, and whether a mesh stays closed once written as positions only (STL),
+with touching sheets parted so that it does.
 
 A :class:`Mesh` is vertices (metres, the fit's world frame: Z up, floor at z = 0), triangles,
 and per-vertex attributes the renderer reads: the material slot of each vertex's part, an
@@ -54,23 +55,105 @@ def from_manifold(m) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(out.vert_properties)[:, :3].astype(np.float64), np.asarray(out.tri_verts).astype(np.int64)
 
 
-def simplify(v: np.ndarray, f: np.ndarray, tol: float, for_files: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def simplify(v: np.ndarray, f: np.ndarray, tol: float, for_files: bool = True,
+             gap: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Closed mesh (vertices (n, 3), faces (m, 3)) -> the same volume with fewer triangles:
     manifold3d collapses edges while no point moves more than ``tol`` (vertex units).
+    ``for_files``: the result must stay closed once written as positions only, in the input's
+    solid pieces (:func:`simplify_closed`, ``gap`` as there); ``for_files=False`` (meshes only
+    rendered, never written as STL) takes manifold3d's result as it is."""
+    if for_files:
+        return simplify_closed(v, f, tol, gap)[:2]
+    import manifold3d as m3d
+    m = to_manifold(v, f)
+    return from_manifold(m.simplify(tol)) if m.status() == m3d.Error.NoError else (v, f)
 
-    manifold3d may bring two sheets together so that distinct vertices coincide; a file format
-    that stores positions only (STL) then merges them into an edge of four triangles. Such a
-    result is rejected and the tolerance halved (down to tol / 8, then the input is kept).
-    ``for_files=False`` (meshes only rendered, never written as STL) skips that check."""
+
+SIMPLIFY_STEPS = 7      # tolerances tried: tol, tol / sqrt(2), ..., tol / 8
+MAX_FILLED = 1e-3       # the sealed voids filled may add at most this share of the volume
+
+
+def simplify_closed(v: np.ndarray, f: np.ndarray, tol: float,
+                    gap: float = 0.0) -> tuple[np.ndarray, np.ndarray, float]:
+    """Closed mesh (vertices (n, 3), faces (m, 3)) -> (vertices, faces, the tolerance used):
+    simplified by manifold3d within the largest of tol, tol / sqrt(2), ..., tol / 8 (vertex
+    units) whose result a positions-only file (STL) keeps closed, in the input's solid pieces;
+    (v, f, 0.0) when none does or manifold3d refuses the input.
+
+    Collapsing edges, manifold3d may bring two sheets together so that distinct vertices coincide
+    (an STL reader merges them into an edge of four triangles); with ``gap`` > 0 they are parted by
+    ``gap`` (:func:`separate_pinches`), as the input's own touching sheets are. Closing a mouth
+    narrower than the tolerance (or a pinch), it may seal a pocket into a void: voids beyond the
+    input's are filled, as the cleaning fills sealed cavities, while they add at most
+    :data:`MAX_FILLED` of the volume. Closing a neck, it may cut a piece off: rejected."""
     import manifold3d as m3d
     m = to_manifold(v, f)
     if m.status() != m3d.Error.NoError:
-        return v, f
-    for t in (tol, tol / 2, tol / 4, tol / 8):
+        return v, f, 0.0
+    vol0 = shells(v, f)[1]
+    solids, voids = int((vol0 > 0).sum()), int((vol0 < 0).sum())
+    for k in range(SIMPLIFY_STEPS):
+        t = tol * 2.0 ** (-k / 2)
         sv, sf = from_manifold(m.simplify(t))
-        if not for_files or closed_by_position(sv, sf):
-            return sv, sf
-    return v, f
+        if gap > 0:
+            sv = separate_pinches(sv, sf, gap)
+        lab, vol = shells(sv, sf)
+        neg = np.flatnonzero(vol < 0)
+        fill = neg[np.argsort(-vol[neg])][:max(len(neg) - voids, 0)]       # the smallest voids beyond the input's
+        if int((vol > 0).sum()) != solids or -vol[fill].sum() > MAX_FILLED * vol0.sum():
+            continue
+        sv, sf = _used_only(sv, sf[~np.isin(lab, fill)])
+        if closed_by_position(sv, sf):
+            return sv, sf, t
+    return v, f, 0.0
+
+
+def shells(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closed mesh (vertices (n, 3), faces (m, 3)) -> ((m,) the edge-connected shell of each
+    face, (k,) each shell's enclosed signed volume, vertex units^3: > 0 a solid, < 0 a void)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    n = len(v)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]]]).astype(np.int64)
+    _, lab = connected_components(coo_matrix((np.ones(len(e), np.int8), (e[:, 0], e[:, 1])), shape=(n, n)),
+                                  directed=False)
+    _, face_shell = np.unique(lab[f[:, 0]], return_inverse=True)
+    face_shell = face_shell.reshape(-1)
+    tet = np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])) / 6.0
+    return face_shell, np.bincount(face_shell, weights=tet)
+
+
+def count_shells(f: np.ndarray, n: int) -> int:
+    """(m, 3) faces over ``n`` vertices -> the number of edge-connected shells (unused vertices
+    left out)."""
+    return int(shells(np.zeros((n, 3)), f)[0].max(initial=-1)) + 1
+
+
+def _used_only(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) vertices, (m, 3) faces -> the vertices that the faces use, and the faces renumbered."""
+    used, inv = np.unique(f, return_inverse=True)
+    return v[used], inv.reshape(f.shape)
+
+
+def separate_pinches(v: np.ndarray, f: np.ndarray, gap: float) -> np.ndarray:
+    """(n, 3) vertices, (m, 3) faces -> the vertices, those that share a float32 position (two
+    sheets of the surface touching at a point, which an STL reader would merge into a non-manifold
+    vertex) each moved ``gap`` (vertex units) towards the middle of its own faces, so the sheets
+    part and every vertex keeps a position of its own in the file."""
+    v32 = np.ascontiguousarray(v, np.float32)
+    _, inv, cnt = np.unique(v32.view(np.dtype((np.void, 12))).ravel(), return_inverse=True, return_counts=True)
+    dup = np.flatnonzero(cnt[inv.ravel()] > 1)
+    if not len(dup):
+        return v
+    fk = f[np.isin(f, dup).any(1)]
+    centre, n = np.zeros((len(v), 3)), np.zeros(len(v))
+    for j in range(3):
+        np.add.at(centre, fk[:, j], v[fk].mean(1))
+        np.add.at(n, fk[:, j], 1)
+    step = centre[dup] / np.maximum(n[dup], 1)[:, None] - v[dup]
+    out = v.copy()
+    out[dup] += gap * step / np.maximum(np.linalg.norm(step, axis=1, keepdims=True), 1e-300)
+    return out
 
 
 def closed_by_position(v: np.ndarray, f: np.ndarray) -> bool:

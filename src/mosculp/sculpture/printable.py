@@ -42,27 +42,6 @@ def add_base(occ: np.ndarray, grid: VoxelGrid, thickness: float) -> np.ndarray:
     return occ
 
 
-def separate_pinches(v: np.ndarray, f: np.ndarray, gap: float) -> np.ndarray:
-    """(n, 3) vertices, (m, 3) faces -> the vertices, those that share a float32 position (two
-    sheets of the surface touching at a point, which an STL reader would merge into a non-manifold
-    vertex) each moved ``gap`` (vertex units) towards the middle of its own faces, so the sheets
-    part and every vertex keeps a position of its own in the file."""
-    v32 = np.ascontiguousarray(v, np.float32)
-    _, inv, cnt = np.unique(v32.view(np.dtype((np.void, 12))).ravel(), return_inverse=True, return_counts=True)
-    dup = np.flatnonzero(cnt[inv.ravel()] > 1)
-    if not len(dup):
-        return v
-    fk = f[np.isin(f, dup).any(1)]
-    centre, n = np.zeros((len(v), 3)), np.zeros(len(v))
-    for j in range(3):
-        np.add.at(centre, fk[:, j], v[fk].mean(1))
-        np.add.at(n, fk[:, j], 1)
-    step = centre[dup] / np.maximum(n[dup], 1)[:, None] - v[dup]
-    out = v.copy()
-    out[dup] += gap * step / np.maximum(np.linalg.norm(step, axis=1, keepdims=True), 1e-300)
-    return out
-
-
 def print_summary(back, pieces: int, scale: float, thin: tuple[int, np.ndarray | None]) -> dict:
     """The checks of the print: ``back``, the print mesh read back from its file (mm); ``pieces``,
     solid pieces of the occupancy; ``scale``, print m per world m; ``thin``, (count, (3,) world m

@@ -29,10 +29,9 @@ from ..errors import MosculpError
 from ..progress import Progress, as_progress
 from ..sculpture.display import labelled_display
 from ..sculpture.export import write_collection, write_display, write_print_files, write_view_file
-from ..sculpture.mesh import closed_by_position, simplify
+from ..sculpture.mesh import closed_by_position, separate_pinches, simplify_closed
 from ..sculpture.parts import ATOMIC_NAMES, PartSet, resolve
-from ..sculpture.printable import (PART_MM, add_base, base_thickness, print_summary, print_warnings,
-                                   separate_pinches)
+from ..sculpture.printable import PART_MM, add_base, base_thickness, print_summary, print_warnings
 from ..sculpture.printer import MARGIN_MM, Bed, Placement, bed_of, fit_on_bed, place_on_bed, plan_print, \
     plate_summary
 from ..sculpture.union import SweptParts, merge_parts, part_surfaces, sweep_parts
@@ -44,7 +43,8 @@ from ..workdir import WorkDir, as_workdir
 class SculptResult:
     """What the stage made. ``stats``: the content of ``sculpture.json``: ``parts``, ``method``,
     ``tol_m``, ``detail_m``, ``frames`` [start, end], ``samples``, ``max_step_m``, ``chunks``,
-    ``islands_dropped``, ``triangles_swept``, ``triangles_marching_cubes``, ``print`` (checks of
+    ``islands_dropped``, ``triangles_swept``, ``triangles_marching_cubes``, ``simplified_mm`` (the
+    print mesh's simplification tolerance, 0: not simplified), ``print`` (checks of
     the written print file, with the ``bed``, the ``orientation``, ``overhang_area_mm2`` and
     ``contact_area_mm2``: :func:`~mosculp.sculpture.printer.plate_summary`), ``volume_m3``,
     ``warnings``, ``sample_volume_max_m3``, ``sample_volume_sum_m3``, ``files``, ``seconds``,
@@ -178,16 +178,18 @@ def _base_scale(lo: np.ndarray, hi: np.ndarray, config: SculptConfig) -> float:
 def _on_plate(v: np.ndarray, f: np.ndarray, plan: Placement, bed: Bed, simplify_mm: float):
     """The world surface ((n, 3) m, (m, 3) faces) turned, scaled, simplified (``simplify_mm``) and
     placed on the plate -> ((k, 3) mm at float32 positions, as an STL stores them; (l, 3) faces;
-    (3,) mm translation after the turn and scale). Where two sheets of the surface touch at a
-    point they are parted by :data:`PART_MM`, so the STL stays closed once read back."""
+    (3,) mm translation after the turn and scale; the tolerance simplified within, mm, 0: not
+    simplified). Where two sheets of the surface touch at a point they are parted by
+    :data:`PART_MM`, so the STL stays closed once read back."""
     p, t = place_on_bed((v @ plan.rotation.T) * plan.mm_per_m, bed)
     p = separate_pinches(p, f, PART_MM)
+    used = 0.0
     if simplify_mm > 0:
-        p, f = simplify(p, f, simplify_mm)
+        p, f, used = simplify_closed(p, f, simplify_mm, PART_MM)
         drop = np.array([0.0, 0.0, p[:, 2].min()])        # simplifying may take out the lowest vertex
         if drop[2] != 0 and closed_by_position(p - drop, f):
             p, t = p - drop, t - drop
-    return p.astype(np.float32).astype(np.float64), f, t     # normals from what the file holds
+    return p.astype(np.float32).astype(np.float64), f, t, used     # normals from what the file holds
 
 
 def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: VoxelGrid, config: SculptConfig,
@@ -207,7 +209,7 @@ def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: Vox
     seconds = {"orient_s": time.perf_counter() - t0}
     stats = {"triangles_marching_cubes": int(len(f))}
     t0 = time.perf_counter()
-    pv, pf, shift = _on_plate(v, f, plan, bed, config.simplify_mm)
+    pv, pf, shift, stats["simplified_mm"] = _on_plate(v, f, plan, bed, config.simplify_mm)
     printed = trimesh.Trimesh(pv, pf, process=False)
     seconds["simplify_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
