@@ -7,7 +7,9 @@ the construction of a Preview, then ``--changes`` style changes (cycling part to
 lights, transparency, specularity, keyframes, span, background), each a new style; prints the
 median and 95th percentile, and the ratio to one full render stage (``outputs=("still",)``)
 measured in the same run (on a copy of the folder, so WORKDIR is not rewritten), and the mean
-absolute difference of the default style against that still.
+absolute difference of the default style against that still. With ``--state`` it then saves
+the preview's state to ``WORKDIR/render/preview.npz`` and times a second construction that reads
+it (the web app's first style change after a job, issue 23), checking it restyles to the same bytes.
 """
 from __future__ import annotations
 
@@ -21,16 +23,22 @@ from pathlib import Path
 import numpy as np
 
 
-def style_changes(n: int) -> list[dict]:
-    """``n`` successive styles, each differing from the one before in one or two settings."""
+def style_changes(n: int, parts=None, span: tuple[int, int] = (0, 299)) -> list[dict]:
+    """``n`` successive styles, each differing from the one before in one or two settings, for a
+    sculpture of atomic ``parts`` (default all) over fit frames ``span``."""
     from mosculp.sculpture.parts import ATOMIC_NAMES
-    steps = [("parts", [a for a in ATOMIC_NAMES if a not in ("forearm.R", "hand.R")]),
+    names = list(parts or ATOMIC_NAMES)
+
+    def some(want):
+        return [p for p in want if p in names] or names[:1]
+    a, b = span
+    steps = [("parts", some([q for q in names if q not in ("forearm.R", "hand.R")])),
              ("materials", "wood"), ("lights", ["left", "top"]), ("transparency", 0.4), ("specular", False),
-             ("keyframes", 6), ("parts", ["torso", "head", "thigh.L", "thigh.R"]), ("materials", "marble,arms=metal"),
+             ("keyframes", 6), ("parts", some(["torso", "head", "thigh.L", "thigh.R"])), ("materials", "marble,arms=metal"),
              ("lights", ["right"]), ("transparency", 0.0), ("specular", True), ("keyframes", 2),
-             ("parts", list(ATOMIC_NAMES)), ("materials", {"torso": "leather", "head": "glass"}),
-             ("shadows", False), ("lights", ["left", "right", "top"]), ("span", [0, 150]), ("keyframes", 4),
-             ("shadows", True), ("background", "scene"), ("span", [100, 299]), ("background", "video")]
+             ("parts", names), ("materials", {"torso": "leather", "head": "glass"}),
+             ("shadows", False), ("lights", ["left", "right", "top"]), ("span", [a, (a + b) // 2]), ("keyframes", 4),
+             ("shadows", True), ("background", "scene"), ("span", [a + (b - a) // 3, b]), ("background", "video")]
     style, out = {}, []
     for i in range(n):
         k, v = steps[i % len(steps)]
@@ -46,6 +54,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--device", default="auto")
     ap.add_argument("--size", type=int, default=1280)
     ap.add_argument("--still-repeats", type=int, default=1, help="full still renders to time (median)")
+    ap.add_argument("--state", action="store_true", help="also save the state and time a construction reading it")
     a = ap.parse_args(argv)
 
     from mosculp.render.preview import Preview
@@ -57,12 +66,26 @@ def main(argv=None) -> dict:
     construct = time.perf_counter() - t0
     default = pv.image({})
     lat = []
-    for style in style_changes(a.changes):
+    changes = style_changes(a.changes, pv.sc.atomic, pv.sc.frames_span)
+    for style in changes:
         t0 = time.perf_counter()
         img = pv.image(style)
         lat.append(time.perf_counter() - t0)
         print(f"{lat[-1]:6.3f} s  {json.dumps(style)[:150]}", flush=True)
     assert img.shape == (pv.H, pv.W, 3)
+    state = {}
+    if a.state:
+        pv.save()
+        t0 = time.perf_counter()
+        pv2 = Preview(a.workdir, device=a.device, size=a.size, body=pv.sc.body)
+        state = {"construct_from_state_s": time.perf_counter() - t0, "read_state": pv2.loaded}
+        t0 = time.perf_counter()
+        first = pv2.image({})
+        state["first_image_from_state_s"] = time.perf_counter() - t0
+        same = [np.array_equal(first, default)] + [np.array_equal(pv2.image(st), pv.image(st))
+                                                   for st in changes]
+        state["state_same_bytes"] = f"{sum(same)}/{len(same)} styles"
+        pv2.release()
     pv.release()
 
     still_s, still_only = [], []
@@ -80,7 +103,7 @@ def main(argv=None) -> dict:
     out = {"construct_s": construct, "changes": len(lat), "median_s": float(np.median(lat)),
            "p95_s": float(np.percentile(lat, 95)), "max_s": float(np.max(lat)),
            "full_still_s": float(np.median(still_s)), "still_stage_s": float(np.median(still_only)), "size": [pv.W, pv.H],
-           "default_vs_still_mean_abs_diff": mad}
+           "default_vs_still_mean_abs_diff": mad, **state}
     out["median_over_still"] = out["median_s"] / out["full_still_s"]
     out["median_over_still_stage"] = out["median_s"] / out["still_stage_s"]
     print(json.dumps(out, indent=2))

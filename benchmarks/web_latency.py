@@ -3,8 +3,9 @@
 20 style changes (parts, materials, lights, keyframes, transparency, specularity, background,
 span) posted one after another to ``/api/jobs/{id}/preview`` of a finished job; prints each
 time (request to decoded PNG, as the page sees it), the median and the 95th percentile
-(target: median under 1 s at 1280x720). The first preview of a job builds its renderer and
-is reported apart.
+(target: median under 1 s at 1280x720). The first preview of a job (its renderer read from
+the state the job saved, ``render/preview.npz``, or built) is reported apart, and against the
+median (issue 23 target: within 2x).
 
     python benchmarks/web_latency.py                      # own server; runs a 30-frame job first (minutes)
     python benchmarks/web_latency.py --data DIR           # own server on a data folder with a finished job
@@ -116,6 +117,9 @@ def main() -> None:
         print(f"style change latency over {len(t)} changes: median {np.median(t):.3f} s, "
               f"p95 {np.percentile(t, 95):.3f} s, max {t.max():.3f} s (server side median "
               f"{np.nanmedian(server_s):.3f} s); target median < 1 s: {'met' if np.median(t) < 1 else 'NOT met'}")
+        ratio = first / np.median(t)
+        print(f"first preview after the job {first:.2f} s = {ratio:.2f}x the median style change; "
+              f"target within 2x: {'met' if ratio <= 2 else 'NOT met'}")
     finally:
         if server is not None:
             server.stop()

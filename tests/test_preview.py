@@ -27,6 +27,7 @@ def workdir(request, tmp_path_factory):
         if not (Path(given) / "render" / "still.png").exists():
             pytest.skip(f"MOSCULP_PREVIEW_WORKDIR={given} holds no render/still.png")
         shutil.copytree(given, wd)
+        (wd / "render" / "preview.npz").unlink(missing_ok=True)     # the fixture's preview builds its state
         return wd
     fit_wd, _ = request.getfixturevalue("dance_fit")          # skips without ../shared/data
     shutil.copytree(fit_wd, wd, ignore=shutil.ignore_patterns("sculpture", "render"))
@@ -118,6 +119,35 @@ def test_where_the_sculpture_is_nearer_it_shows_its_material(preview):
     blue = tarp[..., 2] - tarp[..., 0]
     assert (blue[s_near] > 20).mean() > 0.95
     assert np.abs(marble[..., 2] - marble[..., 0])[s_near].mean() < 15
+
+
+def test_saved_state_restyles_to_the_same_bytes(preview, workdir):
+    """Issue 23 point 3: a Preview that reads the state another saved (``render/preview.npz``)
+    gives the built one's images to the byte, keyframe counts prepared on use included; a
+    changed input file changes the state's key."""
+    from mosculp.render.preview import Preview
+    assert not preview.loaded
+    path = preview.save()
+    assert path == workdir / "render" / "preview.npz"
+    a, b = preview.sc.frames_span
+    styles = [{}, {"keyframes": 6}, {"background": "scene"}, {"span": [a, (a + b) // 2]},
+              {"materials": "marble,arms=metal", "transparency": 0.3}, {"lights": ["left"], "specular": False},
+              {"parts": list(preview.sc.atomic[:2]), "shadows": False}]
+    pv = Preview(workdir, device="cpu", keyframe_counts=[4], body=preview.sc.body)
+    try:
+        assert pv.loaded and pv.state_key() == preview.state_key()
+        for style in styles:
+            assert np.array_equal(pv.image(style), preview.image(style)), style
+        with np.load(path) as z:
+            saved = str(z["key"])
+        assert saved == pv.state_key()
+        display = workdir / "sculpture" / "display.npz"
+        st = display.stat()
+        os.utime(display, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+        assert pv.state_key() != saved
+        os.utime(display, ns=(st.st_atime_ns, st.st_mtime_ns))
+    finally:
+        pv.release()
 
 
 def test_server_keeps_previews_of_the_last_jobs_only(workdir, tmp_path):

@@ -169,6 +169,25 @@ def test_style_preview(finished):
         assert r.status_code == 400 and words in r.json()["error"], (bad, r.text)
 
 
+def test_the_job_saves_its_preview_state(finished):
+    """Issue 23 point 3: the job process saves the rendering window's state beside the render;
+    a preview of the same folder and settings reads it, and restyles to the server's bytes."""
+    import cv2
+    from mosculp.render.preview import Preview
+    from mosculp.web.styles import PREVIEW_KEYFRAMES
+    server, job = finished
+    wd = Path(server.data) / "jobs" / job["id"] / "work"
+    assert (wd / "render" / "preview.npz").is_file()
+    r = requests.post(f"{server.url}/api/jobs/{job['id']}/preview", json={"transparency": 0.3}, timeout=300)
+    served = cv2.cvtColor(cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    pv = Preview(wd, device="auto", size=640, keyframe_counts=PREVIEW_KEYFRAMES)
+    try:
+        assert pv.loaded
+        assert np.array_equal(pv.image({"transparency": 0.3}), served)
+    finally:
+        pv.release()
+
+
 def test_corrections_rerun_from_the_hmm(finished):
     server, job = finished
     jid = job["id"]

@@ -171,6 +171,11 @@ class WorkDir:
         return self.render_dir / "keyframes.npz", self.render_dir / "keyframes.json"
 
     @property
+    def preview_cache(self) -> Path:
+        """The rendering window's prepared state (:meth:`mosculp.render.preview.Preview.save`)."""
+        return self.render_dir / "preview.npz"
+
+    @property
     def plate_cache(self) -> tuple[Path, Path]:
         """The still's clean background plate (png) and the key it was made from (json)."""
         return self.render_dir / "plate.png", self.render_dir / "plate.json"

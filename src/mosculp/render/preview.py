@@ -18,6 +18,12 @@ What is cached (at construction, from the fitted camera at output size):
   (video pixels and depth refined to the mask, cropped to the person);
 - the synthetic backdrop's G-buffer (floor and wall of ``views.scene``).
 
+Building that takes seconds to a minute (G-buffer readbacks, the time bits); :meth:`Preview.save`
+writes it, with :meth:`Preview.state_key` (the files and settings it was made from), to
+``render/preview.npz``, and a ``Preview`` whose key matches reads it instead (the same images to
+the byte). The web app's job process saves it after the render (:func:`prepare`), so that a
+job's first style change costs what the others do (issue 23).
+
 What each style recomputes (numpy, plus one full-screen GL pass):
 
 - the visible sculpture: per pixel the nearest cached surface of a shown part whose time bits
@@ -108,6 +114,64 @@ def _crop_box(m: np.ndarray, pad: int) -> tuple[int, int, int, int]:
     return max(ys.min() - pad, 0), min(ys.max() + 1 + pad, H), max(xs.min() - pad, 0), min(xs.max() + 1 + pad, W)
 
 
+# the layout of Preview.save's file (a new one is rebuilt, not read, when this changes)
+STATE_VERSION = 1
+_LAYER_FIELDS = ("idx", "depth", "pos", "normal", "vis", "face", "bits")
+
+
+def _pack_layers(layers: list[_Layer]) -> dict:
+    """Peeled layers -> flat arrays: ``layer_part``, ``layer_len`` (n_layers,) and each field concatenated."""
+    out = {"layer_part": np.array([L.part for L in layers], np.int64),
+           "layer_len": np.array([len(L.idx) for L in layers], np.int64)}
+    for k in _LAYER_FIELDS:
+        out[f"layer_{k}"] = np.concatenate([getattr(L, k) for L in layers]) if layers else np.zeros(0)
+    return out
+
+
+def _unpack_layers(a: dict) -> list[_Layer]:
+    cut = np.cumsum(a["layer_len"])[:-1]
+    cols = {k: np.split(a[f"layer_{k}"], cut) for k in _LAYER_FIELDS}
+    return [_Layer(int(p), **{k: cols[k][i] for k in _LAYER_FIELDS}) for i, p in enumerate(a["layer_part"])]
+
+
+def _pack_receiver(name: str, rc: _Receiver, dense=("depth", "pos", "normal", "slot")) -> dict:
+    """A receiver -> flat arrays prefixed ``name``: its ``dense`` images and its per-part shades concatenated."""
+    parts = sorted(rc.shade)
+    out = {f"{name}_{k}": getattr(rc, k) for k in dense if getattr(rc, k) is not None}
+    out[f"{name}_parts"] = np.array(parts, np.int64)
+    out[f"{name}_len"] = np.array([len(rc.shade[p][0]) for p in parts], np.int64)
+    out[f"{name}_idx"] = np.concatenate([rc.shade[p][0] for p in parts]) if parts else np.zeros(0, np.int32)
+    out[f"{name}_vis"] = np.concatenate([rc.shade[p][1] for p in parts]) if parts else np.zeros((0, 3), np.uint8)
+    return out
+
+
+def _unpack_receiver(name: str, a: dict) -> _Receiver:
+    cut = np.cumsum(a[f"{name}_len"])[:-1]
+    idx, vis = np.split(a[f"{name}_idx"], cut), np.split(a[f"{name}_vis"], cut)
+    shade = {int(p): (idx[i], vis[i]) for i, p in enumerate(a[f"{name}_parts"])}
+    return _Receiver(a[f"{name}_depth"], shade, *(a.get(f"{name}_{k}") for k in ("pos", "normal", "slot")))
+
+
+def _pack_people(people: dict) -> dict:
+    """{t: (y0, x0, depth (h, w), rgb (h, w, 3))} -> ``people_t``, ``people_box`` (n, 4: y0, x0, h, w) and the crops flat."""
+    ts = sorted(people)
+    box = np.array([[people[t][0], people[t][1], *people[t][2].shape] for t in ts], np.int64).reshape(-1, 4)
+    d = [people[t][2].ravel() for t in ts]
+    rgb = [people[t][3].ravel() for t in ts]
+    return {"people_t": np.array(ts, np.int64), "people_box": box,
+            "people_d": np.concatenate(d) if ts else np.zeros(0, np.float32),
+            "people_rgb": np.concatenate(rgb) if ts else np.zeros(0, np.float32)}
+
+
+def _unpack_people(a: dict) -> dict:
+    out, o = {}, 0
+    for t, (y0, x0, h, w) in zip(a["people_t"], a["people_box"]):
+        out[int(t)] = (int(y0), int(x0), a["people_d"][o:o + h * w].reshape(h, w),
+                       a["people_rgb"][3 * o:3 * (o + h * w)].reshape(h, w, 3))
+        o += h * w
+    return out
+
+
 class Preview:
     """The still composite of a rendered work folder, restyled fast; see the module docstring.
 
@@ -115,12 +179,14 @@ class Preview:
     ``device``: as :class:`RenderConfig`; ``size``: longest side of the image, px;
     ``layers``: surfaces kept per part and pixel (for the span); ``keyframe_counts``: keyframe
     numbers prepared at construction (others are prepared on first use, seconds);
-    ``time_bins`` (<= 32) and ``time_tol`` (m): resolution of the span."""
+    ``time_bins`` (<= 32) and ``time_tol`` (m): resolution of the span; ``body``: a
+    :class:`~mosculp.body.model.Body` to reuse (else one is made). ``loaded``: whether the cached
+    state was read from ``render/preview.npz`` (:meth:`save`) rather than built."""
 
     def __init__(self, workdir, device: str = "auto", size: int = 1280, layers: int = 3,
-                 keyframe_counts=range(9), time_bins: int = 32, time_tol: float = 0.02):
+                 keyframe_counts=range(9), time_bins: int = 32, time_tol: float = 0.02, body=None):
         self.cfg = RenderConfig(size=size, device=device, outputs=("still",))
-        self.sc = sc = Scene(workdir, self.cfg)
+        self.sc = sc = Scene(workdir, self.cfg, body)
         self.W, self.H = sc.W, sc.H
         self.n_layers, self.time_bins, self.time_tol = int(layers), int(time_bins), float(time_tol)
         if not 1 <= self.time_bins <= 32:
@@ -130,15 +196,71 @@ class Preview:
         self.full_rig = LightRig.around(sc.centre, sc.radius, sc.wfc, LIGHTS)
         self._people: dict[int, tuple] = {}
         self._cache: dict = {}
+        self.loaded = False                       # True: the state came from render/preview.npz
         self._own = self._still_own_moment()
-        self._load_plate_and_people(sorted({int(t) for k in keyframe_counts for t in self._keyframe_times(k)}))
+        people = sorted({int(t) for k in keyframe_counts for t in self._keyframe_times(k)})
+        if self._load_state():
+            missing = [t for t in people if t not in self._people]
+            if missing:
+                self._load_plate_and_people(missing)
+            return
         self._part_meshes = self._split_parts()
+        self._load_plate_and_people(people)
         self._sculpture_layers()
         self._vertex_bits = self._time_bits()
         for L in self._layers:
             L.bits = np.bitwise_or.reduce(self._vertex_bits[sc.df[L.face]], axis=1)
         self.catcher = self._receiver([self._floor_quad()], [ID_FLOOR], at_far=True)
         self.backdrop = self._receiver(*self._backdrop())
+
+    # ---- the prepared state (render/preview.npz) ----------------------------------------------
+    def state_key(self) -> str:
+        """A hash of what the cached state is made from: the display mesh, the fit, the masks,
+        the sculpture's summary and the still's plate (each file's size and modification time),
+        and the image size, device, layers, time bins and tolerance, MRF and fill settings."""
+        from ..workdir import content_key
+        wd = self.sc.wd
+        stamp = []
+        for p in (wd.display, wd.body, wd.detections, wd.sculpture_json, *wd.plate_cache):
+            st = p.stat() if p.exists() else None
+            stamp.append([p.name, st.st_size if st else None, st.st_mtime_ns if st else None])
+        c = self.cfg
+        return content_key([STATE_VERSION, stamp, self.W, self.H, c.device, self.n_layers, self.time_bins,
+                            self.time_tol, c.mrf_beta, c.fill_fraction])
+
+    def save(self, path=None):
+        """Write the state a style does not change (layers, time bits, receivers (the floor
+        catcher's depth and shades only: a style reads no more of it), plate, keyframe people) and :meth:`state_key` to ``path`` (default ``render/preview.npz``), so that a later
+        ``Preview`` of the same folder and settings reads it instead of rendering it; -> the path."""
+        import os
+        from pathlib import Path
+        path = Path(path) if path is not None else self.sc.wd.preview_cache
+        arrays = {"key": np.array(self.state_key()), "vertex_bits": self._vertex_bits, "plate": self.plate,
+                  **_pack_layers(self._layers), **_pack_receiver("catcher", self.catcher, ("depth",)),
+                  **_pack_receiver("backdrop", self.backdrop), **_pack_people(self._people)}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.npz")
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+        return path
+
+    def _load_state(self) -> bool:
+        """Read :meth:`save`'s file when its key is this preview's: True when read."""
+        import zipfile
+        try:
+            with np.load(self.sc.wd.preview_cache) as z:
+                if str(z["key"]) != self.state_key():
+                    return False
+                a = {k: z[k] for k in z.files}
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+            return False
+        self._layers = _unpack_layers(a)
+        self._vertex_bits = a["vertex_bits"]
+        self.catcher, self.backdrop = _unpack_receiver("catcher", a), _unpack_receiver("backdrop", a)
+        self._people.update(_unpack_people(a))
+        self.plate = a["plate"]
+        self.loaded = True
+        return True
 
     # ---- construction -----------------------------------------------------------------------
     def _keyframe_times(self, k: int) -> np.ndarray:
@@ -492,3 +614,16 @@ class Preview:
     def release(self) -> None:
         self.g.release()
         self.sc.renderer.release()
+
+
+def prepare(workdir, device: str = "auto", size: int = 1280, keyframe_counts=(4,), body=None) -> bool:
+    """Make sure ``render/preview.npz`` holds the state of ``Preview(workdir, device, size)``
+    (built and saved unless a file of the same key is there), so that the web app's first style
+    change of a job reads it; -> True when it was built. ``body``: a :class:`~mosculp.body.model.Body` to reuse."""
+    pv = Preview(workdir, device=device, size=size, keyframe_counts=keyframe_counts, body=body)
+    try:
+        if not pv.loaded:
+            pv.save()
+        return not pv.loaded
+    finally:
+        pv.release()

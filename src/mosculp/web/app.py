@@ -49,6 +49,7 @@ def create_app(config: ServeConfig | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app):
         services.worker.start()
+        services.previews.warm()                           # the previews' Anny body, ahead of the first
         yield
         await asyncio.to_thread(services.worker.stop)     # the running job is queued again for the next start
 

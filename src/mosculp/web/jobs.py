@@ -232,6 +232,9 @@ class Worker:
         self.current: str | None = None
         self._proc = None
         self._stopping = False
+        #: called with a job's id when its process ends with every stage done, before the job
+        #: shows done (the server readies its rendering window there)
+        self.on_done = None
 
     def start(self) -> None:
         """Re-queue unfinished jobs (oldest first; a job left running by a killed server runs
@@ -286,7 +289,9 @@ class Worker:
             self._after(job_id, proc.exitcode)
 
     def _after(self, job_id: str, exitcode: int | None) -> None:
-        """A job's process ended: stopped by a shutdown -> queued again; died -> failed."""
+        """A job's process ended: stopped by a shutdown -> queued again; died -> failed; returned
+        with the job still running (its stages run, a failure would show failed) -> :attr:`on_done`,
+        then every stage and the job show done."""
         job = self.store.get(job_id)
         if job is None or job.status != "running":
             return
@@ -295,6 +300,13 @@ class Worker:
         elif exitcode != 0:
             self.store.update(job_id, status="failed",
                               error=f"internal error: the job's process ended with exit code {exitcode}")
+        else:
+            if self.on_done is not None:
+                try:
+                    self.on_done(job_id)
+                except Exception:                 # the window builds its renderer on first use
+                    traceback.print_exc(file=sys.stderr)
+            StageBoard(self.store, job).finish("done")
 
 
 def job_config(job: Job, config: ServeConfig) -> RunConfig:
@@ -377,9 +389,22 @@ class StageBoard:
         self.store.update(self.job.id, status=status, stages=self.stages, error=error)
 
 
+def _prepare_preview(wd: WorkDir, config: ServeConfig) -> None:
+    """The rendering window's state, saved beside the render (``render/preview.npz``), so that
+    the job's first style change reads it; a failure leaves the window to build it then."""
+    from ..render.preview import prepare
+    from .styles import PREVIEW_KEYFRAMES
+    try:
+        prepare(wd, device=config.device, size=config.render_size, keyframe_counts=PREVIEW_KEYFRAMES)
+    except Exception:
+        traceback.print_exc(file=sys.stderr)
+
+
 def run_job(store: JobStore, config: ServeConfig, job: Job) -> None:
     """Run a job's stages: the corrected HMM first when asked, then the pipeline's stage events
-    (stages already finished come as ``cached``); progress and the outcome go to ``store``."""
+    (stages already finished come as ``cached``), then the rendering window's state (saved beside
+    the render, as the render stage's last phase); progress and a failure go to ``store``; on
+    success the job stays running, and the worker marks it done (:meth:`Worker._after`)."""
     from .. import pipeline
     from ..progress import CallbackProgress
     board = StageBoard(store, job)
@@ -401,7 +426,8 @@ def run_job(store: JobStore, config: ServeConfig, job: Job) -> None:
                 board.set(ev.stage, "running", force=True)
             else:
                 board.done(ev.stage)
-        board.finish("done")
+        board.set("render", "running", "preview")
+        _prepare_preview(wd, config)         # the worker then marks the job done (Worker._after)
     except Exception as e:               # the job fails with a message; the server goes on
         if not isinstance(e, MosculpError):
             traceback.print_exc(file=sys.stderr)

@@ -36,7 +36,19 @@ class Services:
     def build(cls, config: ServeConfig) -> "Services":
         """The store over ``config.data``, its worker (not started) and the preview renderers."""
         store = JobStore(config.data)
-        return cls(config, store, Worker(store, config), Previews(config.render_size, config.device))
+        services = cls(config, store, Worker(store, config), Previews(config.render_size, config.device))
+        services.worker.on_done = services.job_done
+        return services
+
+    def job_done(self, job_id: str, timeout_s: float = 120.0) -> None:
+        """A job's stages are done (the worker's call, before the job shows done): its rendering
+        window reads its work folder from now on, through a renderer made here, ahead of the
+        first style change (:meth:`Previews.prepare`, waited for up to ``timeout_s``)."""
+        src = self.store.workdir(job_id)
+        self.window_source[job_id] = src
+        ready = self.previews.prepare(job_id, src)
+        if ready is not None:
+            ready.result(timeout_s)
 
     def finished(self, job: Job) -> set[str]:
         """The job's stages whose files are complete: those done and, while a re-run after Done
