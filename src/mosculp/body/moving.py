@@ -23,11 +23,17 @@ def intrinsics(focal: float, principal: tuple[float, float]) -> np.ndarray:
     return np.array([[focal, 0, principal[0]], [0, focal, principal[1]], [0, 0, 1.0]])
 
 
+def frame_to_reference(K_ref: np.ndarray, K_frames: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) homographies frame t px -> reference px, ``K_ref R_t^T K_t^-1``, for any intrinsics
+    (the reference's ``K_ref`` (3, 3), each frame's ``K_frames`` (T, 3, 3))."""
+    return np.stack([K_ref @ R.T @ np.linalg.inv(K) for K, R in zip(K_frames, np.asarray(rotation, np.float64))])
+
+
 def to_reference(rotation: np.ndarray, focal: np.ndarray, principal: tuple[float, float],
                  reference_focal: float) -> np.ndarray:
-    """(T, 3, 3) homographies frame t px -> reference px: ``K_ref R_t^T K_t^-1``."""
-    K_ref = intrinsics(reference_focal, principal)
-    return np.stack([K_ref @ R.T @ np.linalg.inv(intrinsics(f, principal)) for R, f in zip(rotation, focal)])
+    """(T, 3, 3) homographies frame t px -> reference px for square-pixel cameras sharing ``principal``."""
+    return frame_to_reference(intrinsics(reference_focal, principal),
+                              np.stack([intrinsics(f, principal) for f in focal]), rotation)
 
 
 def apply_homographies(H: np.ndarray, points: np.ndarray) -> np.ndarray:

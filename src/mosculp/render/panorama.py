@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..body.moving import frame_to_reference
+
 
 @dataclass(frozen=True)
 class Panorama:
@@ -46,11 +48,6 @@ def frame_intrinsics(K_ref: np.ndarray, focal: np.ndarray, sx: float, sy: float)
     K[:, 0, 2] = K_ref[0, 2]
     K[:, 1, 2] = K_ref[1, 2]
     return K
-
-
-def frame_to_reference(K_ref: np.ndarray, K_frames: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    """(T, 3, 3) homographies frame t px -> reference px, ``K_ref R_t^T K_t^-1``, at output size."""
-    return np.stack([K_ref @ R.T @ np.linalg.inv(K) for K, R in zip(K_frames, np.asarray(rotation, np.float64))])
 
 
 def panorama(K_ref: np.ndarray, K_frames: np.ndarray, rotation: np.ndarray, size: tuple[int, int],
