@@ -165,3 +165,31 @@ def test_server_keeps_previews_of_the_last_jobs_only(workdir, tmp_path):
     assert pv._pool.submit(pv.held).result() == ["a", "c"]     # b, viewed least recently, went
     pv.forget("a")
     assert pv._pool.submit(pv.held).result() == ["c"]
+
+
+def test_keyframes_go_where_the_person_shows(workdir, tmp_path):
+    """Issue 21: the still's keyframes (placed where the person shows, the default) each lie
+    within the reach of their even places, score at least as well as the even places on the
+    frame scores, and the still shows at least as much of the people as with even places."""
+    import json
+
+    from mosculp.render.keyframes import REACH
+    from mosculp.render.plate import keyframe_times
+    shown = json.loads((workdir / "render" / "render.json").read_text())["still"]
+    with np.load(workdir / "render" / "keyframe_scores.npz") as f:
+        score = dict(zip(f["ts"].tolist(), f["score"].tolist()))
+    even_wd = tmp_path / "even"
+    shutil.copytree(workdir, even_wd)
+    r = subprocess.run([sys.executable, "-m", "mosculp.cli", "render", str(even_wd), "--outputs", "still",
+                        "--keyframe-place", "even", "-q"], capture_output=True, text=True, timeout=3600)
+    assert r.returncode == 0, r.stderr
+    even = json.loads((even_wd / "render" / "render.json").read_text())["still"]
+    a, b = (int(round(float(x))) for x in json.loads((workdir / "sculpture" / "sculpture.json").read_text())["frames"])
+    assert even["keyframes"] == list(keyframe_times((a, b), 4))
+    spacing = (b - a) / 3
+    moved = np.abs(np.array(shown["keyframes"]) - even["keyframes"])
+    assert np.all(moved <= REACH * spacing + 1e-6), moved
+    assert sum(score[t] for t in shown["keyframes"]) >= sum(score[t] for t in even["keyframes"])
+    print(f"person shown: even {even['person_shown_share']:.3f} {even['keyframes']}, "
+          f"placed {shown['person_shown_share']:.3f} {shown['keyframes']}")
+    assert shown["person_shown_share"] >= even["person_shown_share"] - 0.01

@@ -93,8 +93,8 @@ def test_person_found_only_turned_is_recorded_and_mapped_back(blazepose, dance):
     from mosculp.stages.track import turn_summary
 
     class BlindUpright(BlazePose):
-        def detect_people(self, image, turn=0.0):
-            return [] if turn == 0 else super().detect_people(image, turn)
+        def detect_people(self, image, turn=0.0, window=None):
+            return [] if turn == 0 else super().detect_people(image, turn, window)
 
     frames = _turn_180(dance)
     plain = detect_clip(frames, (W, H), 30.0, model=blazepose)

@@ -147,6 +147,7 @@ RENDER = (
     Option("--no-specular", "specular", negate=True, help="matte surfaces"),
     Option("--no-shadows", "shadows", negate=True, help="no shadows"),
     Option("--transparency", "transparency", type=float), Option("--keyframes", "keyframes", type=int),
+    Option("--keyframe-place", "keyframe_place", choices=("visible", "even")),
     Option("--size", "size", type=_size, unit="px"), Option("--outputs", "outputs", csv=True),
     Option("--render-device", "device"))
 

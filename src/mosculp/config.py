@@ -61,12 +61,19 @@ class DetectorConfig:
     """frame turns (degrees clockwise) the detector tries, in order, when it finds nobody upright; (): none"""
     spin_ahead: float | None = 5.0
     """spin (degrees a frame, two frames running: a cartwheel) over which the next crop turns ahead; None: never"""
+    zooms: tuple[float, ...] = (2.0, 4.0)
+    """when the whole frame shows nobody: the detector looks at squares of 1/z the frame's longer side
+    (each z in turn, overlapping by half): people down to about 5% of it, too small for the whole frame; (): never"""
+    zoom_every: int = 5
+    """while nobody is followed, the zoomed search runs on one frame in this many (it costs about 35 detector runs at 1152x648)"""
 
     def __post_init__(self):
         _check(self.person is None or self.person >= 1, f"--person {self.person}: give 1 or more")
         _check(self.num_threads >= 1, f"detector threads {self.num_threads}: give 1 or more")
         _check(self.model in ("full", "heavy"), f"--detector {self.model}: choose full or heavy")
         _check(self.spin_ahead is None or self.spin_ahead >= 0, f"spin_ahead {self.spin_ahead}: give 0 or more degrees")
+        _check(all(z > 1 for z in self.zooms), f"detector zooms {self.zooms}: give factors over 1")
+        _check(self.zoom_every >= 1, f"zoom_every {self.zoom_every}: give 1 or more frames")
 
 
 @dataclass(frozen=True)
@@ -370,6 +377,8 @@ class RenderConfig:
     """sculpture transparency, 0-0.8"""
     keyframes: int = 4
     """copies of the person in the still"""
+    keyframe_place: str = "visible"
+    """where they go: visible (each near its even place in time, where the person shows most in front of the sculpture) or even"""
     size: int = 1280
     """longest side of the still, the scene and the growing video, px (a smaller video is upscaled to it)"""
     outputs: tuple[str, ...] = OUTPUTS
@@ -394,6 +403,7 @@ class RenderConfig:
         for o in self.outputs:
             _check(o in OUTPUTS, f"unknown output {o!r}: choose from {', '.join(OUTPUTS)}")
         _check(self.keyframes >= 0, f"--keyframes {self.keyframes}: give 0 or more")
+        _check(self.keyframe_place in ("visible", "even"), f"--keyframe-place {self.keyframe_place!r}: choose visible or even")
         _check(self.size >= 64, f"--size {self.size} px is too small (at least 64)")
         _check(self.device in ("auto", "cpu", "gpu") or self.device.startswith("cuda"),
                f"--render-device {self.device!r}: choose auto or cpu")

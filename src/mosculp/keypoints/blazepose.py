@@ -212,17 +212,20 @@ def roi_from_alignment(p0: np.ndarray, p1: np.ndarray, scale: float, score: floa
     return PersonROI(float(p0[0]), float(p0[1]), float(2 * np.hypot(*d) * scale), rotation, score)
 
 
-def detector_to_image(width: int, height: int, turn: float = 0.0) -> np.ndarray:
+def detector_to_image(width: int, height: int, turn: float = 0.0,
+                      window: tuple[float, float, float] | None = None) -> np.ndarray:
     """``(2, 3)`` affine from the detector's input (0..224, continuous) to image px: the frame
     letterboxed (aspect kept, padded evenly) into the square input and turned so that the
     image direction ``turn`` degrees clockwise from up (image y points down) is the input's up.
 
     The square is the frame's longest side about its centre, so a quarter turn keeps the whole
-    frame inside it."""
-    k = max(width, height) / DETECTOR_SIZE
+    frame inside it. ``window`` ``(cx, cy, side)`` px: that square of the frame instead (a zoom,
+    for people too small for the detector in the whole frame; outside the frame is black)."""
+    cx, cy, side = window if window is not None else (width / 2, height / 2, max(width, height))
+    k = side / DETECTOR_SIZE
     c, s = math.cos(math.radians(turn)), math.sin(math.radians(turn))
     a = k * np.array([[c, -s], [s, c]])
-    t = np.array([width / 2, height / 2]) - a @ np.array([DETECTOR_SIZE / 2, DETECTOR_SIZE / 2])
+    t = np.array([cx, cy], np.float64) - a @ np.array([DETECTOR_SIZE / 2, DETECTOR_SIZE / 2])
     return np.concatenate([a, t[:, None]], 1)
 
 
@@ -280,15 +283,17 @@ class BlazePose:
         self._lmk_out = {d["name"]: d["index"] for d in self._lmk.get_output_details()}
 
     # -- person detector ------------------------------------------------------
-    def detect_people(self, image: np.ndarray, turn: float = 0.0) -> list[PersonDetection]:
+    def detect_people(self, image: np.ndarray, turn: float = 0.0,
+                      window: tuple[float, float, float] | None = None) -> list[PersonDetection]:
         """All people in an RGB frame ``(H, W, 3) uint8``, sorted left to right.
 
         ``turn`` (degrees): the detector sees the frame turned so that the image direction
         ``turn`` degrees clockwise from up is its up (:func:`detector_to_image`): 180 shows it
-        an upside-down person upright. Boxes and keypoints are in the frame's own px either way.
+        an upside-down person upright. ``window`` ``(cx, cy, side)`` px: it sees only that
+        square of the frame, enlarged. Boxes and keypoints are in the frame's own px either way.
         """
         h, w = image.shape[:2]
-        to_image = detector_to_image(w, h, turn)
+        to_image = detector_to_image(w, h, turn, window)
         x = warp(image, to_image, DETECTOR_SIZE).astype(np.float32) / 127.5 - 1.0
         self._det.set_tensor(self._det_in, x[None])
         self._det.invoke()

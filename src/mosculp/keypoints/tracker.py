@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import shutil
 from pathlib import Path
 from typing import Callable, Iterable
@@ -68,26 +69,74 @@ def lead_spin(roi: PersonROI, spin: float, spin_before: float, min_deg: float | 
     return dataclasses.replace(roi, rotation=float((roi.rotation + spin + np.pi) % (2 * np.pi) - np.pi))
 
 
-def find_person(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: PersonROI | None
-                ) -> tuple[dict | None, float]:
+def zoom_windows(width: int, height: int, zoom: float) -> list[tuple[float, float, float]]:
+    """Squares ``(cx, cy, side)`` px of side ``max(width, height) / zoom`` that cover the frame,
+    each overlapping the next by half (a frame side shorter than the square gets one, centred)."""
+    side = max(width, height) / zoom
+
+    def centres(extent: float) -> list[float]:
+        if extent <= side:
+            return [extent / 2]
+        n = math.ceil((extent - side) / (side / 2)) + 1
+        return [float(c) for c in np.linspace(side / 2, extent - side / 2, n)]
+
+    return [(x, y, side) for y in centres(height) for x in centres(width)]
+
+
+def around(last: PersonROI) -> tuple[float, float, float]:
+    """The square the detector looks at to find a lost person again: 3x their last crop, about it."""
+    return (last.cx, last.cy, max(3.0 * last.size, 96.0))
+
+
+def merge_people(people: list[PersonDetection]) -> list[PersonDetection]:
+    """Detections from overlapping windows -> one per person (hips within half the body radius of
+    a higher-scoring one are the same person), sorted left to right."""
+    kept: list[PersonDetection] = []
+    for p in sorted(people, key=lambda p: -p.score):
+        r = np.hypot(*(p.keypoints[1] - p.keypoints[0]))
+        if all(np.hypot(*(p.keypoints[0] - q.keypoints[0])) > 0.5 * r for q in kept):
+            kept.append(p)
+    return sorted(kept, key=lambda p: p.keypoints[0, 0])
+
+
+def _landmarks_of_pick(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: PersonROI | None,
+                       people: list[PersonDetection]) -> dict | None:
+    """The landmarks of the person to follow among ``people`` (None: nobody fits or passes)."""
+    if not people:
+        return None
+    pick = _pick(people, cfg.person) if last is None else _nearest(people, last)
+    return None if pick is None else tracked_landmarks(bp, frame, bp.roi_from_detection(pick), cfg)
+
+
+def find_person(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: PersonROI | None,
+                tiles: bool = True) -> tuple[dict | None, float]:
     """The person detector's pick and its landmarks: (:meth:`BlazePose.landmarks` dict, turn).
 
     The frame is tried upright and then turned by each of ``cfg.turns`` (degrees clockwise)
     until the pick's landmarks pass the tracking score: a person upside down is found by the
     detector turned 180 degrees, and the ROI its keypoints give (in the frame's own px) turns
-    the crop so the landmark model sees them upright. The pick is ``cfg.person`` (or the
+    the crop so the landmark model sees them upright. When that finds nobody, the detector
+    looks closer (upright): at the square about ``last`` (:func:`around`), then, with
+    ``tiles``, at the frame's squares for each of ``cfg.zooms`` (:func:`zoom_windows`), so that
+    a person a few dozen px tall in a wide shot is found. The pick is ``cfg.person`` (or the
     largest) while ``last`` is None, else the detection that continues ``last``.
-    Returns (None, NaN) when no turn finds them.
+    Returns (None, NaN) when nothing finds them; the turn is 0 for a zoomed find.
     """
     for turn in (0.0, *cfg.turns):
-        people = bp.detect_people(frame, turn)
-        if not people:
-            continue
-        pick = _pick(people, cfg.person) if last is None else _nearest(people, last)
-        if pick is not None:
-            out = tracked_landmarks(bp, frame, bp.roi_from_detection(pick), cfg)
-            if out is not None:
-                return out, float(turn)
+        out = _landmarks_of_pick(bp, frame, cfg, last, bp.detect_people(frame, turn))
+        if out is not None:
+            return out, float(turn)
+    if not cfg.zooms:
+        return None, float("nan")
+    h, w = frame.shape[:2]
+    levels = [[around(last)]] if last is not None else []
+    if tiles:
+        levels += [zoom_windows(w, h, z) for z in cfg.zooms]
+    for windows in levels:
+        people = merge_people([p for win in windows for p in bp.detect_people(frame, 0.0, window=win)])
+        out = _landmarks_of_pick(bp, frame, cfg, last, people)
+        if out is not None:
+            return out, 0.0
     return None, float("nan")
 
 
@@ -104,7 +153,9 @@ def detect_clip(
     on the same frame and the detection nearest the last position continues
     the track. When the detector finds nobody upright it tries the frame turned
     (:func:`find_person`; ``Detections.turn`` records the turn), and a crop
-    followed through a fast spin turns ahead with it (:func:`lead_spin`). Frames where
+    followed through a fast spin turns ahead with it (:func:`lead_spin`); when it finds nobody
+    at all it looks closer, at zoomed squares (:func:`find_person`, at most once in
+    ``config.zoom_every`` frames while that finds nobody). Frames where
     the person is not found are flagged absent.
     Raises :class:`NoPersonError` when nobody is found in any frame.
 
@@ -130,6 +181,7 @@ def _detect(frames, image_size, fps, cfg, bp, start, progress, store) -> Detecti
     roi: PersonROI | None = None
     last: PersonROI | None = None
     spun = np.nan                                        # radians the crop turned into this frame
+    tiled = -cfg.zoom_every                              # frame of the last zoomed search that found nobody
     empty_heat = np.full((HEATMAP_SIZE, HEATMAP_SIZE, NUM_JOINTS), -60000, np.float16)
     empty_mask = np.zeros((CROP_SIZE, CROP_SIZE), np.uint8)
     for i, frame in enumerate(frames):
@@ -137,7 +189,10 @@ def _detect(frames, image_size, fps, cfg, bp, start, progress, store) -> Detecti
         if roi is not None:
             out = tracked_landmarks(bp, frame, roi, cfg)
         if out is None:
-            out, turn = find_person(bp, frame, cfg, last)
+            tiles = i - tiled >= cfg.zoom_every
+            out, turn = find_person(bp, frame, cfg, last, tiles)
+            if out is None and tiles:
+                tiled = i
         turns.append(turn)
         if out is None:
             roi, spun = None, np.nan

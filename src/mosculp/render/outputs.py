@@ -21,7 +21,7 @@ import numpy as np
 from .composite import (iou, own_moment, own_spans, own_tolerance, over, part_motion, time_aware_front,
                         vertex_colours_from_image)
 from .gl import MAX_PARTS, Mesh, NearestTags, Renderer
-from .plate import keyframe_times, plate_and_keyframes
+from .plate import plate_and_keyframes
 from .scene import Scene, part_of_vertex
 
 GROW_CHUNK = 60           # frames of sweep and of body vertices the growing video holds at a time
@@ -35,7 +35,7 @@ def still(sc: Scene, times: dict, progress=None) -> dict:
     :func:`keyframe_spans`); elsewhere depth decides (the MRF)."""
     st = sc.style
     t0 = time.perf_counter()
-    K_ts = keyframe_times(sc.frames_span, st.keyframes)
+    K_ts = sc.keyframe_times(st.keyframes)
     plate, imgs, masks = plate_and_keyframes(sc, K_ts)
     times["plate_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -88,18 +88,6 @@ def _keyframe_people(sc: Scene, ts, imgs: dict, masks: dict) -> tuple[np.ndarray
     return person_d, person_rgb, person_k
 
 
-def own_resolution(sc: Scene) -> float:
-    """m: the finest motion the time-aware rule can tell apart: a voxel of the display mesh, or
-    the growing sweep's step between samples (``video_tol``), whichever is coarser."""
-    return max(float(sc.sculpt.get("detail_m", 0.005)), float(sc.cfg.video_tol))
-
-
-def _whole_part_v(sc: Scene) -> np.ndarray:
-    """(n,) part slot of each vertex of the whole closed body (:meth:`Scene.body_vertices`)."""
-    n = len(sc.whole.vertices) + len(sc.whole.loops)
-    return part_of_vertex(sc.whole.faces, sc.whole.part_id, n)
-
-
 def keyframe_spans(sc: Scene, ts) -> np.ndarray:
     """(K, MAX_PARTS, 2) fit frames, first and last (inclusive), of each keyframe person's own
     moment per part (:func:`~mosculp.render.composite.own_spans`): the frames around ``ts[k]``
@@ -109,9 +97,9 @@ def keyframe_spans(sc: Scene, ts) -> np.ndarray:
     ts = np.asarray(ts, int)
     if len(ts) == 0:
         return np.zeros((0, MAX_PARTS, 2), np.float32)
-    part_v = _whole_part_v(sc)
+    part_v = sc.whole_part_slots()
     ref = sc.body_vertices(ts)
-    tol = own_tolerance(ref[0], part_v, MAX_PARTS, own_resolution(sc))
+    tol = own_tolerance(ref[0], part_v, MAX_PARTS, sc.own_resolution())
     motion = [[] for _ in ts]
     for c0 in range(a, b + 1, GROW_CHUNK):
         V = sc.body_vertices(np.arange(c0, min(c0 + GROW_CHUNK, b + 1)))
@@ -254,9 +242,9 @@ class _OwnMoment:
     per frame, from which time on each part is still within its tolerance of where it is now."""
 
     def __init__(self, sc: Scene):
-        self.whole_part_v = _whole_part_v(sc)
+        self.whole_part_v = sc.whole_part_slots()
         self.part_v = self.whole_part_v[::MOMENT_STRIDE]
-        self.res = own_resolution(sc)
+        self.res = sc.own_resolution()
         self.tol = None
         self.past: list[np.ndarray] = []
 

@@ -59,7 +59,7 @@ from ..sculpture.mesh import vertex_normals
 from .composite import over, refine_depth, time_aware_front
 from .gl import ID_FLOOR, ID_WALL, MAX_PARTS, GBufferRenderer, LightRig
 from .materials import LIGHTS
-from .plate import cached_frames, cached_plate, frames_key, keyframe_times, make_plate, plate_times
+from .plate import cached_frames, cached_plate, frames_key, make_plate, plate_times
 from .scene import Scene, material_slots
 
 
@@ -264,7 +264,7 @@ class Preview:
 
     # ---- construction -----------------------------------------------------------------------
     def _keyframe_times(self, k: int) -> np.ndarray:
-        return keyframe_times(self.sc.frames_span, k)
+        return self.sc.keyframe_times(k)
 
     def _load_plate_and_people(self, ts: list[int]) -> None:
         """The still's plate (cached in render/ when it was rendered), and the people at fit

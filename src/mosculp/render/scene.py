@@ -86,6 +86,7 @@ class Scene:
         self.renderer = Renderer(self.W, self.H, config.device)
         self._colours = None
         self._hull = None
+        self._scores = None
 
     def _camera(self) -> None:
         """The fit's camera at output size (W, H even px, the longer ``cfg.size``; K scaled), and
@@ -190,6 +191,28 @@ class Scene:
         if self.pano is None:
             return None
         return footprint(self.pano.from_frame[t], self.video_size, (self.W, self.H))
+
+    def own_resolution(self) -> float:
+        """m: the finest motion the time-aware rule can tell apart: a voxel of the display mesh, or
+        the growing sweep's step between samples (``video_tol``), whichever is coarser."""
+        return max(float(self.sculpt.get("detail_m", 0.005)), float(self.cfg.video_tol))
+
+    def whole_part_slots(self) -> np.ndarray:
+        """(n,) part slot of each vertex of the whole closed body (:meth:`body_vertices`)."""
+        n = len(self.whole.vertices) + len(self.whole.loops)
+        return part_of_vertex(self.whole.faces, self.whole.part_id, n)
+
+    def keyframe_times(self, k: int) -> np.ndarray:
+        """(<= k,) int fit frames of ``k`` keyframe people over the span: spread evenly, each
+        moved to where the person shows most (:mod:`~mosculp.render.keyframes`) unless the
+        config's ``keyframe_place`` is even. The still, the scene and the preview all use it."""
+        from .keyframes import choose, frame_scores
+        from .plate import keyframe_times
+        if self.cfg.keyframe_place == "even" or k == 0:
+            return keyframe_times(self.frames_span, k)
+        if self._scores is None:
+            self._scores = frame_scores(self)
+        return choose(self.frames_span, k, *self._scores)
 
     def body_vertices(self, ts) -> np.ndarray:
         """(len(ts), n, 3) world vertices of the whole (closed) body at fit frames ``ts``."""

@@ -22,7 +22,6 @@ from .framing import (SCENE_ELEVATION, TURNTABLE_ELEVATION, TURNTABLE_FOV, azimu
 from .gl import ID_FLOOR, MAX_PARTS, LightRig, Mesh, Renderer
 from .materials import MATERIALS
 from .outputs import write_png
-from .plate import keyframe_times
 from .scene import Scene, material_slots
 
 
@@ -60,7 +59,7 @@ def scene(sc: Scene, times: dict, progress=None) -> dict:
     :func:`scene_view` (recorded as ``camera``, with the sculpture's box in px)."""
     st = sc.style
     t0 = time.perf_counter()
-    K_ts = keyframe_times(sc.frames_span, st.keyframes)
+    K_ts = sc.keyframe_times(st.keyframes)
     meshes = [sc.sculpture_mesh()]
     slots, base = material_slots(st.material_of, backdrop=True)
     skin = MAX_PARTS - 3
