@@ -194,3 +194,18 @@ def test_rendered_cartwheel_track_has_no_absent_frames_upside_down(cartwheel_run
     print(f"absent frames upside down: {int((~track.present[down]).sum())} of {int(down.sum())}; "
           f"in all: {int((~track.present).sum())} of {track.num_frames} (track.json: {listed})")
     assert track.present[down].all()
+
+
+def test_floor_term_costs_only_points_under_the_floor():
+    """The fit's floor pass (issue 21): a keypoint under the floor (less its contact offset)
+    costs (depth under / 1 cm)^2; on or above it, nothing."""
+    import torch
+
+    from mosculp.body.fit import floor_term, lowest_under_floor
+    floor = np.array([0.0, -1.0, 0.0, 1.0])               # camera frame, y down: the floor 1 m below
+    X = np.zeros((2, 23, 3))
+    X[:, :, 1] = 0.5                                     # everything 0.5 m above the floor
+    X[1, KP["left_big_toe"], 1] = 1.0 - CONTACT_OFFSET[KP["left_big_toe"]] + 0.02    # 2 cm under
+    cost = floor_term(torch.as_tensor(X), torch.as_tensor(floor), torch.as_tensor(CONTACT_OFFSET))
+    assert cost.numpy() == pytest.approx([0.0, 4.0], abs=1e-6)
+    assert lowest_under_floor(X, floor) == pytest.approx([-0.5 + CONTACT_OFFSET.max(), 0.02], abs=1e-9)

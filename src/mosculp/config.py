@@ -263,6 +263,13 @@ class FitConfig:
     """limb depth as an explicit choice after stage 1 (mosculp.body.limbdepth): off, all, continuity,
     or a comma-separated subset of the cues prior, blazepose, occlusion, crossing (continuity is always
     on; occlusion and crossing need BlazePose's visibility, which the fit stage reads from the detections)"""
+    floor_iters: int = 60
+    """L-BFGS iterations of the floor pass: after stage 2, when some frame is fitted under the floor found
+    from the whole clip, stage 2 goes on with the floor term (0: off)"""
+    w_floor: float = 20.0
+    """weight of the floor term: a keypoint 1 cm under the floor (less its contact offset) costs this"""
+    floor_tol_m: float = 0.02
+    """the floor pass runs when a frame's lowest point is more than this under the floor, m"""
     window: int = 300
     """longer clips are fitted in windows of this many frames"""
     overlap: int = 30
@@ -277,6 +284,7 @@ class FitConfig:
                f"--limb-depth {self.limb_depth}: use off, all, continuity or cues of {', '.join(LIMB_DEPTH_CUES)}")
         _check(self.stage1_iters >= 1, f"--iters1 {self.stage1_iters}: give 1 or more")
         _check(self.stage2_iters >= 0, f"--iters2 {self.stage2_iters}: give 0 or more")
+        _check(self.floor_iters >= 0 and self.w_floor >= 0, "the floor pass needs floor_iters and w_floor >= 0")
         _check(self.window > 2 * self.overlap >= 0, f"fit window {self.window} must exceed 2 x overlap {self.overlap}")
 
 

@@ -36,7 +36,7 @@ from ..config import DEPTH_NAMES, FitConfig
 from ..errors import MosculpError
 from ..keypoints.temporal import Track
 from . import limbdepth
-from .floor import fit_floor
+from .floor import CONTACT_OFFSET, fit_floor
 from .model import BLAZEPOSE_OF_COCO23, FREE_BONES, KP, Body, PoseOut, height_of
 from .optim import lbfgs
 
@@ -195,6 +195,14 @@ def rotation_term(pose: torch.Tensor) -> torch.Tensor:
     sum ||[cos th^t - cos th^t+1; sin th^t - sin th^t+1]||^2 over all components."""
     c, s = torch.cos(pose), torch.sin(pose)
     return ((c[1:] - c[:-1]) ** 2 + (s[1:] - s[:-1]) ** 2).sum((1, 2))
+
+
+def floor_term(X: torch.Tensor, floor: torch.Tensor, offset: torch.Tensor, unit: float = 0.01) -> torch.Tensor:
+    """(T, 23, 3) keypoints m, (4,) floor plane (n up, n . x + d = 0), (23,) each keypoint's
+    contact offset m (:data:`~mosculp.body.floor.CONTACT_OFFSET`) -> (T,) sum over keypoints of
+    (how far it is under the floor / ``unit``)^2: 0 for a body on or above it."""
+    h = X @ floor[:3] + floor[3] - offset
+    return ((torch.relu(-h) / unit) ** 2).sum(-1)
 
 
 def depth_term(X: torch.Tensor, depth_px: torch.Tensor, weight: torch.Tensor, f: float,
@@ -606,6 +614,12 @@ class _ClipLoss:
         dtg = (depth_targets(track, p.w * p.valid[:, None], names=tuple(cfg.depth_kp)) if cfg.w_depth > 0
                else None)
         self.depth = None if dtg is None else (p.tensor(dtg[0]), p.tensor(dtg[1]))
+        self.floor: torch.Tensor | None = None          # (4,) plane: the floor pass's (set_floor)
+        self.offset = p.tensor(CONTACT_OFFSET.astype(np.float32))
+
+    def set_floor(self, floor: np.ndarray) -> None:
+        """Turns on :func:`floor_term` (weight ``cfg.w_floor``) for the (4,) plane ``floor``."""
+        self.floor = self.p.tensor(np.asarray(floor, np.float32))
 
     def motion(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """z -> ((T, F, 3) pose, (T, 3) translation m)."""
@@ -632,6 +646,8 @@ class _ClipLoss:
             terms["rotation"] = k_temporal * cfg.lam_rotation * rotation_term(pose).sum()
         if self.depth is not None:
             terms["depth"] = cfg.w_depth * depth_term(frames.X, *self.depth, self.p.cam.f, cfg.depth_sigma_m)
+        if self.floor is not None:
+            terms["floor"] = cfg.w_floor * floor_term(frames.X, self.floor, self.offset).sum()
         return FitTerms(terms, frames.X, frames.proj, frames.posed)
 
 
@@ -647,10 +663,11 @@ def _stage2_start(s1: _Stage1, num_frames: int, stage1_shape: bool) -> tuple[tor
     return torch.cat([xf.reshape(1, -1), shape_u], 1), shape_u, row
 
 
-def _stage2(loss: _ClipLoss, z: torch.Tensor, cfg: FitConfig, progress=None) -> tuple[torch.Tensor, dict]:
+def _stage2(loss: _ClipLoss, z: torch.Tensor, cfg: FitConfig, progress=None,
+            name: str = "fit stage 2") -> tuple[torch.Tensor, dict]:
     """Stage 2: L-BFGS on the whole clip from (1, T NP + 6) ``z`` -> (the solution, its stats)."""
     t1 = time.perf_counter()
-    phase = progress.phase("fit stage 2", cfg.stage2_iters) if progress else None
+    phase = progress.phase(name, cfg.stage2_iters) if progress else None
     z, s2 = lbfgs(lambda v: loss(v).total()[None], z, cfg.stage2_iters, history=cfg.history2, tol=1e-9,
                   progress=phase)
     if progress:
@@ -660,6 +677,40 @@ def _stage2(loss: _ClipLoss, z: torch.Tensor, cfg: FitConfig, progress=None) -> 
     stats = {k: v for k, v in s2.items() if k not in ("loss_history", "final_losses")}
     stats.update(seconds=time.perf_counter() - t1, terms={k: float(v) for k, v in fin.terms.items()})
     return z, stats
+
+
+def lowest_under_floor(X: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    """(T, 23, 3) keypoints m, (4,) floor -> (T,) m how far each frame's lowest point (less its
+    contact offset) is under the floor (negative: above it)."""
+    return -(np.asarray(X, np.float64) @ floor[:3] + floor[3] - CONTACT_OFFSET).min(1)
+
+
+def _floor_pass(loss: _ClipLoss, z: torch.Tensor, track: Track, cfg: FitConfig, stats: dict,
+                progress=None) -> torch.Tensor:
+    """Stage 2 continued with :func:`floor_term` for the floor of the fitted motion
+    (:func:`fit_floor`), when some frame lies more than ``cfg.floor_tol_m`` under it: the body
+    is on or above the floor in every frame (a monocular fit cannot see the depth, the floor
+    can). ``stats`` gains ``floor_pass`` (its stats, the frames under before and after)."""
+    if cfg.floor_iters == 0 or cfg.w_floor == 0:
+        return z
+    with torch.no_grad():
+        X = loss(z).X.cpu().numpy().astype(np.float64)
+    ok = np.isfinite(X).all((1, 2))
+    if not ok.any():
+        return z
+    floor, _, _ = fit_floor(X, track.fps)
+    under = lowest_under_floor(X[ok], floor)
+    if not (under > cfg.floor_tol_m).any():
+        return z
+    loss.set_floor(floor)
+    z, st = _stage2(loss, z, dataclasses.replace(cfg, stage2_iters=cfg.floor_iters), progress, "fit on the floor")
+    with torch.no_grad():
+        after = lowest_under_floor(loss(z).X.cpu().numpy()[ok], floor)
+    st.update(frames_under_before=int((under > cfg.floor_tol_m).sum()), frames_under_after=int(
+        (after > cfg.floor_tol_m).sum()), most_under_before_m=float(under.max()), most_under_after_m=float(after.max()))
+    stats["floor_pass"] = st
+    loss.floor = None
+    return z
 
 
 def _body_fit(loss: _ClipLoss, z: torch.Tensor, track: Track, stats: dict, t0: float) -> BodyFit:
@@ -710,6 +761,7 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     loss = _ClipLoss(p, cfg, track, shape_u, phenotype)
     if cfg.stage2 and T > 1:
         z, stats["stage2"] = _stage2(loss, z, cfg, progress)
+        z = _floor_pass(loss, z, track, cfg, stats, progress)
     fit = _body_fit(loss, z, track, stats, t0)
     fit.stage1_keypoints3d = s1.X[row]
     fit.flips = s1.flips
