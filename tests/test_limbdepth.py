@@ -266,3 +266,92 @@ def test_the_fit_stage_reads_visibility_only_when_the_choice_is_on(tmp_path):
     assert vis.shape == (4, 33) and np.all(vis == 0.25)
     assert limb_visibility(wd, SimpleNamespace(num_frames=5, swapped=np.zeros((5, 3), bool)),
                            FitConfig(limb_depth="occlusion")) is None       # not the track's frames
+
+
+def test_read_corrections_and_their_errors():
+    assert ld.read_corrections([{"limb": "arm.L", "frames": [3, 9]}, {"limb": "leg.R", "frames": [0, 0],
+                                                                          "segment": "lower"}]) == \
+        (("arm.L", 3, 9, "upper"), ("leg.R", 0, 0, "lower"))
+    for bad in ({"limb": "arm.L"}, [{"limb": "arm", "frames": [1, 2]}], [{"limb": "arm.L", "frames": [5, 2]}],
+                [{"limb": "arm.L", "frames": [1, 2], "segment": "middle"}], [{"limb": "arm.L", "frames": [1.5, 2]}]):
+        with pytest.raises(MosculpError, match="depth correction"):
+            ld.read_corrections(bad)
+
+
+def test_a_correction_flips_its_segment_over_its_frames_only():
+    states = np.array([0, 1, 2, 3, 0, 0])
+    frames = np.arange(10, 16)
+    out, covered = ld.corrected(states, frames, "arm.L", (("arm.L", 11, 13, "upper"), ("arm.R", 10, 15, "lower")))
+    assert out.tolist() == [0, 3, 0, 1, 0, 0] and covered.tolist() == [False, True, True, True, False, False]
+    out, covered = ld.corrected(states, frames, "arm.R", (("arm.L", 11, 13, "upper"), ("arm.R", 10, 15, "lower")))
+    assert out.tolist() == [1, 0, 3, 2, 1, 1] and covered.all()
+
+
+def _swinging_arm_track(body, T: int):
+    """A rendered-free track: the mean body facing the camera, its left arm swinging forwards and
+    back (elbow up to about 25 cm in front of the shoulder), projected by the default camera."""
+    from mosculp.body import fit as F
+    from mosculp.body.model import COCO23, FREE_BONES
+    from mosculp.keypoints.temporal import Track
+    cam = F.Camera.default(640, 360)
+    pose = torch.zeros(T, len(FREE_BONES), 3)
+    pose[:, 0] = torch.tensor(F.FACING)
+    pose[:, FREE_BONES.index("upperarm01.L"), 0] = torch.as_tensor(-0.9 * np.sin(np.linspace(0, np.pi, T)),
+                                                                   dtype=torch.float32)
+    pose[:, FREE_BONES.index("lowerarm01.L"), 0] = 0.5
+    with torch.no_grad():
+        uv = cam.project(body.forward(pose, torch.full((1, 6), 0.5)).keypoints + torch.tensor([0.0, 0.2, 3.2])).numpy()
+    kp, conf = np.full((T, 33, 2), np.nan, np.float32), np.zeros((T, 33), np.float32)
+    for i in range(len(COCO23)):
+        j = F.BLAZEPOSE_OF_COCO23[i]
+        if j >= 0:
+            kp[:, j], conf[:, j] = uv[:, i], 1.0
+    return Track(kp, conf, np.ones(T, bool), np.zeros((T, 33), bool), np.zeros((T, 3), bool),
+                 np.full(33, 3.0, np.float32), (640, 360), 30.0), kp
+
+
+def test_a_depth_correction_changes_its_frames_and_blends_at_the_edges(body):
+    """Issue 22 point 4: the fit with a correction of the left arm's upper segment over frames
+    8-15 has the elbow on the other side of the shoulder in depth there, nearly the same body more
+    than 4 frames away from the stretch, a blend (not one jump) at the stretch's edges, and the
+    image still explained; the fit's record says which frames were corrected."""
+    from mosculp.body import fit as F
+    from mosculp.config import FitConfig
+    T = 24
+    track, kp = _swinging_arm_track(body, T)
+    cfg = FitConfig(device="cpu", stage1_iters=40, stage2_iters=30, limb_depth="continuity")
+    plain = F.fit_body(track, cfg, body=body)
+    fixed = F.fit_body(track, dataclasses_replace(cfg, depth_corrections=(("arm.L", 8, 15, "upper"),)), body=body)
+    rel = lambda f: f.keypoints3d[:, KP["left_elbow"], 2] - f.keypoints3d[:, KP["left_shoulder"], 2]  # noqa: E731
+    a, b = rel(plain), rel(fixed)
+    inside = np.arange(8, 16)
+    deep = inside[np.abs(a[inside]) > 0.05]
+    print("elbow depth rel. shoulder, plain", np.round(a, 3), "corrected", np.round(b, 3))
+    assert len(deep) >= 4 and np.all(np.sign(a[deep]) != np.sign(b[deep]))
+    far = np.r_[0:4, 20:24]
+    # the shape is the clip's, so a correction changes the body a little everywhere (here 1.626 ->
+    # 1.640 m tall, and so 3 cm farther away); its pose far from the stretch stays
+    pelvis = lambda f: (f.keypoints3d[:, KP["left_hip"]] + f.keypoints3d[:, KP["right_hip"]])[:, None] / 2  # noqa: E731
+    d = np.linalg.norm((fixed.keypoints3d - pelvis(fixed)) - (plain.keypoints3d - pelvis(plain)), axis=-1)
+    print("per frame largest move about the pelvis, m", np.round(d.max(1), 3))
+    assert np.median(d[far]) < 0.01 and d[far].max() < 0.03 and d[8:16].max() > 0.25, (d[far], d[8:16])
+    edge = np.abs(np.diff(b[5:19]))                       # the elbow's depth across the stretch and its edges
+    assert edge.max() < 0.25, np.round(b, 3)              # m a frame: a blend, not a jump of the whole flip
+    assert fixed.stats["stage1"]["limb_depth"]["arm.L"]["corrected"] == list(range(8, 16))
+    reproj = lambda f: np.nanmedian(np.linalg.norm(f.reprojected - kp, axis=-1))  # noqa: E731
+    assert reproj(fixed) < 8.0
+
+
+def test_corrections_are_part_of_the_fit_key_only(tmp_path):
+    """Corrections re-run the fit (and what follows) and nothing before it: the track's key, and so
+    its detections, stay; the same corrections again leave the fit up to date."""
+    import dataclasses
+
+    from mosculp.config import RunConfig
+    from mosculp.pipeline import stage_keys
+    clip = tmp_path / "clip.mp4"
+    clip.write_bytes(b"x")
+    base = RunConfig()
+    corr = dataclasses.replace(base, fit=dataclasses.replace(base.fit, depth_corrections=(("arm.L", 2, 5, "upper"),)))
+    k0, k1, k2 = stage_keys(clip, base), stage_keys(clip, corr), stage_keys(clip, corr)
+    assert k0["track"] == k1["track"] and k0["fit"] != k1["fit"] and k1 == k2

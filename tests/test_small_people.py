@@ -52,6 +52,7 @@ def test_zoom_windows_cover_the_frame():
         assert covered.all()
         xs = sorted({c[0] for c in wins})
         assert np.all(np.diff(xs) <= side / 2 + 1e-6)
+    assert zoom_windows(128, 96, 2.0) == []        # squares of 64 px: too few px for a person, texture looks like one
 
 
 def test_a_small_person_is_found_zoomed(blazepose, dance):

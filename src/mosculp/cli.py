@@ -107,11 +107,29 @@ TRACK = TRACK_RANGE + (
     Option("--stride", "temporal.stride_px", type=float, unit="px"),
     Option("--fps", "image_fps", type=float, help="frame rate of a folder of images, frames/s"),
     Option("--no-overlay", "overlay", negate=True, help="skip overlay.mp4"))
+def _depth_corrections(path: str) -> tuple:
+    """``--depth-corrections FILE``: the JSON file's corrections (:func:`mosculp.body.limbdepth.read_corrections`)."""
+    import json
+    from pathlib import Path
+
+    from .body.limbdepth import read_corrections
+    try:
+        return read_corrections(json.loads(Path(path).read_text()))
+    except (OSError, ValueError) as e:
+        raise argparse.ArgumentTypeError(f"{path}: {e.strerror if isinstance(e, OSError) else 'not JSON'}") from None
+    except MosculpError as e:
+        raise argparse.ArgumentTypeError(f"{path}: {e}") from None
+
+
+DEPTH_CORRECTIONS = Option("--depth-corrections", "depth_corrections", type=_depth_corrections,
+                           help="a JSON file of limb depth corrections: [{\"limb\": \"arm.L\", \"frames\": "
+                                "[first, last], \"segment\": \"upper\"}] (video frames; upper or lower): "
+                                "each flips that segment's depth over those frames")
 FIT = (Option("--device", "device", help="fit device: cpu, cuda or auto (cuda when available)"),
        Option("--focal", "focal_px", type=float, unit="px"),
        Option("--iters1", "stage1_iters", type=int),
        Option("--iters2", "stage2_iters", type=int, help="stage 2 iterations (0: skip stage 2)"),
-       Option("--limb-depth", "limb_depth"))
+       Option("--limb-depth", "limb_depth"), DEPTH_CORRECTIONS)
 SCULPT = (
     Option("--parts", "parts"),
     Option("--from", "start", type=_span, help="start of the span: frame number or seconds (e.g. 2.5s)"),
@@ -157,7 +175,7 @@ def prefixed(options: tuple[Option, ...], prefix: str) -> tuple[Option, ...]:
     return tuple(dataclasses.replace(o, path=prefix + o.path) for o in options)
 
 
-RUN = prefixed(TRACK_RANGE, "track.") + prefixed(FIT[:1], "fit.") + prefixed(SCULPT, "sculpt.") \
+RUN = prefixed(TRACK_RANGE, "track.") + prefixed(FIT[:1] + (DEPTH_CORRECTIONS,), "fit.") + prefixed(SCULPT, "sculpt.") \
     + prefixed(RENDER, "render.")
 DEMO = prefixed(FIT[:1], "fit.") + prefixed(SCULPT, "sculpt.") + prefixed(RENDER, "render.")
 BATCH = (Option("--address", "address", help="an existing Ray cluster (ray://host:10001 or auto); default: "

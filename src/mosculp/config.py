@@ -64,6 +64,8 @@ class DetectorConfig:
     zooms: tuple[float, ...] = (2.0, 4.0)
     """when the whole frame shows nobody: the detector looks at squares of 1/z the frame's longer side
     (each z in turn, overlapping by half): people down to about 5% of it, too small for the whole frame; (): never"""
+    zoom_score: float = 0.9
+    """landmark flag (0-1) a person found zoomed must reach: an enlarged square of texture can pass the tracking score"""
     zoom_every: int = 5
     """while nobody is followed, the zoomed search runs on one frame in this many (it costs about 35 detector runs at 1152x648)"""
 
@@ -202,6 +204,9 @@ class TrackConfig:
 
 #: the limb-depth choice's cues (:mod:`mosculp.body.limbdepth`)
 LIMB_DEPTH_CUES = ("prior", "blazepose", "occlusion", "crossing")
+#: the limb chains whose depth can be chosen and corrected, and the segments a correction flips
+LIMB_CHAINS = ("arm.L", "arm.R", "leg.L", "leg.R")
+LIMB_SEGMENTS = ("upper", "lower")
 
 
 @dataclass(frozen=True)
@@ -263,6 +268,10 @@ class FitConfig:
     """limb depth as an explicit choice after stage 1 (mosculp.body.limbdepth): off, all, continuity,
     or a comma-separated subset of the cues prior, blazepose, occlusion, crossing (continuity is always
     on; occlusion and crossing need BlazePose's visibility, which the fit stage reads from the detections)"""
+    depth_corrections: tuple[tuple[str, int, int, str], ...] | None = None
+    """None, or the user's word on limb depth: (chain, first frame, last frame, segment), video frames inclusive; each flips
+    that segment's depth (upper: the elbow or knee, and what hangs from it; lower: the hand or foot) from the
+    automatic choice over those frames (mosculp.body.limbdepth; a JSON file on the command line)"""
     floor_iters: int = 60
     """L-BFGS iterations of the floor pass: after stage 2, when some frame is fitted under the floor found
     from the whole clip, stage 2 goes on with the floor term (0: off)"""
@@ -284,6 +293,11 @@ class FitConfig:
                f"--limb-depth {self.limb_depth}: use off, all, continuity or cues of {', '.join(LIMB_DEPTH_CUES)}")
         _check(self.stage1_iters >= 1, f"--iters1 {self.stage1_iters}: give 1 or more")
         _check(self.stage2_iters >= 0, f"--iters2 {self.stage2_iters}: give 0 or more")
+        for c in self.depth_corrections or ():
+            _check(len(c) == 4 and c[0] in LIMB_CHAINS and c[3] in LIMB_SEGMENTS
+                   and isinstance(c[1], int) and isinstance(c[2], int) and 0 <= c[1] <= c[2],
+                   f"depth correction {c!r}: give (chain of {', '.join(LIMB_CHAINS)}, first frame, last frame, "
+                   f"upper or lower)")
         _check(self.floor_iters >= 0 and self.w_floor >= 0, "the floor pass needs floor_iters and w_floor >= 0")
         _check(self.window > 2 * self.overlap >= 0, f"fit window {self.window} must exceed 2 x overlap {self.overlap}")
 

@@ -573,13 +573,14 @@ def _limb_depth(p: _Problem, cfg: FitConfig, track: Track, s1: _Stage1,
         dpx[:, FIT_KP] = track.depth[idx][:, BLAZEPOSE_OF_COCO23[FIT_KP]]
     new, chosen = limbdepth.choose_limbs(p.body, p.loss, pose.detach(), trans.detach(), ph, p.tensor(p.tgt[idx]),
                                          p.tensor(p.w[idx]), conf, dpx, p.cam.f, track.fps,
-                                         limbdepth.parse_cues(cfg.limb_depth), visibility=vis)
+                                         limbdepth.parse_cues(cfg.limb_depth), visibility=vis,
+                                         frames=idx + track.start, corrections=cfg.depth_corrections or ())
     x = s1.x.clone()
     x[:, :3 * NF] = new.reshape(len(idx), -1)
     with torch.no_grad():
         X = (p.body.forward(new, ph).keypoints + trans[:, None]).cpu().numpy()
-    rec = {c: {"states": v["states"].tolist(), "margins": np.round(v["margins"], 3).tolist()}
-           for c, v in chosen.items()}
+    rec = {c: {"states": v["states"].tolist(), "margins": np.round(v["margins"], 3).tolist(),
+               "corrected": np.nonzero(v["corrected"])[0].tolist()} for c, v in chosen.items()}
     stats = dict(s1.stats, limb_depth={"cues": cfg.limb_depth, "seconds": time.perf_counter() - t0,
                                        "frames": idx.tolist(), **rec})
     return dataclasses.replace(s1, x=x, X=X, stats=stats)
@@ -754,7 +755,7 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     stats: dict = {"frames": int(T), "frames_with_data": int(p.valid.sum()), "camera_f_px": p.cam.f}
     t0 = time.perf_counter()
     s1 = _stage1(p, cfg, progress)
-    if limbdepth.usable(limbdepth.parse_cues(cfg.limb_depth), visibility is not None):
+    if cfg.depth_corrections or limbdepth.usable(limbdepth.parse_cues(cfg.limb_depth), visibility is not None):
         s1 = _limb_depth(p, cfg, track, s1, visibility)
     stats["stage1"] = s1.stats
     z, shape_u, row = _stage2_start(s1, T, cfg.stage1_shape)

@@ -36,7 +36,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..config import LIMB_DEPTH_CUES
+from ..config import LIMB_CHAINS, LIMB_DEPTH_CUES, LIMB_SEGMENTS
 from ..errors import MosculpError
 from .model import FREE_BONES, KP, Body, rotmat_to_rotvec
 
@@ -54,6 +54,44 @@ PARENT_BONE = {"upperarm01.L": "clavicle.L", "lowerarm01.L": "upperarm01.L", "up
 #: The cues :func:`choose` can weigh (continuity is always on).
 CUES = LIMB_DEPTH_CUES
 TORSO = ("left_shoulder", "right_shoulder", "right_hip", "left_hip")     # a polygon, in order
+
+
+#: The state bit a correction of each segment flips (state = 2 a + b: a the middle joint, b the end).
+SEGMENT_BIT = {"upper": 2, "lower": 1}
+assert tuple(CHAINS) == LIMB_CHAINS and tuple(SEGMENT_BIT) == LIMB_SEGMENTS
+
+
+def read_corrections(data) -> tuple[tuple[str, int, int, str], ...]:
+    """The user's limb depth corrections from parsed JSON, a list of ``{"limb": "arm.L", "frames":
+    [first, last], "segment": "upper"}`` (video frames, inclusive; ``segment`` upper by default)
+    -> ``FitConfig.depth_corrections``; a one-line error for anything else."""
+    if not isinstance(data, list):
+        raise MosculpError("depth corrections: give a list of {\"limb\", \"frames\": [first, last], \"segment\"}")
+    out = []
+    for i, c in enumerate(data):
+        ok = isinstance(c, dict) and c.get("limb") in CHAINS and c.get("segment", "upper") in SEGMENT_BIT
+        fr = c.get("frames") if isinstance(c, dict) else None
+        ok = ok and isinstance(fr, list) and len(fr) == 2 and all(isinstance(x, int) and x >= 0 for x in fr)
+        if not ok or fr[0] > fr[1]:
+            raise MosculpError(f"depth correction {i + 1}: {c!r}: give limb ({', '.join(CHAINS)}), frames "
+                               "[first, last] (video frames, first <= last) and segment (upper or lower)")
+        out.append((c["limb"], int(fr[0]), int(fr[1]), c.get("segment", "upper")))
+    return tuple(out)
+
+
+def corrected(states: np.ndarray, frames: np.ndarray, chain: str, corrections) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) a chain's chosen states at (n,) video frames, ``FitConfig.depth_corrections`` -> ((n,)
+    states with each correction of this chain flipping its segment's bit over its frames, (n,)
+    bool frames a correction covers). Frames no correction covers keep their state: a correction
+    changes what it covers (stage 2's temporal terms then blend its edges)."""
+    out = np.asarray(states).copy()
+    covered = np.zeros(len(out), bool)
+    for c, a, b, seg in corrections:
+        if c == chain:
+            on = (frames >= a) & (frames <= b)
+            out[on] ^= SEGMENT_BIT[seg]
+            covered |= on
+    return out, covered
 
 
 def usable(cues: tuple[str, ...], have_visibility: bool) -> bool:
@@ -399,12 +437,15 @@ def unary_costs(cues: tuple[str, ...], Hs: dict, X: np.ndarray, prior: dict | No
 def choose_limbs(body: Body, frame_loss, pose, trans, phenotype, tgt, w, conf: np.ndarray,
                  depth_px: np.ndarray | None, f: float, fps: float, cues: tuple[str, ...],
                  k_continuity: float = 5.0, sigma_m: float = 0.05, iters: int = 30,
-                 visibility: np.ndarray | None = None) -> tuple[torch.Tensor, dict]:
+                 visibility: np.ndarray | None = None, frames: np.ndarray | None = None,
+                 corrections=()) -> tuple[torch.Tensor, dict]:
     """The limb depth choice on a fit's frames (T rows; arguments as :func:`refine`'s and
     :func:`unary_costs`'): each chain's states chosen by :func:`choose` with ``k_continuity`` x
     :func:`continuity_cost` (``sigma_m`` at 30 fps, scaled by 30 / fps) as the transition, then the
-    frames where any chain changed re-fitted with every chain's chosen joints held. Returns ((T, F, 3)
-    poses, {chain: {"states": (T,) int, "margins": (T,) fit loss units}})."""
+    frames where any chain changed re-fitted with every chain's chosen joints held; ``corrections``
+    (``FitConfig.depth_corrections``, at ``frames`` (T,) the rows' video frames) flip the chosen
+    states where they say (:func:`corrected`). Returns ((T, F, 3) poses, {chain: {"states": (T,) int,
+    "margins": (T,) fit loss units, "corrected": (T,) bool}})."""
     with torch.no_grad():
         X = (body.forward(pose, phenotype).keypoints + trans[:, None]).cpu().numpy().astype(np.float64)
     Hs = {c: chain_states(X, c) for c in CHAINS}
@@ -415,9 +456,11 @@ def choose_limbs(body: Body, frame_loss, pose, trans, phenotype, tgt, w, conf: n
     out, new = {}, pose.clone()
     changed = np.zeros(len(pose), bool)
     kp, target = [], []
+    rows = np.arange(len(pose)) if frames is None else np.asarray(frames)
     for c, H in Hs.items():
         states, margins = choose(unary[c], k_continuity * continuity_cost(H, sig))
-        out[c] = {"states": states, "margins": margins}
+        states, covered = corrected(states, rows, c, corrections)
+        out[c] = {"states": states, "margins": margins, "corrected": covered}
         changed |= states != 0
         new = pose_states(body, new, trans, phenotype, c, H, states)
         kp += chain_index(c)
@@ -431,4 +474,4 @@ def choose_limbs(body: Body, frame_loss, pose, trans, phenotype, tgt, w, conf: n
 __all__ = ["CHAINS", "CUES", "chain_states", "mirror_point", "continuity_cost", "blazepose_cost",
            "occlusion_cost", "min_marginals", "choose", "rotate_bone", "pose_states", "parse_cues",
            "refine", "prior_costs", "unary_costs", "choose_limbs", "crossing_cost", "segment_distance",
-           "track_visibility", "usable"]
+           "track_visibility", "usable", "read_corrections", "corrected", "SEGMENT_BIT"]

@@ -69,10 +69,18 @@ def lead_spin(roi: PersonROI, spin: float, spin_before: float, min_deg: float | 
     return dataclasses.replace(roi, rotation=float((roi.rotation + spin + np.pi) % (2 * np.pi) - np.pi))
 
 
+#: px: the smallest square of the frame the detector is shown enlarged (a person in less has too
+#: few pixels for the landmark model, and enlarged texture starts to look like one)
+MIN_WINDOW = 160.0
+
+
 def zoom_windows(width: int, height: int, zoom: float) -> list[tuple[float, float, float]]:
     """Squares ``(cx, cy, side)`` px of side ``max(width, height) / zoom`` that cover the frame,
-    each overlapping the next by half (a frame side shorter than the square gets one, centred)."""
+    each overlapping the next by half (a frame side shorter than the square gets one, centred);
+    none when the side is under :data:`MIN_WINDOW`."""
     side = max(width, height) / zoom
+    if side < MIN_WINDOW:
+        return []
 
     def centres(extent: float) -> list[float]:
         if extent <= side:
@@ -84,8 +92,9 @@ def zoom_windows(width: int, height: int, zoom: float) -> list[tuple[float, floa
 
 
 def around(last: PersonROI) -> tuple[float, float, float]:
-    """The square the detector looks at to find a lost person again: 3x their last crop, about it."""
-    return (last.cx, last.cy, max(3.0 * last.size, 96.0))
+    """The square the detector looks at to find a lost person again: 3x their last crop, about it
+    (at least :data:`MIN_WINDOW`)."""
+    return (last.cx, last.cy, max(3.0 * last.size, MIN_WINDOW))
 
 
 def merge_people(people: list[PersonDetection]) -> list[PersonDetection]:
@@ -100,12 +109,16 @@ def merge_people(people: list[PersonDetection]) -> list[PersonDetection]:
 
 
 def _landmarks_of_pick(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: PersonROI | None,
-                       people: list[PersonDetection]) -> dict | None:
-    """The landmarks of the person to follow among ``people`` (None: nobody fits or passes)."""
+                       people: list[PersonDetection], min_score: float | None = None) -> dict | None:
+    """The landmarks of the person to follow among ``people`` (None: nobody fits, or their
+    landmark flag is under ``min_score``, by default the tracking score)."""
     if not people:
         return None
     pick = _pick(people, cfg.person) if last is None else _nearest(people, last)
-    return None if pick is None else tracked_landmarks(bp, frame, bp.roi_from_detection(pick), cfg)
+    if pick is None:
+        return None
+    out = bp.landmarks(frame, bp.roi_from_detection(pick))
+    return out if out["score"] >= (cfg.min_tracking_score if min_score is None else min_score) else None
 
 
 def find_person(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: PersonROI | None,
@@ -118,7 +131,8 @@ def find_person(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: Per
     the crop so the landmark model sees them upright. When that finds nobody, the detector
     looks closer (upright): at the square about ``last`` (:func:`around`), then, with
     ``tiles``, at the frame's squares for each of ``cfg.zooms`` (:func:`zoom_windows`), so that
-    a person a few dozen px tall in a wide shot is found. The pick is ``cfg.person`` (or the
+    a person a few dozen px tall in a wide shot is found; a zoomed find's landmark flag must reach
+    ``cfg.zoom_score``. The pick is ``cfg.person`` (or the
     largest) while ``last`` is None, else the detection that continues ``last``.
     Returns (None, NaN) when nothing finds them; the turn is 0 for a zoomed find.
     """
@@ -134,7 +148,7 @@ def find_person(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: Per
         levels += [zoom_windows(w, h, z) for z in cfg.zooms]
     for windows in levels:
         people = merge_people([p for win in windows for p in bp.detect_people(frame, 0.0, window=win)])
-        out = _landmarks_of_pick(bp, frame, cfg, last, people)
+        out = _landmarks_of_pick(bp, frame, cfg, last, people, max(cfg.zoom_score, cfg.min_tracking_score))
         if out is not None:
             return out, 0.0
     return None, float("nan")
