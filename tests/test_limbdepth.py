@@ -182,24 +182,9 @@ def test_fit_records_each_limbs_choice_and_margin(body):
     """The hook in the fit: with ``limb_depth`` on, stage 1's stats hold per chain the frames' states
     and margins; off, nothing is recorded and the fit is the one it was."""
     from mosculp.body import fit as F
-    from mosculp.body.model import COCO23, FREE_BONES
     from mosculp.config import FitConfig
-    from mosculp.keypoints.temporal import Track
     T = 6
-    cam = F.Camera.default(640, 360)
-    pose = torch.zeros(T, len(FREE_BONES), 3)
-    pose[:, 0] = torch.tensor(F.FACING)
-    pose[:, FREE_BONES.index("upperarm01.L"), 0] = torch.linspace(-0.4, -0.9, T)   # swinging forwards
-    pose[:, FREE_BONES.index("lowerarm01.L"), 0] = 0.8
-    with torch.no_grad():
-        uv = cam.project(body.forward(pose, torch.full((1, 6), 0.5)).keypoints + torch.tensor([0.0, 0.2, 3.2])).numpy()
-    kp, conf = np.full((T, 33, 2), np.nan, np.float32), np.zeros((T, 33), np.float32)
-    for i in range(len(COCO23)):
-        j = F.BLAZEPOSE_OF_COCO23[i]
-        if j >= 0:
-            kp[:, j], conf[:, j] = uv[:, i], 1.0
-    track = Track(kp, conf, np.ones(T, bool), np.zeros((T, 33), bool), np.zeros((T, 3), bool),
-                  np.full(33, 3.0, np.float32), (640, 360), 30.0)
+    track, kp = _arm_track(body, np.linspace(-0.4, -0.9, T), 0.8)                  # swinging forwards
     cfg = FitConfig(device="cpu", stage1_iters=30, stage2_iters=5)
     on = F.fit_body(track, dataclasses_replace(cfg, limb_depth="continuity"), body=body)
     rec = on.stats["stage1"]["limb_depth"]
@@ -287,18 +272,19 @@ def test_a_correction_flips_its_segment_over_its_frames_only():
     assert out.tolist() == [1, 0, 3, 2, 1, 1] and covered.all()
 
 
-def _swinging_arm_track(body, T: int):
-    """A rendered-free track: the mean body facing the camera, its left arm swinging forwards and
-    back (elbow up to about 25 cm in front of the shoulder), projected by the default camera."""
+def _arm_track(body, upper: np.ndarray, lower: float):
+    """A track without rendering: the mean body facing the camera 3.2 m away, its left upper arm
+    turned by ``upper`` (T,) rad (negative: forwards), the forearm by ``lower`` rad, its keypoints
+    projected by the default camera at 640x360 -> (Track, (T, 33, 2) px)."""
     from mosculp.body import fit as F
     from mosculp.body.model import COCO23, FREE_BONES
     from mosculp.keypoints.temporal import Track
+    T = len(upper)
     cam = F.Camera.default(640, 360)
     pose = torch.zeros(T, len(FREE_BONES), 3)
     pose[:, 0] = torch.tensor(F.FACING)
-    pose[:, FREE_BONES.index("upperarm01.L"), 0] = torch.as_tensor(-0.9 * np.sin(np.linspace(0, np.pi, T)),
-                                                                   dtype=torch.float32)
-    pose[:, FREE_BONES.index("lowerarm01.L"), 0] = 0.5
+    pose[:, FREE_BONES.index("upperarm01.L"), 0] = torch.as_tensor(upper, dtype=torch.float32)
+    pose[:, FREE_BONES.index("lowerarm01.L"), 0] = lower
     with torch.no_grad():
         uv = cam.project(body.forward(pose, torch.full((1, 6), 0.5)).keypoints + torch.tensor([0.0, 0.2, 3.2])).numpy()
     kp, conf = np.full((T, 33, 2), np.nan, np.float32), np.zeros((T, 33), np.float32)
@@ -318,7 +304,7 @@ def test_a_depth_correction_changes_its_frames_and_blends_at_the_edges(body):
     from mosculp.body import fit as F
     from mosculp.config import FitConfig
     T = 24
-    track, kp = _swinging_arm_track(body, T)
+    track, kp = _arm_track(body, -0.9 * np.sin(np.linspace(0, np.pi, T)), 0.5)     # forwards and back
     cfg = FitConfig(device="cpu", stage1_iters=40, stage2_iters=30, limb_depth="continuity")
     plain = F.fit_body(track, cfg, body=body)
     fixed = F.fit_body(track, dataclasses_replace(cfg, depth_corrections=(("arm.L", 8, 15, "upper"),)), body=body)
