@@ -131,6 +131,11 @@ def _rays(ang: np.ndarray) -> np.ndarray:
 _GAUGE = 0.01          # weight of the reference rotation's pull to zero, working px per (focal px x radian)
 
 
+def _focal(lf: np.ndarray) -> np.ndarray:
+    """(T,) log focal lengths -> px; a trial step of the solver far out (e^30 px) stays finite."""
+    return np.exp(np.clip(lf, -30.0, 30.0))
+
+
 class _Problem:
     """The bundle adjustment's unknowns and residuals.
 
@@ -168,7 +173,7 @@ class _Problem:
         R = Rotation.from_rotvec(rv).as_matrix()
         X = (R[self.frame] @ _rays(ang)[self.track][:, :, None])[:, :, 0]
         z = np.maximum(X[:, 2], 1e-6)
-        return np.exp(lf)[self.frame, None] * X[:, :2] / z[:, None] + self.c
+        return _focal(lf)[self.frame, None] * X[:, :2] / z[:, None] + self.c
 
     def residuals(self, x) -> np.ndarray:
         rv, lf, _ = self.unpack(x)
@@ -199,7 +204,7 @@ class _Problem:
         Rm = R[self.frame]
         X = (Rm @ d[:, :, None])[:, :, 0]
         z = np.maximum(X[:, 2], 1e-6)
-        f = np.exp(lf)[self.frame] / self.unit
+        f = _focal(lf)[self.frame] / self.unit
         # d residual / d ray (M, 2, 3): rows (f/z) R[k] - (f X_k / z^2) R[2], written out (stacked 3x3
         # matmuls are slow in numpy)
         g = (f / z)[:, None, None]
@@ -302,4 +307,4 @@ def bundle_adjust(tracks: FeatureTracks, R0: np.ndarray, f0: np.ndarray, ref: in
         res = np.linalg.norm(full.project(full.pack(rv, lf, ang)) - xy, axis=1)
         use = res / unit < max(3.0, 4.0 * float(np.median(res[use])) / unit)
     R = Rotation.from_rotvec(rv).as_matrix()
-    return Adjusted(R @ R[ref].T, np.exp(lf), res, frame, nfev)
+    return Adjusted(R @ R[ref].T, _focal(lf), res, frame, nfev)
