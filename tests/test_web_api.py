@@ -216,6 +216,39 @@ def test_corrections_rerun_from_the_hmm(finished):
     assert (server.data / "jobs" / jid / "work" / "detections.npz").stat().st_mtime_ns == det_mtime
 
 
+def test_depth_flips_refit_from_the_fit(finished):
+    """Issue 22 point 4 (the API): the 3D window's data lists each limb's unsure stretches; a
+    flip is stored with the job (bad ones refused), and Refit re-runs from the fit on: the
+    detections and the track are reused, the fit's record says which frames were flipped."""
+    server, job = finished
+    jid = job["id"]
+    wait_for(f"{server.url}/api/jobs/{jid}", lambda j: j["status"] == "done")
+    work = server.data / "jobs" / jid / "work"
+    r = get(server, f"/api/jobs/{jid}/depth")
+    assert r.status_code == 200
+    d = r.json()
+    assert set(d["unsure"]) == {"arm.L", "arm.R", "leg.L", "leg.R"} and d["depth_corrections"] == []
+    for stretches in d["unsure"].values():
+        assert all(0 <= a <= b < SPAN for a, b in stretches)
+    for bad in ({"limb": "arm.X", "frames": [1, 2]}, {"limb": "arm.L", "frames": [4, 2]},
+                {"limb": "arm.L", "frames": [2, SPAN]}, {"limb": "arm.L", "frames": [1, 2], "segment": "middle"},
+                {"limb": "arm.L", "frames": ["1", 2]}):
+        r = requests.post(f"{server.url}/api/jobs/{jid}/depth", json=bad, timeout=30)
+        assert r.status_code == 400, (bad, r.text)
+    r = requests.post(f"{server.url}/api/jobs/{jid}/depth", json={"limb": "arm.L", "frames": [3, 7]}, timeout=30)
+    assert r.status_code == 200 and r.json()["depth_corrections"] == [{"limb": "arm.L", "frames": [3, 7],
+                                                                      "segment": "upper"}]
+    det, keys = (work / "detections.npz").stat().st_mtime_ns, (work / "keypoints.npz").stat().st_mtime_ns
+    r = requests.post(f"{server.url}/api/jobs/{jid}/refit", timeout=30)
+    assert r.status_code == 200 and r.json()["status"] == "queued"
+    after = wait_for(f"{server.url}/api/jobs/{jid}", lambda j: j["status"] == "done")
+    assert all(after["stages"][s]["state"] == "done" for s in ("track", "fit", "sculpt", "render"))
+    fit = json.loads((work / "fit.json").read_text())
+    assert fit["stage1"]["limb_depth"]["arm.L"]["corrected"] == [3, 4, 5, 6, 7]
+    assert (work / "detections.npz").stat().st_mtime_ns == det and (work / "keypoints.npz").stat().st_mtime_ns == keys
+    assert get(server, f"/api/jobs/{jid}/depth").json()["depth_corrections"][0]["frames"] == [3, 7]
+
+
 @pytest.fixture
 def small_limit(tmp_path):
     """A server refusing uploads over 1 MB."""

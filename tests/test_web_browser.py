@@ -370,6 +370,46 @@ def test_wrong_job_preview_is_dropped(app):
     pg.close()
 
 
+def test_limb_depth_flip(app):
+    """Issue 22 point 4: the 3D window lists the fit's unsure stretches per limb; a stretch picked
+    fills the flip form, Flip stores the flip with the job, Refit re-runs the job and the fit's
+    record has the flipped frames (that the track is reused is test_web_api's: this job is a copy,
+    whose video path, and so its track's key, is new)."""
+    import json
+
+    from mosculp.web.jobs import JobStore
+    pg = app.pg
+    jid = copy_job(app, app.jobs["dance"], "dance_depth.mp4")
+    pg.reload()
+    pg.locator(f"#job-list tr[data-job='{jid}']").wait_for(timeout=30000)
+    pg.select_option("#jobs", jid)
+    pg.wait_for_function("document.querySelectorAll('#unsure tbody tr').length === 4", timeout=60000)
+    assert pg.is_disabled("#refit") and pg.inner_text("#flips") == "none"
+    runs = pg.locator("#unsure a.unsure-run")
+    if runs.count():                                  # a stretch picked fills the form
+        runs.first.click()
+        assert pg.input_value("#flip-limb") == runs.first.get_attribute("data-limb")
+        assert pg.input_value("#flip-from") == runs.first.get_attribute("data-from")
+    pg.select_option("#flip-limb", "arm.L")
+    pg.fill("#flip-from", "1")
+    pg.fill("#flip-to", "2")
+    pg.click("#flip")
+    pg.wait_for_function("document.querySelector('#flips').textContent.includes('left arm')"
+                         " || !document.querySelector('#error').hidden", timeout=30000)
+    assert "1-2" in pg.inner_text("#flips") and not pg.is_disabled("#refit"), pg.inner_text("#error")
+    work = JobStore(app.server.data).workdir(jid)
+    app.shot("limb_depth_flip.png", pg.locator("#view3d"))
+    pg.click("#refit")
+    pg.wait_for_selector("#job-status[data-status=queued], #job-status[data-status=running]", state="attached",
+                         timeout=30000)
+    wait_job(pg)
+    fit = json.loads((work / "fit.json").read_text())
+    assert fit["stage1"]["limb_depth"]["arm.L"]["corrected"] == [1, 2]
+    pg.wait_for_function("document.querySelector('#flips').textContent.includes('1-2')", timeout=60000)
+    app.shot("limb_depth_refitted.png", pg.locator("#view3d"))
+    assert app.errors == [], app.errors
+
+
 def test_done_keeps_the_old_results(app):
     pg = app.pg
     jid = app.jobs["dance"]

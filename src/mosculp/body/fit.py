@@ -580,7 +580,7 @@ def _limb_depth(p: _Problem, cfg: FitConfig, track: Track, s1: _Stage1,
     with torch.no_grad():
         X = (p.body.forward(new, ph).keypoints + trans[:, None]).cpu().numpy()
     rec = {c: {"states": v["states"].tolist(), "margins": np.round(v["margins"], 3).tolist(),
-               "corrected": np.nonzero(v["corrected"])[0].tolist()} for c, v in chosen.items()}
+               "corrected": idx[v["corrected"]].tolist()} for c, v in chosen.items()}
     stats = dict(s1.stats, limb_depth={"cues": cfg.limb_depth, "seconds": time.perf_counter() - t0,
                                        "frames": idx.tolist(), **rec})
     return dataclasses.replace(s1, x=x, X=X, stats=stats)

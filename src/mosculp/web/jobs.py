@@ -309,13 +309,22 @@ class Worker:
             StageBoard(self.store, job).finish("done")
 
 
+def fit_corrections(options: dict) -> tuple | None:
+    """A job's options -> ``FitConfig.depth_corrections`` (video frames: the span's start added to
+    the flips' frames, which are 0-based within it), None without flips."""
+    start = int(options.get("start", 0))
+    flips = options.get("depth_corrections") or []
+    return tuple((f["limb"], start + int(f["frames"][0]), start + int(f["frames"][1]), f["segment"])
+                 for f in flips) or None
+
+
 def job_config(job: Job, config: ServeConfig) -> RunConfig:
     """The job's settings: the library's defaults, its frame span and the server's device and size."""
     o = job.options
     base = RunConfig()
     return base.replace(
         track=dataclasses.replace(base.track, start=int(o.get("start", 0)), end=o.get("end")),
-        fit=dataclasses.replace(base.fit, device=config.device),
+        fit=dataclasses.replace(base.fit, device=config.device, depth_corrections=fit_corrections(o)),
         sculpt=dataclasses.replace(base.sculpt, formats=("stl", "3mf", "glb")),
         render=dataclasses.replace(base.render, size=config.render_size, device=config.device,
                                    turntable_size=min(base.render.turntable_size, config.render_size)))

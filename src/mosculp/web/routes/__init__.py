@@ -6,13 +6,14 @@
 - :mod:`.files`: the downloads;
 - :mod:`.keypoints`: the keypoint window's data (keypoints, frame images);
 - :mod:`.corrections`: the keypoint window's edits (corrections, Done);
-- :mod:`.rendering`: the rendering window (style, preview).
+- :mod:`.rendering`: the rendering window (style, preview);
+- :mod:`.depth`: the 3D window's limb depth (unsure stretches, flips, refit).
 """
 from __future__ import annotations
 
-from . import corrections, files, jobs, keypoints, pages, rendering, uploads
+from . import corrections, depth, files, jobs, keypoints, pages, rendering, uploads
 
 ROUTERS = (pages.router, jobs.router, uploads.router, files.router, keypoints.router, corrections.router,
-           rendering.router)
+           rendering.router, depth.router)
 
 __all__ = ["ROUTERS"]

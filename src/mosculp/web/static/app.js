@@ -235,6 +235,7 @@ function onJob(job) {
   if (trackDone && !state.kpLoading && (!state.kp || state.kp.hmm_runs !== job.hmm_runs)) loadKeypoints();
   if (job.status === "done" && (first || prevStatus !== "done")) {
     loadStyle();
+    loadDepth().catch((e) => showError(e.message));
     if (viewer) viewer.show(job.id, current3d());
   }
 }
@@ -503,6 +504,47 @@ document.querySelectorAll("input[name=show3d]").forEach((r) =>
   r.addEventListener("change", () => { if (state.job && viewer) viewer.show(state.job.id, current3d()); }));
 $("play").addEventListener("click", () => { if (viewer) $("play").textContent = viewer.togglePlay() ? "Pause" : "Play"; });
 $("body-time").addEventListener("input", () => { if (viewer) viewer.seek(Number($("body-time").value) / 1000); });
+
+// limb depth: the fit's unsure stretches and the user's flips (issue 22)
+const LIMB_NAMES = { "arm.L": "left arm", "arm.R": "right arm", "leg.L": "left leg", "leg.R": "right leg" };
+async function loadDepth() {
+  if (!state.job || state.job.status !== "done") return;
+  const d = await (await api(`/api/jobs/${state.job.id}/depth`)).json();
+  const body = $("unsure").querySelector("tbody");
+  body.innerHTML = Object.entries(d.unsure).map(([c, runs]) =>
+    `<tr data-limb="${esc(c)}"><td>${esc(LIMB_NAMES[c] || c)}</td><td>${runs.length ? runs.map(([a, b]) =>
+      `<a href="#" class="unsure-run" data-limb="${esc(c)}" data-from="${a}" data-to="${b}">${a === b ? a : `${a}-${b}`}</a>`).join(", ")
+      : "none"}</td></tr>`).join("");
+  drawFlips(d.depth_corrections);
+  const last = Math.max(0, (state.job.options.frames || 1) - 1);
+  for (const id of ["flip-from", "flip-to"]) $(id).max = last;
+  $("flip").disabled = false;
+}
+function drawFlips(flips) {
+  $("flips").textContent = flips.length ? flips.map((f) =>
+    `${LIMB_NAMES[f.limb] || f.limb} (${f.segment === "upper" ? "elbow / knee" : "hand / foot"}) ${f.frames[0]}-${f.frames[1]}`).join("; ") : "none";
+  $("refit").disabled = !flips.length;
+}
+$("unsure").addEventListener("click", (ev) => {
+  const a = ev.target.closest(".unsure-run");
+  if (!a) return;
+  ev.preventDefault();
+  $("flip-limb").value = a.dataset.limb; $("flip-from").value = a.dataset.from; $("flip-to").value = a.dataset.to;
+});
+$("flip").addEventListener("click", async () => {
+  try {
+    const r = await (await postJson(`/api/jobs/${state.job.id}/depth`, { limb: $("flip-limb").value,
+      segment: $("flip-segment").value, frames: [Number($("flip-from").value), Number($("flip-to").value)] })).json();
+    drawFlips(r.depth_corrections);
+  } catch (e) { showError(e.message); }
+});
+$("refit").addEventListener("click", async () => {
+  try {
+    $("refit").disabled = true; $("flip").disabled = true;
+    await api(`/api/jobs/${state.job.id}/refit`, { method: "POST" });
+    openJob(state.job.id, true);
+  } catch (e) { showError(e.message); }
+});
 
 // ---------------------------------------------------------------- rendering window
 async function loadStyle() {
