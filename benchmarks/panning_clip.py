@@ -130,12 +130,16 @@ def check(wd: Path, clip: str) -> list[tuple[str, bool | None, str]]:
     Hs = frame_homographies(fit, (vw, vh))
     masks = lambda t: det.person_mask(t + fit.start - det.start, size=(vw, vh))  # noqa: E731
     e = klt_drift(clip, int(track.get("start", fit.start)), masks, Hs, (vw, vh))
-    med = float(np.median(e)) if len(e) else float("nan")
-    rows.append(("sticks to the track", med <= MAX_DRIFT_PX,
-                 f"background drift under the recovered cameras: median {med:.2f} px, p95 "
-                 f"{np.percentile(e, 95) if len(e) else float('nan'):.2f} px over {len(e)} point-frames "
-                 f"(bar median <= {MAX_DRIFT_PX:g})"))
+    rows.append(drift_row("sticks to the track", "background drift under the recovered cameras", e))
     return rows
+
+
+def drift_row(name: str, what: str, e: np.ndarray, where: str = "") -> tuple[str, bool, str]:
+    """A check row of point drifts ``e`` (px): passes when their median is at most MAX_DRIFT_PX."""
+    med = float(np.median(e)) if len(e) else float("nan")
+    p95 = float(np.percentile(e, 95)) if len(e) else float("nan")
+    return (name, med <= MAX_DRIFT_PX, f"{what}: median {med:.2f} px, p95 {p95:.2f} px over {len(e)} point-frames"
+            f"{where} (bar median <= {MAX_DRIFT_PX:g})")
 
 
 def main() -> int:

@@ -29,8 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).parent))
+from panning_clip import drift_row  # noqa: E402
+
 SIZE_W = 1280
-MAX_DRIFT_PX = 3.0
 L_HIP, R_HIP = 11, 12                     # COCO-23
 ANCHORS = 4
 
@@ -238,11 +240,7 @@ def checks(rows, ctx, min_travel: float | None, max_travel: float | None):
     R, t, floor, K = ctx["R"], ctx["t"], ctx["floor"], ctx["K"]
     fl = follow_from_anchors(ctx["frames"], ctx["regions"], ctx["bg"])
     e = floor_drift(fl, K, R, t, floor)
-    med = float(np.median(e)) if len(e) else float("nan")
-    rows.append(("floor drift", med <= MAX_DRIFT_PX,
-                 f"floor corners from {ANCHORS} anchors vs the poses: median {med:.2f} px, p95 "
-                 f"{np.percentile(e, 95) if len(e) else float('nan'):.2f} px over {len(e)} point-frames at "
-                 f"{SIZE_W} px (bar median <= {MAX_DRIFT_PX:g})"))
+    rows.append(drift_row("floor drift", f"floor corners from {ANCHORS} anchors vs the poses", e, f" at {SIZE_W} px"))
     other = ctx["bg"] & ~ctx["regions"]
     e2 = triangulated_drift(follow_from_anchors(ctx["frames"], other, ctx["bg"]), K, R, t)
     fin = e2[np.isfinite(e2)]

@@ -40,10 +40,12 @@ def _nearest(people: list[PersonDetection], last: PersonROI) -> PersonDetection 
     return best if best_d < 1.0 else None
 
 
-def tracked_landmarks(bp: BlazePose, frame: np.ndarray, roi: PersonROI, cfg: DetectorConfig) -> dict | None:
-    """The landmark model on ``roi`` (:meth:`BlazePose.landmarks`); None below the tracking score."""
+def tracked_landmarks(bp: BlazePose, frame: np.ndarray, roi: PersonROI, cfg: DetectorConfig,
+                      min_score: float | None = None) -> dict | None:
+    """The landmark model on ``roi`` (:meth:`BlazePose.landmarks`); None below ``min_score``
+    (default: the tracking score)."""
     out = bp.landmarks(frame, roi)
-    return out if out["score"] >= cfg.min_tracking_score else None
+    return out if out["score"] >= (cfg.min_tracking_score if min_score is None else min_score) else None
 
 
 def frame_spin(roi: PersonROI, before: PersonROI) -> float:
@@ -115,10 +117,7 @@ def _landmarks_of_pick(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, la
     if not people:
         return None
     pick = _pick(people, cfg.person) if last is None else _nearest(people, last)
-    if pick is None:
-        return None
-    out = bp.landmarks(frame, bp.roi_from_detection(pick))
-    return out if out["score"] >= (cfg.min_tracking_score if min_score is None else min_score) else None
+    return None if pick is None else tracked_landmarks(bp, frame, bp.roi_from_detection(pick), cfg, min_score)
 
 
 def find_person(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: PersonROI | None,
