@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from mosculp.render.composite import front_mrf, iou, refine_depth
+from mosculp.render.composite import front_mrf, iou, masked_median, refine_depth
 from mosculp.render.gl import LightRig, Renderer
 from mosculp.render.materials import MATERIALS
 from mosculp.sculpture.mesh import Mesh
@@ -59,6 +59,23 @@ def test_accumulated_draws_equal_one_render(renderer):
     assert (one.part == acc.part).mean() > 0.999
     both = np.isfinite(one.depth)
     assert np.abs(one.depth[both] - acc.depth[both]).max() < 1e-4
+
+
+def test_masked_median_equals_numpys_nanmedian():
+    """The plate's compiled median against nanmedian over the masked frames: odd and even counts,
+    pixels no frame frees (nan), uint8 and float frames."""
+    import warnings
+    rng = np.random.default_rng(3)
+    for frames in (rng.integers(0, 256, (9, 17, 23, 3), dtype=np.uint8), rng.random((8, 17, 23, 3), np.float32)):
+        free = rng.random(frames.shape[:3]) < 0.5
+        free[:, 0, 0] = False
+        free[:, 1, 1] = True
+        got = masked_median(frames, free)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            want = np.nanmedian(np.where(free[..., None], frames.astype(np.float32), np.nan), axis=0)
+        assert np.array_equal(np.isnan(got), np.isnan(want)) and np.isnan(got[0, 0]).all()
+        assert np.nanmax(np.abs(got - want)) <= 1e-6
 
 
 def test_refined_depth_follows_the_mask_within_reach():

@@ -144,7 +144,12 @@ def load_anny(device: str | torch.device = "cpu", dtype: torch.dtype = torch.flo
     try:
         with _quiet(1, 2):
             import anny
+            import anny.paths
             from importlib.metadata import version
+            # anny reads $ANNY_CACHE_DIR when it is first imported, which may have happened before
+            # cache_dir() set it (Body imports anny first): without this a first run built a second
+            # 790 MB cache in ~/.cache/anny, 124 s on taiji
+            anny.paths.set_anny_cache_path(d)
             if version("anny") != ANNY_VERSION:
                 raise SetupError(f"mosculp needs anny=={ANNY_VERSION}, found {version('anny')}; run: bash install.sh")
             m = anny.Anny()

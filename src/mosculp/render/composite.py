@@ -182,12 +182,7 @@ def background_plate(frames: np.ndarray, masks: np.ndarray, dilate_px: int = 9,
     free = np.stack([~cv2.dilate(m.astype(np.uint8), k).astype(bool) for m in masks])      # (N, H, W)
     if seen is not None:
         free &= seen
-    data = np.where(free[..., None], frames.astype(np.float32), np.nan)
-    with np.errstate(all="ignore"):
-        import warnings
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            plate = np.nanmedian(data, axis=0)
+    plate = masked_median(frames, free)
     hole = ~free.any(0) if seen is None else ~free.any(0) & seen.any(0)
     plate = np.where(np.isfinite(plate), plate, 0).astype(np.uint8 if frames.dtype == np.uint8 else np.float32)
     if hole.any():
@@ -195,6 +190,63 @@ def background_plate(frames: np.ndarray, masks: np.ndarray, dilate_px: int = 9,
         u8 = cv2.inpaint(np.ascontiguousarray(u8), hole.astype(np.uint8) * 255, 5, cv2.INPAINT_TELEA)
         plate = u8 if frames.dtype == np.uint8 else u8.astype(np.float32) / 255
     return plate
+
+
+def masked_median(frames: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """(N, H, W, C) frames and (N, H, W) bool -> (H, W, C) float32: per pixel and channel the
+    median of the frames where ``free`` holds (the mean of the two middle values for an even
+    count; nan where no frame is free): ``np.nanmedian`` over the masked frames, which took 11 s
+    of the still's 30 on 40 frames of 720p through numpy's masked sort; a compiled kernel when
+    numba is there (same values)."""
+    frames = np.ascontiguousarray(frames)
+    free = np.ascontiguousarray(free, dtype=bool)
+    try:
+        kernel = _median_kernel()
+    except ImportError:                                                 # pragma: no cover - numba is a dependency
+        data = np.where(free[..., None], frames.astype(np.float32), np.nan)
+        with np.errstate(all="ignore"):
+            import warnings
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                return np.nanmedian(data, axis=0).astype(np.float32)
+    return kernel(frames, free)
+
+
+_MEDIAN_KERNEL = None
+
+
+def _median_kernel():
+    global _MEDIAN_KERNEL
+    if _MEDIAN_KERNEL is None:
+        import numba
+
+        @numba.njit(parallel=True, cache=True, nogil=True)
+        def kernel(frames, free):                                       # pragma: no cover - compiled
+            N, H, W, C = frames.shape
+            out = np.empty((H, W, C), np.float32)
+            for y in numba.prange(H):
+                buf = np.empty(N, np.float32)
+                for x in range(W):
+                    for c in range(C):
+                        n = 0
+                        for i in range(N):
+                            if free[i, y, x]:
+                                v = np.float32(frames[i, y, x, c])
+                                j = n                                   # insertion sort: N is at most tens
+                                while j > 0 and buf[j - 1] > v:
+                                    buf[j] = buf[j - 1]
+                                    j -= 1
+                                buf[j] = v
+                                n += 1
+                        if n == 0:
+                            out[y, x, c] = np.nan
+                        elif n % 2:
+                            out[y, x, c] = buf[n // 2]
+                        else:
+                            out[y, x, c] = (buf[n // 2 - 1] + buf[n // 2]) / np.float32(2)
+            return out
+        _MEDIAN_KERNEL = kernel
+    return _MEDIAN_KERNEL
 
 
 def vertex_colours_from_image(P_cam: np.ndarray, K: np.ndarray, image: np.ndarray, depth: np.ndarray,
