@@ -102,12 +102,12 @@ def test_estimate_grows_with_the_clip_and_the_render_size():
 def stage_records(wd: WorkDir, frames: int, seconds: dict[str, float], t0: float = 1.7e9) -> None:
     """The records a finished job's stages write, dated as if each took ``seconds[stage]``."""
     import os
-    for p in (wd.track_json, wd.fit_json, wd.sculpture_json, wd.render_json):
+    for p in (wd.track_json, wd.fit_json, wd.sculpture_json, wd.render_json, wd.print_json):
         p.parent.mkdir(parents=True, exist_ok=True)
     sec = {"detect_s": seconds["track"] - seconds["hmm"] - START_S, "hmm_s": seconds["hmm"]}
     wd.track_json.write_text(json.dumps({"frames": frames, "seconds": sec}))
     t = t0
-    for stage, p in zip(STAGES, (wd.track_json, wd.fit_json, wd.sculpture_json, wd.render_json)):
+    for stage, p in zip(STAGES, (wd.track_json, wd.fit_json, wd.sculpture_json, wd.render_json, wd.print_json)):
         t += seconds[stage] if stage != "track" else 0.0
         if not p.exists():
             p.write_text("{}")
@@ -115,7 +115,8 @@ def stage_records(wd: WorkDir, frames: int, seconds: dict[str, float], t0: float
 
 
 def test_estimate_from_the_servers_own_jobs(tmp_path):
-    truth = {"track": (12.0, 0.1), "hmm": (0.5, 0.02), "fit": (20.0, 2.0), "sculpt": (5.0, 1.5), "render": (40.0, 0.5)}
+    truth = {"track": (12.0, 0.1), "hmm": (0.5, 0.02), "fit": (20.0, 2.0), "sculpt": (5.0, 1.5), "render": (40.0, 0.5),
+             "print": (30.0, 0.2)}
     folders = []
     for i, n in enumerate((10, 40, 90)):
         wd = WorkDir(tmp_path / f"job{i}").make()

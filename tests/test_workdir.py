@@ -27,8 +27,8 @@ def test_keys_are_short_and_follow_every_setting(tmp_path):
     b = pipeline.stage_keys(video, RunConfig().replace(render=RenderConfig(keyframes=5)))
     c = pipeline.stage_keys(video, RunConfig().replace(sculpt=SculptConfig(parts="arms")))
     assert all(len(k) == 12 for k in a.values())
-    assert [a[s] == b[s] for s in STAGES] == [True, True, True, False]     # a style: only render
-    assert [a[s] == c[s] for s in STAGES] == [True, True, False, False]    # a span or parts: sculpt on
+    assert [a[s] == b[s] for s in STAGES] == [True, True, True, False, True]    # a style: only render
+    assert [a[s] == c[s] for s in STAGES] == [True, True, False, False, False]  # a span or parts: sculpt on
     assert content_key([1, "x"]) == content_key([1, "x"]) != content_key([1, "y"])
 
 
@@ -38,13 +38,22 @@ def test_mark_done_makes_later_stages_stale_and_invalidate_forgets(tmp_path):
     for s in STAGES:
         wd.mark_done(s, f"k{s}")
     assert wd.record() == {s: f"k{s}" for s in STAGES}
+    wd.mark_done("render", "restyled")                   # a restyle keeps the print (made from the sculpture)
+    assert wd.record() == {**{s: f"k{s}" for s in STAGES}, "render": "restyled"}
+    wd.mark_ready("still", wd.output("still"))
+    wd.mark_ready("print", wd.sculpture_file("stl"))
+    assert wd.ready() == {"still": "render/still.png", "print": "sculpture/sculpture.stl"}
+    wd.mark_started("render")                            # the still is being redrawn: not ready, the print stays
+    assert wd.ready() == {"print": "sculpture/sculpture.stl"} and "render" not in wd.record()
+    wd.mark_done("sculpt", "resculpted")                 # a new sculpture: render and print are stale
+    assert wd.record() == {"track": "ktrack", "fit": "kfit", "sculpt": "resculpted"} and wd.ready() == {}
     wd.mark_done("fit", "new")
     assert wd.record() == {"track": "ktrack", "fit": "new"}
     assert wd.up_to_date("fit", "new") and not wd.up_to_date("fit", "kfit") and not wd.up_to_date("sculpt", "ksculpt")
     wd.invalidate(after="track")
     assert wd.record() == {"track": "ktrack"}
     rec = json.loads(wd.record_path.read_text())
-    assert rec["version"] == RECORD_VERSION and len(wd.record_path.read_text()) < 200
+    assert rec["version"] == RECORD_VERSION and len(wd.record_path.read_text()) < 250
 
 
 def test_a_record_from_an_older_mosculp_is_not_trusted(tmp_path):

@@ -289,7 +289,8 @@ def _run(args) -> int:
     times = run(args.video, wd, config_from(args), progress=not args.quiet,
                 log=(lambda m: None) if args.quiet else print)
     _report_render(wd)
-    pr = wd.load_json(wd.sculpture_json)["print"]
+    from .stages.sculpt import SculptResult
+    pr = SculptResult.load(wd.sculpture_json).stats["print"]
     print(f"printable: {wd.sculpture_file('stl')} ({pr['longest_side_mm']:.0f} mm, "
           f"{'watertight' if pr['watertight'] else 'NOT watertight'}); stages run: "
           + (", ".join(f"{k} {v:.0f} s" for k, v in times.items()) or "none (all up to date)"))

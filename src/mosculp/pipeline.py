@@ -1,4 +1,6 @@
-"""The whole job: the four stages in order, each skipped when it is up to date.
+"""The whole job: the five stages in order, each skipped when it is up to date: track, fit,
+sculpt, render (the still first, then the growing video, the scene and the turntable), print
+(the print and viewing files last: nothing a picture needs waits for them).
 
 Each stage reads the previous stage's artifact from the work folder and writes its own
 (:class:`~mosculp.workdir.WorkDir` names them all). A stage is up to date when its artifact
@@ -21,7 +23,7 @@ import numpy as np
 
 from .config import FitConfig, RunConfig, TrackConfig
 from .progress import Progress, as_progress
-from .workdir import STAGES, WorkDir, as_workdir, content_key
+from .workdir import STAGES, WorkDir, as_workdir, content_key, upstream
 
 __all__ = ["STAGES", "StageEvent", "stage_keys", "up_to_date", "run_stage", "stage_events", "run", "track", "fit"]
 
@@ -42,13 +44,14 @@ def stage_keys(video, config: RunConfig) -> dict[str, str]:
     keys["fit"] = content_key([keys["track"], config.fit])
     keys["sculpt"] = content_key([keys["fit"], config.sculpt])
     keys["render"] = content_key([keys["sculpt"], config.render])
+    keys["print"] = content_key([keys["sculpt"], "print"])          # (config.sculpt holds its settings)
     return keys
 
 
 def up_to_date(video, workdir, stage: str, config: RunConfig | None = None) -> bool:
     """Whether ``stage`` and every stage before it have artifacts made from these inputs and settings."""
     wd, keys = as_workdir(workdir), stage_keys(video, config or RunConfig())
-    return all(wd.up_to_date(s, keys[s]) for s in STAGES[:STAGES.index(stage) + 1])
+    return all(wd.up_to_date(s, keys[s]) for s in upstream(stage))
 
 
 def _run_one(stage: str, video, wd: WorkDir, config: RunConfig, progress: Progress):
@@ -63,7 +66,9 @@ def _run_one(stage: str, video, wd: WorkDir, config: RunConfig, progress: Progre
     if stage == "fit":
         return fit_stage.run(wd, config.fit, progress)
     if stage == "sculpt":
-        return sculpt_stage.run(wd, config.sculpt, progress)
+        return sculpt_stage.solid(wd, config.sculpt, progress)
+    if stage == "print":
+        return sculpt_stage.printed(wd, config.sculpt, progress)
     return render_stage.run(wd, config.render, progress)
 
 
@@ -76,6 +81,7 @@ def run_stage(stage: str, video, workdir, config: RunConfig | None = None, progr
         return StageEvent(stage, "cached")
     key = stage_keys(video, config)[stage]
     t0 = time.perf_counter()
+    wd.make().mark_started(stage)
     result = _run_one(stage, video, wd.make(), config, as_progress(progress))
     wd.mark_done(stage, key)
     return StageEvent(stage, "done", time.perf_counter() - t0, result)

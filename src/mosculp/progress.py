@@ -1,7 +1,8 @@
 """How a stage tells its caller how far it is.
 
 A stage receives a :class:`Progress` and calls ``progress.phase(name, total)`` when a phase
-begins, then ``progress(done)`` as it goes, then ``progress.close()``. What happens with those
+begins, then ``progress(done)`` as it goes, then ``progress.close()``; ``progress.ready(name,
+path)`` when one of its results is written (the still before the growing video). What happens with those
 calls is the caller's choice: a tqdm bar per phase on stderr (:class:`BarProgress`, the command
 line), a callback ``fn(stage, phase, done, total)`` (:class:`CallbackProgress`, the web app), or
 nothing (:class:`NullProgress`). The pipeline sets ``stage`` before it runs each stage, so the
@@ -28,6 +29,8 @@ class Progress(Protocol):
 
     def close(self) -> None: ...
 
+    def ready(self, name: str, path) -> None: ...
+
 
 class NullProgress:
     """Reports nothing."""
@@ -42,6 +45,9 @@ class NullProgress:
         pass
 
     def close(self) -> None:
+        pass
+
+    def ready(self, name: str, path) -> None:
         pass
 
 
@@ -60,6 +66,10 @@ class CallbackProgress(NullProgress):
 
     def __call__(self, done: int) -> None:
         self.fn(self.stage, self.name, min(done, self.total), self.total)
+
+    def ready(self, name: str, path) -> None:
+        """Phase ``ready: NAME`` with nothing to count: the web app lists the file once it sees it."""
+        self.fn(self.stage, f"ready: {name}", 0, 0)
 
 
 def unit_of(phase: str) -> str:
@@ -94,6 +104,11 @@ class BarProgress(NullProgress):
             self._bar.close()
             self._bar = None
 
+    def ready(self, name: str, path) -> None:
+        """A line on stderr: the file is there to open while the rest runs."""
+        self.close()
+        print(f"mosculp: ready: {path}", file=sys.stderr, flush=True)
+
 
 def as_progress(progress) -> Progress:
     """A :class:`Progress` from what callers pass: True (bars), False/None (nothing), a callable
@@ -103,6 +118,8 @@ def as_progress(progress) -> Progress:
     if progress is None or progress is False:
         return NullProgress()
     if hasattr(progress, "phase") and hasattr(progress, "close"):
+        if not hasattr(progress, "ready"):                     # an older caller's object: results unannounced
+            progress.ready = lambda name, path: None
         return progress
     if callable(progress):
         return CallbackProgress(progress)

@@ -18,11 +18,27 @@ from pathlib import Path
 
 from .errors import MosculpError
 
-STAGES = ("track", "fit", "sculpt", "render")
+#: the stages in the order a run makes them: the still and the videos before the print files
+STAGES = ("track", "fit", "sculpt", "render", "print")
+#: the stage each one is made from (render and print both from the sculpture, so a restyle keeps the print)
+MADE_FROM = {"track": None, "fit": "track", "sculpt": "fit", "render": "sculpt", "print": "sculpt"}
 RECORD_VERSION = 2
 # what to run to make each stage's artifact (for the "not found" message)
 _MAKE = {"track": "mosculp track VIDEO -o {wd}", "fit": "mosculp fit {wd}", "sculpt": "mosculp sculpt {wd}",
-         "render": "mosculp render {wd}"}
+         "render": "mosculp render {wd}", "print": "mosculp sculpt {wd}"}
+
+
+def upstream(stage: str) -> tuple[str, ...]:
+    """``stage`` and every stage it is made from, first to last (render: track, fit, sculpt, render)."""
+    chain = [stage]
+    while MADE_FROM[chain[-1]] is not None:
+        chain.append(MADE_FROM[chain[-1]])
+    return tuple(reversed(chain))
+
+
+def downstream(stage: str) -> tuple[str, ...]:
+    """The stages made, directly or not, from ``stage`` (not itself), in :data:`STAGES` order."""
+    return tuple(s for s in STAGES if s != stage and stage in upstream(s))
 
 
 def content_key(obj) -> str:
@@ -141,6 +157,16 @@ class WorkDir:
         return self.sculpture_dir / f"sculpture.{fmt}"
 
     @property
+    def solid(self) -> Path:
+        """The sculpture's solid (voxel occupancy, its grid and surface): what the print stage reads."""
+        return self.sculpture_dir / "solid.npz"
+
+    @property
+    def print_json(self) -> Path:
+        """The print stage's summary: checks of the written print files, bed, orientation, files."""
+        return self.sculpture_dir / "print.json"
+
+    @property
     def collection_glb(self) -> Path:
         """The "collection of humans": bodies along the sweep."""
         return self.sculpture_dir / "collection.glb"
@@ -187,8 +213,8 @@ class WorkDir:
 
     def artifact(self, stage: str) -> Path:
         """The file whose presence marks ``stage`` finished."""
-        return {"track": self.keypoints, "fit": self.body, "sculpt": self.sculpture_json,
-                "render": self.render_json}[stage]
+        return {"track": self.keypoints, "fit": self.body, "sculpt": self.solid,
+                "render": self.render_json, "print": self.print_json}[stage]
 
     def require(self, stage: str) -> Path:
         """``stage``'s artifact, or a one-line :class:`MosculpError` saying what to run first."""
@@ -257,26 +283,64 @@ class WorkDir:
             return True
         return rec is not None and (not isinstance(rec, dict) or rec.get("version") != RECORD_VERSION)
 
-    def _write_record(self, stages: dict[str, str]) -> None:
+    def ready(self) -> dict[str, str]:
+        """``{output name: file relative to the folder}`` of the results a run has finished so far,
+        in the order they were made (a stage's results are listed as each is written, before the
+        stage ends: the still before the growing video)."""
+        p = self.record_path
+        try:
+            rec = json.loads(p.read_text()) if p.exists() else {}
+        except ValueError:
+            return {}
+        return dict(rec.get("ready", {})) if isinstance(rec, dict) and rec.get("version") == RECORD_VERSION else {}
+
+    def mark_ready(self, name: str, path: Path) -> None:
+        """Record the result ``name`` (a file in the folder) as finished (:meth:`ready`)."""
+        ready = self.ready()
+        ready.pop(name, None)
+        ready[name] = Path(path).relative_to(self.root).as_posix()
+        self._write_record(self.record(), ready)
+
+    def _write_record(self, stages: dict[str, str], ready: dict[str, str] | None = None) -> None:
         self.make()
+        ready = self.ready() if ready is None else ready
         tmp = self.record_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps({"version": RECORD_VERSION, "stages": stages}, indent=1))
+        tmp.write_text(json.dumps({"version": RECORD_VERSION, "stages": stages, "ready": ready}, indent=1))
         tmp.replace(self.record_path)
 
     def up_to_date(self, stage: str, key: str) -> bool:
         """Whether ``stage``'s artifact exists and was made from inputs with this key."""
         return self.record().get(stage) == key and self.artifact(stage).exists()
 
+    def mark_started(self, stage: str) -> None:
+        """``stage`` runs again: it and the stages made from it are no longer done, and their
+        results no longer ready."""
+        gone = {stage, *downstream(stage)}
+        stages = {s: k for s, k in self.record().items() if s not in gone}
+        ready = {n: p for n, p in self.ready().items() if _stage_of_output(n) not in gone}
+        self._write_record(stages, ready)
+
     def mark_done(self, stage: str, key: str) -> None:
-        """Record ``stage`` as made from ``key``; every later stage becomes stale."""
-        rec = {s: k for s, k in self.record().items() if STAGES.index(s) < STAGES.index(stage)}
+        """Record ``stage`` as made from ``key``; the stages made from it become stale."""
+        gone = downstream(stage)
+        rec = {s: k for s, k in self.record().items() if s not in gone}
         rec[stage] = key
-        self._write_record(rec)
+        self._write_record(rec, {n: p for n, p in self.ready().items() if _stage_of_output(n) not in gone})
 
     def invalidate(self, after: str | None = None) -> None:
-        """Forget the stages after ``after`` (all of them when None); their files stay until remade."""
-        keep = STAGES[:STAGES.index(after) + 1] if after else ()
-        self._write_record({s: k for s, k in self.record().items() if s in keep})
+        """Forget the stages made from ``after`` (all of them when None); their files stay until remade."""
+        keep = upstream(after) if after else ()
+        self._write_record({s: k for s, k in self.record().items() if s in keep},
+                           {n: p for n, p in self.ready().items() if _stage_of_output(n) in keep})
+
+
+#: the results :meth:`WorkDir.mark_ready` lists, by the stage that makes them
+OUTPUT_STAGES = {"still": "render", "video": "render", "scene": "render", "turntable": "render",
+                 "print": "print", "view": "print"}
+
+
+def _stage_of_output(name: str) -> str:
+    return OUTPUT_STAGES.get(name, "render")
 
 
 def as_workdir(workdir) -> WorkDir:

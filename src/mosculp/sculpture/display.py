@@ -72,14 +72,15 @@ def _lookup(lab: np.ndarray, q: np.ndarray) -> np.ndarray:
     return out
 
 
-def labelled_display(v: np.ndarray, f: np.ndarray, placed: dict, grid: VoxelGrid) -> tuple[np.ndarray, ...]:
-    """The union's surface ((n, 3) m, (m, 3) faces, outward) and the parts placed on ``grid`` ->
+def labelled_display(v: np.ndarray, f: np.ndarray, lab: np.ndarray, grid: VoxelGrid) -> tuple[np.ndarray, ...]:
+    """The union's surface ((n, 3) m, (m, 3) faces, outward) and the parts' labels on ``grid``
+    (:func:`label_grid`) ->
     the display meshes ((k, 3) m vertices, each part's its own; (l, 3) faces; (l,) index of each
     triangle's part in ``ATOMIC_NAMES``; (k, 3) float32 unit normals of the shared surface).
     Triangles of no part (a base plate) are left out."""
     if len(f) == 0:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0, np.int64), np.zeros((0, 3), np.float32)
-    pid = face_labels(v, f, label_grid(placed, grid), grid)
+    pid = face_labels(v, f, lab, grid)
     normals = vertex_normals(v, f)
     keep = pid >= 0
     f, pid = f[keep], pid[keep]

@@ -91,6 +91,8 @@ def run(workdir: WorkDir, config: RenderConfig = RenderConfig(), progress: Progr
                 prog.phase(f"render: {name}", n or None)
                 outputs[name] = fn(sc, times, prog if n else None)
                 prog.close()
+                wd.mark_ready(name, wd.output(name))
+                prog.ready(name, wd.output(name))
         if "still" in outputs:                                  # the views record their own
             outputs["still"]["sculpture_box"] = int_box(pixel_box(sc.sculpture_hull(), sc.K, sc.wfc), sc.W, sc.H)
             if sc.pano is not None:                             # a turning camera's still is a panorama

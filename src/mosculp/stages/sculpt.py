@@ -1,17 +1,21 @@
-"""The sculpt stage (``mosculp sculpt``): the fitted body in, the motion sculpture's files out.
+"""The sculpt and print stages (``mosculp sculpt`` runs both): the fitted body in, the motion
+sculpture's files out.
 
-Steps: the chosen parts as closed surfaces (:mod:`~mosculp.sculpture.parts`); swept over the
-span and unioned part by part, chunk by chunk in time (:mod:`~mosculp.sculpture.union`);
-merged, cleaned and surfaced (:mod:`~mosculp.sculpture.voxel`); optionally on a base plate,
-turned to need the least support, scaled to the print size (default: the largest that fits the
-printer's bed), placed on the plate (:mod:`~mosculp.sculpture.printer`) and checked
-(:mod:`~mosculp.sculpture.printable`); written (:mod:`~mosculp.sculpture.export`);
-the display meshes: that print surface back in the world frame, each triangle labelled by part
-(:mod:`~mosculp.sculpture.display`); ``sculpture.json`` last. ``docs/sculpture.md`` has the
-phases and what each costs.
+Sculpt (:func:`solid`): the chosen parts as closed surfaces (:mod:`~mosculp.sculpture.parts`);
+swept over the span and unioned part by part, chunk by chunk in time
+(:mod:`~mosculp.sculpture.union`); merged, cleaned and surfaced (:mod:`~mosculp.sculpture.voxel`);
+optionally on a base plate; the display meshes the renderer draws: that surface, each triangle
+labelled by part (:mod:`~mosculp.sculpture.display`); ``sculpture.json`` and ``solid.npz``.
+
+Print (:func:`printed`), which a run makes after the still and the videos: turned to need the
+least support, scaled to the print size (default: the largest that fits the printer's bed),
+simplified once at print scale, placed on the plate (:mod:`~mosculp.sculpture.printer`) and
+checked (:mod:`~mosculp.sculpture.printable`); written (:mod:`~mosculp.sculpture.export`); the
+viewing files: that print surface back in the world frame, labelled by part; ``print.json``.
+``docs/sculpture.md`` has the phases and what each costs.
 
 World frame: the fit's (floor z = 0, Z up, metres). Print files are in millimetres, Z up, on the
-plate (print mm = mm_per_m * rotation @ world m + translation, as ``sculpture.json`` records);
+plate (print mm = mm_per_m * rotation @ world m + translation, as ``print.json`` records);
 the display meshes and viewing files stay in the world frame (viewing files in glTF axes, Y up,
 metres).
 """
@@ -27,7 +31,7 @@ import numpy as np
 from ..config import PRINT_FORMATS, VIEW_FORMATS, SculptConfig, span_frame
 from ..errors import MosculpError
 from ..progress import Progress, as_progress
-from ..sculpture.display import labelled_display
+from ..sculpture.display import label_grid, labelled_display
 from ..sculpture.export import write_collection, write_display, write_print_files, write_view_file
 from ..sculpture.mesh import closed_by_position, separate_pinches, simplify_closed
 from ..sculpture.parts import ATOMIC_NAMES, PartSet, resolve
@@ -41,7 +45,8 @@ from ..workdir import WorkDir, as_workdir
 
 @dataclass(frozen=True)
 class SculptResult:
-    """What the stage made. ``stats``: the content of ``sculpture.json``: ``parts``, ``method``,
+    """What the stages made. ``stats``: the content of ``sculpture.json`` (the sculpt stage's) with
+    ``print.json``'s merged in once the print stage ran: ``parts``, ``method``,
     ``tol_m``, ``detail_m``, ``frames`` [start, end], ``samples``, ``max_step_m``, ``chunks``,
     ``islands_dropped``, ``triangles_swept``, ``triangles_marching_cubes``, ``simplified_mm`` (the
     print mesh's simplification tolerance, 0: not simplified), ``print`` (checks of
@@ -73,15 +78,43 @@ class SculptResult:
             raise MosculpError(f"{path}: not readable JSON ({e})") from None
         if not isinstance(stats, dict) or not isinstance(stats.get("files", {}), dict):
             raise MosculpError(f"{path}: not a sculpture summary from `mosculp sculpt`")
-        return cls.from_stats(stats)
+        return cls.from_stats(with_print(stats, Path(path).parent / "print.json"))
+
+
+def with_print(stats: dict, print_json: Path) -> dict:
+    """``sculpture.json``'s content with the print stage's ``print.json`` (when there) merged in:
+    its checks, warnings and tolerance, its files and seconds beside the sculpt stage's."""
+    try:
+        pr = json.loads(Path(print_json).read_text())
+    except (FileNotFoundError, ValueError):
+        return stats
+    if not isinstance(pr, dict):
+        return stats
+    out = {**stats, **{k: v for k, v in pr.items() if k not in ("files", "seconds")}}
+    out["files"] = {**stats.get("files", {}), **pr.get("files", {})}
+    out["seconds"] = {**stats.get("seconds", {}), **pr.get("seconds", {})}
+    return out
 
 
 def run(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Progress | None = None,
         body=None) -> SculptResult:
-    """Build the sculpture of ``workdir``'s fitted body and write its files into
-    ``workdir/sculpture/``. ``body``: the Anny :class:`~mosculp.body.model.Body` to use (else
-    one is made on CPU). One-line :class:`MosculpError` for a missing fit, unknown parts or a
-    span outside the clip."""
+    """``mosculp sculpt``: the sculpt stage then the print stage (:func:`solid`, :func:`printed`)
+    -> the whole :class:`SculptResult`. ``body``: the Anny :class:`~mosculp.body.model.Body` to
+    use (else one is made on CPU). One-line :class:`MosculpError` for a missing fit, unknown parts
+    or a span outside the clip."""
+    if body is None:
+        from ..body.model import Body
+        body = Body("cpu")
+    solid(workdir, config, progress, body)
+    return printed(workdir, config, progress, body)
+
+
+def solid(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Progress | None = None,
+          body=None) -> SculptResult:
+    """The sculpt stage: the sweep, its union and surface, and the renderer's display meshes
+    (``display.npz``, the union's surface labelled by part) -> ``sculpture.json`` and
+    ``solid.npz`` (:class:`Solid`, what :func:`printed` reads). No print file: a run draws the
+    still from this before the print files are made."""
     wd, prog = as_workdir(workdir), as_progress(progress)
     fit = wd.load_body()
     names = part_names(config.parts)
@@ -91,32 +124,115 @@ def run(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Progr
         body = Body("cpu")
     parts = PartSet.from_body(body)
     wd.sculpture_dir.mkdir(exist_ok=True)
+    wd.print_json.unlink(missing_ok=True)                   # a print of the last sculpture is stale
     stats = {"parts": list(names), "method": config.method, "tol_m": config.tol, "detail_m": config.detail,
              "frames": [float(start), float(end)]}
     swept = sweep_parts(fit, body, parts, names, start, end, config.tol, config.detail, config.method,
                         config.chunk_frames, prog)
     stats.update(samples=swept.samples, max_step_m=swept.max_step, chunks=swept.chunks)
     grid, placed, occ, v, f, solid_stats, seconds, pieces = _solid(swept, config)
-    stats.update(solid_stats)
-    print_stats, files, print_seconds, world_mesh = _print(wd, v, f, occ, grid, config, pieces)
-    stats.update(print_stats)
+    stats.update(solid_stats, triangles_marching_cubes=int(len(f)),
+                 volume_m3=float(trimesh_volume(v, f)))
     vols = swept.sample_volumes
     stats["sample_volume_max_m3"], stats["sample_volume_sum_m3"] = float(vols.max()), float(vols.sum())
-    seconds.update(print_seconds)
     t0 = time.perf_counter()
-    dv, df, dpid, dn = _display(world_mesh, placed, grid, config, prog)
+    lab = label_grid(placed, grid)
+    dv, df, dpid, dn = _display((v, f), lab, placed, grid, config, prog)
     write_display(wd.display, dv, df, dpid, dn)
     seconds["display_s"] = time.perf_counter() - t0
-    files.update(_view_files(wd, config, dv, df, dpid, names))
-    if config.collection > 0 and "glb" in config.formats:
-        write_collection(wd.collection_glb, fit, body, parts.part("all"),
-                         np.linspace(start, end, min(config.collection, fit.num_frames)))
-        files["collection"] = wd.collection_glb
-    stats["files"] = {k: str(p) for k, p in files.items()}
+    t0 = time.perf_counter()
+    Solid(occ, lab, grid, v, f, -1 if pieces is None else int(pieces)).save(wd.solid)
+    seconds["solid_save_s"] = time.perf_counter() - t0
+    stats["files"] = {}
     stats["seconds"] = seconds
     result = SculptResult.from_stats({**stats, "config": asdict(config)})
     result.save(wd.sculpture_json)
     return result
+
+
+def printed(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Progress | None = None,
+            body=None) -> SculptResult:
+    """The print stage, from the sculpt stage's :class:`Solid`: turned to need the least support,
+    scaled to the print size, simplified once at print scale, placed on the plate, written and
+    checked (read back); then the viewing files (that print surface back in the world frame,
+    labelled by part) and the collection of humans -> ``print.json``; returns the whole
+    :class:`SculptResult` (``sculpture.json`` with ``print.json``)."""
+    wd, prog = as_workdir(workdir), as_progress(progress)
+    wd.require("sculpt")
+    sculpt_stats = wd.load_json(wd.sculpture_json)
+    sol = Solid.load(wd.solid)
+    names = tuple(sculpt_stats["parts"])
+    prog.phase("print: simplify and check", 1)
+    stats, files, seconds, world_mesh = _print(wd, sol.vertices, sol.faces, sol.occupancy, sol.grid, config,
+                                               None if sol.pieces < 0 else sol.pieces)
+    prog(1)
+    prog.close()
+    t0 = time.perf_counter()
+    if config.display == "labelled" and not config.base:
+        dv, df, dpid, _ = labelled_display(*world_mesh, sol.labels, sol.grid)
+    else:                                                   # the parts' own surfaces, as the renderer's
+        with np.load(wd.display) as d:
+            dv, df, dpid = d["vertices"], d["faces"].astype(np.int64), d["part_id"].astype(np.int64)
+    files.update(_view_files(wd, config, dv, df, dpid, names))
+    seconds["view_files_s"] = time.perf_counter() - t0
+    if config.collection > 0 and "glb" in config.formats:
+        if body is None:
+            from ..body.model import Body
+            body = Body("cpu")
+        fit = wd.load_body()
+        start, end = sculpt_stats["frames"]
+        write_collection(wd.collection_glb, fit, body, PartSet.from_body(body).part("all"),
+                         np.linspace(start, end, min(config.collection, fit.num_frames)))
+        files["collection"] = wd.collection_glb
+    stats["files"] = {k: str(p) for k, p in files.items()}
+    stats["seconds"] = seconds
+    wd.print_json.write_text(json.dumps(json.loads(json.dumps(stats, default=float)), indent=2))
+    for name, fmt in (("print", "stl"), ("print", "3mf"), ("view", "glb")):
+        if fmt in files:
+            wd.mark_ready(name, files[fmt])
+            prog.ready(name, files[fmt])
+    return SculptResult.load(wd.sculpture_json)
+
+
+def trimesh_volume(v: np.ndarray, f: np.ndarray) -> float:
+    """m^3 enclosed by the closed surface (n, 3) m, (m, 3) faces."""
+    import trimesh
+    return float(trimesh.Trimesh(v, f, process=False).volume)
+
+
+@dataclass(frozen=True)
+class Solid:
+    """What the print stage needs of the sculpt stage (``solid.npz``): ``occupancy`` (nx, ny, nz)
+    bool, cleaned, with a base plate when asked; ``labels`` (nx, ny, nz) int8 part index per voxel
+    (-1: none; :func:`~mosculp.sculpture.display.label_grid`); ``grid``; its surface ``vertices``
+    (n, 3) m world, ``faces`` (m, 3); ``pieces``: face-connected pieces of the occupancy (-1: not
+    counted, with a base plate)."""
+    occupancy: np.ndarray
+    labels: np.ndarray
+    grid: VoxelGrid
+    vertices: np.ndarray
+    faces: np.ndarray
+    pieces: int
+
+    def save(self, path: Path) -> None:
+        """Write ``solid.npz`` (the occupancy as packed bits)."""
+        np.savez(path, occupancy=np.packbits(self.occupancy, axis=None), labels=self.labels,
+                 shape=np.array(self.grid.shape), origin=self.grid.origin, h=self.grid.h,
+                 vertices=self.vertices, faces=self.faces.astype(np.int32), pieces=self.pieces)
+
+    @classmethod
+    def load(cls, path: Path) -> "Solid":
+        """Read ``solid.npz``; a one-line :class:`MosculpError` when it is missing or unreadable."""
+        try:
+            with np.load(path) as z:
+                shape = tuple(int(x) for x in z["shape"])
+                occ = np.unpackbits(z["occupancy"], count=int(np.prod(shape))).reshape(shape).astype(bool)
+                grid = VoxelGrid(np.asarray(z["origin"], np.float64), float(z["h"]), shape)
+                return cls(occ, z["labels"], grid, z["vertices"], z["faces"].astype(np.int64), int(z["pieces"]))
+        except FileNotFoundError:
+            raise MosculpError(f"{path} not found: run `mosculp sculpt` first") from None
+        except (ValueError, KeyError, OSError) as e:
+            raise MosculpError(f"{path}: not a sculpture solid from `mosculp sculpt` ({e})") from None
 
 
 def part_names(spec: str) -> tuple[str, ...]:
@@ -207,7 +323,7 @@ def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: Vox
     # a base plate stays below
     plan = plan_print(v, f, bed, config.print_size, upright_only=config.upright or config.base)
     seconds = {"orient_s": time.perf_counter() - t0}
-    stats = {"triangles_marching_cubes": int(len(f))}
+    stats = {}
     t0 = time.perf_counter()
     pv, pf, shift, stats["simplified_mm"] = _on_plate(v, f, plan, bed, config.simplify_mm)
     printed = trimesh.Trimesh(pv, pf, process=False)
@@ -228,23 +344,23 @@ def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: Vox
     if thin[1] is not None:
         checks["thinnest_at_mm"] = [float(x) for x in plan.mm_per_m * plan.rotation @ thin[1] + shift]
     stats["print"] = checks
-    stats["volume_m3"] = float(trimesh.Trimesh(v, f, process=False).volume)
     stats["warnings"] = print_warnings(checks, config.min_wall_mm)
     seconds["print_files_and_checks_s"] = time.perf_counter() - t0
     world = (((pv - shift) / plan.mm_per_m) @ plan.rotation, pf)          # print mm = s R v + shift
     return stats, files, seconds, world
 
 
-def _display(world_mesh: tuple[np.ndarray, np.ndarray], placed: dict, grid: VoxelGrid, config: SculptConfig,
-             prog: Progress):
+def _display(world_mesh: tuple[np.ndarray, np.ndarray], lab: np.ndarray, placed: dict, grid: VoxelGrid,
+             config: SculptConfig, prog: Progress):
     """The renderer's meshes -> ((n, 3) m vertices, (m, 3) faces, (m,) part index, (n, 3) normals or
-    None). ``config.display`` "labelled": the print's surface, simplified once at print scale, back
-    in the world frame, each triangle labelled by part (:mod:`~mosculp.sculpture.display`);
-    "parts" (and with a base plate, which belongs to no part): each part's own surface, blurred,
-    marching cubes and simplified within half a voxel (2.5 mm), part by part."""
+    None). ``config.display`` "labelled": the union's surface ``world_mesh`` (not simplified: the
+    print stage simplifies it later, at print scale), each triangle labelled by part from ``lab``
+    (:mod:`~mosculp.sculpture.display`); "parts" (and with a base plate, which belongs to no part):
+    each part's own surface, blurred, marching cubes and simplified within half a voxel (2.5 mm),
+    part by part."""
     if config.display == "labelled" and not config.base:
         prog.phase("sculpt: display", 1)
-        out = labelled_display(*world_mesh, placed, grid)
+        out = labelled_display(*world_mesh, lab, grid)
         prog(1)
         prog.close()
         return out

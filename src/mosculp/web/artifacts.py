@@ -45,7 +45,7 @@ ARTIFACTS: dict[str, Artifact] = {
                (_W.output("video"), "the video with the sculpture growing"),
                (_W.output("scene"), "the sculpture in a synthetic scene"),
                (_W.output("turntable"), "the sculpture on a turntable")),
-    **_made_by("sculpt", (_W.sculpture_file("stl"), "printable mesh (mm)"),
+    **_made_by("print", (_W.sculpture_file("stl"), "printable mesh (mm)"),
                (_W.sculpture_file("3mf"), "printable mesh (3MF)"),
                (_W.sculpture_file("glb"), "the sculpture, a mesh per part"),
                (_W.collection_glb, "the collection of humans")),
@@ -66,17 +66,19 @@ def artifact_path(workdir: Path, name: str) -> Path | None:
 
 
 def stage_of(name: str) -> str:
-    """The stage that writes a download (track, fit, sculpt, render)."""
+    """The stage that writes a download (track, fit, sculpt, render, print)."""
     return ARTIFACTS[name].stage
 
 
 def available(workdir: Path, finished: set[str] | None = None) -> list[dict]:
     """The listed artifacts present in ``workdir`` (and, given ``finished`` stages, made by one
-    of them: a file being rewritten is not offered): name, bytes, media type, description."""
+    of them or listed ready in the run record, as the still is while the video renders: a file
+    being rewritten is not offered): name, bytes, media type, description."""
     out = []
+    ready = set(WorkDir(workdir).ready().values())
     for name, a in ARTIFACTS.items():
         p = Path(workdir) / a.path
-        if p.is_file() and (finished is None or a.stage in finished):
+        if p.is_file() and (finished is None or a.stage in finished or a.path in ready):
             out.append({"name": name, "bytes": p.stat().st_size, "type": a.media_type, "what": a.what})
     return out
 

@@ -27,10 +27,12 @@ from ..workdir import STAGES, WorkDir
 #: part is what does not grow with the clip (turntable 24.4 s, scene 5.4 s, keyframes, composite
 #: and the rest: 36.7 of its 149.8 s), the video and the plate (112 s) per frame; sculpt's fixed
 #: part the mesh's checks, simplification and print files (58.6 of 93.8 s), densify and union per
-#: frame; fit's iterations each cost in proportion to the frames; track adds the process's start
+#: frame; fit's iterations each cost in proportion to the frames; track adds the process's start.
+#: Since the print files became a stage of their own, that run's sculpt figures are split between
+#: sculpt and print as taiji's 240 frames split them (26 s and 36 s), not measured again
 MEASURED: dict[str, tuple[float, float]] = {
-    "track": (11.0, 0.072), "fit": (0.0, 0.332), "sculpt": (58.6, 0.391), "render": (36.7, 1.257),
-    "hmm": (0.0, 0.027),
+    "track": (11.0, 0.072), "fit": (0.0, 0.332), "sculpt": (26.3, 0.175), "render": (36.7, 1.257),
+    "print": (32.3, 0.216), "hmm": (0.0, 0.027),
 }
 #: the ``--render-size`` :data:`MEASURED` was taken at, px
 MEASURED_RENDER_SIZE = 1280
@@ -50,7 +52,7 @@ def observed_seconds(workdir) -> dict[str, float] | None:
     as the time from the record before theirs to their own (the stages run back to back in a
     job's process). None when a record is missing or out of order."""
     wd = WorkDir(workdir)
-    recs = [wd.track_json, wd.fit_json, wd.sculpture_json, wd.render_json]
+    recs = [wd.track_json, wd.fit_json, wd.sculpture_json, wd.render_json, wd.print_json]
     if not all(p.exists() for p in recs):
         return None
     gaps = np.diff([p.stat().st_mtime for p in recs])

@@ -5,15 +5,15 @@
 import { Viewer } from "/static/viewer.js";
 
 const $ = (id) => document.getElementById(id);
-const STAGES = ["track", "fit", "sculpt", "render"];
+const STAGES = ["track", "fit", "sculpt", "render", "print"];
 const STAGE_NAMES = { track: "finding the person", fit: "fitting the body", sculpt: "carving the sculpture",
-                      render: "rendering" };
+                      render: "rendering", print: "making the print files" };
 const PHASE_NAMES = { detect: "looking at each frame", hmm: "smoothing the joints over time",
                       overlay: "drawing the joints", "fit stage 1": "placing the body",
                       "fit stage 2": "following the motion", "sculpt: union": "joining the poses",
                       "sculpt: display": "smoothing the surface", "render: still": "the still",
                       "render: video": "the growing video", "render: scene": "the synthetic scene",
-                      "render: turntable": "the turntable" };
+                      "render: turntable": "the turntable", "print: simplify and check": "simplifying and checking" };
 const STATE_WORDS = { pending: "waiting", running: "working", done: "done", failed: "failed" };
 const JOINT_R = 7, GRAB_R = 16;       // CSS px: a joint's drawn radius, and how near a press grabs it
 const ASSUMED_FPS = 30;               // a browser does not tell a video's frame rate
