@@ -65,7 +65,7 @@ def sculpt(label, src, wd, args, method):
     if rc != 0:
         print(f"{label:4s} {method}: FAILED ({'; '.join(err)}) after {wall:.0f} s")
         return None
-    st = json.loads((wd / "sculpture" / "sculpture.json").read_text())
+    st = summary(wd)
     s = st["seconds"]
     phases = "  ".join(f"{k[:-2]} {v:.1f}" for k, v in s.items())
     print(f"{label:4s} {method}: whole command {wall:.1f} s ({cpu:.1f} CPU s), stage {sum_stage(s):.1f} s, "
@@ -75,11 +75,17 @@ def sculpt(label, src, wd, args, method):
     return {"wall": wall, "cpu": cpu, "stage": sum_stage(s), "peak": peak, "stats": st, "wd": wd}
 
 
+def summary(wd: Path) -> dict:
+    """``sculpture.json`` with, where the print files are a stage of their own, ``print.json`` merged in."""
+    from mosculp.stages.sculpt import with_print
+    return with_print(json.loads((wd / "sculpture" / "sculpture.json").read_text()), wd / "sculpture" / "print.json")
+
+
 def sum_stage(s: dict) -> float:
     """The stage's seconds from its phases: densify, union (parts, clean, surface), orient, simplify,
     print files and checks, display (as both the old and the new ``sculpture.json`` record them)."""
     return sum(s.get(k, 0.0) for k in ("densify_s", "union_s", "orient_s", "simplify_s", "print_files_and_checks_s",
-                                        "display_s"))
+                                        "display_s", "view_files_s", "solid_save_s"))
 
 
 def compare(old, new, still: bool, timeout: int) -> None:

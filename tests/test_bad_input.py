@@ -192,7 +192,7 @@ def test_person_leaving_and_reentering_is_bridged(tmp_path):
     z = np.load(wd / "body.npz")
     assert not z["valid"][13:17].any() and z["valid"][:8].all() and z["valid"][-6:].all()
     assert np.isfinite(z["translation"]).all()
-    assert json.loads((wd / "sculpture" / "sculpture.json").read_text())["print"]["watertight"]
+    assert json.loads((wd / "sculpture" / "print.json").read_text())["print"]["watertight"]
 
 
 # ---- frame formats --------------------------------------------------------------------------------

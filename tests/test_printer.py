@@ -224,7 +224,7 @@ def test_default_print_fits_the_default_bed(default_print):
 
 def test_sculpture_json_records_bed_orientation_and_overhang(default_print):
     wd, st = default_print
-    saved = json.loads((wd / "sculpture" / "sculpture.json").read_text())["print"]
+    saved = json.loads((wd / "sculpture" / "print.json").read_text())["print"]
     assert saved["bed"] == {"printer": "ender-3", "name": "Creality Ender-3", "mm": [220.0, 220.0, 250.0],
                             "margin_mm": 5.0}
     o = saved["orientation"]

@@ -241,8 +241,47 @@ def test_rerun_with_another_style_only_renders(demo):
     r = subprocess.run([sys.executable, "-m", "mosculp.cli", "demo", "-o", str(wd), "--material", "wood",
                         "--outputs", "still"], capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0, r.stderr
-    for stage in ("track", "fit", "sculpt"):
+    for stage in ("track", "fit", "sculpt", "print"):                # a restyle keeps the print files
         assert f"{stage}: up to date" in r.stdout
     assert "stages run: render" in r.stdout
     st = json.loads((wd / "render" / "render.json").read_text())
     assert set(st["materials"].values()) == {"wood"}
+
+
+def test_the_still_before_the_print_matches_the_print_surfaces(demo, tmp_path):
+    """A run draws the still from the union's surface before the print stage simplifies it (issue
+    23); the still from the surface simplified as the print is (within simplify_mm at print scale)
+    differs by under 1/255 on average, and the run listed the still ready before the print files."""
+    import shutil
+
+    from mosculp.config import RenderConfig
+    from mosculp.sculpture.display import labelled_display
+    from mosculp.sculpture.export import write_display
+    from mosculp.sculpture.mesh import simplify
+    from mosculp.stages import render
+    from mosculp.stages.sculpt import SculptResult, Solid
+    from mosculp.workdir import WorkDir
+    wd, _ = demo
+    src = WorkDir(wd)
+    assert list(src.ready()).index("still") < list(src.ready()).index("print")
+    st = SculptResult.load(src.sculpture_json).stats
+    sol = Solid.load(src.solid)
+    tol_m = st["simplified_mm"] / st["print"]["orientation"]["mm_per_m"]
+    sv, sf = simplify(sol.vertices.astype(np.float64), sol.faces, tol_m, for_files=False)
+    assert len(sf) < 0.8 * len(sol.faces)
+    stills = []
+    for name, mesh in (("surface", None), ("print", (sv, sf))):
+        dst = WorkDir(tmp_path / name)
+        (dst.root / "sculpture").mkdir(parents=True)
+        (dst.root / "render").mkdir()
+        for p in (src.body, src.detections, src.track_json, src.sculpture_json, src.display, *src.plate_cache,
+                  *src.keyframes_cache):
+            shutil.copy(p, dst.root / p.relative_to(src.root))
+        if mesh is not None:
+            write_display(dst.display, *labelled_display(*mesh, sol.labels, sol.grid))
+        render.run(dst, RenderConfig(outputs=("still",)))
+        stills.append(cv2.imread(str(dst.output("still"))).astype(np.float64))
+    diff = np.abs(stills[0] - stills[1]).mean()
+    print(f"still from the surface against the print surface: mean {diff:.3f} / 255, "
+          f"{len(sol.faces):,} against {len(sf):,} triangles")
+    assert diff < 1.0

@@ -196,7 +196,7 @@ def test_dance_right_lower_arm_and_whole_body_print_files(dance_fit, tmp_path):
                             "--format", "stl,3mf,glb", "-q", *span], capture_output=True, text=True, timeout=1800)
         assert r.returncode == 0, r.stderr
         assert "largest vertex step" in r.stdout
-        st = json.loads((wd / "sculpture" / "sculpture.json").read_text())
+        st = SculptResult.load(wd / "sculpture" / "sculpture.json").stats        # with print.json
         assert st["max_step_m"] <= st["tol_m"] + 1e-6
         scale3 = (st["print"]["scale"] * 1000) ** 3
         for fmt in ("stl", "3mf"):
