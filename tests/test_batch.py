@@ -82,3 +82,39 @@ def test_batch_of_four_clips_survives_a_killed_worker_and_resumes(tmp_path):
     again = _summary(out)
     assert all(r[f"{s}_s"] == "cached" for r in again for s in STAGES), again
     assert json.loads((out / "summary.json").read_text())["clips"][0]["status"] == "done"
+
+
+def test_windowed_fit_on_ray_equals_the_one_in_this_process(dance_fit, body):
+    """The fit's windows after the first as Ray tasks (issue 23, point 4; 2 local workers, one
+    torch thread each) give the fit the windows give one after the other in this process (one
+    torch thread too): joints within 1 mm, the same body shape, the same windows."""
+    import numpy as np
+    import torch
+
+    from mosculp.body import fit as F
+    from mosculp.cluster import window_mapper
+    from mosculp.config import ClusterConfig
+    from mosculp.keypoints.temporal import Track
+    wd, _ = dance_fit
+    trk = Track.load(wd / "keypoints.npz")
+    trk = Track(trk.keypoints[:160], trk.confidence[:160], trk.present[:160], trk.interpolated[:160],
+                trk.swapped[:160], trk.sigma_px, trk.image_size, trk.fps, trk.start, trk.config,
+                None if trk.depth is None else trk.depth[:160])
+    cfg = F.FitConfig(window=60, overlap=15, device="cpu")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        here = F.fit_body(trk, cfg, body=body)
+    finally:
+        torch.set_num_threads(threads)
+    mapper = window_mapper(ClusterConfig(workers=2))
+    try:
+        on_ray = F.fit_body(trk, cfg, body=body, map_windows=mapper)
+    finally:
+        mapper.close()
+    assert len(here.stats["windows"]) == len(on_ray.stats["windows"]) == 4
+    assert [w["span"] for w in here.stats["windows"]] == [w["span"] for w in on_ray.stats["windows"]]
+    np.testing.assert_allclose(on_ray.phenotype, here.phenotype, atol=1e-6)
+    err = np.linalg.norm(on_ray.keypoints3d - here.keypoints3d, axis=-1)
+    print(f"Ray against in-process windowed fit: joints {err.mean() * 1000:.3f} mm mean, {err.max() * 1000:.3f} max")
+    assert err.max() < 0.001

@@ -218,6 +218,10 @@ def test_demo_makes_a_still_a_video_and_a_printable_mesh(demo):
     assert n == 90                                                        # one frame per input frame
     still = cv2.imread(str(wd / "render" / "still.png"))
     assert still.shape[:2] == (720, 1280)
+    from mosculp.workdir import WorkDir
+    ready = WorkDir(wd).ready()                  # in the order they were made: the pictures before the print
+    assert list(ready) == ["still", "video", "scene", "turntable", "print", "view"], ready
+    assert (wd / "render" / "still.png").stat().st_mtime < (wd / "sculpture" / "sculpture.3mf").stat().st_mtime
 
 
 def test_demo_still_shows_what_is_nearer(demo, body):
@@ -263,7 +267,6 @@ def test_the_still_before_the_print_matches_the_print_surfaces(demo, tmp_path):
     from mosculp.workdir import WorkDir
     wd, _ = demo
     src = WorkDir(wd)
-    assert list(src.ready()).index("still") < list(src.ready()).index("print")
     st = SculptResult.load(src.sculpture_json).stats
     sol = Solid.load(src.solid)
     tol_m = st["simplified_mm"] / st["print"]["orientation"]["mm_per_m"]

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 from .config import BatchConfig, RunConfig
+from .cluster import start_ray
 from .errors import MosculpError
 from .workdir import STAGES, WorkDir
 
@@ -68,28 +69,6 @@ def check_clips(clips: list[str]) -> None:
     missing = [c for c in clips if not Path(c).exists()]
     if missing:
         raise MosculpError(f"not found: {', '.join(missing)}")
-
-
-def start_ray(cfg: BatchConfig):
-    """Ray, started (local or connected to ``cfg.address``) unless it runs; returns (ray, whether we started it)."""
-    os.environ.setdefault("RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO", "0")     # quiet: no GPU env rewriting notice
-    os.environ.setdefault("RAY_enable_metrics_collection", "0")         # no metrics agent (and its error)
-    try:
-        import ray
-    except ImportError:
-        raise MosculpError("mosculp batch needs Ray: pip install 'ray>=2.9'") from None
-    if ray.is_initialized():
-        return ray, False
-    env = {"OMP_NUM_THREADS": str(cfg.threads), "NUMBA_NUM_THREADS": str(cfg.threads)}
-    for k in ("ANNY_CACHE_DIR", "PYTHONPATH"):
-        if k in os.environ:
-            env[k] = os.environ[k]
-    kw = dict(runtime_env={"env_vars": env}, logging_level="ERROR", log_to_driver=False)
-    if cfg.address:
-        ray.init(address=cfg.address, **kw)
-    else:
-        ray.init(num_cpus=cfg.workers, num_gpus=0, include_dashboard=False, object_store_memory=200 * 1024 ** 2, **kw)
-    return ray, True
 
 
 def submit(ray, clips: list[str], names: list[str], out: Path, cfg: BatchConfig) -> dict:

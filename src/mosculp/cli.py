@@ -175,13 +175,17 @@ def prefixed(options: tuple[Option, ...], prefix: str) -> tuple[Option, ...]:
     return tuple(dataclasses.replace(o, path=prefix + o.path) for o in options)
 
 
-RUN = prefixed(TRACK_RANGE, "track.") + prefixed(FIT[:1] + (DEPTH_CORRECTIONS,), "fit.") + prefixed(SCULPT, "sculpt.") \
-    + prefixed(RENDER, "render.")
+RUN_STAGES = prefixed(TRACK_RANGE, "track.") + prefixed(FIT[:1] + (DEPTH_CORRECTIONS,), "fit.") \
+    + prefixed(SCULPT, "sculpt.") + prefixed(RENDER, "render.")
+CLUSTER = (Option("--address", "address", help="an existing Ray cluster (ray://host:10001 or auto) for the fit's "
+                                               "windows of a long clip"),
+           Option("--workers", "workers", type=int), Option("--threads", "threads", type=int))
+RUN = RUN_STAGES + prefixed(CLUSTER, "cluster.")
 DEMO = prefixed(FIT[:1], "fit.") + prefixed(SCULPT, "sculpt.") + prefixed(RENDER, "render.")
 BATCH = (Option("--address", "address", help="an existing Ray cluster (ray://host:10001 or auto); default: "
                                               "a local instance"),
          Option("--workers", "workers", type=int), Option("--threads", "threads", type=int)) \
-    + prefixed(RUN, "run.")
+    + prefixed(RUN_STAGES, "run.")
 
 
 def add_options(p: argparse.ArgumentParser, options: tuple[Option, ...], base) -> None:

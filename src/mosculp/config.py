@@ -436,6 +436,28 @@ class RenderConfig:
 # ----------------------------------------------------------------------------- the tree
 
 @dataclass(frozen=True)
+class ClusterConfig:
+    """Where a run's independent pieces go (issue 23): the fit's windows (clips longer than
+    ``FitConfig.window`` frames) as Ray tasks. Not part of any stage's key: a run on Ray makes
+    the same artifacts as one in this process."""
+
+    address: str | None = None
+    """an existing Ray cluster (ray://host:10001 or auto); None: a local instance of ``workers`` CPUs"""
+    workers: int = 0
+    """CPUs of a local Ray instance; 0 (and no address): no Ray, everything in this process"""
+    threads: int = 1
+    """CPU threads each task may use (torch)"""
+
+    def __post_init__(self):
+        _check(self.workers >= 0 and self.threads >= 1, "cluster: workers 0 or more, threads 1 or more")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether the run hands pieces to Ray."""
+        return self.address is not None or self.workers > 0
+
+
+@dataclass(frozen=True)
 class RunConfig:
     """Every stage's settings: what ``mosculp run`` uses."""
 
@@ -447,6 +469,8 @@ class RunConfig:
     """the body over time in, the swept sculpture out"""
     render: RenderConfig = field(default_factory=RenderConfig)
     """the sculpture in the video, in a scene and on a turntable"""
+    cluster: ClusterConfig = field(default_factory=ClusterConfig)
+    """Ray for the fit's windows of a long clip (off by default)"""
 
     @classmethod
     def demo(cls) -> "RunConfig":

@@ -64,7 +64,7 @@ def _run_one(stage: str, video, wd: WorkDir, config: RunConfig, progress: Progre
     if stage == "track":
         return track_stage.run(wd, config.track, progress, video=video)
     if stage == "fit":
-        return fit_stage.run(wd, config.fit, progress)
+        return fit_stage.run(wd, config.fit, progress, cluster=config.cluster)
     if stage == "sculpt":
         return sculpt_stage.solid(wd, config.sculpt, progress)
     if stage == "print":

@@ -37,7 +37,7 @@ from ..errors import MosculpError
 from ..keypoints.temporal import Track
 from . import limbdepth
 from .floor import CONTACT_OFFSET, fit_floor
-from .model import BLAZEPOSE_OF_COCO23, FREE_BONES, KP, Body, PoseOut, height_of
+from .model import BLAZEPOSE_OF_COCO23, FREE_BONES, KP, Body, PoseOut, height_of, shared_body
 from .optim import lbfgs
 
 #: COCO-23 keypoints the fit compares with BlazePose (those BlazePose has).
@@ -736,7 +736,7 @@ def _body_fit(loss: _ClipLoss, z: torch.Tensor, track: Track, stats: dict, t0: f
 
 
 def fit_body(track: Track, config: FitConfig | None = None, progress=None, body: Body | None = None,
-             phenotype: np.ndarray | None = None, visibility: np.ndarray | None = None) -> BodyFit:
+             phenotype: np.ndarray | None = None, visibility: np.ndarray | None = None, map_windows=None) -> BodyFit:
     """Track (2D keypoints over time) -> :class:`BodyFit` (stage 1, then stage 2).
 
     ``progress``: an object with ``phase(name, total) -> callable(i)`` and ``close()``
@@ -744,12 +744,12 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     (not fitted). ``visibility`` (T, 33): BlazePose's landmark visibility (the detections'), for
     the limb depth choice's occlusion cues (``config.limb_depth``). A clip longer than
     ``config.window`` frames is fitted window by window (:func:`fit_windows`), so memory does not
-    grow with its length.
+    grow with its length; ``map_windows`` as there.
     """
     cfg = config or FitConfig()
     body = body or Body(resolve_device(cfg.device))
     if track.num_frames > cfg.window:
-        return fit_windows(track, cfg, progress, body, visibility)
+        return fit_windows(track, cfg, progress, body, visibility, map_windows)
     p = _problem(track, cfg, body)
     T = p.num_frames
     stats: dict = {"frames": int(T), "frames_with_data": int(p.valid.sum()), "camera_f_px": p.cam.f}
@@ -791,13 +791,32 @@ def _track_slice(track: Track, a: int, b: int) -> Track:
                  None if track.depth is None else track.depth[a:b])
 
 
+def fit_window(track: Track, cfg: FitConfig, phenotype: np.ndarray | None, visibility: np.ndarray | None,
+               body: Body | None = None, progress=None) -> BodyFit | None:
+    """One window of :func:`fit_windows` (its frames as a track of their own; ``phenotype``: the
+    first window's body shape, None for the first) -> its :class:`BodyFit`, or None when it has
+    nobody to fit. Runs anywhere: a Ray task builds its own body model."""
+    body = body if body is not None else shared_body(resolve_device(cfg.device))
+    try:
+        return fit_body(track, cfg, progress, body, phenotype=phenotype, visibility=visibility)
+    except MosculpError:
+        if phenotype is None or not track.present.any():
+            raise
+        return None
+
+
 def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None = None,
-                visibility: np.ndarray | None = None) -> BodyFit:
+                visibility: np.ndarray | None = None, map_windows=None) -> BodyFit:
     """A long clip fitted in overlapping windows of ``cfg.window`` frames (each the two stages of
     :func:`fit_body`), one body shape for all (the first window's), joined smoothly: across each
     overlap the poses are slerped and the translations and keypoints interpolated linearly
     from one window's solution to the next. The floor is fitted once, on the joined motion.
-    Peak memory is that of one window."""
+    Peak memory is that of one window.
+
+    The first window is fitted here; the others, which then depend only on its body shape, go
+    through ``map_windows(fn, [args, ...]) -> [fn(*args), ...]`` in order (None: one after the
+    other in this process; :func:`mosculp.cluster.window_mapper`: as Ray tasks), each
+    ``fit_window(track slice, cfg, phenotype, visibility slice)``."""
     from scipy.spatial.transform import Rotation
 
     T = track.num_frames
@@ -808,18 +827,22 @@ def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None =
     X = np.zeros((T, 23, 3), np.float32)
     reproj = np.full((T, 33, 2), np.nan, np.float32)
     valid = np.zeros(T, bool)
-    phen, stats_w, end_prev = None, [], 0
+    stats_w, end_prev = [], 0
     t0 = time.perf_counter()
-    for k, (a, b) in enumerate(spans):
-        try:
-            f = fit_body(_track_slice(track, a, b), sub_cfg, progress, body, phenotype=phen,
-                         visibility=None if visibility is None else visibility[a:b])
-        except MosculpError:
-            if k == 0 or not track.present[a:b].any():
-                raise
+
+    def args(a, b, phen):
+        return (_track_slice(track, a, b), sub_cfg, phen, None if visibility is None else visibility[a:b])
+
+    first = fit_window(*args(*spans[0], None), body=body, progress=progress)
+    phen = first.phenotype
+    rest = [args(a, b, phen) for a, b in spans[1:]]
+    if map_windows is None:
+        fits = [fit_window(*x, body=body, progress=progress) for x in rest]
+    else:
+        fits = list(map_windows(fit_window, rest))
+    for (a, b), f in zip(spans, [first] + fits):
+        if f is None:
             continue
-        if phen is None:
-            phen = f.phenotype
         n_ov = max(0, end_prev - a)                                        # frames shared with the last window
         w = (np.arange(b - a) + 0.5) / max(n_ov, 1)
         w = np.clip(w, 0, 1) if n_ov else np.ones(b - a)
@@ -848,5 +871,5 @@ def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None =
                    int(track.start), stats)
 
 
-__all__ = ["Camera", "FitConfig", "BodyFit", "FitTerms", "fit_body", "fit_floor", "geman_mcclure", "data_term",
+__all__ = ["Camera", "FitConfig", "BodyFit", "FitTerms", "fit_body", "fit_window", "fit_windows", "fit_floor", "geman_mcclure", "data_term",
            "shape_prior", "global_term", "rotation_term", "depth_term"]

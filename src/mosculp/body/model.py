@@ -164,6 +164,18 @@ def load_anny(device: str | torch.device = "cpu", dtype: torch.dtype = torch.flo
     return m
 
 
+_BODIES: dict = {}
+
+
+def shared_body(device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32) -> "Body":
+    """One :class:`Body` per device and dtype per process: building one costs 1-8 s (its keypoint
+    tables), so a Ray worker fitting several windows builds it once."""
+    key = (str(device), dtype)
+    if key not in _BODIES:
+        _BODIES[key] = Body(device, dtype)
+    return _BODIES[key]
+
+
 def _fast_kinematics() -> None:
     """Anny 0.6.2 multiplies the 4x4s of its kinematic chain by broadcasting and summing;
     ``torch.matmul`` gives bit-identical results (tests/test_body.py) in 60% of the time

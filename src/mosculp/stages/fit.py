@@ -19,11 +19,14 @@ from ..progress import Progress, as_progress
 from ..workdir import WorkDir, as_workdir
 
 
-def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, body=None):
+def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, body=None, cluster=None):
     """Fit the body to ``workdir``'s keypoints; returns the :class:`~mosculp.body.fit.BodyFit`.
 
     ``body``: an :class:`~mosculp.body.model.Body` already built on the config's device (saves
-    building Anny again when one process runs several fits)."""
+    building Anny again when one process runs several fits). ``cluster``: a
+    :class:`~mosculp.config.ClusterConfig`; when it asks for Ray, the windows of a clip longer
+    than ``config.window`` frames after the first are fitted as Ray tasks (:mod:`mosculp.cluster`)."""
+    from ..cluster import window_mapper
     from ..body.bvh import write_bvh
     from ..body.fit import fit_body, resolve_device
     from ..body.gltf import write_glb
@@ -43,10 +46,14 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
     body = body if body is not None else Body(cfg.device)
     body_seconds = time.perf_counter() - t0      # the first run on a machine builds Anny's cache (1-2 min)
     c0 = time.process_time()
+    mapper = window_mapper(cluster) if trk.num_frames > cfg.window else None
     try:
-        result = fit_body(trk, cfg, progress=prog, body=body, visibility=limb_visibility(workdir, trk, cfg))
+        result = fit_body(trk, cfg, progress=prog, body=body, visibility=limb_visibility(workdir, trk, cfg),
+                          map_windows=mapper)
     finally:
         prog.close()
+        if mapper is not None:
+            mapper.close()
     # CPU seconds beside the wall-clock ones: on a shared machine the wall clock alone cannot tell a slow fit
     # from a busy machine (issue 21: a 94-frame fit took 326 s of wall clock and 20 s of CPU under load)
     cpu_seconds = time.process_time() - c0
