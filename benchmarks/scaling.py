@@ -11,6 +11,10 @@ processes counts 1/n to each), sampled every 0.2 s.
     python benchmarks/scaling.py --frames 14400 --only track     # 10 minutes (taiji is 24 fps): track only
     python benchmarks/scaling.py --frames 14400 --per-stage --outputs still,scene,turntable
         # each stage in its own process, with its own seconds and peak (a table per clip)
+    python benchmarks/scaling.py --frames 1200 --ray-workers 1,2
+        # one run in its process, then one per count of local Ray workers (`mosculp run --workers K`:
+        # the fit's windows as Ray tasks): wall times and their ratios, and the same artifacts
+        # (joints against the in-process run's, the print checks)
 
 Linear time: seconds / frame stays flat (the ratio column is seconds(N)/seconds(first) against
 N/first). Flat memory: the peak does not grow with N.
@@ -21,6 +25,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -128,6 +133,49 @@ def per_stage(clip: Path, wd: Path, outputs: str | None, stages=STAGES) -> dict:
     return row
 
 
+PRINT_CHECKS = ("watertight", "volume_mm3", "pieces", "shells", "thin_spots", "longest_side_mm", "triangles")
+
+
+def ray_rows(clip: Path, root: Path, n: int, outputs: str | None, workers: list[int]) -> None:
+    """``mosculp run`` of ``clip`` in its process, then with ``--workers K`` for each K: wall
+    seconds, peak, stages; the ratios; joints (body.npz) and print checks against the first."""
+    import numpy as np
+    runs = {}
+    for label, extra in [("in-process", [])] + [(f"ray {k}", ["--workers", str(k)]) for k in workers]:
+        wd = root / f"run_{n}_{label.replace(' ', '')}"
+        shutil.rmtree(wd, ignore_errors=True)
+        cmd = [sys.executable, "-m", "mosculp.cli", "run", str(clip), "-o", str(wd), "-q", *extra]
+        if outputs:
+            cmd += ["--outputs", outputs]
+        dt, peak, r = run_measured(cmd)
+        if r.returncode:
+            print(f"{n} frames, {label}: mosculp run failed ({r.returncode}): {r.stderr.strip()[-600:]}")
+            return
+        with np.load(wd / "body.npz") as z:
+            joints = z["keypoints3d"]
+        checks = json.loads((wd / "sculpture" / "print.json").read_text())["print"]
+        runs[label] = {"seconds": dt, "peak": peak, "stages": stage_seconds(r.stdout), "joints": joints,
+                       "checks": checks}
+        st = "  ".join(f"{k} {v:.0f}" for k, v in runs[label]["stages"].items())
+        print(f"{n} frames, {label}: {dt:.0f} s, peak {peak:.2f} GiB; stages (s): {st}", flush=True)
+    ref = runs["in-process"]
+    for label, r in runs.items():
+        if label == "in-process":
+            continue
+        err = np.linalg.norm(r["joints"] - ref["joints"], axis=-1)
+        same = all(r["checks"].get(k) == ref["checks"].get(k) for k in PRINT_CHECKS)
+        print(f"  {label}: wall {ref['seconds'] / r['seconds']:.2f}x the in-process run's speed, fit "
+              f"{ref['stages'].get('fit', float('nan')) / r['stages'].get('fit', float('nan')):.2f}x; joints against "
+              f"in-process: {err.mean() * 1000:.3f} mm mean, {err.max() * 1000:.3f} mm max; print checks "
+              f"{'the same' if same else 'DIFFER: ' + str({k: (ref['checks'].get(k), r['checks'].get(k)) for k in PRINT_CHECKS})}")
+    labels = [f"ray {k}" for k in workers]
+    if len(labels) >= 2:
+        a, b = runs[labels[0]], runs[labels[-1]]
+        print(f"  {labels[0]} / {labels[-1]} wall: {a['seconds'] / b['seconds']:.2f}x "
+              f"({a['seconds']:.0f} -> {b['seconds']:.0f} s); fit {a['stages'].get('fit', 0):.0f} -> "
+              f"{b['stages'].get('fit', 0):.0f} s")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", default="150,300,600,1200")
@@ -140,6 +188,8 @@ def main() -> int:
     ap.add_argument("--stages", default=",".join(STAGES),
                     help="with --per-stage: which (the work folder holds the earlier ones' artifacts)")
     ap.add_argument("--outputs", default=None, help="render outputs (default: all of `mosculp run`'s)")
+    ap.add_argument("--ray-workers", default=None,
+                    help="comma-separated local Ray worker counts: `mosculp run` in its process, then with each")
     a = ap.parse_args()
     src = Path(a.source)
     if not src.exists():
@@ -151,6 +201,9 @@ def main() -> int:
     for n in [int(x) for x in a.frames.split(",")]:
         clip = ping_pong(src, n, root / f"clip_{n}.mp4")
         wd = root / f"run_{n}"
+        if a.ray_workers:
+            ray_rows(clip, root, n, a.outputs, [int(k) for k in a.ray_workers.split(",")])
+            continue
         if a.per_stage:
             row = per_stage(clip, wd, a.outputs, a.stages.split(","))
             if row:
@@ -167,6 +220,8 @@ def main() -> int:
         st = stage_seconds(r.stdout) if a.only is None else {"track": dt}
         rows.append({"frames": n, "seconds": dt, "peak_gib": peak, **st})
         print(f"{n} frames: {dt:.0f} s, peak {peak:.2f} GiB ({wd})", flush=True)
+    if a.ray_workers:
+        return 0
     if not rows:
         return 1
     f0, s0 = rows[0]["frames"], rows[0]["seconds"]

@@ -1,7 +1,7 @@
 """Many clips on Ray (``mosculp batch``): each clip's stages as Ray tasks.
 
-Each clip gets a work folder ``OUT/<clip name>/``; its four stages (track, fit, sculpt,
-render: :data:`mosculp.workdir.STAGES`) run as a chain of Ray tasks, one CPU each (the fit
+Each clip gets a work folder ``OUT/<clip name>/``; its five stages (track, fit, sculpt,
+render, print: :data:`mosculp.workdir.STAGES`) run as a chain of Ray tasks, one CPU each (the fit
 and the render ask for a GPU when the cluster has one). A stage whose artifact exists and was
 made from the same inputs and settings (``run.json``) is skipped, so a re-run after a crash
 or a killed worker redoes only what was not finished; Ray itself retries a task whose worker

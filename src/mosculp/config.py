@@ -349,8 +349,8 @@ class SculptConfig:
     chunk_frames: int = 150
     """the sweep is built this many frames at a time, so memory does not grow with the clip (same result)"""
     display: str = "labelled"
-    """display meshes: labelled (the print surface, simplified once, each triangle labelled by part) or parts
-    (each part's own surface, as before issue 23; always with a base plate)"""
+    """display meshes: labelled (the union's surface, simplified within a fifth of a voxel, each triangle labelled
+    by part) or parts (each part's own surface, as before issue 23; always with a base plate)"""
 
     def __post_init__(self):
         for v in (self.start, self.end):

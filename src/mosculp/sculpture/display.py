@@ -44,9 +44,17 @@ def face_labels(v: np.ndarray, f: np.ndarray, lab: np.ndarray, grid: VoxelGrid, 
     x = ((a + b + c) / 3 - 0.5 * grid.h * n - grid.origin) / grid.h       # grid voxel units
     base = np.rint(x).astype(np.int64)
     votes = np.zeros((len(f), len(ATOMIC_NAMES)), np.float32)
+    shape = np.array(lab.shape)
+    if len(base) and (base >= 0).all() and (base < shape).all():       # as always for the union's surface:
+        padded = np.pad(lab, 1, constant_values=-1).ravel()             # flat lookups, no bounds to check
+        stride = np.array([(shape[1] + 2) * (shape[2] + 2), shape[2] + 2, 1])
+        flat = (base + 1) @ stride
+        lookup = lambda o: padded[flat + o @ stride]                    # noqa: E731
+    else:
+        lookup = lambda o: _lookup(lab, base + o)                       # noqa: E731
     for off in np.ndindex(3, 3, 3):
         o = np.array(off) - 1
-        lq = _lookup(lab, base + o)
+        lq = lookup(o)
         ok = np.flatnonzero(lq >= 0)
         votes[ok, lq[ok]] += np.float32(np.exp(-0.5 * float(o @ o)))     # one voxel per triangle and offset
     out = np.where(votes.max(1) > 0, votes.argmax(1), -1)

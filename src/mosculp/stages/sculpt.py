@@ -33,7 +33,7 @@ from ..errors import MosculpError
 from ..progress import Progress, as_progress
 from ..sculpture.display import label_grid, labelled_display
 from ..sculpture.export import write_collection, write_display, write_print_files, write_view_file
-from ..sculpture.mesh import closed_by_position, separate_pinches, simplify_closed
+from ..sculpture.mesh import closed_by_position, separate_pinches, simplify, simplify_closed
 from ..sculpture.parts import ATOMIC_NAMES, PartSet, resolve
 from ..sculpture.printable import PART_MM, add_base, base_thickness, print_summary, print_warnings
 from ..sculpture.printer import MARGIN_MM, Bed, Placement, bed_of, fit_on_bed, place_on_bed, plan_print, \
@@ -41,6 +41,12 @@ from ..sculpture.printer import MARGIN_MM, Bed, Placement, bed_of, fit_on_bed, p
 from ..sculpture.union import SweptParts, merge_parts, part_surfaces, sweep_parts
 from ..sculpture.voxel import VoxelGrid, clean_occupancy, surface, thin_spots
 from ..workdir import WorkDir, as_workdir
+
+
+#: the display meshes are simplified within this share of a voxel: the unsimplified surface (1.7 M
+#: triangles on 10 s of taiji) made the turntable 2x and a cartwheel's render 3x slower, and its
+#: still differed from the print surface's by 1.27/255 on the cartwheel (docs/experiments.md)
+DISPLAY_SIMPLIFY = 0.2
 
 
 @dataclass(frozen=True)
@@ -353,14 +359,19 @@ def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: Vox
 def _display(world_mesh: tuple[np.ndarray, np.ndarray], lab: np.ndarray, placed: dict, grid: VoxelGrid,
              config: SculptConfig, prog: Progress):
     """The renderer's meshes -> ((n, 3) m vertices, (m, 3) faces, (m,) part index, (n, 3) normals or
-    None). ``config.display`` "labelled": the union's surface ``world_mesh`` (not simplified: the
-    print stage simplifies it later, at print scale), each triangle labelled by part from ``lab``
+    None). ``config.display`` "labelled": the union's surface ``world_mesh``, simplified once by
+    manifold3d within :data:`DISPLAY_SIMPLIFY` of a voxel (1 mm at 5 mm voxels: about the print's
+    0.1 mm at print scale; the print stage simplifies the surface again for the files, at print
+    scale, after the render), each triangle labelled by part from ``lab``
     (:mod:`~mosculp.sculpture.display`); "parts" (and with a base plate, which belongs to no part):
     each part's own surface, blurred, marching cubes and simplified within half a voxel (2.5 mm),
     part by part."""
     if config.display == "labelled" and not config.base:
         prog.phase("sculpt: display", 1)
-        out = labelled_display(*world_mesh, lab, grid)
+        v, f = world_mesh
+        if config.simplify_mm > 0 and len(f):
+            v, f = simplify(v, f, config.detail * DISPLAY_SIMPLIFY, for_files=False)
+        out = labelled_display(v, f, lab, grid)
         prog(1)
         prog.close()
         return out
