@@ -83,3 +83,17 @@ def test_require_names_what_to_run(tmp_path):
     with pytest.raises(MosculpError, match="not a keypoints file from `mosculp track`"):
         wd.load_track()
     assert Path(wd) == tmp_path / "w"
+
+
+def test_the_web_offers_a_result_once_the_run_lists_it_ready(tmp_path):
+    """While the render stage runs, the still it has written is offered for download (issue 23,
+    point 1); the growing video it is still writing is not."""
+    from mosculp.web.artifacts import available
+    wd = WorkDir(tmp_path / "w")
+    wd.render_dir.mkdir(parents=True)
+    for name in ("still", "video"):
+        wd.output(name).write_bytes(b"x" * 10)
+    finished = {"track", "fit", "sculpt"}
+    assert [a["name"] for a in available(wd.root, finished)] == []
+    wd.mark_ready("still", wd.output("still"))
+    assert [a["name"] for a in available(wd.root, finished)] == ["still.png"]
