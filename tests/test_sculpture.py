@@ -293,7 +293,9 @@ def test_label_grid_holds_the_per_part_unions_voxel_for_voxel():
 def test_labelled_display_lies_on_each_parts_own_surface(tmp_path, body):
     """The display from one labelled grid (the print surface, each triangle labelled by part) lies on
     the per-part surfaces of the old path: per part, the median distance of its vertices to that
-    part's own old surface under a quarter voxel, 90 % within 3/4 voxel, under 4 % beyond a voxel;
+    part's own old surface under a quarter voxel, 90 % within 3/4 voxel, under 5 % beyond a voxel
+    (4 % while the display was the print surface; simplified within 0.2 voxel since issue 23, its
+    larger triangles put 4.7 % of thigh.R's vertices beyond; 0.1 voxel gives under 4 %);
     the print is the same file either way."""
     from scipy.spatial import cKDTree
     fit = _moving_fit(T=3, metres=0.3)
@@ -310,5 +312,5 @@ def test_labelled_display_lies_on_each_parts_own_surface(tmp_path, body):
         m = trimesh.Trimesh(old["vertices"], old["faces"][old["part_id"] == p], process=False)
         samples, _ = trimesh.sample.sample_surface(m, 150000, seed=0)
         dist, _ = cKDTree(samples).query(new["vertices"][np.unique(new["faces"][new["part_id"] == p])])
-        assert np.median(dist) < 0.25 * h and np.percentile(dist, 90) < 0.75 * h and (dist > h).mean() < 0.04, \
+        assert np.median(dist) < 0.25 * h and np.percentile(dist, 90) < 0.75 * h and (dist > h).mean() < 0.05, \
             (ATOMIC_NAMES[p], np.percentile(dist, [50, 90]), (dist > h).mean())

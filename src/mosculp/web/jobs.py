@@ -209,7 +209,11 @@ class JobStore:
     @staticmethod
     def _decode(row) -> Job:
         (job_id, created, name, inp, options, status, stages, error, corr, retrack, hmm_runs, updated) = row
-        return Job(job_id, created, name, inp, json.loads(options), status, json.loads(stages), error,
+        stages = json.loads(stages)
+        for s in STAGES:        # a job from before the print stage: its print files came with the sculpture
+            stages.setdefault(s, {"state": "done" if status == "done" else "pending", "phase": "", "done": 0,
+                                  "total": 0})
+        return Job(job_id, created, name, inp, json.loads(options), status, stages, error,
                    json.loads(corr), bool(retrack), hmm_runs, updated)
 
 
