@@ -94,10 +94,11 @@ def sculpt_phases(wd: Path) -> dict[str, float]:
 
 
 def print_checks(wd: Path) -> dict:
-    for name in ("print.json", "sculpture.json"):
+    for name in ("print.json", "sculpture.json"):          # the new print stage's, or the old sculpt stage's
         p = wd / "sculpture" / name
-        if p.exists() and "print" in json.loads(p.read_text()):
-            return json.loads(p.read_text())["print"]
+        st = json.loads(p.read_text()) if p.exists() else {}
+        if "print" in st:
+            return st["print"]
     return {}
 
 
