@@ -85,11 +85,10 @@ def test_batch_of_four_clips_survives_a_killed_worker_and_resumes(tmp_path):
 
 
 def test_windowed_fit_on_ray_equals_the_one_in_this_process(dance_fit, body):
-    """The fit's windows after the first as Ray tasks (issue 23, point 4; 2 local workers, one
-    torch thread each) give the fit the windows give one after the other in this process (one
-    torch thread too): joints within 1 mm, the same body shape, the same windows."""
+    """The fit's windows after the first as Ray tasks (issue 23, point 4; 2 local workers, each
+    task with this process's torch threads, the default) give the fit the windows give one after
+    the other in this process: joints within 1 mm, the same body shape, the same windows."""
     import numpy as np
-    import torch
 
     from mosculp.body import fit as F
     from mosculp.cluster import window_mapper
@@ -101,12 +100,7 @@ def test_windowed_fit_on_ray_equals_the_one_in_this_process(dance_fit, body):
                 trk.swapped[:160], trk.sigma_px, trk.image_size, trk.fps, trk.start, trk.config,
                 None if trk.depth is None else trk.depth[:160])
     cfg = F.FitConfig(window=60, overlap=15, device="cpu")
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        here = F.fit_body(trk, cfg, body=body)
-    finally:
-        torch.set_num_threads(threads)
+    here = F.fit_body(trk, cfg, body=body)
     mapper = window_mapper(ClusterConfig(workers=2))
     try:
         on_ray = F.fit_body(trk, cfg, body=body, map_windows=mapper)

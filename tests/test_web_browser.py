@@ -204,7 +204,7 @@ def test_first_screen_explains(app):
     assert not pg.is_visible("main") and not pg.is_visible("#preview")       # no empty windows, no broken image
     assert pg.is_visible("#no-jobs")
     est = app.api("/api/jobs/estimate?frames=300")
-    assert est["total"] > 0 and "measured" in est["basis"] and set(est["stages"]) == {"track", "fit", "sculpt", "render"}
+    assert est["total"] > 0 and "measured" in est["basis"] and set(est["stages"]) == {"track", "fit", "sculpt", "render", "print"}
     assert "measured" in pg.inner_text("#estimate-basis")
     # the times shown for 3, 10 and 30 s clips grow with the clip's length
     rows = [app.api(f"/api/jobs/estimate?frames={30 * s}")["total"] for s in (3, 10, 30)]
@@ -234,7 +234,8 @@ def test_stage_names_and_time_left(app):
             shot = True
         pg.wait_for_timeout(500)
     assert status == "done", pg.inner_text("#error")
-    assert names == {"finding the person", "fitting the body", "carving the sculpture", "rendering"}
+    assert names == {"finding the person", "fitting the body", "carving the sculpture", "rendering",
+                     "making the print files"}
     assert shot and len(lefts) >= 3 and lefts[0] > lefts[-1] > 0       # the time left counts down
     assert pg.inner_text("#time-left") == ""                            # done: nothing left
     app.jobs["dance"] = pg.get_attribute("body", "data-job")

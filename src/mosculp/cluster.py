@@ -30,7 +30,8 @@ def start_ray(cfg):
         return ray, False
     from .body.model import cache_dir
     cache_dir()                                                         # the workers read the same Anny cache
-    env = {"OMP_NUM_THREADS": str(cfg.threads), "NUMBA_NUM_THREADS": str(cfg.threads)}
+    threads = cfg.task_threads() if isinstance(cfg, ClusterConfig) else cfg.threads
+    env = {"OMP_NUM_THREADS": str(threads), "NUMBA_NUM_THREADS": str(threads)}
     for k in ("ANNY_CACHE_DIR", "PYTHONPATH"):
         if k in os.environ:
             env[k] = os.environ[k]
@@ -59,7 +60,7 @@ class RayMapper:
 
     def __call__(self, fn, arg_lists) -> list:
         task = self.ray.remote(num_cpus=1, max_retries=2)(_in_worker)
-        refs = [task.remote(fn, self.cfg.threads, *a) for a in arg_lists]
+        refs = [task.remote(fn, self.cfg.task_threads(), *a) for a in arg_lists]
         return self.ray.get(refs)
 
     def close(self) -> None:

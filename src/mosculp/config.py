@@ -445,11 +445,20 @@ class ClusterConfig:
     """an existing Ray cluster (ray://host:10001 or auto); None: a local instance of ``workers`` CPUs"""
     workers: int = 0
     """CPUs of a local Ray instance; 0 (and no address): no Ray, everything in this process"""
-    threads: int = 1
-    """CPU threads each task may use (torch)"""
+    threads: int = 0
+    """CPU threads each task may use (torch); 0: as many as this process's torch uses, so that a
+    task's sums round as they do here and its fit equals the in-process one (the optimiser
+    carries a rounding difference a long way: 9 mm at 1 thread against 2)"""
 
     def __post_init__(self):
-        _check(self.workers >= 0 and self.threads >= 1, "cluster: workers 0 or more, threads 1 or more")
+        _check(self.workers >= 0 and self.threads >= 0, "cluster: workers 0 or more, threads 0 (as here) or more")
+
+    def task_threads(self) -> int:
+        """The torch threads of each task: ``threads``, or this process's when 0."""
+        if self.threads:
+            return self.threads
+        import torch
+        return torch.get_num_threads()
 
     @property
     def enabled(self) -> bool:
