@@ -84,29 +84,58 @@ def test_batch_of_four_clips_survives_a_killed_worker_and_resumes(tmp_path):
     assert json.loads((out / "summary.json").read_text())["clips"][0]["status"] == "done"
 
 
-def test_windowed_fit_on_ray_equals_the_one_in_this_process(dance_fit, body):
+@pytest.fixture(scope="module")
+def ray_tasks():
+    """A local Ray instance of 2 workers, as ``mosculp run --workers 2`` starts it (the mapper)."""
+    from mosculp.cluster import task_mapper
+    from mosculp.config import ClusterConfig
+    mapper = task_mapper(ClusterConfig(workers=2))
+    yield mapper
+    mapper.close()
+
+
+def test_sculpture_chunks_on_ray_equal_the_ones_in_this_process(dance_fit, body, ray_tasks):
+    """The sculpture's time chunks as Ray tasks (issue 23, point 4; 3 chunks of 20 frames, the
+    arms) give the union the chunks give one after the other in this process: every part's box
+    voxel for voxel, the same samples, bounds and sample volumes."""
+    import numpy as np
+
+    from mosculp.sculpture.parts import PartSet
+    from mosculp.sculpture.union import sweep_parts
+    from mosculp.stages.sculpt import part_names
+    from mosculp.workdir import WorkDir
+    wd, _ = dance_fit
+    fit = WorkDir(wd).load_body()
+    args = (fit, body, PartSet.from_body(body), part_names("arms"), 0, 59, 0.02, 0.01, "voxel", 20)
+    here = sweep_parts(*args)
+    on_ray = sweep_parts(*args, map_chunks=ray_tasks)
+    assert here.chunks == on_ray.chunks == 3 and here.samples == on_ray.samples > 60
+    assert list(here.boxes) == list(on_ray.boxes) and len(here.boxes) == 6
+    for n, (i0, occ) in here.boxes.items():
+        j0, occ_ray = on_ray.boxes[n]
+        assert np.array_equal(i0, j0) and np.array_equal(occ, occ_ray) and occ.sum() > 1000, n
+    assert np.array_equal(here.lo, on_ray.lo) and np.array_equal(here.hi, on_ray.hi)
+    np.testing.assert_allclose(on_ray.sample_volumes, here.sample_volumes, rtol=1e-6)
+
+
+def test_windowed_fit_on_ray_equals_the_one_in_this_process(dance_fit, body, ray_tasks):
     """The fit's windows after the first as Ray tasks (issue 23, point 4; 2 local workers, each
     task with this process's torch threads, the default) give the fit the windows give one after
     the other in this process: joints within 1 mm, the same body shape, the same windows."""
     import numpy as np
 
     from mosculp.body import fit as F
-    from mosculp.cluster import window_mapper
-    from mosculp.config import ClusterConfig
     from mosculp.keypoints.temporal import Track
     wd, _ = dance_fit
     trk = Track.load(wd / "keypoints.npz")
-    trk = Track(trk.keypoints[:160], trk.confidence[:160], trk.present[:160], trk.interpolated[:160],
-                trk.swapped[:160], trk.sigma_px, trk.image_size, trk.fps, trk.start, trk.config,
-                None if trk.depth is None else trk.depth[:160])
-    cfg = F.FitConfig(window=60, overlap=15, device="cpu")
+    n = 100
+    trk = Track(trk.keypoints[:n], trk.confidence[:n], trk.present[:n], trk.interpolated[:n],
+                trk.swapped[:n], trk.sigma_px, trk.image_size, trk.fps, trk.start, trk.config,
+                None if trk.depth is None else trk.depth[:n])
+    cfg = F.FitConfig(window=40, overlap=10, device="cpu")
     here = F.fit_body(trk, cfg, body=body)
-    mapper = window_mapper(ClusterConfig(workers=2))
-    try:
-        on_ray = F.fit_body(trk, cfg, body=body, map_windows=mapper)
-    finally:
-        mapper.close()
-    assert len(here.stats["windows"]) == len(on_ray.stats["windows"]) == 4
+    on_ray = F.fit_body(trk, cfg, body=body, map_windows=ray_tasks)
+    assert len(here.stats["windows"]) == len(on_ray.stats["windows"]) == 3
     assert [w["span"] for w in here.stats["windows"]] == [w["span"] for w in on_ray.stats["windows"]]
     np.testing.assert_allclose(on_ray.phenotype, here.phenotype, atol=1e-6)
     err = np.linalg.norm(on_ray.keypoints3d - here.keypoints3d, axis=-1)

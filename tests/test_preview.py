@@ -31,11 +31,13 @@ def workdir(request, tmp_path_factory):
         return wd
     fit_wd, _ = request.getfixturevalue("dance_fit")          # skips without ../shared/data
     shutil.copytree(fit_wd, wd, ignore=shutil.ignore_patterns("sculpture", "render"))
-    for args in (("sculpt", str(wd), "--to", "90", "-q"), ("render", str(wd), "--outputs", "still", "-q")):
-        r = subprocess.run([sys.executable, "-m", "mosculp.cli", *args], capture_output=True, text=True,
-                           timeout=3600, check=False)
-        if r.returncode != 0:
-            pytest.skip(f"the fixture could not be built: mosculp {args[0]} failed: {r.stderr[-500:]}")
+    from mosculp.config import SculptConfig
+    from mosculp.stages import sculpt
+    sculpt.solid(wd, SculptConfig(end=90), body=request.getfixturevalue("body"))    # the sculpt stage, no print files
+    r = subprocess.run([sys.executable, "-m", "mosculp.cli", "render", str(wd), "--outputs", "still", "-q"],
+                       capture_output=True, text=True, timeout=3600, check=False)
+    if r.returncode != 0:
+        pytest.skip(f"the fixture could not be built: mosculp render failed: {r.stderr[-500:]}")
     return wd
 
 

@@ -61,6 +61,51 @@ def test_accumulated_draws_equal_one_render(renderer):
     assert np.abs(one.depth[both] - acc.depth[both]).max() < 1e-4
 
 
+def test_read_back_of_drawn_boxes_equals_a_whole_read(renderer):
+    """The growing video's buffers read back only inside the boxes drawn into
+    (:class:`~mosculp.render.outputs.ReadBack`, :func:`~mosculp.render.outputs.projected_box`)
+    equal a whole read after every draw: colour, opacity, depth, part; with shadows, spheres
+    partly off the frame, one behind another, one wholly off it, one through the near plane."""
+    from mosculp.render.outputs import ReadBack, projected_box
+    rng = np.random.default_rng(3)
+    renderer.begin(K, WFC, _rig(), [MATERIALS["marble"], MATERIALS["metal"]], shadows=True)
+    back = ReadBack(renderer.read)
+    back.read()
+    centres = [[x, y, z] for x, y, z in zip(rng.uniform(-1.2, 1.2, 7), rng.uniform(-0.9, 0.9, 7), rng.uniform(1.5, 4, 7))]
+    centres += [[6.0, 0, 2.0], [0.1, 0, 0.1]]
+    boxes = []
+    for i, c in enumerate(centres):
+        m = _sphere(c, 0.3, i % 2)
+        renderer.draw(m)
+        box = projected_box(m.vertices, K, WFC, (W, H))
+        boxes.append(box)
+        back.touch(box)
+        got, want = back.read(), renderer.read()
+        for name in ("rgb", "alpha", "depth", "part"):
+            assert np.array_equal(getattr(got, name), getattr(want, name)), (i, name)
+    assert boxes[-2] is None and boxes[-1] == (0, 0, W, H)
+    assert sum(0 < (b[2] - b[0]) * (b[3] - b[1]) < W * H for b in boxes if b) >= 6      # real crops were read
+
+
+def test_refined_depth_in_its_box_equals_the_whole_frames():
+    """:func:`refine_depth` works in the box of body and mask: the answer of the transform over
+    the whole frame (the reference below), on random bodies and masks."""
+    from scipy.ndimage import distance_transform_edt
+    rng = np.random.default_rng(5)
+    yy, xx = np.mgrid[0:120, 0:160]
+    for _ in range(20):
+        cy, cx, r = rng.uniform(10, 110), rng.uniform(10, 150), rng.uniform(5, 30)
+        body = np.where((yy - cy) ** 2 + (xx - cx) ** 2 < r ** 2, rng.uniform(2, 4, yy.shape), np.inf).astype(np.float32)
+        mask = (yy - cy - rng.normal(0, 4)) ** 2 + (xx - cx - rng.normal(0, 4)) ** 2 < (r * rng.uniform(0.8, 1.4)) ** 2
+        mask |= rng.random(yy.shape) < 0.002
+        fill = rng.uniform(3, 15)
+        dist, (iy, ix) = distance_transform_edt(~np.isfinite(body), return_indices=True)
+        want = np.full(body.shape, np.inf, np.float32)
+        take = mask & (dist <= fill)
+        want[take] = body[iy[take], ix[take]]
+        assert np.array_equal(refine_depth(body, mask, fill), want)
+
+
 def test_masked_median_equals_numpys_nanmedian():
     """The plate's compiled median against nanmedian over the masked frames: odd and even counts,
     pixels no frame frees (nan), uint8 and float frames."""

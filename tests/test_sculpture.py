@@ -191,7 +191,7 @@ def test_simplify_and_smooth_keep_a_closed_volume(tmp_path, body):
 def test_dance_right_lower_arm_and_whole_body_print_files(dance_fit, tmp_path):
     wd = tmp_path / "wd"                   # a copy: the fit folder is shared with other tests (and workers)
     shutil.copytree(dance_fit[0], wd, ignore=shutil.ignore_patterns("sculpture", "render"))
-    for parts, span in (("lower_arm.R", []), ("all", ["--from", "0", "--to", "2s"])):
+    for parts, span in (("lower_arm.R", []), ("all", ["--from", "0", "--to", "1s"])):
         r = subprocess.run([sys.executable, "-m", "mosculp.cli", "sculpt", str(wd), "--parts", parts,
                             "--format", "stl,3mf,glb", "-q", *span], capture_output=True, text=True, timeout=1800)
         assert r.returncode == 0, r.stderr

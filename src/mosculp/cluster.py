@@ -1,10 +1,12 @@
 """Ray for the pieces of one run that do not depend on each other (issue 23), and the Ray start
 that ``mosculp batch`` shares.
 
-Today that is the fit's windows of a clip longer than ``FitConfig.window`` frames: the first
-window is fitted in the run's process (it gives the body shape), the others go to Ray as tasks,
-one CPU each, and come back in order to be joined as in one process
-(:func:`mosculp.body.fit.fit_windows`). ``mosculp run --workers N`` starts a local Ray
+Today that is the fit's windows of a clip longer than ``FitConfig.window`` frames (the first
+window is fitted in the run's process: it gives the body shape; the others go to Ray,
+:func:`mosculp.body.fit.fit_windows`) and the sculpture's time chunks of a span longer than
+``SculptConfig.chunk_frames`` (:func:`mosculp.sculpture.union.sweep_parts`): tasks of one CPU
+each, with this process's torch threads, that come back in order and are joined as in one
+process. ``mosculp run --workers N`` starts a local Ray
 instance of N CPUs; ``--address`` joins an existing cluster. Without either nothing here is
 imported and the run stays in its process.
 """
@@ -69,7 +71,8 @@ class RayMapper:
             self.started = False
 
 
-def window_mapper(cfg: ClusterConfig | None) -> RayMapper | None:
-    """The mapper for the fit's windows: a :class:`RayMapper` when ``cfg`` asks for Ray, else None
-    (the windows one after the other in this process)."""
+def task_mapper(cfg: ClusterConfig | None) -> RayMapper | None:
+    """The mapper for a stage's independent pieces (the fit's windows, the sculpture's time
+    chunks): a :class:`RayMapper` when ``cfg`` asks for Ray, else None (the pieces one after
+    the other in this process)."""
     return RayMapper(cfg) if cfg is not None and cfg.enabled else None

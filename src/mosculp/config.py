@@ -438,7 +438,8 @@ class RenderConfig:
 @dataclass(frozen=True)
 class ClusterConfig:
     """Where a run's independent pieces go (issue 23): the fit's windows (clips longer than
-    ``FitConfig.window`` frames) as Ray tasks. Not part of any stage's key: a run on Ray makes
+    ``FitConfig.window`` frames) and the sculpture's time chunks (spans longer than
+    ``SculptConfig.chunk_frames``) as Ray tasks. Not part of any stage's key: a run on Ray makes
     the same artifacts as one in this process."""
 
     address: str | None = None

@@ -66,7 +66,7 @@ def _run_one(stage: str, video, wd: WorkDir, config: RunConfig, progress: Progre
     if stage == "fit":
         return fit_stage.run(wd, config.fit, progress, cluster=config.cluster)
     if stage == "sculpt":
-        return sculpt_stage.solid(wd, config.sculpt, progress)
+        return sculpt_stage.solid(wd, config.sculpt, progress, cluster=config.cluster)
     if stage == "print":
         return sculpt_stage.printed(wd, config.sculpt, progress)
     return render_stage.run(wd, config.render, progress)

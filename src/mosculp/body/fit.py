@@ -815,7 +815,7 @@ def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None =
 
     The first window is fitted here; the others, which then depend only on its body shape, go
     through ``map_windows(fn, [args, ...]) -> [fn(*args), ...]`` in order (None: one after the
-    other in this process; :func:`mosculp.cluster.window_mapper`: as Ray tasks), each
+    other in this process; :func:`mosculp.cluster.task_mapper`: as Ray tasks), each
     ``fit_window(track slice, cfg, phenotype, visibility slice)``."""
     from scipy.spatial.transform import Rotation
 

@@ -20,10 +20,21 @@ def refine_depth(body_depth: np.ndarray, mask: np.ndarray, max_fill_px: float) -
     out = np.full(body_depth.shape, np.inf, np.float32)
     if not body.any() or not mask.any():
         return out
-    dist, (iy, ix) = distance_transform_edt(~body, return_indices=True)
-    take = mask & (dist <= max_fill_px)
-    out[take] = body_depth[iy[take], ix[take]]
+    # the transform over the box of body and mask only: every body pixel is in it, so each mask
+    # pixel's nearest body pixel is too (the same answer; the whole 720p frame took 47 ms)
+    y0, y1, x0, x1 = _box(body | mask)
+    b, m, d = body[y0:y1, x0:x1], mask[y0:y1, x0:x1], body_depth[y0:y1, x0:x1]
+    dist, (iy, ix) = distance_transform_edt(~b, return_indices=True)
+    take = m & (dist <= max_fill_px)
+    crop = out[y0:y1, x0:x1]
+    crop[take] = d[iy[take], ix[take]]
     return out
+
+
+def _box(m: np.ndarray) -> tuple[int, int, int, int]:
+    """(H, W) bool, not all False -> y0, y1, x0, x1 (exclusive) of its True pixels' bounding box."""
+    rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:

@@ -272,12 +272,24 @@ class Renderer:
         fmt = "3f 3f 3f 1f" if len(attrs) == 4 else "3f"     # (padded strides are 100x slower on llvmpipe)
         return self.ctx.vertex_array(prog, [(vbo, fmt, *attrs)], ibo), vbo, ibo
 
-    def draw(self, mesh: Mesh, cast_shadows: bool = True, shade: bool = True, data=None) -> None:
-        """Adds a mesh to the shadow maps (if it casts shadows) and to the frame (if ``shade``)."""
+    def draw(self, mesh: Mesh, cast_shadows: bool = True, shade: bool = True, data=None,
+             prepass: bool = False) -> None:
+        """Adds a mesh to the shadow maps (if it casts shadows) and to the frame (if ``shade``);
+        ``prepass``: its depth first, so that each pixel is shaded once, by the mesh's nearest
+        fragment (a mesh of many overlapping copies, e.g. the growing video's new samples)."""
         if len(mesh.faces) == 0:
             return
         mgl = self._moderngl
         data = mesh.interleaved() if data is None else data
+        if prepass and shade:
+            self.draw(mesh, cast_shadows, shade=False, data=data)
+            self._depth_only([(mesh, data)])
+            self.ctx.depth_func = "<="
+            try:
+                self.draw(mesh, cast_shadows=False, data=data)
+            finally:
+                self.ctx.depth_func = "<"
+            return
         if self.shadows and cast_shadows:
             vao, vbo, ibo = self._vao(self.shadow_prog, data[:, :3], mesh.faces, ["in_pos"])
             self.ctx.enable(mgl.DEPTH_TEST)
@@ -313,30 +325,36 @@ class Renderer:
         return Buffers(rgba[..., :3].astype(np.float32) / 255, rgba[..., 3].astype(np.float32) / 255,
                        np.ascontiguousarray(info[..., 0]), part)
 
-    def render(self, meshes: list[Mesh], K, world_from_camera, rig, materials, **kw) -> Buffers:
-        """All meshes cast shadows on all (shadow maps first), then a depth-only pass so that
-        the shading pass shades each pixel once (the sculpture's layers overdraw heavily)."""
-        self.begin(K, world_from_camera, rig, materials, **kw)
+    def _depth_only(self, meshes: list) -> None:
+        """[(mesh, its interleaved data)] into the frame's depth only (colour untouched)."""
         mgl = self._moderngl
-        data = [m.interleaved() for m in meshes]
-        catcher = [bool(len(m.part)) and bool((self._patterns[np.asarray(m.part, int)] == SHADOW_CATCHER).all())
-                   for m in meshes]                     # takes shadows, casts none, hides nothing
-        for m, d, c in zip(meshes, data, catcher):
-            if not c:
-                self.draw(m, shade=False, data=d)
         self.fbo.use()
         self.ctx.viewport = (0, 0, self.width, self.height)
         self.ctx.enable(mgl.DEPTH_TEST)
         self.ctx.disable(mgl.CULL_FACE)
         self.fbo.color_mask = ((False,) * 4, (False,) * 4)
         self.shadow_prog["u_mvp"].write(self.mvp.T.astype("f4").tobytes())
+        try:
+            for m, d in meshes:
+                if len(m.faces):
+                    vao, vbo, ibo = self._vao(self.shadow_prog, d[:, :3], m.faces, ["in_pos"])
+                    vao.render()
+                    for o in (vao, vbo, ibo):
+                        o.release()
+        finally:
+            self.fbo.color_mask = ((True,) * 4, (True,) * 4)
+
+    def render(self, meshes: list[Mesh], K, world_from_camera, rig, materials, **kw) -> Buffers:
+        """All meshes cast shadows on all (shadow maps first), then a depth-only pass so that
+        the shading pass shades each pixel once (the sculpture's layers overdraw heavily)."""
+        self.begin(K, world_from_camera, rig, materials, **kw)
+        data = [m.interleaved() for m in meshes]
+        catcher = [bool(len(m.part)) and bool((self._patterns[np.asarray(m.part, int)] == SHADOW_CATCHER).all())
+                   for m in meshes]                     # takes shadows, casts none, hides nothing
         for m, d, c in zip(meshes, data, catcher):
-            if len(m.faces) and not c:
-                vao, vbo, ibo = self._vao(self.shadow_prog, d[:, :3], m.faces, ["in_pos"])
-                vao.render()
-                for o in (vao, vbo, ibo):
-                    o.release()
-        self.fbo.color_mask = ((True,) * 4, (True,) * 4)
+            if not c:
+                self.draw(m, shade=False, data=d)
+        self._depth_only([(m, d) for m, d, c in zip(meshes, data, catcher) if not c])
         self.ctx.depth_func = "<="
         try:
             for m, d in zip(meshes, data):

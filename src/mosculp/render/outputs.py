@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..sculpture.mesh import vertex_normals
 from .composite import (iou, own_moment, own_spans, own_tolerance, over, part_motion, time_aware_front,
                         vertex_colours_from_image)
 from .gl import MAX_PARTS, Mesh, NearestTags, Renderer
@@ -117,8 +118,8 @@ def sample_tags(sc: Scene, times: dict) -> np.ndarray:
     tagger.begin(sc.K, sc.wfc)
     times.setdefault("still_densify_s", 0.0)
     batch: list = []
-    for st, P in _sweep_samples(sc, sp, times, "still_densify_s"):
-        batch.append((st, P))
+    for st, P, faces in _moved_samples(sc, sp, times, "still_densify_s"):
+        batch.append((st, P, faces))
         if len(batch) == 64:
             _draw_tags(tagger, sp, batch)
             batch = []
@@ -129,26 +130,28 @@ def sample_tags(sc: Scene, times: dict) -> np.ndarray:
 
 
 def _draw_tags(tagger: NearestTags, sp: "_SweptParts", batch: list) -> None:
-    """Draws samples ``[(time, (n_closed, 3) vertices)]`` into ``tagger`` in one call, each vertex
-    tagged with its sample's time and its part slot."""
+    """Draws samples ``[(time, (n_closed, 3) vertices, (k, 3) faces drawn)]`` into ``tagger`` in
+    one call, each vertex tagged with its sample's time and its part slot."""
     if not batch:
         return
     n = len(batch)
-    faces = (sp.mesh.faces[None] + sp.n_closed * np.arange(n)[:, None, None]).reshape(-1, 3)
-    tags = np.stack([np.repeat([t for t, _ in batch], sp.n_closed), np.tile(sp.part_v, n)], 1)
-    tagger.draw(np.concatenate([P for _, P in batch]), faces, tags)
+    faces = np.concatenate([f + sp.n_closed * i for i, (_, _, f) in enumerate(batch)])
+    tags = np.stack([np.repeat([t for t, _, _ in batch], sp.n_closed), np.tile(sp.part_v, n)], 1)
+    tagger.draw(np.concatenate([P for _, P, _ in batch]), faces, tags)
 
 
 @dataclass
 class _SweptParts:
     """The swept parts' closed mesh: ``mesh`` (a PartMesh), ``lookup`` (Anny vertex -> row of the
     sweep, -1), ``n_closed`` vertices with caps, ``part_v`` (n_closed,) slot per vertex,
-    ``in_whole`` (n,) row of each part vertex in the whole body's closed mesh."""
+    ``in_whole`` (n,) row of each part vertex in the whole body's closed mesh, ``part_faces``
+    {slot: (k, 3) that part's faces}."""
     mesh: object
     lookup: np.ndarray
     n_closed: int
     part_v: np.ndarray
     in_whole: np.ndarray
+    part_faces: dict
 
     @classmethod
     def of(cls, sc: Scene) -> "_SweptParts":
@@ -156,8 +159,10 @@ class _SweptParts:
         lookup = np.full(sc.body.m.template_vertices.shape[0], -1)
         lookup[sel.vertices] = np.arange(len(sel.vertices))
         n_closed = len(sel.close(np.zeros((1, len(sel.vertices), 3), np.float32))[0])
+        pid = np.asarray(sel.part_id)
         return cls(sel, lookup, n_closed, part_of_vertex(sel.faces, sel.part_id, n_closed),
-                   np.searchsorted(sc.whole.vertices, sel.vertices))
+                   np.searchsorted(sc.whole.vertices, sel.vertices),
+                   {int(j): sel.faces[pid == j] for j in np.unique(pid)})
 
 
 def _sweep_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_densify_s"):
@@ -174,6 +179,32 @@ def _sweep_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_de
             yield float(sw.times[s]), P[s]
 
 
+def _moved_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_densify_s"):
+    """:func:`_sweep_samples` with, per sample, the (k, 3) faces of the parts to draw: those
+    that moved at least half of ``video_tol`` (largest vertex move) since their last drawn
+    copy, all of them at the first. A part that moves s < tol/2 a sample is drawn every
+    ceil(tol/2 / s) samples, so its copies stay under ``video_tol`` apart like the fastest
+    part's, and a still part is drawn once (taiji: 39% of the faces, a cartwheel 68%)."""
+    step = sc.cfg.video_tol / 2
+    slots = np.array(sorted(sp.part_faces))
+    last = None
+    for st, P in _sweep_samples(sc, sp, times, key):
+        if last is None:
+            moved = slots
+        else:
+            d = np.zeros(MAX_PARTS)
+            np.maximum.at(d, sp.part_v, np.linalg.norm(P - last, axis=1))
+            moved = slots[d[slots] >= step]
+        if len(moved) == 0:
+            continue
+        if last is None:
+            last = P.copy()
+        else:
+            rows = np.isin(sp.part_v, moved)
+            last[rows] = P[rows]
+        yield st, P, np.concatenate([sp.part_faces[int(j)] for j in moved])
+
+
 def _body_frames(sc: Scene):
     """(fit frame, (V, 3) whole-body world vertices) over the span, a chunk of frames at a time."""
     a, b = sc.frames_span
@@ -182,24 +213,98 @@ def _body_frames(sc: Scene):
         yield from zip(ts.tolist(), sc.body_vertices(ts))
 
 
+def projected_box(P: np.ndarray, K: np.ndarray, world_from_camera: np.ndarray, size: tuple[int, int],
+                  margin: int = 2, near: float = 0.05) -> tuple[int, int, int, int] | None:
+    """[x0, y0, x1, y1) px (x1, y1 exclusive, clipped to ``size`` (W, H)) that world points ``P``
+    (n, 3) m project into through OpenCV intrinsics ``K`` and (4, 4) ``world_from_camera``, grown
+    by ``margin`` px: what triangles with these vertices can rasterise. The whole frame when a
+    point is nearer than ``near`` m (a triangle through the near plane reaches past its corners);
+    None when the box is empty (all off the frame)."""
+    W, H = size
+    cfw = np.linalg.inv(world_from_camera)
+    X = P @ cfw[:3, :3].T + cfw[:3, 3]
+    if (X[:, 2] < near * 1.01).any():
+        return (0, 0, W, H)
+    uv = X[:, :2] / X[:, 2:3] * np.diag(K)[:2] + K[:2, 2]
+    x0, y0 = np.floor(uv.min(0)).astype(int) - margin
+    x1, y1 = np.ceil(uv.max(0)).astype(int) + 1 + margin
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+    return (int(x0), int(y0), int(x1), int(y1)) if x0 < x1 and y0 < y1 else None
+
+
+class ReadBack:
+    """The CPU copy of an accumulating buffer (a :class:`~mosculp.render.gl.Renderer`'s or a
+    :class:`~mosculp.render.gl.NearestTags`' ``read``), read again only inside the boxes drawn
+    into since the last read: what a draw cannot reach stays as it was, so the copy equals a
+    whole read (the growing video read 3 full 720p buffers a frame, 44 of its 179 s on taiji).
+    ``read(box)`` -> a Buffers or an (h, w, ...) array of that crop."""
+
+    def __init__(self, read):
+        self._read, self.copy, self.dirty = read, None, None
+
+    def touch(self, box: tuple[int, int, int, int] | None) -> None:
+        """Marks ``box`` [x0, y0, x1, y1) px as drawn into (None: nothing)."""
+        if box is not None:
+            d = self.dirty
+            self.dirty = box if d is None else (min(d[0], box[0]), min(d[1], box[1]), max(d[2], box[2]),
+                                                 max(d[3], box[3]))
+
+    def read(self, box: tuple[int, int, int, int] | None = None):
+        """The buffer (``box``: its crop, not a copy), as a whole read would give it now."""
+        if self.copy is None:
+            self.copy = _writable(self._read(None))
+        elif self.dirty is not None:
+            _paste(self.copy, self._read(self.dirty), self.dirty)
+        self.dirty = None
+        return self.copy if box is None else _crop(self.copy, box)
+
+
+def _writable(b):
+    from .gl import Buffers
+    if isinstance(b, Buffers):
+        return Buffers(*(np.array(x) for x in (b.rgb, b.alpha, b.depth, b.part)))
+    return np.array(b)
+
+
+def _paste(dst, src, box) -> None:
+    from .gl import Buffers
+    x0, y0, x1, y1 = box
+    if isinstance(dst, Buffers):
+        for name in ("rgb", "alpha", "depth", "part"):
+            getattr(dst, name)[y0:y1, x0:x1] = getattr(src, name)
+    else:
+        dst[y0:y1, x0:x1] = src
+
+
+def _crop(b, box):
+    from .gl import Buffers
+    x0, y0, x1, y1 = box
+    if isinstance(b, Buffers):
+        return Buffers(*(x[y0:y1, x0:x1] for x in (b.rgb, b.alpha, b.depth, b.part)))
+    return b[y0:y1, x0:x1]
+
+
 class _Growth:
     """The accumulated sculpture of the growing video: its own renderer (the person depths use
-    the scene's), the samples not drawn yet, and the frames' colour casts the samples take."""
+    the scene's), the samples not drawn yet, and the frames' colour casts the samples take;
+    ``frame`` and ``tag_frame``: their buffers read back only where new samples were drawn."""
 
     def __init__(self, sc: Scene, times: dict):
         self.sc, self.sp = sc, _SweptParts.of(sc)
-        self.samples = _sweep_samples(sc, self.sp, times)
+        self.samples = _moved_samples(sc, self.sp, times)
         self.nxt = next(self.samples, None)
         self.n_samples = 0
         self.original = sc.uses_original()
         self.frame_cols: dict[int, np.ndarray] = {}
         K, (W, H) = (sc.K, (sc.W, sc.H)) if sc.grow_pano is None else (sc.grow_pano.K, sc.grow_pano.size)
+        self.K, self.size = K, (W, H)
         self.acc = Renderer(W, H, ctx=sc.renderer.ctx)
         self.acc.begin(K, sc.wfc, sc.rig, sc.slots, base_colours=sc.base, specular=sc.style.specular,
                        shadows=sc.style.shadows)
         self.acc.draw(sc.floor_quad(), cast_shadows=False)       # a shadow catcher: at the far plane, see gl.py
         self.tags = NearestTags(W, H, sc.renderer.ctx)      # the drawn samples' times and parts
         self.tags.begin(K, sc.wfc)
+        self.frame, self.tag_frame = ReadBack(self.acc.read), ReadBack(self.tags.read)
 
     def add(self, t: int, img: np.ndarray, Vb: np.ndarray, raw: np.ndarray, mask: np.ndarray) -> None:
         """Draws the samples up to ``t - lag`` (fit frames) in one draw; ``img``, body vertices
@@ -210,11 +315,12 @@ class _Growth:
             K, wfc = sc.video_camera(t)
             cfw = np.linalg.inv(wfc)
             self.frame_cols[t] = vertex_colours_from_image(Vb @ cfw[:3, :3].T + cfw[:3, 3], K, img, raw, mask)
-        new_v, new_c, new_t = [], [], []
+        new_v, new_c, new_t, new_f = [], [], [], []
         while self.nxt is not None and self.nxt[0] <= t - lag:    # the samples that are now in the past
-            st, Ps = self.nxt
+            st, Ps, f = self.nxt
             new_v.append(Ps)
             new_t.append(st)
+            new_f.append(f)
             if self.original:
                 src = self.frame_cols.get(int(np.clip(round(st), a, t)), self.frame_cols[t])
                 cols = np.concatenate([src[sp.in_whole], np.full((sp.n_closed - len(sp.mesh.vertices), 3), 0.6)])
@@ -223,11 +329,15 @@ class _Growth:
             self.nxt = next(self.samples, None)
         if new_v:
             n_new = len(new_v)
-            faces = (sp.mesh.faces[None] + sp.n_closed * np.arange(n_new)[:, None, None]).reshape(-1, 3)
-            self.acc.draw(Mesh(np.concatenate(new_v), faces, np.tile(sp.part_v, n_new),
-                               np.concatenate(new_c) if self.original else None))
-            self.tags.draw(np.concatenate(new_v), faces, np.stack([np.repeat(new_t, sp.n_closed),
-                                                                    np.tile(sp.part_v, n_new)], 1))
+            V = np.concatenate(new_v)
+            whole = (sp.mesh.faces[None] + sp.n_closed * np.arange(n_new)[:, None, None]).reshape(-1, 3)
+            faces = np.concatenate([f + sp.n_closed * i for i, f in enumerate(new_f)])
+            self.acc.draw(Mesh(V, faces, np.tile(sp.part_v, n_new), np.concatenate(new_c) if self.original else None,
+                               normals=vertex_normals(V, whole)), prepass=True)       # (normals of whole copies)
+            self.tags.draw(V, faces, np.stack([np.repeat(new_t, sp.n_closed), np.tile(sp.part_v, n_new)], 1))
+            box = projected_box(V[np.unique(faces)], self.K, sc.wfc, self.size)
+            self.frame.touch(box)
+            self.tag_frame.touch(box)
         for old in [k for k in self.frame_cols if k < t - lag - 2]:
             del self.frame_cols[old]
 
@@ -300,12 +410,12 @@ def _grown_view(sc: Scene, grow: _Growth, t: int):
     the video's size; under a turning camera, the panorama's crop under the frame, warped."""
     from .panorama import box_of, depth_factor, warp_buffers
     if sc.grow_pano is None:
-        return grow.acc.read(), grow.tags.read()
+        return grow.frame.read(), grow.tag_frame.read()
     H = sc.grow_pano.from_frame[t]
     box = box_of(H, sc.video_size, sc.grow_pano.size)
     K, _ = sc.video_camera(t)
     factor = depth_factor(K, sc.fit.camera_rotation[t], sc.video_size)
-    return warp_buffers(grow.acc.read(box), grow.tags.read(box), box, H, sc.video_size, factor)
+    return warp_buffers(grow.frame.read(box), grow.tag_frame.read(box), box, H, sc.video_size, factor)
 
 
 def _growing_frame(sc: Scene, img: np.ndarray, buf, person_d: np.ndarray, own: np.ndarray) -> np.ndarray:

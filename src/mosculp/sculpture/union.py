@@ -46,50 +46,111 @@ class SweptParts:
 
 def sweep_parts(fit, body, parts: PartSet, names: tuple[str, ...], start: float, end: float, tol: float,
                 h: float, method: str = "voxel", chunk_frames: int = 150,
-                progress: Progress | None = None) -> SweptParts:
+                progress: Progress | None = None, map_chunks=None) -> SweptParts:
     """The atomic parts ``names`` swept over fit frames [start, end] (no vertex of a part steps
     more than ``tol`` m between its samples), each unioned onto voxels of ``h`` m. ``fit``: a
     :class:`~mosculp.body.fit.BodyFit`; ``body``: the Anny :class:`~mosculp.body.model.Body`.
+    The time chunks are independent (:func:`sweep_chunk`): one after the other here, or through
+    ``map_chunks(fn, [args, ...]) -> [fn(*args), ...]`` in order (Ray tasks,
+    :mod:`mosculp.cluster`), and their boxes are merged by OR in chunk order either way.
     Reports phase ``sculpt: union``, one step per part and chunk."""
     prog = as_progress(progress)
-    whole = parts.part(list(names))
-    lookup = np.full(body.m.template_vertices.shape[0], -1)     # Anny vertex -> its column in the sweep
-    lookup[whole.vertices] = np.arange(len(whole.vertices))
     chunks = time_chunks(start, end, chunk_frames)
     prog.phase("sculpt: union", len(chunks) * len(names))
+    if map_chunks is None:
+        done = [0]
+
+        def step():
+            done[0] += 1
+            prog(done[0])
+        results = (sweep_chunk(fit, names, a, b, 1 if k else 0, tol, h, method, body, parts, step)
+                   for k, (a, b) in enumerate(chunks))
+    else:
+        results = map_chunks(sweep_chunk, [(fit, names, a, b, 1 if k else 0, tol, h, method)
+                                           for k, (a, b) in enumerate(chunks)])
     boxes: dict = {}
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
-    samples, max_step, triangles, vols, done = 0, 0.0, 0, [], 0
+    samples, max_step, triangles, vols = 0, 0.0, 0, []
     seconds = {"densify_s": 0.0, "union_parts_s": 0.0}
-    # the numba kernel releases the GIL: two parts at a time
-    with ThreadPoolExecutor(max_workers=2 if method == "voxel" else 1) as ex:
-        for k, (a, b) in enumerate(chunks):
-            t0 = time.perf_counter()
-            sw = densify(fit, body, whole.vertices, a, b, tol)
-            V = sw.vertices
-            seconds["densify_s"] += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            first = 1 if k else 0                       # a chunk's first sample ends the previous chunk
-            samples += len(V) - first
-            max_step = max(max_step, sw.max_step)
-            clo, chi = sample_bounds(V)                 # caps lie inside their boundary loops
-            lo, hi = np.minimum(lo, clo), np.maximum(hi, chi)
-            vols += [closed_volumes(whole.close(V[s:s + 256][:, lookup[whole.vertices]]), whole.faces)
-                     for s in range(first, len(V), 256)]
-            # chosen here, not in the workers: numba's parallel kernels must not run on two threads at once
-            keeps = {n: thin_steps(max_steps(V, lookup[parts.part(n).vertices]), tol) for n in names}
-            order = sorted(names, key=lambda n: -len(parts.part(n).faces) * len(keeps[n]))   # largest first
-            for n, (i0, occ, ntri) in zip(order, ex.map(
-                    lambda n, V=V: _part_chunk(parts.part(n), V, keeps[n], lookup, h, method), order)):
-                boxes[n] = merge_box(boxes.get(n), i0, occ)
-                triangles += ntri
-                done += 1
-                prog(done)
-            del sw, V
-            seconds["union_parts_s"] += time.perf_counter() - t0
+    for r in results:
+        for n, (i0, occ) in r.boxes.items():
+            boxes[n] = merge_box(boxes.get(n), i0, occ)
+        lo, hi = np.minimum(lo, r.lo), np.maximum(hi, r.hi)
+        samples += r.samples
+        max_step = max(max_step, r.max_step)
+        triangles += r.triangles
+        vols.append(r.volumes)
+        for k in seconds:
+            seconds[k] += r.seconds[k]
+    if map_chunks is not None:
+        prog(len(chunks) * len(names))
     prog.close()
     return SweptParts(boxes, lo, hi, h, int(samples), float(max_step), len(chunks), int(triangles),
                       np.concatenate(vols), seconds)
+
+
+@dataclass(frozen=True)
+class ChunkSweep:
+    """One time chunk of :func:`sweep_parts`: ``boxes`` {part: ((3,) lattice index, occupancy)}
+    in the order built (largest first), ``lo``/``hi`` (3,) m bounds of its samples, ``samples``
+    new poses, ``max_step`` m, ``triangles`` filled, ``volumes`` (samples,) m^3, ``seconds``."""
+    boxes: dict
+    lo: np.ndarray
+    hi: np.ndarray
+    samples: int
+    max_step: float
+    triangles: int
+    volumes: np.ndarray
+    seconds: dict
+
+    def __reduce__(self):                   # occupancy packed 8 to a byte between processes
+        packed = {n: (i0, occ.shape, np.packbits(occ)) for n, (i0, occ) in self.boxes.items()}
+        return _unpack_chunk, (packed, self.lo, self.hi, self.samples, self.max_step, self.triangles,
+                               self.volumes, self.seconds)
+
+
+def _unpack_chunk(packed, *rest) -> ChunkSweep:
+    boxes = {n: (i0, np.unpackbits(p, count=int(np.prod(shape))).reshape(shape).astype(bool))
+             for n, (i0, shape, p) in packed.items()}
+    return ChunkSweep(boxes, *rest)
+
+
+def sweep_chunk(fit, names: tuple[str, ...], a: float, b: float, first: int, tol: float, h: float,
+                method: str = "voxel", body=None, parts: PartSet | None = None, step=None) -> ChunkSweep:
+    """Fit frames [a, b] of :func:`sweep_parts`: densified (no vertex steps more than ``tol`` m),
+    each part's kept samples unioned onto the lattice of ``h`` m, two parts at a time (the numba
+    kernel releases the GIL). ``first``: 1 when the chunk's first sample ended the previous chunk
+    (not counted again). ``body``/``parts``: None in a Ray task (this process's shared Body);
+    ``step()`` is called after each part."""
+    if body is None:
+        from ..body.model import shared_body
+        body = shared_body("cpu")
+    parts = parts or PartSet.from_body(body)
+    whole = parts.part(list(names))
+    lookup = np.full(body.m.template_vertices.shape[0], -1)     # Anny vertex -> its column in the sweep
+    lookup[whole.vertices] = np.arange(len(whole.vertices))
+    t0 = time.perf_counter()
+    sw = densify(fit, body, whole.vertices, a, b, tol)
+    V = sw.vertices
+    densify_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    lo, hi = sample_bounds(V)                                   # caps lie inside their boundary loops
+    vols = [closed_volumes(whole.close(V[s:s + 256][:, lookup[whole.vertices]]), whole.faces)
+            for s in range(first, len(V), 256)]
+    # chosen here, not in the threads: numba's parallel kernels must not run on two threads at once
+    keeps = {n: thin_steps(max_steps(V, lookup[parts.part(n).vertices]), tol) for n in names}
+    order = sorted(names, key=lambda n: -len(parts.part(n).faces) * len(keeps[n]))   # largest first
+    boxes, triangles = {}, 0
+    with ThreadPoolExecutor(max_workers=2 if method == "voxel" else 1) as ex:
+        for n, (i0, occ, ntri) in zip(order, ex.map(
+                lambda n: _part_chunk(parts.part(n), V, keeps[n], lookup, h, method), order)):
+            boxes[n] = (i0, occ)
+            triangles += ntri
+            if step is not None:
+                step()
+    return ChunkSweep(boxes, lo, hi, len(V) - first, float(sw.max_step), int(triangles),
+                      np.concatenate(vols) if vols else np.zeros(0),
+                      {"densify_s": densify_s, "union_parts_s": time.perf_counter() - t0})
 
 
 def _part_chunk(part: PartMesh, V: np.ndarray, keep: np.ndarray, lookup: np.ndarray, h: float,

@@ -26,7 +26,7 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
     building Anny again when one process runs several fits). ``cluster``: a
     :class:`~mosculp.config.ClusterConfig`; when it asks for Ray, the windows of a clip longer
     than ``config.window`` frames after the first are fitted as Ray tasks (:mod:`mosculp.cluster`)."""
-    from ..cluster import window_mapper
+    from ..cluster import task_mapper
     from ..body.bvh import write_bvh
     from ..body.fit import fit_body, resolve_device
     from ..body.gltf import write_glb
@@ -46,7 +46,7 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
     body = body if body is not None else Body(cfg.device)
     body_seconds = time.perf_counter() - t0      # the first run on a machine builds Anny's cache (1-2 min)
     c0 = time.process_time()
-    mapper = window_mapper(cluster) if trk.num_frames > cfg.window else None
+    mapper = task_mapper(cluster) if trk.num_frames > cfg.window else None
     try:
         result = fit_body(trk, cfg, progress=prog, body=body, visibility=limb_visibility(workdir, trk, cfg),
                           map_windows=mapper)

@@ -116,11 +116,13 @@ def run(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Progr
 
 
 def solid(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Progress | None = None,
-          body=None) -> SculptResult:
+          body=None, cluster=None) -> SculptResult:
     """The sculpt stage: the sweep, its union and surface, and the renderer's display meshes
     (``display.npz``, the union's surface labelled by part) -> ``sculpture.json`` and
     ``solid.npz`` (:class:`Solid`, what :func:`printed` reads). No print file: a run draws the
-    still from this before the print files are made."""
+    still from this before the print files are made. ``cluster``: a
+    :class:`~mosculp.config.ClusterConfig`; when it asks for Ray, a span of more than one
+    ``config.chunk_frames`` chunk is swept as Ray tasks, one per chunk (the same solid)."""
     wd, prog = as_workdir(workdir), as_progress(progress)
     fit = wd.load_body()
     names = part_names(config.parts)
@@ -133,8 +135,15 @@ def solid(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Pro
     wd.print_json.unlink(missing_ok=True)                   # a print of the last sculpture is stale
     stats = {"parts": list(names), "method": config.method, "tol_m": config.tol, "detail_m": config.detail,
              "frames": [float(start), float(end)]}
-    swept = sweep_parts(fit, body, parts, names, start, end, config.tol, config.detail, config.method,
-                        config.chunk_frames, prog)
+    from ..cluster import task_mapper
+    from ..sculpture.sweep import time_chunks
+    mapper = task_mapper(cluster) if len(time_chunks(start, end, config.chunk_frames)) > 1 else None
+    try:
+        swept = sweep_parts(fit, body, parts, names, start, end, config.tol, config.detail, config.method,
+                            config.chunk_frames, prog, map_chunks=mapper)
+    finally:
+        if mapper is not None:
+            mapper.close()
     stats.update(samples=swept.samples, max_step_m=swept.max_step, chunks=swept.chunks)
     grid, placed, occ, v, f, solid_stats, seconds, pieces = _solid(swept, config)
     stats.update(solid_stats, triangles_marching_cubes=int(len(f)),
