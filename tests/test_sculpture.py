@@ -265,6 +265,22 @@ def test_band_thin_spots_equal_the_whole_grid_check(min_wall):
     assert np.array_equal(d, np.minimum(full, 4))            # exact below the depth, tile by tile
 
 
+def test_compiled_distance_to_the_outside_equals_scipys():
+    """:func:`~mosculp.sculpture.voxel.outside_distance` (the compiled lower envelopes) gives
+    scipy's exact distance transform of the padded grid, value for value: random grids of every
+    density and shape, lines of one voxel, all solid, all empty, and a blobby solid."""
+    from scipy.ndimage import distance_transform_edt, gaussian_filter
+
+    from mosculp.sculpture.voxel import outside_distance
+    rng = np.random.default_rng(11)
+    cases = [rng.random(tuple(rng.integers(1, 24, 3))) < rng.uniform(0.2, 1.0) for _ in range(40)]
+    cases += [np.ones((7, 1, 9), bool), np.zeros((5, 6, 7), bool), np.ones((1, 1, 1), bool),
+              gaussian_filter(rng.random((90, 70, 60)), 4) > 0.5]
+    for occ in cases:
+        want = distance_transform_edt(np.pad(occ, 1))[1:-1, 1:-1, 1:-1]
+        assert np.array_equal(outside_distance(occ), want), occ.shape
+
+
 def test_label_grid_holds_the_per_part_unions_voxel_for_voxel():
     """The labelled grid is solid exactly where the parts' union is, and each voxel's label is a
     part whose own occupancy fills it (the last in ATOMIC_NAMES order where several do)."""
@@ -296,7 +312,7 @@ def test_labelled_display_lies_on_each_parts_own_surface(tmp_path, body):
     part's own old surface under a quarter voxel, 90 % within 3/4 voxel, under 5 % beyond a voxel
     (4 % while the display was the print surface; simplified within 0.2 voxel since issue 23, its
     larger triangles put 4.7 % of thigh.R's vertices beyond; 0.1 voxel gives under 4 %);
-    the print is the same file either way."""
+    the print passes the same checks either way."""
     from scipy.spatial import cKDTree
     fit = _moving_fit(T=3, metres=0.3)
     fit.save(tmp_path / "body.npz")
@@ -304,9 +320,19 @@ def test_labelled_display_lies_on_each_parts_own_surface(tmp_path, body):
     for mode in ("parts", "labelled"):
         st = _sculpt(tmp_path, body, parts="all", formats=("stl",), collection=0, detail=h, display=mode).stats
         with np.load(tmp_path / "sculpture" / "display.npz") as z:
-            d[mode] = {k: z[k] for k in z.files} | {"print": st["print"]}
+            d[mode] = {k: z[k] for k in z.files} | {"print": st["print"], "simplified_from": st["simplified_from"]}
     old, new = d["parts"], d["labelled"]
-    assert new["print"] == old["print"]
+    assert (old["simplified_from"], new["simplified_from"]) == ("surface", "display")
+    # the labelled display's print goes on from the display's simplified surface: the same checks,
+    # placement and size, the same volume within 0.1 %, the triangles within 5 %
+    same = ("watertight", "pieces", "shells", "thin_spots", "fits_bed", "bed")
+    assert {k: new["print"][k] for k in same} == {k: old["print"][k] for k in same}
+    turn_new, turn_old = dict(new["print"]["orientation"]), dict(old["print"]["orientation"])
+    np.testing.assert_allclose(turn_new.pop("translation_mm"), turn_old.pop("translation_mm"), atol=0.05)
+    assert turn_new == turn_old
+    assert new["print"]["volume_mm3"] == pytest.approx(old["print"]["volume_mm3"], rel=1e-3)
+    assert new["print"]["longest_side_mm"] == pytest.approx(old["print"]["longest_side_mm"], abs=0.05)
+    assert new["print"]["triangles"] == pytest.approx(old["print"]["triangles"], rel=0.05)
     assert set(np.unique(new["part_id"])) == set(range(len(ATOMIC_NAMES)))
     for p in range(len(ATOMIC_NAMES)):
         m = trimesh.Trimesh(old["vertices"], old["faces"][old["part_id"] == p], process=False)

@@ -91,21 +91,30 @@ def simplify_closed(v: np.ndarray, f: np.ndarray, tol: float,
     if m.status() != m3d.Error.NoError:
         return v, f, 0.0
     vol0 = shells(v, f)[1]
-    solids, voids = int((vol0 > 0).sum()), int((vol0 < 0).sum())
     for k in range(SIMPLIFY_STEPS):
         t = tol * 2.0 ** (-k / 2)
-        sv, sf = from_manifold(m.simplify(t))
-        if gap > 0:
-            sv = separate_pinches(sv, sf, gap)
-        lab, vol = shells(sv, sf)
-        neg = np.flatnonzero(vol < 0)
-        fill = neg[np.argsort(-vol[neg])][:max(len(neg) - voids, 0)]       # the smallest voids beyond the input's
-        if int((vol > 0).sum()) != solids or -vol[fill].sum() > MAX_FILLED * vol0.sum():
-            continue
-        sv, sf = _used_only(sv, sf[~np.isin(lab, fill)])
-        if closed_by_position(sv, sf):
-            return sv, sf, t
+        kept = as_file_of(*from_manifold(m.simplify(t)), vol0, gap)
+        if kept is not None:
+            return kept[0], kept[1], t
     return v, f, 0.0
+
+
+def as_file_of(sv: np.ndarray, sf: np.ndarray, vol0: np.ndarray, gap: float = 0.0):
+    """A simplified closed mesh (vertices (n, 3), faces (m, 3)) of a surface whose shells enclose
+    ``vol0`` (:func:`shells`) -> the mesh as :func:`simplify_closed` accepts it (its pinches
+    parted by ``gap``, the voids it sealed beyond the original's filled), or None: it lost or
+    gained a solid piece, its sealed voids hold more than :data:`MAX_FILLED` of the volume, or a
+    positions-only file would not keep it closed."""
+    solids, voids = int((vol0 > 0).sum()), int((vol0 < 0).sum())
+    if gap > 0:
+        sv = separate_pinches(sv, sf, gap)
+    lab, vol = shells(sv, sf)
+    neg = np.flatnonzero(vol < 0)
+    fill = neg[np.argsort(-vol[neg])][:max(len(neg) - voids, 0)]           # the smallest voids beyond the input's
+    if int((vol > 0).sum()) != solids or -vol[fill].sum() > MAX_FILLED * vol0.sum():
+        return None
+    sv, sf = _used_only(sv, sf[~np.isin(lab, fill)])
+    return (sv, sf) if closed_by_position(sv, sf) else None
 
 
 def shells(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -220,17 +220,21 @@ def thin_spots(occ: np.ndarray, grid: VoxelGrid, min_wall: float) -> tuple[int, 
     outside) is below ``min_wall`` m: (count, (3,) world position of the thinnest, or None).
 
     Only the surface band matters: such a voxel lies within ``min_wall / 2`` of the outside, and
-    so do its neighbours but for one voxel diagonal. The distances are computed tile by tile
-    (:func:`band_distance`), exact up to that depth, on the tiles that hold solid; the result
-    equals :func:`thin_spots_whole`'s. Where solid fills more than ``1 / 4`` of the tiles (a dense
-    solid: the halos and the neighbour tests would cost more than they save, 3x on a solid half
-    full) the whole grid's check runs instead."""
+    so do its neighbours but for one voxel diagonal, so only the band's voxels are tested as
+    ridges. The distances come from :func:`outside_distance` (compiled, the whole grid) or,
+    without numba, tile by tile (:func:`band_distance`, exact up to that depth, on the tiles that
+    hold solid; where solid fills more than ``1 / 4`` of the tiles the whole grid's check runs
+    instead: the halos would cost more than they save). The result equals
+    :func:`thin_spots_whole`'s either way."""
     if not occ.any() or min_wall <= 2 * grid.h:
         return 0, None            # every solid voxel is >= 1 voxel from the outside: >= 2 h thick
-    if solid_tiles(occ) > 0.25:
-        return thin_spots_whole(occ, grid, min_wall)
     depth = int(np.ceil(min_wall / 2 / grid.h)) + 2                     # voxels: r + a diagonal
-    dist = band_distance(occ, depth)
+    if _compiled():
+        dist = np.minimum(outside_distance(occ), depth)                 # the whole grid, compiled: faster
+    elif solid_tiles(occ) > 0.25:
+        return thin_spots_whole(occ, grid, min_wall)
+    else:
+        dist = band_distance(occ, depth)
     cand = np.flatnonzero((dist < depth) & occ)
     ijk = np.stack(np.unravel_index(cand, occ.shape), 1)
     d = dist.ravel()[cand] * grid.h
@@ -251,6 +255,103 @@ def solid_tiles(occ: np.ndarray, tile: int = 48) -> float:
     n = [int(np.ceil(x / tile)) for x in occ.shape]
     pad = np.pad(occ, [(0, k * tile - x) for k, x in zip(n, occ.shape)])
     return float(pad.reshape(n[0], tile, n[1], tile, n[2], tile).any((1, 3, 5)).mean())
+
+
+def outside_distance(occ: np.ndarray) -> np.ndarray:
+    """(nx, ny, nz) bool -> (nx, ny, nz) float64 exact Euclidean distance (voxels) of each solid
+    voxel to the nearest empty one, the grid's outside counting as empty (0 for empty voxels):
+    ``distance_transform_edt(np.pad(occ, 1))[1:-1, 1:-1, 1:-1]``. Compiled (Felzenszwalb and
+    Huttenlocher's lower envelope of parabolas, one axis at a time, lines in parallel) when numba
+    is installed: the same values (integer squared distances, then their square roots)."""
+    try:
+        kernels = _edt_kernels()
+    except ImportError:
+        from scipy.ndimage import distance_transform_edt
+        return distance_transform_edt(np.pad(occ, 1))[1:-1, 1:-1, 1:-1]
+    first, envelope = kernels
+    occ = np.ascontiguousarray(occ, bool)
+    sq = np.empty(occ.shape, np.int32)                     # (squares below 2^31 up to 26,000 voxels a side)
+    first(occ, sq)                                           # along z (contiguous): 1D distances squared
+    for axis in (1, 0):                                      # then y and x, each line's lower envelope
+        moved = np.ascontiguousarray(np.moveaxis(sq, axis, -1))
+        envelope(moved)
+        sq = np.moveaxis(moved, -1, axis)
+    return np.sqrt(sq)
+
+
+_EDT = None
+
+
+def _compiled() -> bool:
+    """Whether numba is there for :func:`outside_distance`."""
+    try:
+        _edt_kernels()
+        return True
+    except ImportError:
+        return False
+
+
+def _edt_kernels():
+    """The two compiled passes of :func:`outside_distance` (ImportError without numba)."""
+    global _EDT
+    if _EDT is not None:
+        return _EDT
+    import numba
+
+    @numba.njit(parallel=True, cache=True)
+    def first(occ, sq):                                     # pragma: no cover - compiled
+        nx, ny, nz = occ.shape
+        for ij in numba.prange(nx * ny):
+            i, j = ij // ny, ij % ny
+            last = -1                                        # the outside before the line
+            for k in range(nz):
+                if not occ[i, j, k]:
+                    last = k
+                sq[i, j, k] = (k - last) ** 2
+            nxt = nz                                         # the outside after it
+            for k in range(nz - 1, -1, -1):
+                if not occ[i, j, k]:
+                    nxt = k
+                d = (nxt - k) ** 2
+                if d < sq[i, j, k]:
+                    sq[i, j, k] = d
+
+    @numba.njit(parallel=True, cache=True)
+    def envelope(sq):                                       # pragma: no cover - compiled
+        a, b, n = sq.shape
+        for ab in numba.prange(a * b):
+            i, j = ab // b, ab % b
+            f = np.empty(n + 2, np.int64)                    # the line with an empty voxel at each end
+            f[0] = 0
+            f[n + 1] = 0
+            for q in range(n):
+                f[q + 1] = sq[i, j, q]
+            v = np.empty(n + 2, np.int64)
+            z = np.empty(n + 3, np.float64)
+            k = 0
+            v[0] = 0
+            z[0] = -np.inf
+            z[1] = np.inf
+            for q in range(1, n + 2):
+                p = v[k]
+                s = ((f[q] + q * q) - (f[p] + p * p)) / (2.0 * (q - p))
+                while s <= z[k]:                             # (z[0] = -inf ends it)
+                    k -= 1
+                    p = v[k]
+                    s = ((f[q] + q * q) - (f[p] + p * p)) / (2.0 * (q - p))
+                k += 1
+                v[k] = q
+                z[k] = s
+                z[k + 1] = np.inf
+            k = 0
+            for q in range(1, n + 1):
+                while z[k + 1] < q:
+                    k += 1
+                p = v[k]
+                sq[i, j, q - 1] = (q - p) ** 2 + f[p]
+
+    _EDT = (first, envelope)
+    return _EDT
 
 
 def band_distance(occ: np.ndarray, depth: int, tile: int = 48) -> np.ndarray:

@@ -33,7 +33,7 @@ from ..errors import MosculpError
 from ..progress import Progress, as_progress
 from ..sculpture.display import label_grid, labelled_display
 from ..sculpture.export import write_collection, write_display, write_print_files, write_view_file
-from ..sculpture.mesh import closed_by_position, separate_pinches, simplify, simplify_closed
+from ..sculpture.mesh import as_file_of, closed_by_position, separate_pinches, shells, simplify, simplify_closed
 from ..sculpture.parts import ATOMIC_NAMES, PartSet, resolve
 from ..sculpture.printable import PART_MM, add_base, base_thickness, print_summary, print_warnings
 from ..sculpture.printer import MARGIN_MM, Bed, Placement, bed_of, fit_on_bed, place_on_bed, plan_print, \
@@ -55,7 +55,8 @@ class SculptResult:
     ``print.json``'s merged in once the print stage ran: ``parts``, ``method``,
     ``tol_m``, ``detail_m``, ``frames`` [start, end], ``samples``, ``max_step_m``, ``chunks``,
     ``islands_dropped``, ``triangles_swept``, ``triangles_marching_cubes``, ``simplified_mm`` (the
-    print mesh's simplification tolerance, 0: not simplified), ``print`` (checks of
+    print mesh's simplification tolerance, 0: not simplified), ``simplified_from`` ("display": it
+    went on from the display's simplified surface, "surface": from the union's own), ``print`` (checks of
     the written print file, with the ``bed``, the ``orientation``, ``overhang_area_mm2`` and
     ``contact_area_mm2``: :func:`~mosculp.sculpture.printer.plate_summary`), ``volume_m3``,
     ``warnings``, ``sample_volume_max_m3``, ``sample_volume_sum_m3``, ``files``, ``seconds``,
@@ -152,11 +153,12 @@ def solid(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Pro
     stats["sample_volume_max_m3"], stats["sample_volume_sum_m3"] = float(vols.max()), float(vols.sum())
     t0 = time.perf_counter()
     lab = label_grid(placed, grid)
-    dv, df, dpid, dn = _display((v, f), lab, placed, grid, config, prog)
+    (dv, df, dpid, dn), simplified = _display((v, f), lab, placed, grid, config, prog,
+                                              display_tolerance(v, f, config))
     write_display(wd.display, dv, df, dpid, dn)
     seconds["display_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    Solid(occ, lab, grid, v, f, -1 if pieces is None else int(pieces)).save(wd.solid)
+    Solid(occ, lab, grid, v, f, -1 if pieces is None else int(pieces), simplified).save(wd.solid)
     seconds["solid_save_s"] = time.perf_counter() - t0
     stats["files"] = {}
     stats["seconds"] = seconds
@@ -179,7 +181,7 @@ def printed(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: P
     names = tuple(sculpt_stats["parts"])
     prog.phase("print: simplify and check", 1)
     stats, files, seconds, world_mesh = _print(wd, sol.vertices, sol.faces, sol.occupancy, sol.grid, config,
-                                               None if sol.pieces < 0 else sol.pieces)
+                                               None if sol.pieces < 0 else sol.pieces, sol.simplified)
     prog(1)
     prog.close()
     t0 = time.perf_counter()
@@ -221,19 +223,24 @@ class Solid:
     bool, cleaned, with a base plate when asked; ``labels`` (nx, ny, nz) int8 part index per voxel
     (-1: none; :func:`~mosculp.sculpture.display.label_grid`); ``grid``; its surface ``vertices``
     (n, 3) m world, ``faces`` (m, 3); ``pieces``: face-connected pieces of the occupancy (-1: not
-    counted, with a base plate)."""
+    counted, with a base plate); ``simplified``: that surface as the display's simplification
+    left it, ((k, 3) m, (l, 3) faces, the tolerance m), or None (not simplified), where the
+    print's own simplification starts when it allows as much (:func:`_on_plate`)."""
     occupancy: np.ndarray
     labels: np.ndarray
     grid: VoxelGrid
     vertices: np.ndarray
     faces: np.ndarray
     pieces: int
+    simplified: tuple | None = None
 
     def save(self, path: Path) -> None:
         """Write ``solid.npz`` (the occupancy as packed bits)."""
+        sv, sf, tol = self.simplified or (np.zeros((0, 3)), np.zeros((0, 3), np.int32), 0.0)
         np.savez(path, occupancy=np.packbits(self.occupancy, axis=None), labels=self.labels,
                  shape=np.array(self.grid.shape), origin=self.grid.origin, h=self.grid.h,
-                 vertices=self.vertices, faces=self.faces.astype(np.int32), pieces=self.pieces)
+                 vertices=self.vertices, faces=self.faces.astype(np.int32), pieces=self.pieces,
+                 simplified_vertices=sv, simplified_faces=np.asarray(sf, np.int32), simplified_m=tol)
 
     @classmethod
     def load(cls, path: Path) -> "Solid":
@@ -243,7 +250,10 @@ class Solid:
                 shape = tuple(int(x) for x in z["shape"])
                 occ = np.unpackbits(z["occupancy"], count=int(np.prod(shape))).reshape(shape).astype(bool)
                 grid = VoxelGrid(np.asarray(z["origin"], np.float64), float(z["h"]), shape)
-                return cls(occ, z["labels"], grid, z["vertices"], z["faces"].astype(np.int64), int(z["pieces"]))
+                simp = None
+                if "simplified_m" in z.files and float(z["simplified_m"]) > 0:
+                    simp = (z["simplified_vertices"], z["simplified_faces"].astype(np.int64), float(z["simplified_m"]))
+                return cls(occ, z["labels"], grid, z["vertices"], z["faces"].astype(np.int64), int(z["pieces"]), simp)
         except FileNotFoundError:
             raise MosculpError(f"{path} not found: run `mosculp sculpt` first") from None
         except (ValueError, KeyError, OSError) as e:
@@ -306,30 +316,63 @@ def _base_scale(lo: np.ndarray, hi: np.ndarray, config: SculptConfig) -> float:
     return fit_on_bed(corners, bed_of(config.printer, config.bed).usable(MARGIN_MM))[1]
 
 
-def _on_plate(v: np.ndarray, f: np.ndarray, plan: Placement, bed: Bed, simplify_mm: float):
+def _on_plate(v: np.ndarray, f: np.ndarray, plan: Placement, bed: Bed, simplify_mm: float,
+              simplified: tuple | None = None):
     """The world surface ((n, 3) m, (m, 3) faces) turned, scaled, simplified (``simplify_mm``) and
-    placed on the plate -> ((k, 3) mm at float32 positions, as an STL stores them; (l, 3) faces;
-    (3,) mm translation after the turn and scale; the tolerance simplified within, mm, 0: not
-    simplified). Where two sheets of the surface touch at a point they are parted by
-    :data:`PART_MM`, so the STL stays closed once read back."""
+    placed on the plate -> ((k, 3) mm at float32 positions, as an STL stores them (normals come
+    from what the file holds); (l, 3) faces; (3,) mm translation after the turn and scale; the
+    tolerance simplified within, mm, 0: not simplified; what it went on from, "display" or
+    "surface"). Where two sheets of the surface touch at a point they are parted by
+    :data:`PART_MM`, so the STL stays closed once read back.
+
+    ``simplified`` (:attr:`Solid.simplified`): the same surface already simplified within a
+    tolerance (m). When that is at most ``simplify_mm`` at print scale and the mesh passes
+    :func:`~mosculp.sculpture.mesh.as_file_of` (the same pieces, closed by position), the print
+    goes on from it, simplified within what is left of ``simplify_mm`` when that is more than a
+    quarter of it: one simplification of the whole surface per run, not two (taiji: 13.9 s of the
+    print stage's 31)."""
     p, t = place_on_bed((v @ plan.rotation.T) * plan.mm_per_m, bed)
-    p = separate_pinches(p, f, PART_MM)
     used = 0.0
+    start = _from_simplified(p, f, t, plan, simplify_mm, simplified) if simplify_mm > 0 else None
+    if start is not None:
+        p, f, used = start
+        if simplify_mm - used > simplify_mm / 4:
+            p, f, more = simplify_closed(p, f, simplify_mm - used, PART_MM)
+            used += more if more > 0 else 0.0
+    else:
+        p = separate_pinches(p, f, PART_MM)
+        if simplify_mm > 0:
+            p, f, used = simplify_closed(p, f, simplify_mm, PART_MM)
     if simplify_mm > 0:
-        p, f, used = simplify_closed(p, f, simplify_mm, PART_MM)
         drop = np.array([0.0, 0.0, p[:, 2].min()])        # simplifying may take out the lowest vertex
         if drop[2] != 0 and closed_by_position(p - drop, f):
             p, t = p - drop, t - drop
-    return p.astype(np.float32).astype(np.float64), f, t, used     # normals from what the file holds
+    return p.astype(np.float32).astype(np.float64), f, t, used, "display" if start is not None else "surface"
+
+
+def _from_simplified(p: np.ndarray, f: np.ndarray, t: np.ndarray, plan: Placement, simplify_mm: float,
+                     simplified: tuple | None):
+    """:func:`_on_plate`'s start from the display's simplified surface: ((k, 3) mm on the plate as
+    the whole surface ``p`` (mm, faces ``f``) is placed by ``t``, (l, 3) faces, its tolerance mm),
+    or None where it is not one to go on from."""
+    if simplified is None:
+        return None
+    sv, sf, tol_m = simplified
+    done = tol_m * plan.mm_per_m
+    if not 0 < done <= simplify_mm * (1 + 1e-9) or len(sf) == 0:
+        return None
+    kept = as_file_of((sv @ plan.rotation.T) * plan.mm_per_m + t, sf, shells(p, f)[1], PART_MM)
+    return None if kept is None else (kept[0], kept[1], done)
 
 
 def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: VoxelGrid, config: SculptConfig,
-           pieces: int | None = None):
+           pieces: int | None = None, simplified: tuple | None = None):
     """Turn the surface to need the least support, scale it to the print size, simplify it, place it
     on the plate, write the print files, and check what was written (read back) -> (stats,
     {format: path}, seconds, the simplified print mesh back in the world frame ((n, 3) m, (m, 3)
-    faces)). ``pieces``: the occupancy's face-connected pieces when already counted. A one-line
-    error when the print size does not fit the bed."""
+    faces)). ``pieces``: the occupancy's face-connected pieces when already counted;
+    ``simplified``: :attr:`Solid.simplified`. A one-line error when the print size does not fit
+    the bed."""
     import trimesh
     from scipy.ndimage import label
 
@@ -340,7 +383,8 @@ def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: Vox
     seconds = {"orient_s": time.perf_counter() - t0}
     stats = {}
     t0 = time.perf_counter()
-    pv, pf, shift, stats["simplified_mm"] = _on_plate(v, f, plan, bed, config.simplify_mm)
+    pv, pf, shift, stats["simplified_mm"], stats["simplified_from"] = _on_plate(v, f, plan, bed, config.simplify_mm,
+                                                                             simplified)
     printed = trimesh.Trimesh(pv, pf, process=False)
     seconds["simplify_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -365,28 +409,49 @@ def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: Vox
     return stats, files, seconds, world
 
 
+def display_tolerance(v: np.ndarray, f: np.ndarray, config: SculptConfig) -> float:
+    """m: what the display simplifies the union's surface ((n, 3) m, (m, 3) faces) within:
+    :data:`DISPLAY_SIMPLIFY` of a voxel, or less where the print's ``simplify_mm`` at its print
+    scale is less (taiji: 0.91 mm, not 1), so that the print can go on from the display's
+    mesh (:func:`_on_plate`). The print scale is the print stage's own plan (the same
+    deterministic choice, made again there); a print that does not fit the bed leaves the voxel
+    figure (the print stage says why)."""
+    tol = config.detail * DISPLAY_SIMPLIFY
+    if config.simplify_mm > 0 and len(f):
+        try:
+            plan = plan_print(v, f, bed_of(config.printer, config.bed), config.print_size,
+                              upright_only=config.upright or config.base)
+        except MosculpError:
+            return tol
+        tol = min(tol, config.simplify_mm / plan.mm_per_m)
+    return tol
+
+
 def _display(world_mesh: tuple[np.ndarray, np.ndarray], lab: np.ndarray, placed: dict, grid: VoxelGrid,
-             config: SculptConfig, prog: Progress):
+             config: SculptConfig, prog: Progress, tol: float):
     """The renderer's meshes -> ((n, 3) m vertices, (m, 3) faces, (m,) part index, (n, 3) normals or
-    None). ``config.display`` "labelled": the union's surface ``world_mesh``, simplified once by
-    manifold3d within :data:`DISPLAY_SIMPLIFY` of a voxel (1 mm at 5 mm voxels: about the print's
-    0.1 mm at print scale; the print stage simplifies the surface again for the files, at print
-    scale, after the render), each triangle labelled by part from ``lab``
+    None), and the simplified whole surface ((k, 3) m, (l, 3) faces, tolerance m) or None.
+    ``config.display`` "labelled": the union's surface ``world_mesh``, simplified once by
+    manifold3d within ``tol`` m (:func:`display_tolerance`: 1 mm at 5 mm voxels, or the print's
+    0.1 mm at print scale when less; the print stage goes on from it to its own tolerance, after
+    the render), each triangle labelled by part from ``lab``
     (:mod:`~mosculp.sculpture.display`); "parts" (and with a base plate, which belongs to no part):
     each part's own surface, blurred, marching cubes and simplified within half a voxel (2.5 mm),
     part by part."""
     if config.display == "labelled" and not config.base:
         prog.phase("sculpt: display", 1)
         v, f = world_mesh
+        simplified = None
         if config.simplify_mm > 0 and len(f):
-            v, f = simplify(v, f, config.detail * DISPLAY_SIMPLIFY, for_files=False)
+            v, f = simplify(v, f, tol, for_files=False)
+            simplified = (v, f, tol)
         out = labelled_display(v, f, lab, grid)
         prog(1)
         prog.close()
-        return out
+        return out, simplified
     dv, df, dpid = part_surfaces(placed, grid, max(config.smooth, 0.6),
                                  config.detail / 2 if config.simplify_mm > 0 else 0.0, prog)
-    return dv, df, dpid, None
+    return (dv, df, dpid, None), None
 
 
 def _view_files(wd: WorkDir, config: SculptConfig, v: np.ndarray, f: np.ndarray, part_id: np.ndarray,
