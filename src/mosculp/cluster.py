@@ -33,7 +33,9 @@ def start_ray(cfg):
     from .body.model import cache_dir
     cache_dir()                                                         # the workers read the same Anny cache
     threads = cfg.task_threads() if isinstance(cfg, ClusterConfig) else cfg.threads
-    env = {"OMP_NUM_THREADS": str(threads), "NUMBA_NUM_THREADS": str(threads)}
+    # idle OpenMP threads sleep instead of spinning: two tasks of this process's two threads on
+    # two cores fitted 4 windows in 48 s, 134 s spinning (the same sums either way)
+    env = {"OMP_NUM_THREADS": str(threads), "NUMBA_NUM_THREADS": str(threads), "OMP_WAIT_POLICY": "PASSIVE"}
     for k in ("ANNY_CACHE_DIR", "PYTHONPATH"):
         if k in os.environ:
             env[k] = os.environ[k]
