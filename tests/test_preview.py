@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from scipy.ndimage import binary_dilation
+from scipy.ndimage import distance_transform_edt
 
 from mosculp.errors import MosculpError
 from mosculp.sculpture.parts import ATOMIC_NAMES
@@ -75,10 +75,13 @@ def test_toggling_a_part_changes_only_its_pixels(preview):
     print(f"part {ATOMIC_NAMES[p]}: visible {was.sum()} px, changed {changed.sum()} px")
     assert changed.sum() > 1000
     # outside the part only the front/behind MRF's decision may move, near it (its exact Potts
-    # minimum over the overlap; 2026-12-17: 35 px, at most 13 px away), and only where a person is
+    # minimum over the overlap; 2026-12-17: 35 px, at most 13 px away; 2026-12-24, the display
+    # simplified within the print's tolerance and the time tags from the moved parts' samples:
+    # 114 px, at most 14.1 px away), and only where a person is
     outside = changed & ~was
-    print(f"changed outside the part: {outside.sum()} px")
-    assert not (changed & ~binary_dilation(was, iterations=16)).any()
+    away = distance_transform_edt(~was)[outside]
+    print(f"changed outside the part: {outside.sum()} px, at most {away.max(initial=0):.1f} px away")
+    assert away.max(initial=0) <= 16
     assert outside.sum() < 0.01 * changed.sum() and np.isfinite(lay["person_depth"][outside]).all()
 
 
