@@ -177,7 +177,7 @@ def ray_rows(clip: Path, root: Path, n: int, outputs: str | None, workers: list[
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(allow_abbrev=False)      # (--out is not --outputs)
     ap.add_argument("--frames", default="150,300,600,1200")
     ap.add_argument("--source", default=str(SOURCE))
     ap.add_argument("--workdir", default=None)
