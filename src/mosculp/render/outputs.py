@@ -335,7 +335,7 @@ class _Growth:
             self.acc.draw(Mesh(V, faces, np.tile(sp.part_v, n_new), np.concatenate(new_c) if self.original else None,
                                normals=vertex_normals(V, whole)), prepass=True)       # (normals of whole copies)
             self.tags.draw(V, faces, np.stack([np.repeat(new_t, sp.n_closed), np.tile(sp.part_v, n_new)], 1))
-            box = projected_box(V[np.unique(faces)], self.K, sc.wfc, self.size)
+            box = projected_box(V, self.K, sc.wfc, self.size)     # (all the copies' vertices: a superset, no sort)
             self.frame.touch(box)
             self.tag_frame.touch(box)
         for old in [k for k in self.frame_cols if k < t - lag - 2]:
