@@ -508,15 +508,18 @@ $("body-time").addEventListener("input", () => { if (viewer) viewer.seek(Number(
 // limb depth: the fit's unsure stretches and the user's flips (issue 22)
 const LIMB_NAMES = { "arm.L": "left arm", "arm.R": "right arm", "leg.L": "left leg", "leg.R": "right leg" };
 async function loadDepth() {
-  if (!state.job || state.job.status !== "done") return;
-  const d = await (await api(`/api/jobs/${state.job.id}/depth`)).json();
+  // a job opened while the request was out (a reload, another pick) drops its answer
+  const job = state.job, view = state.view;
+  if (!job || job.status !== "done") return;
+  const d = await (await api(`/api/jobs/${job.id}/depth`)).json();
+  if (view !== state.view) return;
   const body = $("unsure").querySelector("tbody");
   body.innerHTML = Object.entries(d.unsure).map(([c, runs]) =>
     `<tr data-limb="${esc(c)}"><td>${esc(LIMB_NAMES[c] || c)}</td><td>${runs.length ? runs.map(([a, b]) =>
       `<a href="#" class="unsure-run" data-limb="${esc(c)}" data-from="${a}" data-to="${b}">${a === b ? a : `${a}-${b}`}</a>`).join(", ")
       : "none"}</td></tr>`).join("");
   drawFlips(d.depth_corrections);
-  const last = Math.max(0, (state.job.options.frames || 1) - 1);
+  const last = Math.max(0, (job.options.frames || 1) - 1);
   for (const id of ["flip-from", "flip-to"]) $(id).max = last;
   $("flip").disabled = false;
 }
