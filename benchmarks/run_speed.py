@@ -4,7 +4,8 @@ each in a child process from an empty work folder. Per run: the time from the st
 result (``still.png`` first: its file's last write less the start), the seconds per stage (the
 command's own "stages run" line), the sculpture's phases (``sculpture.json``, and ``print.json``
 where the print files are a stage of their own), the child's peak memory (its ru_maxrss, from
-wait4) and CPU seconds. Then the ratios, old / new, and the same-result checks: the two stills'
+wait4: the largest of its processes), the peak of all its processes' memory together (sampled:
+the print runs in a process beside the render) and CPU seconds. Then the ratios, old / new, and the same-result checks: the two stills'
 mean absolute difference (0-255) and the print mesh's checks side by side.
 
 Clips: ``taiji`` (the first 240 frames of ../shared/data/clips/taiji.mp4, 10 s of 720p) and
@@ -35,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from mosculp.testing.data import SHARED_DATA
+from scaling import descendants, pss_kb
 
 RESULTS = (("still", "render/still.png"), ("video", "render/growing.mp4"), ("scene", "render/scene.png"),
            ("turntable", "render/turntable.mp4"), ("view files", "sculpture/sculpture.glb"),
@@ -56,15 +58,19 @@ def warm(src: Path | None) -> None:
 
 
 def timed(cmd: list[str], src: Path | None, timeout: float) -> dict:
-    """Run ``cmd`` -> rc, wall s, CPU s, peak GiB (the child's own ru_maxrss), start time, output."""
+    """Run ``cmd`` -> rc, wall s, CPU s (with its children's), peak GiB (the largest ru_maxrss of
+    the process and its children), the peak of the whole process tree's memory summed (PSS)
+    (sampled every 0.2 s: the print runs in a second process beside the render), start time, output."""
     log = tempfile.TemporaryFile()
     t0 = time.time()
     p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env_for(src))
     deadline = t0 + timeout
+    tree = 0
     while True:
         pid, status, ru = os.wait4(p.pid, os.WNOHANG)
         if pid:
             break
+        tree = max(tree, sum(pss_kb(q) for q in descendants(p.pid)))
         if time.time() > deadline:
             p.kill()
             pid, status, ru = os.wait4(p.pid, 0)
@@ -74,7 +80,7 @@ def timed(cmd: list[str], src: Path | None, timeout: float) -> dict:
     log.seek(0)
     out = log.read().decode(errors="replace")
     return {"rc": os.waitstatus_to_exitcode(status), "wall": wall, "cpu": ru.ru_utime + ru.ru_stime,
-            "peak": ru.ru_maxrss / 1024 ** 2, "t0": t0, "out": out}
+            "peak": ru.ru_maxrss / 1024 ** 2, "tree_peak": tree / 1024 ** 2, "t0": t0, "out": out}
 
 
 def stages_of(out: str) -> dict[str, float]:
@@ -119,7 +125,8 @@ def one_run(label: str, src: Path | None, clip: Path, end: int | None, wd: Path,
     at = "  ".join(f"{k} {v:.0f}" for k, v in r["at"].items())
     st = "  ".join(f"{k} {v:.0f}" for k, v in r["stages"].items())
     ph = "  ".join(f"{k[:-2]} {v:.1f}" for k, v in r["phases"].items())
-    print(f"  {label}: {r['wall']:.0f} s wall, {r['cpu']:.0f} CPU s, peak {r['peak']:.2f} GiB\n"
+    print(f"  {label}: {r['wall']:.0f} s wall, {r['cpu']:.0f} CPU s, peak {r['peak']:.2f} GiB "
+          f"(all its processes together {r['tree_peak']:.2f} GiB)\n"
           f"    ready after (s): {at}\n    stages (s): {st}\n    sculpture phases (s): {ph}")
     return r
 
@@ -137,7 +144,8 @@ def compare(old: dict, new: dict) -> None:
           f"{new['at']['still']:.0f} s); every output {every:.2f}x ({max(old['at'].values()):.0f} -> "
           f"{max(new['at'].values()):.0f} s); sculpt stage {so / sn:.2f}x ({so:.0f} -> {sn:.0f} s; with the "
           f"print stage {so / sp:.2f}x, {sp:.0f} s); whole run {old['wall'] / new['wall']:.2f}x wall, "
-          f"{old['cpu'] / new['cpu']:.2f}x CPU; peak {old['peak']:.2f} -> {new['peak']:.2f} GiB")
+          f"{old['cpu'] / new['cpu']:.2f}x CPU; peak {old['peak']:.2f} -> {new['peak']:.2f} GiB, all processes "
+          f"together {old['tree_peak']:.2f} -> {new['tree_peak']:.2f} GiB")
     a = cv2.imread(str(old["wd"] / "render" / "still.png")).astype(np.float64)
     b = cv2.imread(str(new["wd"] / "render" / "still.png")).astype(np.float64)
     same = a.shape == b.shape

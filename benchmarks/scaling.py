@@ -58,7 +58,8 @@ def ping_pong(source: Path, n: int, out: Path) -> Path:
     return out
 
 
-def _descendants(pid: int) -> list[int]:
+def descendants(pid: int) -> list[int]:
+    """Process ``pid`` and every process below it (from /proc)."""
     kids: dict[int, list[int]] = {}
     for d in os.listdir("/proc"):
         if d.isdigit():
@@ -75,7 +76,8 @@ def _descendants(pid: int) -> list[int]:
     return out
 
 
-def _pss_kb(pid: int) -> int:
+def pss_kb(pid: int) -> int:
+    """Process ``pid``'s proportional set size, kB (shared pages split among their users; 0: gone)."""
     try:
         for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
             if line.startswith("Pss:"):
@@ -94,7 +96,7 @@ def run_measured(cmd: list[str]) -> tuple[float, float, subprocess.CompletedProc
 
     def sample():
         while not done.is_set():
-            peak[0] = max(peak[0], sum(_pss_kb(q) for q in _descendants(p.pid)))
+            peak[0] = max(peak[0], sum(pss_kb(q) for q in descendants(p.pid)))
             done.wait(0.2)
     th = threading.Thread(target=sample, daemon=True)
     th.start()

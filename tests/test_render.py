@@ -65,8 +65,9 @@ def test_read_back_of_drawn_boxes_equals_a_whole_read(renderer):
     """The growing video's buffers read back only inside the boxes drawn into
     (:class:`~mosculp.render.outputs.ReadBack`, :func:`~mosculp.render.outputs.projected_box`)
     equal a whole read after every draw: colour, opacity, depth, part; with shadows, spheres
-    partly off the frame, one behind another, one wholly off it, one through the near plane."""
-    from mosculp.render.outputs import ReadBack, projected_box
+    partly off the frame, one behind another, one wholly off it, one through the near plane. The
+    box of the vertices' bounding-box corners (what the video projects) holds each box."""
+    from mosculp.render.outputs import ReadBack, box_corners, projected_box
     rng = np.random.default_rng(3)
     renderer.begin(K, WFC, _rig(), [MATERIALS["marble"], MATERIALS["metal"]], shadows=True)
     back = ReadBack(renderer.read)
@@ -79,12 +80,56 @@ def test_read_back_of_drawn_boxes_equals_a_whole_read(renderer):
         renderer.draw(m)
         box = projected_box(m.vertices, K, WFC, (W, H))
         boxes.append(box)
+        corners = projected_box(box_corners(m.vertices), K, WFC, (W, H))   # (what the video touches)
+        if box is not None:
+            assert corners is not None and all(c <= b for c, b in zip(corners[:2], box[:2])), (box, corners)
+            assert all(c >= b for c, b in zip(corners[2:], box[2:])), (box, corners)
         back.touch(box)
         got, want = back.read(), renderer.read()
         for name in ("rgb", "alpha", "depth", "part"):
             assert np.array_equal(getattr(got, name), getattr(want, name)), (i, name)
     assert boxes[-2] is None and boxes[-1] == (0, 0, W, H)
     assert sum(0 < (b[2] - b[0]) * (b[3] - b[1]) < W * H for b in boxes if b) >= 6      # real crops were read
+
+
+def test_growing_frame_composited_in_its_box_equals_the_whole_frames():
+    """The growing video composites each frame only inside the box of the sculpture and its
+    shadow (grown by the MRF's fixed rim): the same bytes as compositing the whole frame (the
+    reference below), on random sculptures, shadows, people and own-moment pixels; and an empty
+    sculpture gives the video frame itself."""
+    from types import SimpleNamespace
+
+    from mosculp.render.composite import over, time_aware_front
+    from mosculp.render.gl import ID_FLOOR, Buffers
+    from mosculp.render.outputs import _growing_frame
+    from mosculp.render.scene import Scene
+    rng = np.random.default_rng(11)
+    yy, xx = np.mgrid[0:90, 0:120]
+    for trial in range(12):
+        sc = SimpleNamespace(split=lambda b: Scene.split(None, b), cfg=SimpleNamespace(mrf_beta=1.5),
+                             style=SimpleNamespace(transparency=[0.0, 0.3][trial % 2]))
+        img = rng.integers(0, 256, (90, 120, 3), dtype=np.uint8)
+        cy, cx, r = rng.uniform(20, 70), rng.uniform(20, 100), rng.uniform(4, 25)
+        blob = (yy - cy) ** 2 + (xx - cx) ** 2 < r ** 2
+        part = np.where(blob, rng.integers(0, 3, blob.shape), -1).astype(np.int16)
+        shadow = ~blob & (np.abs(yy - cy - r) < 4) & (np.abs(xx - cx) < 2 * r) & (trial % 3 > 0)
+        part[shadow] = ID_FLOOR
+        alpha = np.where(blob, 1.0, np.where(shadow, rng.uniform(0.1, 0.6, blob.shape), 0.0)).astype(np.float32)
+        depth = np.where(blob, 3 + rng.normal(0, 0.05, blob.shape), np.inf).astype(np.float32)
+        buf = Buffers(rng.random((90, 120, 3), dtype=np.float32), alpha, depth, part)
+        if trial == 11:
+            buf = Buffers(buf.rgb, np.zeros_like(alpha), np.full_like(depth, np.inf), np.full_like(part, -1))
+        person = (yy - cy - rng.normal(0, 8)) ** 2 + (xx - cx - rng.normal(0, 8)) ** 2 < rng.uniform(5, 20) ** 2
+        person_d = np.where(person, 3 + rng.normal(0, 0.05, blob.shape), np.inf).astype(np.float32)
+        own = person & (rng.random(blob.shape) < 0.3)
+        s_depth, sh = Scene.split(None, buf)                   # the whole frame, as before the box
+        front = time_aware_front(s_depth, person_d, own, beta=1.5)
+        out = img.astype(np.float32) / 255
+        no_person = ~np.isfinite(person_d)
+        out = np.where((sh > 0)[..., None] & no_person[..., None], out * (1 - sh[..., None]), out)
+        out = over(out, buf.rgb, front * buf.alpha * (1 - sc.style.transparency))
+        want = (np.clip(out, 0, 1) * 255).astype(np.uint8)
+        assert np.array_equal(_growing_frame(sc, img, buf, person_d, own), want), trial
 
 
 def test_refined_depth_in_its_box_equals_the_whole_frames():
@@ -156,15 +201,19 @@ def test_front_mrf_is_the_exact_minimum_of_its_energy():
     """On small grids, brute force over every labelling: front_mrf's labelling has the least
     Potts energy (logistic unary, beta per disagreeing 4-neighbour pair, single-layer pixels
     fixed, pixels with neither layer left out). A block of weakly "A nearer" pixels inside
-    strongly "B nearer" ones is one an exact minimum turns over and pixel-wise ICM does not."""
+    strongly "B nearer" ones is one an exact minimum turns over and pixel-wise ICM does not.
+    The last trials spread the depths so that many pixels are settled by their depth gap alone
+    (over 4 beta sigma) and the cut runs over the rest."""
     import itertools
     rng = np.random.default_rng(3)
     sigma, beta = 0.03, 1.5
-    for trial in range(4):
+    settled = 0
+    for trial in range(7):
         H, W = 4, 4
-        a = 3.0 + rng.normal(0, 0.04, (H, W))
-        b = 3.0 + rng.normal(0, 0.04, (H, W))
-        if trial >= 2:                                                       # the block
+        spread = 0.04 if trial < 4 else 0.15
+        a = 3.0 + rng.normal(0, spread, (H, W))
+        b = 3.0 + rng.normal(0, spread, (H, W))
+        if trial in (2, 3):                                                  # the block
             a[:], b[:] = 3.0 + 0.15, 3.0
             a[1:3, 1:3] = 3.0 - 0.05 * (trial - 1)
         a[0, 0] = np.inf                                                     # B only: fixed to B
@@ -189,6 +238,8 @@ def test_front_mrf_is_the_exact_minimum_of_its_energy():
         win = front_mrf(a.astype(np.float32), b.astype(np.float32), sigma=sigma, beta=beta)
         assert not win[0, 0] and win[3, 3]
         assert energy(win) == pytest.approx(best, abs=1e-6), trial
+        settled += (both & (np.abs(d) > 4 * beta)).sum()
+    assert settled >= 10                                                     # the reduction was tried
 
 
 def test_bad_render_requests_are_clear_errors(tmp_path):
@@ -264,8 +315,10 @@ def test_demo_makes_a_still_a_video_and_a_printable_mesh(demo):
     still = cv2.imread(str(wd / "render" / "still.png"))
     assert still.shape[:2] == (720, 1280)
     from mosculp.workdir import WorkDir
-    ready = WorkDir(wd).ready()                  # in the order they were made: the pictures before the print
-    assert list(ready) == ["still", "video", "scene", "turntable", "print", "view"], ready
+    ready = list(WorkDir(wd).ready())             # in the order they were made: the still first
+    assert ready[0] == "still" and sorted(ready) == sorted(["still", "video", "scene", "turntable", "print", "view"])
+    assert [n for n in ready if n in ("still", "video", "scene", "turntable")] == ["still", "video", "scene", "turntable"]
+    assert set(WorkDir(wd).record()) == {"track", "fit", "sculpt", "render", "print"}      # (made beside the render)
     assert (wd / "render" / "still.png").stat().st_mtime < (wd / "sculpture" / "sculpture.3mf").stat().st_mtime
 
 

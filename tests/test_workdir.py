@@ -97,3 +97,24 @@ def test_the_web_offers_a_result_once_the_run_lists_it_ready(tmp_path):
     assert [a["name"] for a in available(wd.root, finished)] == []
     wd.mark_ready("still", wd.output("still"))
     assert [a["name"] for a in available(wd.root, finished)] == ["still.png"]
+
+
+def _mark_many(root: str, prefix: str, n: int) -> None:
+    wd = WorkDir(root)
+    for i in range(n):
+        wd.mark_ready(f"{prefix}{i}", wd.root / f"{prefix}{i}.png")
+
+
+def test_two_processes_marking_results_ready_lose_none(tmp_path):
+    """The print stage runs in a process beside the render (pipeline.stage_events); both write the
+    run record. Two processes marking 60 results each at once: all 120 are in the record, and the
+    stages recorded before are kept."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+    wd = WorkDir(tmp_path / "w")
+    finished(wd)
+    wd.mark_done("track", "ktrack")
+    with ProcessPoolExecutor(2, mp_context=get_context("spawn")) as pool:
+        for f in [pool.submit(_mark_many, str(wd.root), p, 60) for p in ("a", "b")]:
+            f.result()
+    assert len(wd.ready()) == 120 and wd.record() == {"track": "ktrack"}

@@ -180,7 +180,9 @@ RUN_STAGES = prefixed(TRACK_RANGE, "track.") + prefixed(FIT[:1] + (DEPTH_CORRECT
 CLUSTER = (Option("--address", "address", help="an existing Ray cluster (ray://host:10001 or auto) for the fit's "
                                                "windows of a long clip"),
            Option("--workers", "workers", type=int), Option("--threads", "threads", type=int))
-RUN = RUN_STAGES + prefixed(CLUSTER, "cluster.")
+RUN = RUN_STAGES + prefixed(CLUSTER, "cluster.") + (
+    Option("--print-after", "print_beside_render", negate=True,
+           help="make the print files after the render, not in a second process beside it"),)
 DEMO = prefixed(FIT[:1], "fit.") + prefixed(SCULPT, "sculpt.") + prefixed(RENDER, "render.")
 BATCH = (Option("--address", "address", help="an existing Ray cluster (ray://host:10001 or auto); default: "
                                               "a local instance"),

@@ -481,6 +481,9 @@ class RunConfig:
     """the sculpture in the video, in a scene and on a turntable"""
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
     """Ray for the fit's windows of a long clip (off by default)"""
+    print_beside_render: bool = True
+    """the print stage in a second, lower-priority process while the render runs (its files are
+    ready sooner; the render, waiting on OpenGL, leaves a core part idle); False: after it"""
 
     @classmethod
     def demo(cls) -> "RunConfig":

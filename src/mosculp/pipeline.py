@@ -88,15 +88,105 @@ def run_stage(stage: str, video, workdir, config: RunConfig | None = None, progr
 
 
 def stage_events(video, workdir, config: RunConfig | None = None, progress=True) -> Iterator[StageEvent]:
-    """The whole job as events: per stage ``cached``, or ``started`` then ``done``. Exceptions of a
-    stage pass through; the stages before it keep their artifacts."""
+    """The whole job as events: per stage ``cached``, or ``started`` then ``done``, in
+    :data:`STAGES` order. Exceptions of a stage pass through; the stages before it keep their
+    artifacts. With ``config.print_beside_render``, when both the render and the print are to
+    run, the print runs in a second process from the render's start (:class:`_PrintBeside`);
+    its events still come after the render's, and a failed render still waits for it."""
     config, prog = config or RunConfig(), as_progress(progress)
-    for stage in STAGES:
-        if up_to_date(video, workdir, stage, config):
-            yield StageEvent(stage, "cached")
-            continue
-        yield StageEvent(stage, "started")
-        yield run_stage(stage, video, workdir, config, prog)
+    beside = _PrintBeside(workdir, config, stage_keys(video, config)["print"])
+    try:
+        for stage in STAGES:
+            if up_to_date(video, workdir, stage, config):
+                yield StageEvent(stage, "cached")
+                continue
+            yield StageEvent(stage, "started")
+            if stage == "print" and beside.started:
+                yield beside.finish(prog)
+            elif stage == "render" and config.print_beside_render and not up_to_date(video, workdir, "print", config):
+                yield run_stage(stage, video, workdir, config, _OnFirstReady(prog, beside.start))
+            else:
+                yield run_stage(stage, video, workdir, config, prog)
+    finally:
+        if beside.started and not beside.finished:     # the render failed or the caller stopped: keep the print
+            beside.finish(None, raise_error=False)
+
+
+class _OnFirstReady:
+    """A progress that calls ``fn()`` once, after the first result its stage announces ready
+    (the print starts beside the render once the still is there, so it never delays it)."""
+
+    def __init__(self, inner: Progress, fn: Callable[[], None]):
+        object.__setattr__(self, "_inner", inner)
+        object.__setattr__(self, "_fn", fn)
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+    def __setattr__(self, name, value):
+        setattr(self._inner, name, value)
+
+    def __call__(self, done: int) -> None:
+        self._inner(done)
+
+    def ready(self, name: str, path) -> None:
+        self._inner.ready(name, path)
+        fn = self._fn
+        object.__setattr__(self, "_fn", None)
+        if fn is not None:
+            fn()
+
+
+class _PrintBeside:
+    """The print stage (:func:`mosculp.stages.sculpt.printed`) in a spawned process at a lower CPU
+    priority, started now; :meth:`finish` waits for it and records it as :func:`run_stage` does."""
+
+    def __init__(self, workdir, config: RunConfig, key: str):
+        self.wd, self.config, self.key = as_workdir(workdir), config, key
+        self.started = self.finished = False
+
+    def start(self) -> None:
+        """Marks the print started and starts its process."""
+        from concurrent.futures import ProcessPoolExecutor
+        from multiprocessing import get_context
+        self.t0, self.started = time.perf_counter(), True
+        self.wd.make().mark_started("print")
+        self.pool = ProcessPoolExecutor(1, mp_context=get_context("spawn"))
+        self.future = self.pool.submit(_print_stage, str(self.wd.root), self.config.sculpt)
+
+    def finish(self, progress: Progress | None, raise_error: bool = True) -> StageEvent | None:
+        """Waits for the print; marks it done and announces its files -> its ``done`` event. Its
+        error passes through (none when ``raise_error`` is False: another error is on its way)."""
+        self.finished = True
+        prog = as_progress(progress)
+        prog.stage = "print"
+        prog.phase("print: simplify and check", 1)
+        try:
+            result = self.future.result()
+        except BaseException:
+            if raise_error:
+                raise
+            return None
+        finally:
+            self.pool.shutdown()
+        prog(1)
+        prog.close()
+        self.wd.mark_done("print", self.key)
+        for name, fmt in (("print", "stl"), ("print", "3mf"), ("view", "glb")):
+            if fmt in result.files:
+                prog.ready(name, result.files[fmt])
+        return StageEvent("print", "done", time.perf_counter() - self.t0, result)
+
+
+def _print_stage(root: str, config):
+    """The print process's work (niced: the render, which the user waits for, keeps the cores)."""
+    import os
+    try:
+        os.nice(5)
+    except (AttributeError, OSError):
+        pass
+    from .stages import sculpt as sculpt_stage
+    return sculpt_stage.printed(as_workdir(root), config, None)
 
 
 def run(video, workdir, config: RunConfig | None = None, progress=True,

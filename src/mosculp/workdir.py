@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from contextlib import contextmanager
 from dataclasses import asdict, is_dataclass
 from pathlib import Path
 
@@ -294,12 +295,31 @@ class WorkDir:
             return {}
         return dict(rec.get("ready", {})) if isinstance(rec, dict) and rec.get("version") == RECORD_VERSION else {}
 
+    @contextmanager
+    def _record_lock(self):
+        """The run record's read-modify-write held against other processes (the print stage runs
+        in one beside the render, :func:`mosculp.pipeline.stage_events`): an exclusive lock on
+        ``run.json.lock`` where the OS has ``flock``."""
+        self.make()
+        try:
+            import fcntl
+        except ImportError:                                   # (no flock: one writer at a time is assumed)
+            yield
+            return
+        with open(self.root / "run.json.lock", "a") as f:
+            fcntl.flock(f, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f, fcntl.LOCK_UN)
+
     def mark_ready(self, name: str, path: Path) -> None:
         """Record the result ``name`` (a file in the folder) as finished (:meth:`ready`)."""
-        ready = self.ready()
-        ready.pop(name, None)
-        ready[name] = Path(path).relative_to(self.root).as_posix()
-        self._write_record(self.record(), ready)
+        with self._record_lock():
+            ready = self.ready()
+            ready.pop(name, None)
+            ready[name] = Path(path).relative_to(self.root).as_posix()
+            self._write_record(self.record(), ready)
 
     def _write_record(self, stages: dict[str, str], ready: dict[str, str] | None = None) -> None:
         self.make()
@@ -316,22 +336,25 @@ class WorkDir:
         """``stage`` runs again: it and the stages made from it are no longer done, and their
         results no longer ready."""
         gone = {stage, *downstream(stage)}
-        stages = {s: k for s, k in self.record().items() if s not in gone}
-        ready = {n: p for n, p in self.ready().items() if _stage_of_output(n) not in gone}
-        self._write_record(stages, ready)
+        with self._record_lock():
+            stages = {s: k for s, k in self.record().items() if s not in gone}
+            ready = {n: p for n, p in self.ready().items() if _stage_of_output(n) not in gone}
+            self._write_record(stages, ready)
 
     def mark_done(self, stage: str, key: str) -> None:
         """Record ``stage`` as made from ``key``; the stages made from it become stale."""
         gone = downstream(stage)
-        rec = {s: k for s, k in self.record().items() if s not in gone}
-        rec[stage] = key
-        self._write_record(rec, {n: p for n, p in self.ready().items() if _stage_of_output(n) not in gone})
+        with self._record_lock():
+            rec = {s: k for s, k in self.record().items() if s not in gone}
+            rec[stage] = key
+            self._write_record(rec, {n: p for n, p in self.ready().items() if _stage_of_output(n) not in gone})
 
     def invalidate(self, after: str | None = None) -> None:
         """Forget the stages made from ``after`` (all of them when None); their files stay until remade."""
         keep = upstream(after) if after else ()
-        self._write_record({s: k for s, k in self.record().items() if s in keep},
-                           {n: p for n, p in self.ready().items() if _stage_of_output(n) in keep})
+        with self._record_lock():
+            self._write_record({s: k for s, k in self.record().items() if s in keep},
+                               {n: p for n, p in self.ready().items() if _stage_of_output(n) in keep})
 
 
 #: the results :meth:`WorkDir.mark_ready` lists, by the stage that makes them

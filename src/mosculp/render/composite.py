@@ -62,29 +62,50 @@ def front_mrf(front_depth: np.ndarray, back_depth: np.ndarray, sigma: float = 0.
     both = a & b
     if not both.any():
         return win
-    ys, xs = np.nonzero(both)
-    H0, W0 = both.shape                                                      # the box and a fixed rim
-    y0, y1, x0, x1 = max(ys.min() - 1, 0), min(ys.max() + 2, H0), max(xs.min() - 1, 0), min(xs.max() + 2, W0)
-    fa, fb, m = a[y0:y1, x0:x1], b[y0:y1, x0:x1], both[y0:y1, x0:x1]
+    # A pixel whose unary costs differ by more than all its pairwise costs together (4 beta) takes
+    # its own choice in every minimum (flipping it gains more than any neighbour can cost), so the
+    # cut is only needed over the box of the others, with the settled ones as fixed neighbours.
+    # The two costs below differ by exactly d: a pixel is settled when |depth gap| > 4 beta sigma.
     with np.errstate(invalid="ignore"):
-        d = (back_depth[y0:y1, x0:x1] - front_depth[y0:y1, x0:x1]) / sigma  # > 0: A nearer
-    d = np.clip(np.where(m, d, 0.0), -50, 50)
-    valid = (fa | fb).astype(np.float64)
-    g = maxflow.Graph[float]()
-    ids = g.add_grid_nodes(m.shape)
-    right = np.zeros_like(valid)
-    right[:, :-1] = valid[:, :-1] * valid[:, 1:]
-    down = np.zeros_like(valid)
-    down[:-1] = valid[:-1] * valid[1:]
-    g.add_grid_edges(ids, beta * right, np.array([[0, 0, 0], [0, 0, 1], [0, 0, 0]]), symmetric=True)
-    g.add_grid_edges(ids, beta * down, np.array([[0, 0, 0], [0, 0, 0], [0, 1, 0]]), symmetric=True)
-    fixed = 1e9
+        gap = np.where(both, back_depth - front_depth, 0.0)
+    settled = both & (np.abs(gap) > 4 * beta * sigma) & (4 * beta < 50)      # (d is clipped to 50 below)
+    win |= settled & (gap > 0)
+    a, b = a & ~(settled & (gap < 0)), b & ~(settled & (gap > 0))            # settled: one layer
+    both = both & ~settled
+    if not both.any():
+        return win
+    ys, xs = np.nonzero(both.any(1))[0], np.nonzero(both.any(0))[0]
+    H0, W0 = both.shape                                                      # the box and a fixed rim
+    y0, y1, x0, x1 = max(ys[0] - 1, 0), min(ys[-1] + 2, H0), max(xs[0] - 1, 0), min(xs[-1] + 2, W0)
+    fa, fb, m = a[y0:y1, x0:x1], b[y0:y1, x0:x1], both[y0:y1, x0:x1]
+    d = np.clip(gap[y0:y1, x0:x1][m] / sigma, -50, 50)                       # > 0: A nearer
+    # one node per open pixel (the box is mostly other pixels: the sculpture's gaps); a pair with
+    # one fixed pixel adds beta to the open one's cost of the other label, a pair of open ones an
+    # edge, pixels with neither layer nothing
+    n = int(m.sum())
+    node = np.full(m.shape, -1, np.int64)
+    node[m] = np.arange(n)
+    src, snk = np.zeros(n), np.zeros(n)
+    i_e, j_e = [], []
+    for p, q in (((slice(None), slice(None, -1)), (slice(None), slice(1, None))),
+                 ((slice(None, -1), slice(None)), (slice(1, None), slice(None)))):
+        for here, there in ((p, q), (q, p)):
+            for fixed_there, cap in (((fa & ~fb)[there], src), ((fb & ~fa)[there], snk)):
+                np.add.at(cap, node[here][m[here] & fixed_there], beta)
+        pair = m[p] & m[q]
+        i_e.append(node[p][pair])
+        j_e.append(node[q][pair])
+    g = maxflow.Graph[float](n, 2 * n)
+    ids = g.add_nodes(n)
+    i_e, j_e = np.concatenate(i_e), np.concatenate(j_e)
+    if len(i_e):
+        w = np.full(len(i_e), beta)
+        g.add_edges(ids[i_e], ids[j_e], w, w)
     # source side = A. A node on the sink side (B) cuts its source capacity: the cost of B.
-    cost_b, cost_a = np.logaddexp(0, d), np.logaddexp(0, -d)
-    g.add_grid_tedges(ids, np.where(m, cost_b, np.where(fa & ~fb, fixed, 0.0)),
-                      np.where(m, cost_a, np.where(fb & ~fa, fixed, 0.0)))
+    g.add_grid_tedges(ids, src + np.logaddexp(0, d), snk + np.logaddexp(0, -d))
     g.maxflow()
-    win[y0:y1, x0:x1] |= m & ~g.get_grid_segments(ids)
+    crop = win[y0:y1, x0:x1]
+    crop[m] |= ~g.get_grid_segments(ids)
     return win
 
 

@@ -232,6 +232,14 @@ def projected_box(P: np.ndarray, K: np.ndarray, world_from_camera: np.ndarray, s
     return (int(x0), int(y0), int(x1), int(y1)) if x0 < x1 and y0 < y1 else None
 
 
+def box_corners(P: np.ndarray) -> np.ndarray:
+    """(n, 3) points -> (8, 3) corners of their axis-aligned bounding box. Seen from a camera
+    with the whole box in front, the box's image is the hull of its corners' images, so
+    :func:`projected_box` of the corners holds every point's (8 points to project, not n)."""
+    lo, hi = P.min(0), P.max(0)
+    return np.array([[(lo, hi)[i >> k & 1][k] for k in range(3)] for i in range(8)], P.dtype)
+
+
 class ReadBack:
     """The CPU copy of an accumulating buffer (a :class:`~mosculp.render.gl.Renderer`'s or a
     :class:`~mosculp.render.gl.NearestTags`' ``read``), read again only inside the boxes drawn
@@ -335,7 +343,7 @@ class _Growth:
             self.acc.draw(Mesh(V, faces, np.tile(sp.part_v, n_new), np.concatenate(new_c) if self.original else None,
                                normals=vertex_normals(V, whole)), prepass=True)       # (normals of whole copies)
             self.tags.draw(V, faces, np.stack([np.repeat(new_t, sp.n_closed), np.tile(sp.part_v, n_new)], 1))
-            box = projected_box(V, self.K, sc.wfc, self.size)     # (all the copies' vertices: a superset, no sort)
+            box = projected_box(box_corners(V), self.K, sc.wfc, self.size)   # (all the copies' box: a superset)
             self.frame.touch(box)
             self.tag_frame.touch(box)
         for old in [k for k in self.frame_cols if k < t - lag - 2]:
@@ -421,14 +429,26 @@ def _grown_view(sc: Scene, grow: _Growth, t: int):
 def _growing_frame(sc: Scene, img: np.ndarray, buf, person_d: np.ndarray, own: np.ndarray) -> np.ndarray:
     """One frame of the growing video: video frame ``img`` (H, W, 3) uint8, the accumulated
     sculpture's buffers, the person's depth (H, W) m and where the sculpture is of their own
-    moment (H, W) bool -> (H, W, 3) uint8."""
+    moment (H, W) bool -> (H, W, 3) uint8. Composited only inside the box of the sculpture and
+    its shadow grown by a pixel (the MRF's fixed rim); elsewhere the frame is the video's."""
     s_depth, shadow = sc.split(buf)
-    front = time_aware_front(s_depth, person_d, own, beta=sc.cfg.mrf_beta)
-    out = img.astype(np.float32) / 255
-    no_person = ~np.isfinite(person_d)
-    out = np.where((shadow > 0)[..., None] & no_person[..., None], out * (1 - shadow[..., None]), out)
-    out = over(out, buf.rgb, front * buf.alpha * (1 - sc.style.transparency))
-    return (np.clip(out, 0, 1) * 255).astype(np.uint8)
+    drawn = np.isfinite(s_depth) | (shadow > 0)
+    rows, cols = np.flatnonzero(drawn.any(1)), np.flatnonzero(drawn.any(0))
+    if len(rows) == 0:
+        return img
+    H, W = drawn.shape
+    y0, y1 = max(rows[0] - 1, 0), min(rows[-1] + 2, H)
+    x0, x1 = max(cols[0] - 1, 0), min(cols[-1] + 2, W)
+    win = np.s_[y0:y1, x0:x1]
+    front = time_aware_front(s_depth[win], person_d[win], own[win], beta=sc.cfg.mrf_beta)
+    sh = shadow[win]
+    out = img[win].astype(np.float32) / 255
+    no_person = ~np.isfinite(person_d[win])
+    out = np.where((sh > 0)[..., None] & no_person[..., None], out * (1 - sh[..., None]), out)
+    out = over(out, buf.rgb[win], front * buf.alpha[win] * (1 - sc.style.transparency))
+    frame = img.copy()
+    frame[win] = (np.clip(out, 0, 1) * 255).astype(np.uint8)
+    return frame
 
 
 def write_png(path, img: np.ndarray) -> None:
