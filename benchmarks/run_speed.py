@@ -139,11 +139,11 @@ def compare(old: dict, new: dict) -> None:
     every = max(old["at"].values()) / max(new["at"].values())
     so = old["stages"].get("sculpt", np.nan)
     sn = new["stages"].get("sculpt", np.nan)
-    sp = sn + new["stages"].get("print", 0.0)
+    po, pn = (r["at"].get("print files", np.nan) for r in (old, new))
     print(f"  ratios old/new: time to still.png {to_still:.2f}x ({old['at']['still']:.0f} -> "
           f"{new['at']['still']:.0f} s); every output {every:.2f}x ({max(old['at'].values()):.0f} -> "
-          f"{max(new['at'].values()):.0f} s); sculpt stage {so / sn:.2f}x ({so:.0f} -> {sn:.0f} s; with the "
-          f"print stage {so / sp:.2f}x, {sp:.0f} s); whole run {old['wall'] / new['wall']:.2f}x wall, "
+          f"{max(new['at'].values()):.0f} s); sculpt stage {so / sn:.2f}x ({so:.0f} -> {sn:.0f} s); print files "
+          f"ready {po / pn:.2f}x ({po:.0f} -> {pn:.0f} s); whole run {old['wall'] / new['wall']:.2f}x wall, "
           f"{old['cpu'] / new['cpu']:.2f}x CPU; peak {old['peak']:.2f} -> {new['peak']:.2f} GiB, all processes "
           f"together {old['tree_peak']:.2f} -> {new['tree_peak']:.2f} GiB")
     a = cv2.imread(str(old["wd"] / "render" / "still.png")).astype(np.float64)

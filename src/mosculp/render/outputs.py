@@ -118,7 +118,7 @@ def sample_tags(sc: Scene, times: dict) -> np.ndarray:
     tagger.begin(sc.K, sc.wfc)
     times.setdefault("still_densify_s", 0.0)
     batch: list = []
-    for st, P, faces in _moved_samples(sc, sp, times, "still_densify_s"):
+    for st, P, faces, _ in _moved_samples(sc, sp, times, "still_densify_s"):
         batch.append((st, P, faces))
         if len(batch) == 64:
             _draw_tags(tagger, sp, batch)
@@ -152,6 +152,7 @@ class _SweptParts:
     part_v: np.ndarray
     in_whole: np.ndarray
     part_faces: dict
+    ring: dict
 
     @classmethod
     def of(cls, sc: Scene) -> "_SweptParts":
@@ -160,9 +161,27 @@ class _SweptParts:
         lookup[sel.vertices] = np.arange(len(sel.vertices))
         n_closed = len(sel.close(np.zeros((1, len(sel.vertices), 3), np.float32))[0])
         pid = np.asarray(sel.part_id)
+        part_faces = {int(j): sel.faces[pid == j] for j in np.unique(pid)}
         return cls(sel, lookup, n_closed, part_of_vertex(sel.faces, sel.part_id, n_closed),
-                   np.searchsorted(sc.whole.vertices, sel.vertices),
-                   {int(j): sel.faces[pid == j] for j in np.unique(pid)})
+                   np.searchsorted(sc.whole.vertices, sel.vertices), part_faces,
+                   {j: _touching(sel.faces, f, n_closed) for j, f in part_faces.items()})
+
+    def normals(self, V: np.ndarray, moved: list[np.ndarray]) -> np.ndarray:
+        """(k n_closed, 3) vertices of k copies and, per copy, the part slots drawn -> (k n_closed, 3)
+        vertex normals, exact (as of the whole copies) at the drawn faces' vertices: each copy's
+        normals from the faces that touch its drawn parts only (elsewhere they are not read)."""
+        n = self.n_closed
+        faces = np.concatenate([self.mesh.faces[np.logical_or.reduce([self.ring[int(j)] for j in m])] + n * i
+                                for i, m in enumerate(moved)])
+        return vertex_normals(V, faces)
+
+
+def _touching(faces: np.ndarray, some: np.ndarray, n: int) -> np.ndarray:
+    """(m,) bool: which of ``faces`` (m, 3) share a vertex with the faces ``some`` (k, 3), of n
+    vertices: what a vertex normal of ``some`` sums over."""
+    used = np.zeros(n, bool)
+    used[some.ravel()] = True
+    return used[faces].any(1)
 
 
 def _sweep_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_densify_s"):
@@ -180,7 +199,8 @@ def _sweep_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_de
 
 
 def _moved_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_densify_s"):
-    """:func:`_sweep_samples` with, per sample, the (k, 3) faces of the parts to draw: those
+    """:func:`_sweep_samples` with, per sample, the (k, 3) faces of the parts to draw and those
+    parts' slots: the parts
     that moved at least half of ``video_tol`` (largest vertex move) since their last drawn
     copy, all of them at the first. A part that moves s < tol/2 a sample is drawn every
     ceil(tol/2 / s) samples, so its copies stay under ``video_tol`` apart like the fastest
@@ -202,7 +222,7 @@ def _moved_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_de
         else:
             rows = np.isin(sp.part_v, moved)
             last[rows] = P[rows]
-        yield st, P, np.concatenate([sp.part_faces[int(j)] for j in moved])
+        yield st, P, np.concatenate([sp.part_faces[int(j)] for j in moved]), moved
 
 
 def _body_frames(sc: Scene):
@@ -323,12 +343,13 @@ class _Growth:
             K, wfc = sc.video_camera(t)
             cfw = np.linalg.inv(wfc)
             self.frame_cols[t] = vertex_colours_from_image(Vb @ cfw[:3, :3].T + cfw[:3, 3], K, img, raw, mask)
-        new_v, new_c, new_t, new_f = [], [], [], []
+        new_v, new_c, new_t, new_f, new_m = [], [], [], [], []
         while self.nxt is not None and self.nxt[0] <= t - lag:    # the samples that are now in the past
-            st, Ps, f = self.nxt
+            st, Ps, f, moved = self.nxt
             new_v.append(Ps)
             new_t.append(st)
             new_f.append(f)
+            new_m.append(moved)
             if self.original:
                 src = self.frame_cols.get(int(np.clip(round(st), a, t)), self.frame_cols[t])
                 cols = np.concatenate([src[sp.in_whole], np.full((sp.n_closed - len(sp.mesh.vertices), 3), 0.6)])
@@ -338,10 +359,9 @@ class _Growth:
         if new_v:
             n_new = len(new_v)
             V = np.concatenate(new_v)
-            whole = (sp.mesh.faces[None] + sp.n_closed * np.arange(n_new)[:, None, None]).reshape(-1, 3)
             faces = np.concatenate([f + sp.n_closed * i for i, f in enumerate(new_f)])
             self.acc.draw(Mesh(V, faces, np.tile(sp.part_v, n_new), np.concatenate(new_c) if self.original else None,
-                               normals=vertex_normals(V, whole)), prepass=True)       # (normals of whole copies)
+                               normals=sp.normals(V, new_m)), prepass=True)
             self.tags.draw(V, faces, np.stack([np.repeat(new_t, sp.n_closed), np.tile(sp.part_v, n_new)], 1))
             box = projected_box(box_corners(V), self.K, sc.wfc, self.size)   # (all the copies' box: a superset)
             self.frame.touch(box)
