@@ -384,13 +384,20 @@ def test_limb_depth_flip(app):
     pg.reload()
     pg.locator(f"#job-list tr[data-job='{jid}']").wait_for(timeout=30000)
     pg.select_option("#jobs", jid)
-    pg.wait_for_function("document.querySelectorAll('#unsure tbody tr').length === 4", timeout=60000)
+    # this job's table and timeline (opening a job clears the last one's)
+    pg.wait_for_function("document.querySelectorAll('#unsure tbody tr').length === 4"
+                         " && document.querySelectorAll('#unsure-bar .lane').length === 4", timeout=60000)
     assert pg.is_disabled("#refit") and pg.inner_text("#flips") == "none"
     runs = pg.locator("#unsure a.unsure-run")
+    bars = pg.locator("#unsure-bar .unsure-seg")      # the timeline: one lane per limb, a bar per stretch
+    assert bars.count() == runs.count()
     if runs.count():                                  # a stretch picked fills the form
         runs.first.click()
         assert pg.input_value("#flip-limb") == runs.first.get_attribute("data-limb")
         assert pg.input_value("#flip-from") == runs.first.get_attribute("data-from")
+        bars.last.click()                             # and so does one on the timeline
+        assert pg.input_value("#flip-from") == bars.last.get_attribute("data-from")
+        assert pg.locator("#unsure-bar .picked").count() == 1
     pg.select_option("#flip-limb", "arm.L")
     pg.fill("#flip-from", "1")
     pg.fill("#flip-to", "2")
@@ -398,6 +405,8 @@ def test_limb_depth_flip(app):
     pg.wait_for_function("document.querySelector('#flips').textContent.includes('left arm')"
                          " || !document.querySelector('#error').hidden", timeout=30000)
     assert "1-2" in pg.inner_text("#flips") and not pg.is_disabled("#refit"), pg.inner_text("#error")
+    flip = pg.locator("#unsure-bar .lane[data-limb='arm.L'] .flip-seg")      # the flip on the left arm's lane
+    assert flip.count() == 1 and (flip.get_attribute("data-from"), flip.get_attribute("data-to")) == ("1", "2")
     work = JobStore(app.server.data).workdir(jid)
     app.shot("limb_depth_flip.png", pg.locator("#view3d"))
     pg.click("#refit")

@@ -130,6 +130,10 @@ def test_estimate_from_the_servers_own_jobs(tmp_path):
     one, _, _ = server_table(folders[2:], 640)               # one span: the measured split, scaled to it
     e = job_estimate(90, 640, one, 640)
     assert e["stages"]["fit"] == pytest.approx(20 + 2 * 90, abs=0.2)
+    import os                                               # a print beside the render that ended first
+    t_render = (folders[0] / "render" / "render.json").stat().st_mtime
+    os.utime(folders[0] / "sculpture" / "print.json", (t_render - 5, t_render - 5))
+    assert observed_seconds(folders[0])["print"] == 0.0 and observed_seconds(folders[0])["render"] > 0
     (folders[0] / "fit.json").unlink()                      # a job without its records is left out
     assert observed_seconds(folders[0]) is None
     assert server_table([], 640) == (MEASURED, MEASURED_RENDER_SIZE, BASIS)

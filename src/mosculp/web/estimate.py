@@ -50,18 +50,22 @@ def observed_seconds(workdir) -> dict[str, float] | None:
     """A finished work folder -> seconds each stage took (and ``hmm``, ``frames``), from its
     records: track from ``track.json``'s own timings plus :data:`START_S`; fit, sculpt and render
     as the time from the record before theirs to their own (the stages run back to back in a
-    job's process). None when a record is missing or out of order."""
+    job's process); the print as how long it went on after the render (it runs beside the
+    render, :func:`mosculp.pipeline.stage_events`: 0 when it ended first), so the stages add
+    up to the job's time. None when a record is missing or out of order."""
     wd = WorkDir(workdir)
     recs = [wd.track_json, wd.fit_json, wd.sculpture_json, wd.render_json, wd.print_json]
     if not all(p.exists() for p in recs):
         return None
-    gaps = np.diff([p.stat().st_mtime for p in recs])
+    t = [p.stat().st_mtime for p in recs]
+    gaps = np.diff(t[:4])
     track = json.loads(wd.track_json.read_text())
     sec = track.get("seconds", {})
-    if (gaps <= 0).any() or "detect_s" not in sec:
+    if (gaps <= 0).any() or t[4] <= t[2] or "detect_s" not in sec:
         return None
     out = {"track": START_S + sec["detect_s"] + sec.get("hmm_s", 0.0), "hmm": sec.get("hmm_s", 0.0)}
-    out.update({s: float(g) for s, g in zip(STAGES[1:], gaps)})
+    out.update({s: float(g) for s, g in zip(STAGES[1:4], gaps)})
+    out["print"] = max(float(t[4] - t[3]), 0.0)
     out["frames"] = int(track["frames"])
     return out
 

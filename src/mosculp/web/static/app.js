@@ -179,6 +179,7 @@ function openJob(id, keepWindows = false) {
   state.view++;
   if (!(same && keepWindows)) {                       // Done keeps the windows: old results until new ones
     state.job = null; state.kp = null; state.style = null; state.goodStyle = null; state.img = null; state.undo = [];
+    state.depth = null; $("unsure-bar").innerHTML = ""; $("unsure").querySelector("tbody").innerHTML = "";
     $("preview").hidden = true; $("preview-empty").hidden = false; $("preview-status").textContent = "";
     $("parts").querySelectorAll("label").forEach((l) => l.remove());
     $("lights").querySelectorAll("label").forEach((l) => l.remove());
@@ -518,8 +519,9 @@ async function loadDepth() {
     `<tr data-limb="${esc(c)}"><td>${esc(LIMB_NAMES[c] || c)}</td><td>${runs.length ? runs.map(([a, b]) =>
       `<a href="#" class="unsure-run" data-limb="${esc(c)}" data-from="${a}" data-to="${b}">${a === b ? a : `${a}-${b}`}</a>`).join(", ")
       : "none"}</td></tr>`).join("");
+  state.depth = { unsure: d.unsure, frames: Math.max(1, job.options.frames || 1) };
   drawFlips(d.depth_corrections);
-  const last = Math.max(0, (job.options.frames || 1) - 1);
+  const last = state.depth.frames - 1;
   for (const id of ["flip-from", "flip-to"]) $(id).max = last;
   $("flip").disabled = false;
 }
@@ -527,12 +529,40 @@ function drawFlips(flips) {
   $("flips").textContent = flips.length ? flips.map((f) =>
     `${LIMB_NAMES[f.limb] || f.limb} (${f.segment === "upper" ? "elbow / knee" : "hand / foot"}) ${f.frames[0]}-${f.frames[1]}`).join("; ") : "none";
   $("refit").disabled = !flips.length;
+  drawDepthBar(flips);
+}
+function drawDepthBar(flips) {
+  // the timeline: a lane per limb over the clip's frames, its unsure stretches and its flips
+  if (!state.depth) return;
+  const n = state.depth.frames;
+  const seg = (cls, limb, a, b, tip) => `<span class="${cls}" data-limb="${esc(limb)}" data-from="${a}" data-to="${b}" ` +
+    `style="left:${(100 * a / n).toFixed(3)}%;width:${(100 * (b - a + 1) / n).toFixed(3)}%" title="${esc(tip)}"></span>`;
+  $("unsure-bar").innerHTML = Object.entries(state.depth.unsure).map(([c, runs]) =>
+    `<div class="lane" data-limb="${esc(c)}"><b>${esc(LIMB_NAMES[c] || c)}</b><div class="track">` +
+    runs.map(([a, b]) => seg("unsure-seg", c, a, b, `unsure: frames ${a}-${b}`)).join("") +
+    flips.filter((f) => f.limb === c).map((f) => seg("flip-seg", c, f.frames[0], f.frames[1],
+      `flipped (${f.segment === "upper" ? "elbow / knee" : "hand / foot"}): frames ${f.frames[0]}-${f.frames[1]}`)).join("") +
+    "</div></div>").join("");
+}
+function pickStretch(el) {
+  // an unsure stretch picked (in the table or on the timeline) fills the flip form and shows its first frame
+  $("flip-limb").value = el.dataset.limb; $("flip-from").value = el.dataset.from; $("flip-to").value = el.dataset.to;
+  document.querySelectorAll("#unsure-bar .picked").forEach((e) => e.classList.remove("picked"));
+  const bar = document.querySelector(`#unsure-bar .unsure-seg[data-limb="${el.dataset.limb}"][data-from="${el.dataset.from}"]`);
+  if (bar) bar.classList.add("picked");
+  const n = state.depth ? state.depth.frames : 1;
+  $("body-time").value = Math.round(1000 * Number(el.dataset.from) / Math.max(1, n - 1));
+  if (viewer) viewer.seek(Number($("body-time").value) / 1000);
 }
 $("unsure").addEventListener("click", (ev) => {
   const a = ev.target.closest(".unsure-run");
   if (!a) return;
   ev.preventDefault();
-  $("flip-limb").value = a.dataset.limb; $("flip-from").value = a.dataset.from; $("flip-to").value = a.dataset.to;
+  pickStretch(a);
+});
+$("unsure-bar").addEventListener("click", (ev) => {
+  const s = ev.target.closest(".unsure-seg, .flip-seg");
+  if (s) pickStretch(s);
 });
 $("flip").addEventListener("click", async () => {
   try {
