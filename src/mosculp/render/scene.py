@@ -56,10 +56,11 @@ class Scene:
 
     ``workdir``: a work folder (path or :class:`~mosculp.workdir.WorkDir`) where fit and sculpt
     have run; ``config``: the render stage's settings; ``body``: a loaded
-    :class:`~mosculp.body.model.Body` to reuse (else one is made)."""
+    :class:`~mosculp.body.model.Body` to reuse (else the process's CPU one, `shared_body`: a run
+    builds it once for the fit, the sculpt and the render)."""
 
     def __init__(self, workdir, config: RenderConfig, body=None):
-        from ..body.model import Body
+        from ..body.model import shared_body
         from ..keypoints.detections import Detections
         from ..sculpture.parts import PartSet
 
@@ -75,7 +76,7 @@ class Scene:
         with np.load(wd.display) as d:
             self.dv, self.df, self.dpid = d["vertices"], d["faces"].astype(np.int64), d["part_id"].astype(np.int64)
             self.dn = d["normals"] if "normals" in d.files else None
-        self.body = body or Body("cpu")
+        self.body = body or shared_body("cpu")
         self.parts = PartSet.from_body(self.body)
         self.whole = self.parts.part("all")
         self.atomic = tuple(self.sculpt["parts"])

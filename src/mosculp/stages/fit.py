@@ -30,7 +30,7 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
     from ..body.bvh import write_bvh
     from ..body.fit import fit_body, resolve_device
     from ..body.gltf import write_glb
-    from ..body.model import Body
+    from ..body.model import shared_body
 
     cfg = dataclasses.replace(config, device=resolve_device(config.device))
     workdir = as_workdir(workdir)
@@ -43,7 +43,7 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
         cfg = dataclasses.replace(cfg, focal_px=f_ref)
     prog = as_progress(progress)
     t0 = time.perf_counter()
-    body = body if body is not None else Body(cfg.device)
+    body = body if body is not None else shared_body(cfg.device)       # (the later stages reuse it)
     body_seconds = time.perf_counter() - t0      # the first run on a machine builds Anny's cache (1-2 min)
     c0 = time.process_time()
     mapper = task_mapper(cluster) if trk.num_frames > cfg.window else None

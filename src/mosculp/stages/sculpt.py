@@ -107,11 +107,11 @@ def run(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Progr
         body=None) -> SculptResult:
     """``mosculp sculpt``: the sculpt stage then the print stage (:func:`solid`, :func:`printed`)
     -> the whole :class:`SculptResult`. ``body``: the Anny :class:`~mosculp.body.model.Body` to
-    use (else one is made on CPU). One-line :class:`MosculpError` for a missing fit, unknown parts
+    use (else the process's CPU one, `shared_body`). One-line :class:`MosculpError` for a missing fit, unknown parts
     or a span outside the clip."""
     if body is None:
-        from ..body.model import Body
-        body = Body("cpu")
+        from ..body.model import shared_body
+        body = shared_body("cpu")
     solid(workdir, config, progress, body)
     return printed(workdir, config, progress, body)
 
@@ -129,8 +129,8 @@ def solid(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Pro
     names = part_names(config.parts)
     start, end = span(config, fit.fps, fit.num_frames)
     if body is None:
-        from ..body.model import Body
-        body = Body("cpu")
+        from ..body.model import shared_body
+        body = shared_body("cpu")
     parts = PartSet.from_body(body)
     wd.sculpture_dir.mkdir(exist_ok=True)
     wd.print_json.unlink(missing_ok=True)                   # a print of the last sculpture is stale
@@ -194,8 +194,8 @@ def printed(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: P
     seconds["view_files_s"] = time.perf_counter() - t0
     if config.collection > 0 and "glb" in config.formats:
         if body is None:
-            from ..body.model import Body
-            body = Body("cpu")
+            from ..body.model import shared_body
+            body = shared_body("cpu")
         fit = wd.load_body()
         start, end = sculpt_stats["frames"]
         write_collection(wd.collection_glb, fit, body, PartSet.from_body(body).part("all"),
