@@ -179,10 +179,11 @@ class _PrintBeside:
 
 
 def _print_stage(root: str, config):
-    """The print process's work (niced: the render, which the user waits for, keeps the cores)."""
+    """The print process's work, at the lowest priority (nice 19): the render, which the user waits
+    for, keeps the cores, and the print takes what it leaves."""
     import os
     try:
-        os.nice(5)
+        os.nice(19)
     except (AttributeError, OSError):
         pass
     from .stages import sculpt as sculpt_stage
