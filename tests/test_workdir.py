@@ -118,3 +118,18 @@ def test_two_processes_marking_results_ready_lose_none(tmp_path):
         for f in [pool.submit(_mark_many, str(wd.root), p, 60) for p in ("a", "b")]:
             f.result()
     assert len(wd.ready()) == 120 and wd.record() == {"track": "ktrack"}
+
+
+def test_a_print_beside_the_render_that_fails_says_why_in_one_line(tmp_path):
+    """The print beside the render runs in a second process (pipeline._PrintBeside): its error
+    comes back as the stage's one-line MosculpError, and the print is not marked done."""
+    from mosculp.pipeline import _PrintBeside
+    wd = WorkDir(tmp_path / "w").make()
+    wd.sculpture_dir.mkdir()
+    wd.solid.write_bytes(b"not a solid")                    # the sculpt stage's file, but no sculpture.json
+    beside = _PrintBeside(wd, RunConfig(), "kprint")
+    beside.start()
+    with pytest.raises(MosculpError) as e:
+        beside.finish(None)
+    assert "sculpture.json not found" in str(e.value) and "\n" not in str(e.value) and "Traceback" not in str(e.value)
+    assert "print" not in wd.record()

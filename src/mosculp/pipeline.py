@@ -138,37 +138,53 @@ class _OnFirstReady:
 
 
 class _PrintBeside:
-    """The print stage (:func:`mosculp.stages.sculpt.printed`) in a spawned process at a lower CPU
-    priority, started now; :meth:`finish` waits for it and records it as :func:`run_stage` does."""
+    """The print stage (:func:`mosculp.stages.sculpt.printed`) in a second Python process at the
+    lowest CPU priority (:func:`print_process`), started by :meth:`start`; :meth:`finish` waits
+    for it and records it as :func:`run_stage` does. A plain ``python -c`` child, not
+    multiprocessing's spawn, which would import the caller's main script again (a user's script
+    that calls :func:`run` without a ``__main__`` guard would run itself a second time)."""
 
     def __init__(self, workdir, config: RunConfig, key: str):
         self.wd, self.config, self.key = as_workdir(workdir), config, key
         self.started = self.finished = False
 
     def start(self) -> None:
-        """Marks the print started and starts its process."""
-        from concurrent.futures import ProcessPoolExecutor
-        from multiprocessing import get_context
+        """Marks the print started and starts its process (its settings pickled on its stdin)."""
+        import os
+        import pickle
+        import subprocess
+        import sys
+        import tempfile
         self.t0, self.started = time.perf_counter(), True
         self.wd.make().mark_started("print")
-        self.pool = ProcessPoolExecutor(1, mp_context=get_context("spawn"))
-        self.future = self.pool.submit(_print_stage, str(self.wd.root), self.config.sculpt)
+        here = str(Path(__file__).resolve().parents[1])                # the mosculp this process runs
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [here, os.environ.get("PYTHONPATH")]))}
+        self.err = tempfile.TemporaryFile()
+        self.proc = subprocess.Popen([sys.executable, "-c", "from mosculp.pipeline import print_process; print_process()",
+                                      str(self.wd.root)], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                     stderr=self.err, env=env)
+        self.proc.stdin.write(pickle.dumps(self.config.sculpt))
+        self.proc.stdin.close()
 
     def finish(self, progress: Progress | None, raise_error: bool = True) -> StageEvent | None:
         """Waits for the print; marks it done and announces its files -> its ``done`` event. Its
-        error passes through (none when ``raise_error`` is False: another error is on its way)."""
+        error passes through as a one-line :class:`MosculpError` (none when ``raise_error`` is
+        False: another error is on its way)."""
+        from .errors import MosculpError
+        from .stages.sculpt import SculptResult
         self.finished = True
         prog = as_progress(progress)
         prog.stage = "print"
         prog.phase("print: simplify and check", 1)
-        try:
-            result = self.future.result()
-        except BaseException:
+        rc = self.proc.wait()
+        self.err.seek(0)
+        said = self.err.read().decode(errors="replace").strip().splitlines()
+        self.err.close()
+        if rc != 0:
             if raise_error:
-                raise
+                raise MosculpError(said[-1] if said else f"the print process ended with code {rc}")
             return None
-        finally:
-            self.pool.shutdown()
+        result = SculptResult.load(self.wd.sculpture_json)
         prog(1)
         prog.close()
         self.wd.mark_done("print", self.key)
@@ -178,16 +194,32 @@ class _PrintBeside:
         return StageEvent("print", "done", time.perf_counter() - self.t0, result)
 
 
-def _print_stage(root: str, config):
-    """The print process's work, at the lowest priority (nice 19): the render, which the user waits
-    for, keeps the cores, and the print takes what it leaves."""
+def print_process() -> None:
+    """The print process's work (``python -c``): the work folder in ``argv[1]``, the
+    :class:`~mosculp.config.SculptConfig` pickled on stdin. At the lowest priority (nice 19): the
+    render, which the user waits for, keeps the cores, and the print takes what it leaves. Its
+    error's last line on stderr is what :meth:`_PrintBeside.finish` raises; exit code 2 for a
+    :class:`MosculpError`, 1 for any other error (with its traceback before it)."""
     import os
+    import pickle
+    import sys
+    import traceback
+
+    from .errors import MosculpError
     try:
         os.nice(19)
     except (AttributeError, OSError):
         pass
-    from .stages import sculpt as sculpt_stage
-    return sculpt_stage.printed(as_workdir(root), config, None)
+    try:
+        from .stages import sculpt as sculpt_stage
+        sculpt_stage.printed(as_workdir(sys.argv[1]), pickle.load(sys.stdin.buffer), None)
+    except MosculpError as e:
+        print(str(e), file=sys.stderr)
+        sys.exit(2)
+    except Exception as e:                                      # noqa: BLE001 (the parent shows its last line)
+        traceback.print_exc()
+        print(f"the print stage failed: {type(e).__name__}: {e}", file=sys.stderr)
+        sys.exit(1)
 
 
 def run(video, workdir, config: RunConfig | None = None, progress=True,
