@@ -22,7 +22,7 @@ def refine_depth(body_depth: np.ndarray, mask: np.ndarray, max_fill_px: float) -
         return out
     # the transform over the box of body and mask only: every body pixel is in it, so each mask
     # pixel's nearest body pixel is too (the same answer; the whole 720p frame took 47 ms)
-    y0, y1, x0, x1 = _box(body | mask)
+    y0, y1, x0, x1 = mask_box(body | mask)
     b, m, d = body[y0:y1, x0:x1], mask[y0:y1, x0:x1], body_depth[y0:y1, x0:x1]
     dist, (iy, ix) = distance_transform_edt(~b, return_indices=True)
     take = m & (dist <= max_fill_px)
@@ -31,10 +31,13 @@ def refine_depth(body_depth: np.ndarray, mask: np.ndarray, max_fill_px: float) -
     return out
 
 
-def _box(m: np.ndarray) -> tuple[int, int, int, int]:
-    """(H, W) bool, not all False -> y0, y1, x0, x1 (exclusive) of its True pixels' bounding box."""
+def mask_box(m: np.ndarray, pad: int = 0) -> tuple[int, int, int, int]:
+    """(H, W) bool, not all False -> y0, y1, x0, x1 (exclusive) of its True pixels' bounding box,
+    grown by ``pad`` px on each side and clipped to the image."""
     rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
-    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+    H, W = m.shape
+    return (max(int(rows[0]) - pad, 0), min(int(rows[-1]) + 1 + pad, H),
+            max(int(cols[0]) - pad, 0), min(int(cols[-1]) + 1 + pad, W))
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -74,9 +77,7 @@ def front_mrf(front_depth: np.ndarray, back_depth: np.ndarray, sigma: float = 0.
     both = both & ~settled
     if not both.any():
         return win
-    ys, xs = np.nonzero(both.any(1))[0], np.nonzero(both.any(0))[0]
-    H0, W0 = both.shape                                                      # the box and a fixed rim
-    y0, y1, x0, x1 = max(ys[0] - 1, 0), min(ys[-1] + 2, H0), max(xs[0] - 1, 0), min(xs[-1] + 2, W0)
+    y0, y1, x0, x1 = mask_box(both, 1)                                       # the box and a fixed rim
     fa, fb, m = a[y0:y1, x0:x1], b[y0:y1, x0:x1], both[y0:y1, x0:x1]
     d = np.clip(gap[y0:y1, x0:x1][m] / sigma, -50, 50)                       # > 0: A nearer
     # one node per open pixel (the box is mostly other pixels: the sculpture's gaps); a pair with

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..sculpture.mesh import vertex_normals
-from .composite import (iou, own_moment, own_spans, own_tolerance, over, part_motion, time_aware_front,
+from .composite import (iou, mask_box, own_moment, own_spans, own_tolerance, over, part_motion, time_aware_front,
                         vertex_colours_from_image)
 from .gl import MAX_PARTS, Mesh, NearestTags, Renderer
 from .plate import plate_and_keyframes
@@ -200,8 +200,7 @@ def _sweep_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_de
 
 def _moved_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_densify_s"):
     """:func:`_sweep_samples` with, per sample, the (k, 3) faces of the parts to draw and those
-    parts' slots: the parts
-    that moved at least half of ``video_tol`` (largest vertex move) since their last drawn
+    parts' slots. The parts drawn are those that moved at least half of ``video_tol`` (largest vertex move) since their last drawn
     copy, all of them at the first. A part that moves s < tol/2 a sample is drawn every
     ceil(tol/2 / s) samples, so its copies stay under ``video_tol`` apart like the fastest
     part's, and a still part is drawn once (taiji: 39% of the faces, a cartwheel 68%)."""
@@ -453,12 +452,9 @@ def _growing_frame(sc: Scene, img: np.ndarray, buf, person_d: np.ndarray, own: n
     its shadow grown by a pixel (the MRF's fixed rim); elsewhere the frame is the video's."""
     s_depth, shadow = sc.split(buf)
     drawn = np.isfinite(s_depth) | (shadow > 0)
-    rows, cols = np.flatnonzero(drawn.any(1)), np.flatnonzero(drawn.any(0))
-    if len(rows) == 0:
+    if not drawn.any():
         return img
-    H, W = drawn.shape
-    y0, y1 = max(rows[0] - 1, 0), min(rows[-1] + 2, H)
-    x0, x1 = max(cols[0] - 1, 0), min(cols[-1] + 2, W)
+    y0, y1, x0, x1 = mask_box(drawn, 1)
     win = np.s_[y0:y1, x0:x1]
     front = time_aware_front(s_depth[win], person_d[win], own[win], beta=sc.cfg.mrf_beta)
     sh = shadow[win]

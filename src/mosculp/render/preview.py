@@ -56,7 +56,7 @@ import numpy as np
 from ..config import RenderConfig, Style
 from ..errors import MosculpError
 from ..sculpture.mesh import vertex_normals
-from .composite import over, refine_depth, time_aware_front
+from .composite import mask_box, over, refine_depth, time_aware_front
 from .gl import ID_FLOOR, ID_WALL, MAX_PARTS, GBufferRenderer, LightRig
 from .materials import LIGHTS
 from .plate import cached_frames, cached_plate, frames_key, make_plate, plate_times
@@ -106,12 +106,6 @@ def _cell_key(P: np.ndarray, cell: float | None = None) -> np.ndarray:
     """(n, 3) points m (or integer cells when ``cell`` is None) -> (n,) int64 key of their cube."""
     c = np.floor(P / cell).astype(np.int64) if cell is not None else P
     return (c[:, 0] * 2_000_003 + c[:, 1]) * 2_000_003 + c[:, 2]
-
-
-def _crop_box(m: np.ndarray, pad: int) -> tuple[int, int, int, int]:
-    ys, xs = np.nonzero(m)
-    H, W = m.shape
-    return max(ys.min() - pad, 0), min(ys.max() + 1 + pad, H), max(xs.min() - pad, 0), min(xs.max() + 1 + pad, W)
 
 
 # the layout of Preview.save's file (a new one is rebuilt, not read, when this changes)
@@ -299,7 +293,7 @@ class Preview:
             return 0, 0, np.full((0, 0), np.inf, np.float32), np.zeros((0, 0, 3), np.float32)
         ys = np.nonzero(body.any(1))[0]
         reach = sc.cfg.fill_fraction * (ys.max() - ys.min())
-        y0, y1, x0, x1 = _crop_box(body | mask, 2)
+        y0, y1, x0, x1 = mask_box(body | mask, 2)
         d = refine_depth(raw[y0:y1, x0:x1], mask[y0:y1, x0:x1], reach)
         return y0, x0, d, img[y0:y1, x0:x1].astype(np.float32) / 255
 
@@ -401,7 +395,7 @@ class Preview:
         shade = {}
         if not dark_any.any():
             return _Receiver(base.depth, {}, base.pos, base.normal, np.where(present, face_slot[np.maximum(base.face, 0)], -1))
-        box = _crop_box(dark_any, 4)
+        box = mask_box(dark_any, 4)
         for p, (pv, _, pf, _) in self._part_meshes.items():
             g.shadow_maps([(pv, pf)], self.full_rig)
             gb = g.gbuffer(v, n, f, shadows=True, at_far=at_far, box=box, fast=True)
