@@ -138,6 +138,20 @@ def per_stage(clip: Path, wd: Path, outputs: str | None, stages=STAGES) -> dict:
 PRINT_CHECKS = ("watertight", "volume_mm3", "pieces", "shells", "thin_spots", "longest_side_mm", "triangles")
 
 
+def video_difference(a: Path, b: Path) -> tuple[tuple[int, int], float]:
+    """Two videos' frame counts and their decoded frames' mean absolute difference (/255)."""
+    import numpy as np
+
+    from mosculp.video import iter_frames
+    n, total = [0, 0], 0.0
+    for x, y in zip(iter_frames(a), iter_frames(b)):
+        total += float(np.abs(x.astype(np.int16) - y).mean())
+        n[0] += 1
+    n[1] = n[0] + sum(1 for _ in iter_frames(b, n[0])) if n[0] else sum(1 for _ in iter_frames(b))
+    n[0] += sum(1 for _ in iter_frames(a, n[0])) if n[0] else 0
+    return (n[0], n[1]), total / max(min(n), 1)
+
+
 def ray_rows(clip: Path, root: Path, n: int, outputs: str | None, workers: list[int]) -> None:
     """``mosculp run`` of ``clip`` in its process, then with ``--workers K`` for each K: wall
     seconds, peak, stages; the ratios; joints (body.npz) and print checks against the first."""
@@ -156,10 +170,14 @@ def ray_rows(clip: Path, root: Path, n: int, outputs: str | None, workers: list[
         with np.load(wd / "body.npz") as z:
             joints = z["keypoints3d"]
         checks = json.loads((wd / "sculpture" / "print.json").read_text())["print"]
+        rj = json.loads((wd / "render" / "render.json").read_text())
         runs[label] = {"seconds": dt, "peak": peak, "stages": stage_seconds(r.stdout), "joints": joints,
-                       "checks": checks}
+                       "checks": checks, "video_s": rj["seconds"].get("video_s"), "wd": wd,
+                       "ranges": rj.get("video", {}).get("ranges", 1)}
         st = "  ".join(f"{k} {v:.0f}" for k, v in runs[label]["stages"].items())
-        print(f"{n} frames, {label}: {dt:.0f} s, peak {peak:.2f} GiB; stages (s): {st}", flush=True)
+        vs = runs[label]["video_s"]
+        video = f"; growing video {vs:.0f} s in {runs[label]['ranges']} range(s)" if vs else ""
+        print(f"{n} frames, {label}: {dt:.0f} s, peak {peak:.2f} GiB; stages (s): {st}{video}", flush=True)
     ref = runs["in-process"]
     for label, r in runs.items():
         if label == "in-process":
@@ -170,6 +188,11 @@ def ray_rows(clip: Path, root: Path, n: int, outputs: str | None, workers: list[
               f"{ref['stages'].get('fit', float('nan')) / r['stages'].get('fit', float('nan')):.2f}x; joints against "
               f"in-process: {err.mean() * 1000:.3f} mm mean, {err.max() * 1000:.3f} mm max; print checks "
               f"{'the same' if same else 'DIFFER: ' + str({k: (ref['checks'].get(k), r['checks'].get(k)) for k in PRINT_CHECKS})}")
+        if r.get("video_s") and ref.get("video_s"):
+            nf, d = video_difference(ref["wd"] / "render" / "growing.mp4", r["wd"] / "render" / "growing.mp4")
+            print(f"    growing video: {ref['video_s'] / r['video_s']:.2f}x ({ref['video_s']:.0f} -> "
+                  f"{r['video_s']:.0f} s, {r['ranges']} ranges); frames {nf[0]} and {nf[1]}, decoded {d:.3f}/255 "
+                  f"mean apart (the encoder's noise: the frames composited are equal, tests/test_render.py)")
     labels = [f"ray {k}" for k in workers]
     if len(labels) >= 2:
         a, b = runs[labels[0]], runs[labels[-1]]

@@ -386,3 +386,84 @@ def test_the_still_before_the_print_matches_the_print_surfaces(demo, tmp_path):
     print(f"still from the surface against the print surface: mean {diff:.3f} / 255, "
           f"{len(sol.faces):,} against {len(sf):,} triangles")
     assert diff < 1.0
+
+
+def _linked_workdir(src, dst):
+    """A work folder whose fit, detections and sculpture are links to ``src``'s: outputs rendered
+    into it leave ``src``'s own alone."""
+    import os
+    (dst / "sculpture").mkdir(parents=True)
+    (dst / "render").mkdir()
+    for f in ("body.npz", "detections.npz", "detections.json", "track.json", "camera.npz", "keypoints.npz",
+              "sculpture/display.npz", "sculpture/sculpture.json"):
+        if (src / f).exists():
+            os.symlink(src / f, dst / f)
+    return dst
+
+
+@pytest.mark.parametrize("material", ["marble", "original"])
+def test_a_range_of_the_growing_video_equals_those_frames_of_the_whole_run(demo, material):
+    """Issue 23, point 4: the growing video's frames 50-69 made on their own, as a Ray task makes
+    a range (the frames before it replayed without compositing: the same draws, the same
+    own-moment history; "original" decodes them for the samples' colours), equal those frames
+    of the whole span's run, pixel for pixel."""
+    import dataclasses
+
+    from mosculp.config import RenderConfig
+    from mosculp.render.outputs import grow_range
+    from mosculp.render.scene import Scene
+    wd, _ = demo
+    cfg = dataclasses.replace(RenderConfig(), size=256, materials=material)
+    whole, part = [], []
+    sc = Scene(wd, cfg)
+    a, b = sc.frames_span
+    n_whole = grow_range(sc, {}, a, b, whole.append, [], [])
+    sc.renderer.release()
+    sc = Scene(wd, cfg)
+    n_part = grow_range(sc, {}, a + 50, a + 69, part.append, [], [])
+    sc.renderer.release()
+    assert len(whole) == b - a + 1 == 90 and len(part) == 20 and n_part == n_whole > 100
+    diff = [int(np.abs(whole[50 + i].astype(int) - p.astype(int)).max()) for i, p in enumerate(part)]
+    assert diff == [0] * 20
+
+
+def test_growing_video_on_ray_equals_the_one_in_this_process(demo, tmp_path, monkeypatch):
+    """Issue 23, point 4: the growing video as ranges of frames on Ray (2 local workers, ranges
+    of at least 30 frames: 2 tasks, the second shorter as it replays the first's) is one file of every frame with the same figures; its frames (equal
+    before encoding: the test above) decode as close to the composited frames as the video made
+    in this process does; the ranges' files are gone once joined."""
+    pytest.importorskip("ray")
+    import dataclasses
+
+    import av
+
+    from mosculp.config import ClusterConfig, RenderConfig
+    from mosculp.render import outputs as O
+    from mosculp.render.scene import Scene
+    src, _ = demo
+    wd = _linked_workdir(src, tmp_path / "wd")
+    cfg = dataclasses.replace(RenderConfig(), size=256)
+
+    def frames():
+        with av.open(str(wd / "render" / "growing.mp4")) as c:
+            return [f.to_ndarray(format="rgb24").astype(np.int16) for f in c.decode(video=0)]
+
+    sc = Scene(wd, cfg)
+    raw = []
+    O.grow_range(sc, {}, *sc.frames_span, raw.append, [], [])
+    here = O.growing(sc, {})
+    frames_here = frames()
+    monkeypatch.setattr(O, "GROW_RANGE_FRAMES", 30)
+    times = {}
+    on_ray = O.growing(Scene(wd, cfg, cluster=ClusterConfig(workers=2)), times)
+    frames_ray = frames()
+    assert on_ray["ranges"] == 2 and len(frames_ray) == len(frames_here) == len(raw) == 90
+    assert on_ray["samples"] == here["samples"] and on_ray["frames"] == here["frames"]
+    for k in ("person_iou_raw", "person_iou_refined"):
+        assert on_ray[k] == pytest.approx(here[k], abs=1e-9)
+    noise_here = np.array([np.abs(x - r).mean() for x, r in zip(frames_here, raw)])
+    noise_ray = np.array([np.abs(x - r).mean() for x, r in zip(frames_ray, raw)])
+    print(f"encoding noise (/255, mean over frames; worst frame): in this process {noise_here.mean():.3f} "
+          f"({noise_here.max():.3f}), on Ray {noise_ray.mean():.3f} ({noise_ray.max():.3f})")
+    assert noise_ray.mean() < 1.25 * noise_here.mean() and noise_ray.max() < 1.5 * noise_here.max()
+    assert not list((wd / "render").glob("growing.part*")) and times["video_s"] > 0

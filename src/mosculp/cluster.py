@@ -67,6 +67,10 @@ class RayMapper:
         refs = [task.remote(fn, self.cfg.task_threads(), *a) for a in arg_lists]
         return self.ray.get(refs)
 
+    def cpus(self) -> int:
+        """The CPUs the Ray cluster offers (at least 1): as many one-CPU tasks run at once."""
+        return max(1, int(self.ray.cluster_resources().get("CPU", 1)))
+
     def close(self) -> None:
         if self.started:
             self.ray.shutdown()

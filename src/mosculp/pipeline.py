@@ -69,7 +69,7 @@ def _run_one(stage: str, video, wd: WorkDir, config: RunConfig, progress: Progre
         return sculpt_stage.solid(wd, config.sculpt, progress, cluster=config.cluster)
     if stage == "print":
         return sculpt_stage.printed(wd, config.sculpt, progress)
-    return render_stage.run(wd, config.render, progress)
+    return render_stage.run(wd, config.render, progress, cluster=config.cluster)
 
 
 def run_stage(stage: str, video, workdir, config: RunConfig | None = None, progress=True) -> StageEvent:

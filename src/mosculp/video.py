@@ -427,6 +427,49 @@ class VideoWriter:
         self.close()
 
 
+def join_videos(parts: list, path: str | os.PathLike) -> int:
+    """The videos ``parts`` (paths, as :class:`VideoWriter` writes them: one H.264 stream of the
+    same size, rate and settings each) one after the other in ``path``, their packets copied
+    (no re-encoding), each part's timestamps shifted to follow the last's -> the frames written.
+    A one-line :class:`VideoError` when a part is missing or unlike the first."""
+    import av
+
+    if not parts:
+        raise VideoError(f"{path}: no videos to join")
+    out = None
+    shift = frames = 0
+    try:
+        for p in parts:
+            try:
+                src = av.open(str(p))
+            except (av.error.FileNotFoundError, FileNotFoundError):
+                raise VideoError(f"{p}: not found (a part of {path})") from None
+            with src:
+                st = src.streams.video[0]
+                if out is None:
+                    out = av.open(str(path), mode="w")
+                    dst = out.add_stream_from_template(st)
+                    first = (st.codec_context.width, st.codec_context.height, st.average_rate)
+                elif (st.codec_context.width, st.codec_context.height, st.average_rate) != first:
+                    raise VideoError(f"{p}: {st.codec_context.width}x{st.codec_context.height} at "
+                                     f"{st.average_rate} fps, unlike the first part's {first[0]}x{first[1]} at {first[2]}")
+                last = shift
+                for pkt in src.demux(st):
+                    if pkt.dts is None:                          # the demuxer's end-of-stream packet
+                        continue
+                    pkt.pts += shift
+                    pkt.dts += shift
+                    last = max(last, pkt.pts + (pkt.duration or 0))
+                    frames += 1
+                    pkt.stream = dst
+                    out.mux(pkt)
+                shift = last
+    finally:
+        if out is not None:
+            out.close()
+    return frames
+
+
 def prefetch(frames: Iterator[np.ndarray], depth: int = 8) -> Iterator[np.ndarray]:
     """Decode ahead in a background thread (PyAV releases the GIL), ``depth`` frames at most.
 

@@ -187,6 +187,11 @@ class WorkDir:
         files = {"still": "still.png", "video": "growing.mp4", "scene": "scene.png", "turntable": "turntable.mp4"}
         return self.render_dir / files[name]
 
+    def video_part(self, k: int) -> Path:
+        """The growing video's ``k``-th range of frames, made by a Ray task and joined into
+        :meth:`output` ("video") (removed once joined)."""
+        return self.render_dir / f"growing.part{k:03d}.mp4"
+
     @property
     def still_layers(self) -> Path:
         """The still's depth, part and person layers (for checks and the preview)."""

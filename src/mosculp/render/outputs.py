@@ -28,6 +28,8 @@ from .scene import Scene, part_of_vertex
 GROW_CHUNK = 60           # frames of sweep and of body vertices the growing video holds at a time
 MOMENT_FRAMES = 60        # frames back the growing video looks for the person's own moment
 MOMENT_STRIDE = 4         # every how many body vertices the growing video measures the parts' moves with
+GROW_RANGE_FRAMES = 150   # frames of the growing video per Ray task at least (a run on Ray; shorter: none)
+REPLAY_SHARE = 0.54       # a frame replayed (drawn, not composited) against one made (taiji: 200 in 24.7 s; 240 in 55 s)
 
 
 def still(sc: Scene, times: dict, progress=None) -> dict:
@@ -224,11 +226,10 @@ def _moved_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_de
         yield st, P, np.concatenate([sp.part_faces[int(j)] for j in moved]), moved
 
 
-def _body_frames(sc: Scene):
-    """(fit frame, (V, 3) whole-body world vertices) over the span, a chunk of frames at a time."""
-    a, b = sc.frames_span
-    for c0 in range(a, b + 1, GROW_CHUNK):
-        ts = np.arange(c0, min(c0 + GROW_CHUNK, b + 1))
+def _body_frames(sc: Scene, first: int, last: int):
+    """(fit frame, (V, 3) whole-body world vertices) for fit frames ``first``..``last``, a chunk of frames at a time."""
+    for c0 in range(first, last + 1, GROW_CHUNK):
+        ts = np.arange(c0, min(c0 + GROW_CHUNK, last + 1))
         yield from zip(ts.tolist(), sc.body_vertices(ts))
 
 
@@ -401,35 +402,132 @@ class _OwnMoment:
 def growing(sc: Scene, times: dict, progress=None) -> dict:
     """The video: each frame adds the samples up to ``t - lag`` to the accumulated sculpture
     buffers (never redrawing earlier ones) and composites them with the frame and the person,
-    who is shown over sculpture of their own moment (:class:`_OwnMoment`)."""
+    who is shown over sculpture of their own moment (:class:`_OwnMoment`). On Ray (the scene's
+    ``cluster``), a span of more than :data:`GROW_RANGE_FRAMES` frames is made as ranges of
+    frames, one Ray task each (:func:`grow_range_file`), joined into one file: the same frames."""
+    from ..cluster import task_mapper
     from ..video import VideoWriter
     a, b = sc.frames_span
+    mapper = task_mapper(sc.cluster) if b - a + 1 >= 2 * GROW_RANGE_FRAMES else None
+    if mapper is not None:
+        try:
+            parts = min(mapper.cpus(), (b - a + 1) // GROW_RANGE_FRAMES)
+            return _growing_on_ray(sc, times, mapper, frame_ranges(a, b, parts), progress)
+        finally:
+            mapper.close()
     times["video_densify_s"] = 0.0
-    grow = _Growth(sc, times)
-    moment = _OwnMoment(sc)
-    bodies = _body_frames(sc)
     ious_raw, ious = [], []
     t0 = time.perf_counter()
     with VideoWriter(sc.wd.output("video"), sc.fit.fps) as vw:
-        for t, img in sc.video_frames(range(a, b + 1)):
-            tb, Vb = next(bodies)
-            while tb < t:               # (frames are consecutive; this only guards the pairing)
-                tb, Vb = next(bodies)
-            m = sc.video_mask(t)
-            raw, pd = sc.person_depth(Vb, m, t=None if sc.pano is None else t)
-            ious_raw.append(iou(np.isfinite(raw), m))
-            ious.append(iou(np.isfinite(pd), m))
-            grow.add(t, img, Vb, raw, m)
-            buf, tags = _grown_view(sc, grow, t)
-            own = own_moment(np.where(np.isfinite(pd), 0, -1), tags, moment.spans(t, Vb))
-            vw.write(_growing_frame(sc, img, buf, pd, own))
-            if progress:
-                progress(t - a + 1)
-    n_samples = grow.total_samples()
-    grow.tags.release()
+        n_samples = grow_range(sc, times, a, b, vw.write, ious_raw, ious, progress)
     times["video_s"] = time.perf_counter() - t0
     return {"frames": b - a + 1, "samples": int(n_samples), "person_iou_raw": float(np.mean(ious_raw)),
             "person_iou_refined": float(np.mean(ious))}
+
+
+def frame_ranges(first: int, last: int, parts: int, replay: float = REPLAY_SHARE) -> list[tuple[int, int]]:
+    """Fit frames ``first``..``last`` cut into ``parts`` consecutive ranges [(first, e1), (e1 + 1,
+    e2), ..., (., last)] (inclusive) of even cost, a range costing its frames plus ``replay`` of
+    each frame before it (:func:`_replay`): each starts at s_k = C (1 - q^k) / (1 - q), q = 1 -
+    replay, so the later ranges are shorter."""
+    n, q = last - first + 1, 1.0 - replay
+    parts = max(1, min(parts, n))
+    k = np.arange(parts + 1)
+    s = k / parts if q >= 1 else (1 - q ** k) / (1 - q ** parts)
+    cuts = np.unique(np.round(first + n * s).astype(int))
+    return [(int(c0), int(c1) - 1) for c0, c1 in zip(cuts[:-1], cuts[1:])]
+
+
+def grow_range(sc: Scene, times: dict, first: int, last: int, write, ious_raw: list, ious: list,
+               progress=None) -> int:
+    """The growing video's fit frames ``first``..``last`` (inclusive, within the span): each
+    composited frame (H, W, 3) uint8 handed to ``write``, the person's mask agreement (raw and
+    refined depth) appended to ``ious_raw`` and ``ious``. The frames before ``first`` are
+    replayed without compositing (:func:`_replay`), so every frame equals the whole span's
+    run's. Returns the sculpture's samples over the whole span."""
+    times.setdefault("video_densify_s", 0.0)
+    a = sc.frames_span[0]
+    grow = _Growth(sc, times)
+    moment = _OwnMoment(sc)
+    if first > a:
+        _replay(sc, grow, moment, first)
+    bodies = _body_frames(sc, first, last)
+    for t, img in sc.video_frames(range(first, last + 1)):
+        tb, Vb = next(bodies)
+        while tb < t:               # (frames are consecutive; this only guards the pairing)
+            tb, Vb = next(bodies)
+        m = sc.video_mask(t)
+        raw, pd = sc.person_depth(Vb, m, t=None if sc.pano is None else t)
+        ious_raw.append(iou(np.isfinite(raw), m))
+        ious.append(iou(np.isfinite(pd), m))
+        grow.add(t, img, Vb, raw, m)
+        buf, tags = _grown_view(sc, grow, t)
+        own = own_moment(np.where(np.isfinite(pd), 0, -1), tags, moment.spans(t, Vb))
+        write(_growing_frame(sc, img, buf, pd, own))
+        if progress:
+            progress(t - first + 1)
+    n_samples = grow.total_samples()
+    grow.tags.release()
+    return n_samples
+
+
+def _replay(sc: Scene, grow: _Growth, moment: _OwnMoment, first: int) -> None:
+    """The growing video's state at fit frame ``first`` without its earlier frames: the samples
+    drawn frame by frame as the whole run draws them (the same draws: a draw's shading sees the
+    shadows drawn before it), and the person's own-moment history (the span's first body, then
+    the last :data:`MOMENT_FRAMES` frames). Video frames are decoded only for the "original"
+    material, whose samples take their frames' colours."""
+    a = sc.frames_span[0]
+    frames = sc.video_frames(range(a, first)) if grow.original else ((t, None) for t in range(a, first))
+    for (t, img), (_, Vb) in zip(frames, _body_frames(sc, a, first - 1)):
+        if grow.original:
+            m = sc.video_mask(t)
+            raw, _ = sc.person_depth(Vb, m, t=None if sc.pano is None else t)
+            grow.add(t, img, Vb, raw, m)
+        else:
+            grow.add(t, None, None, None, None)
+        if t == a or t >= first - MOMENT_FRAMES:
+            moment.spans(t, Vb)
+
+
+def grow_range_file(workdir, config, first: int, last: int, path) -> dict:
+    """A Ray task of :func:`growing`: fit frames ``first``..``last`` of ``workdir``'s growing
+    video (``config``: the :class:`~mosculp.config.RenderConfig`) written to ``path`` ->
+    {"samples", "ious_raw", "ious", "times"}."""
+    from ..video import VideoWriter
+    sc = Scene(workdir, config)
+    times: dict = {}
+    ious_raw: list = []
+    ious: list = []
+    try:
+        with VideoWriter(path, sc.fit.fps) as vw:
+            n = grow_range(sc, times, first, last, vw.write, ious_raw, ious)
+    finally:
+        sc.renderer.release()
+    return {"samples": n, "ious_raw": ious_raw, "ious": ious, "times": times}
+
+
+def _growing_on_ray(sc: Scene, times: dict, mapper, ranges: list, progress=None) -> dict:
+    """:func:`growing`'s ranges as Ray tasks, their files joined in order into ``growing.mp4``."""
+    from ..video import join_videos
+    a, b = sc.frames_span
+    t0 = time.perf_counter()
+    parts = [sc.wd.video_part(k) for k in range(len(ranges))]
+    try:
+        res = mapper(grow_range_file, [(str(sc.wd.root), sc.cfg, c0, c1, str(p))
+                                       for (c0, c1), p in zip(ranges, parts)])
+        join_videos(parts, sc.wd.output("video"))
+    finally:
+        for p in parts:
+            p.unlink(missing_ok=True)
+    if progress:
+        progress(b - a + 1)
+    times["video_densify_s"] = float(sum(r["times"].get("video_densify_s", 0.0) for r in res))
+    times["video_s"] = time.perf_counter() - t0
+    ious_raw = [x for r in res for x in r["ious_raw"]]
+    ious = [x for r in res for x in r["ious"]]
+    return {"frames": b - a + 1, "samples": int(res[-1]["samples"]), "person_iou_raw": float(np.mean(ious_raw)),
+            "person_iou_refined": float(np.mean(ious)), "ranges": len(ranges)}
 
 
 def _grown_view(sc: Scene, grow: _Growth, t: int):

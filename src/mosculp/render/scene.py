@@ -57,15 +57,18 @@ class Scene:
     ``workdir``: a work folder (path or :class:`~mosculp.workdir.WorkDir`) where fit and sculpt
     have run; ``config``: the render stage's settings; ``body``: a loaded
     :class:`~mosculp.body.model.Body` to reuse (else the process's CPU one, `shared_body`: a run
-    builds it once for the fit, the sculpt and the render)."""
+    builds it once for the fit, the sculpt and the render); ``cluster``: a
+    :class:`~mosculp.config.ClusterConfig` when the outputs may hand pieces to Ray (the growing
+    video's ranges of frames), else None."""
 
-    def __init__(self, workdir, config: RenderConfig, body=None):
+    def __init__(self, workdir, config: RenderConfig, body=None, cluster=None):
         from ..body.model import shared_body
         from ..keypoints.detections import Detections
         from ..sculpture.parts import PartSet
 
         self.wd = wd = as_workdir(workdir)
         self.cfg = config
+        self.cluster = cluster
         for stage, p in (("fit", wd.body), ("sculpt", wd.display), ("track", wd.detections)):
             if not p.exists():
                 raise MosculpError(f"{p} not found: run `mosculp {stage}` first")

@@ -74,13 +74,14 @@ class RenderResult:
 
 
 def run(workdir: WorkDir, config: RenderConfig = RenderConfig(), progress: Progress | None = None,
-        body=None) -> RenderResult:
+        body=None, cluster=None) -> RenderResult:
     """Render ``config.outputs`` of ``workdir``'s sculpture into ``workdir/render/`` and write
     ``render.json``. ``body``: the Anny :class:`~mosculp.body.model.Body` to use (else one is
-    made on CPU). One-line :class:`MosculpError` for a missing fit or sculpture, a bad style or
-    no video."""
+    made on CPU); ``cluster``: a :class:`~mosculp.config.ClusterConfig`; when it asks for Ray, a
+    long growing video is made as ranges of frames, one Ray task each (the same frames). One-line
+    :class:`MosculpError` for a missing fit or sculpture, a bad style or no video."""
     wd, prog = as_workdir(workdir), as_progress(progress)
-    sc = Scene(wd, config, body)
+    sc = Scene(wd, config, body, cluster)
     wd.render_dir.mkdir(exist_ok=True)
     times: dict = {}
     outputs: dict = {}
