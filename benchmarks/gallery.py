@@ -277,10 +277,13 @@ def workdir_checks(wd, enforce_heads: bool) -> list[Check]:
 
 
 def times_check(times: dict[str, float]) -> Check:
-    """Seconds per stage (reported; "?" for a stage made before the gallery timed it)."""
-    total = float(np.nansum(list(times.values())))
+    """Seconds per stage (reported; "?" for a stage made before the gallery timed it). The print
+    runs beside the render (``RunConfig.print_beside_render``): its seconds overlap the render's,
+    so the total leaves them out when both ran."""
+    beside = "render" in times and "print" in times
+    total = float(np.nansum([v for k, v in times.items() if not (beside and k == "print")]))
     return Check("seconds", total, ", ".join(f"{k} {v:.0f}" if np.isfinite(v) else f"{k} ?" for k, v in times.items())
-                 + f" (total {total:.0f} s)")
+                 + f" (total {total:.0f} s" + (", the print beside the render" if beside else "") + ")")
 
 
 # ----------------------------------------------------------------------------- running the clips

@@ -140,16 +140,19 @@ PRINT_CHECKS = ("watertight", "volume_mm3", "pieces", "shells", "thin_spots", "l
 
 def video_difference(a: Path, b: Path) -> tuple[tuple[int, int], float]:
     """Two videos' frame counts and their decoded frames' mean absolute difference (/255)."""
+    import itertools
+
     import numpy as np
 
     from mosculp.video import iter_frames
-    n, total = [0, 0], 0.0
-    for x, y in zip(iter_frames(a), iter_frames(b)):
-        total += float(np.abs(x.astype(np.int16) - y).mean())
-        n[0] += 1
-    n[1] = n[0] + sum(1 for _ in iter_frames(b, n[0])) if n[0] else sum(1 for _ in iter_frames(b))
-    n[0] += sum(1 for _ in iter_frames(a, n[0])) if n[0] else 0
-    return (n[0], n[1]), total / max(min(n), 1)
+    n, total, both = [0, 0], 0.0, 0
+    for x, y in itertools.zip_longest(iter_frames(a), iter_frames(b)):
+        n[0] += x is not None
+        n[1] += y is not None
+        if x is not None and y is not None:
+            total += float(np.abs(x.astype(np.int16) - y).mean())
+            both += 1
+    return (n[0], n[1]), total / max(both, 1)
 
 
 def ray_rows(clip: Path, root: Path, n: int, outputs: str | None, workers: list[int]) -> None:

@@ -392,3 +392,26 @@ def test_floor_of_a_ten_minute_clip_is_recovered_in_bounded_memory():
     # world frame: the feet at z = 0, up to the head
     Xwf = Xc @ wfc[:3, :3].T + wfc[:3, 3]
     assert abs(np.median(Xwf[:, KP["left_big_toe"], 2])) < 0.025 and np.median(Xwf[:, KP["nose"], 2]) > 1.5
+
+
+def test_keypoint_tables_read_from_the_cache_equal_the_ones_computed(body, tmp_path, monkeypatch):
+    """The keypoint tables a Body builds from (six einsums over every vertex) are kept on disk
+    under a hash of their inputs: read back they are the same numbers, bit for bit, so a body
+    built from the cache fits the same; another input gets another file."""
+    import torch
+
+    from mosculp.body import model as M
+    monkeypatch.setenv("ANNY_CACHE_DIR", str(tmp_path))
+    m = body.m
+    W = torch.rand(23, m.template_vertices.shape[0], dtype=torch.float64)
+    Wd = body.skin_dense
+    computed = M.keypoint_tables(W, Wd, m.template_vertices, m.blendshapes, cache=False)
+    assert not list(tmp_path.glob("keypoint_tables_*"))
+    first = M.keypoint_tables(W, Wd, m.template_vertices, m.blendshapes)
+    files = list(tmp_path.glob("keypoint_tables_*.npz"))
+    again = M.keypoint_tables(W, Wd, m.template_vertices, m.blendshapes)
+    assert len(files) == 1 and all(torch.equal(a, b) and torch.equal(a, c)
+                                   for a, b, c in zip(computed, first, again))
+    assert computed[0].shape == (23, m.bone_count, 4) and computed[1].shape == (m.blendshapes.shape[0], 23, m.bone_count, 3)
+    M.keypoint_tables(W * 2, Wd, m.template_vertices, m.blendshapes)
+    assert len(list(tmp_path.glob("keypoint_tables_*.npz"))) == 2

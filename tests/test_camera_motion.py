@@ -266,3 +266,21 @@ def test_the_track_stage_estimates_once_and_keeps_it(tmp_path, monkeypatch):
     static = dataclasses.replace(cfg, camera=CameraConfig(mode="static"))
     assert track.camera_motion(video, wd, static, det, "fp", NullProgress()).is_static
     assert wd.load_camera().is_static
+
+
+def test_dilating_only_near_the_mask_equals_dilating_the_whole_frame():
+    """The grown person mask is dilated only in the box of its pixels grown by the kernel's
+    reach: the same pixels as OpenCV's dilation of the whole frame, for blobs anywhere (at the
+    frame's edges too), none, and every reach from 1 to 11 px."""
+    import cv2
+
+    from mosculp.camera.features import _dilate_near
+    rng = np.random.default_rng(1)
+    for _ in range(300):
+        m = np.zeros((90, 160), np.uint8)
+        for _ in range(int(rng.integers(0, 4))):
+            y, x = rng.integers(0, 90), rng.integers(0, 160)
+            m[y:y + rng.integers(1, 20), x:x + rng.integers(1, 20)] = 1
+        r = int(rng.integers(1, 12))
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        assert np.array_equal(_dilate_near(m, k, r), cv2.dilate(m, k))

@@ -454,6 +454,7 @@ def test_growing_video_on_ray_equals_the_one_in_this_process(demo, tmp_path, mon
     here = O.growing(sc, {})
     frames_here = frames()
     monkeypatch.setattr(O, "GROW_RANGE_FRAMES", 30)
+    monkeypatch.setattr(O, "GROW_RANGE_MIN_CPUS", 2)
     times = {}
     on_ray = O.growing(Scene(wd, cfg, cluster=ClusterConfig(workers=2)), times)
     frames_ray = frames()

@@ -400,3 +400,36 @@ def test_thumbnail_stream_is_not_the_clip(tmp_path):
     info = probe_video(path)
     assert (info.width, info.height, info.fps, info.codec) == (64, 48, 25.0, "h264")
     _levels_ok(list(iter_frames(path)))
+
+
+def test_joined_videos_hold_every_frame_in_order_with_their_timestamps(tmp_path):
+    """`join_videos` (the growing video's ranges made on Ray, one file): the parts' packets
+    copied one after the other: every frame, in order, decoding as each part did, timestamps
+    continuing at the frame rate; a missing part or one of another size is a one-line error."""
+    import av
+
+    from mosculp.video import join_videos
+    frames = [np.full((48, 64, 3), 10 * i, np.uint8) for i in range(23)]
+    parts = []
+    for k, (a, b) in enumerate([(0, 9), (9, 20), (20, 23)]):
+        parts.append(tmp_path / f"part{k}.mp4")
+        with VideoWriter(parts[-1], 25) as w:
+            for f in frames[a:b]:
+                w.write(f)
+    assert join_videos(parts, tmp_path / "joined.mp4") == 23
+    got = list(iter_frames(tmp_path / "joined.mp4"))
+    alone = [g for p in parts for g in iter_frames(p)]
+    assert len(got) == 23 and all(np.array_equal(g, x) for g, x in zip(got, alone))
+    assert [int(round(g.mean() / 10)) for g in got] == list(range(23))
+    with av.open(str(tmp_path / "joined.mp4")) as c:
+        st = c.streams.video[0]
+        pts = [f.pts * st.time_base for f in c.decode(video=0)]
+        rate = st.average_rate
+    assert np.allclose(np.diff([float(p) for p in pts]), 1 / 25) and rate == 25
+    with pytest.raises(VideoError, match="not found"):
+        join_videos([parts[0], tmp_path / "gone.mp4"], tmp_path / "j2.mp4")
+    assert not (tmp_path / "j2.mp4").exists()
+    with VideoWriter(tmp_path / "other.mp4", 25) as w:
+        w.write(np.zeros((32, 32, 3), np.uint8))
+    with pytest.raises(VideoError, match="unlike the first"):
+        join_videos([parts[0], tmp_path / "other.mp4"], tmp_path / "j3.mp4")

@@ -292,14 +292,17 @@ def _run(args) -> int:
     from .pipeline import run
     from .workdir import WorkDir
     wd = WorkDir(args.output)
-    times = run(args.video, wd, config_from(args), progress=not args.quiet,
+    config = config_from(args)
+    times = run(args.video, wd, config, progress=not args.quiet,
                 log=(lambda m: None) if args.quiet else print)
     _report_render(wd)
     from .stages.sculpt import SculptResult
     pr = SculptResult.load(wd.sculpture_json).stats["print"]
+    beside = config.print_beside_render and "render" in times and "print" in times   # (its seconds overlap the render's)
     print(f"printable: {wd.sculpture_file('stl')} ({pr['longest_side_mm']:.0f} mm, "
           f"{'watertight' if pr['watertight'] else 'NOT watertight'}); stages run: "
-          + (", ".join(f"{k} {v:.0f} s" for k, v in times.items()) or "none (all up to date)"))
+          + (", ".join(f"{k} {v:.0f} s" + (" beside the render" if beside and k == "print" else "")
+                       for k, v in times.items()) or "none (all up to date)"))
     return 0
 
 

@@ -431,7 +431,7 @@ def join_videos(parts: list, path: str | os.PathLike) -> int:
     """The videos ``parts`` (paths, as :class:`VideoWriter` writes them: one H.264 stream of the
     same size, rate and settings each) one after the other in ``path``, their packets copied
     (no re-encoding), each part's timestamps shifted to follow the last's -> the frames written.
-    A one-line :class:`VideoError` when a part is missing or unlike the first."""
+    A one-line :class:`VideoError` when a part is missing or unlike the first (and no ``path``)."""
     import av
 
     if not parts:
@@ -464,6 +464,12 @@ def join_videos(parts: list, path: str | os.PathLike) -> int:
                     pkt.stream = dst
                     out.mux(pkt)
                 shift = last
+    except BaseException:
+        if out is not None:
+            out.close()
+            out = None
+            Path(path).unlink(missing_ok=True)              # no half-joined file left behind
+        raise
     finally:
         if out is not None:
             out.close()

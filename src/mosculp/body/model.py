@@ -164,12 +164,48 @@ def load_anny(device: str | torch.device = "cpu", dtype: torch.dtype = torch.flo
     return m
 
 
+def keypoint_tables(W: torch.Tensor, Wd: torch.Tensor, template: torch.Tensor, blendshapes: torch.Tensor,
+                    cache: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    """The keypoints' linear tables: keypoint regression weights W (K, V), skinning weights Wd
+    (V, J), template vertices (V, 3), blendshapes (C, V, 3) -> (A0 (K, J, 4): per keypoint and
+    bone, the rest position's weighted sum and the weights' sum; Ab (C, K, J, 3): the
+    blendshapes' weighted sums), float64 on W's device. Six einsums over the 13,718 vertices,
+    1.5-2 s: kept in :func:`cache_dir` under a hash of every input (and the torch version and
+    device), so a later process reads the same numbers back (0.05 s) instead."""
+    import hashlib
+    h = hashlib.sha1(f"{torch.__version__} {W.device.type}".encode())
+    for t in (W, Wd, template, blendshapes):
+        h.update(str(tuple(t.shape)).encode() + str(t.dtype).encode())
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    path = cache_dir() / f"keypoint_tables_{h.hexdigest()[:16]}.npz"
+    if cache and path.exists():
+        try:
+            with np.load(path) as z:
+                return torch.from_numpy(z["A0"]).to(W.device), torch.from_numpy(z["Ab"]).to(W.device)
+        except (OSError, ValueError, KeyError):        # a broken file: made again below
+            pass
+    KJ = torch.einsum("kv,vj->kjv", W, Wd)
+    tv = template.to(torch.float64)
+    A0 = torch.cat([torch.einsum("kjv,vd->kjd", KJ, tv), KJ.sum(-1, keepdim=True)], -1)
+    Ab = torch.einsum("kjv,cvd->ckjd", KJ, blendshapes.to(torch.float64))
+    if cache:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+            np.savez(tmp, A0=A0.cpu().numpy(), Ab=Ab.cpu().numpy())
+            os.replace(tmp, path)
+        except OSError:                                 # a read-only cache: computed each time
+            pass
+    return A0, Ab
+
+
 _BODIES: dict = {}
 
 
 def shared_body(device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32) -> "Body":
-    """One :class:`Body` per device and dtype per process: building one costs 1-8 s (its keypoint
-    tables), so a Ray worker fitting several windows builds it once."""
+    """One :class:`Body` per device and dtype per process: building one costs 0.3-1 s (8 s before
+    its keypoint tables were cached, :func:`keypoint_tables`), so a Ray worker fitting several
+    windows builds it once."""
     key = (str(device), dtype)
     if key not in _BODIES:
         _BODIES[key] = Body(device, dtype)
@@ -274,10 +310,7 @@ class Body:
             W = kr.regression_weights.to(device=self.device, dtype=torch.float64)        # (K, V)
             Wd = torch.zeros(m.template_vertices.shape[0], n, dtype=torch.float64, device=self.device)
             Wd.scatter_add_(1, m.vertex_bone_indices, m.vertex_bone_weights.to(torch.float64))
-            KJ = torch.einsum("kv,vj->kjv", W, Wd)
-            tv = m.template_vertices.to(torch.float64)
-            A0 = torch.cat([torch.einsum("kjv,vd->kjd", KJ, tv), KJ.sum(-1, keepdim=True)], -1)
-            Ab = torch.einsum("kjv,cvd->ckjd", KJ, m.blendshapes.to(torch.float64))
+            A0, Ab = keypoint_tables(W, Wd, m.template_vertices, m.blendshapes)
             self.kp_bones = (A0[..., 3].abs() > 0).any(0).nonzero().squeeze(1)
             self._kp_group = torch.nn.functional.one_hot(self._anc[self.kp_bones], len(FREE_BONES)).to(dtype)
             self.A0 = A0[:, self.kp_bones].to(dtype)                                     # (K, Jk, 4)
@@ -535,8 +568,8 @@ def height_of(body: Body, phenotype: torch.Tensor) -> torch.Tensor:
 
 
 
-if __name__ == "__main__":   # python -m mosculp.body.model: build (or check) the cache
+if __name__ == "__main__":   # python -m mosculp.body.model: build (or check) the caches
     import time as _time
     _t = _time.perf_counter()
-    load_anny()
+    Body("cpu")                 # Anny's built model, then the keypoint tables (keypoint_tables)
     print(f"Anny body model ready ({cache_dir()}, {_time.perf_counter() - _t:.1f} s)", file=sys.stderr)

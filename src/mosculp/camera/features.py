@@ -81,8 +81,21 @@ def background_mask(mask, size: tuple[int, int], grow_px: float) -> np.ndarray:
         m = cv2.resize(m, size, interpolation=cv2.INTER_NEAREST)
     r = int(round(grow_px))
     if r > 0:
-        m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+        m = _dilate_near(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)), r)
     return m == 0
+
+
+def _dilate_near(m: np.ndarray, kernel: np.ndarray, r: int) -> np.ndarray:
+    """``cv2.dilate(m, kernel)`` of a (h, w) uint8 mask, computed only in the box of its set
+    pixels grown by ``r`` (the kernel's reach): nothing outside that box can be reached, and
+    inside it the dilation sees what it sees in the whole frame (taiji: 4.4 -> 1.2 ms a frame)."""
+    import cv2
+    ys, xs = np.nonzero(m.any(1))[0], np.nonzero(m.any(0))[0]
+    out = np.zeros_like(m)
+    if len(ys):
+        win = np.s_[max(ys[0] - r, 0):ys[-1] + r + 1, max(xs[0] - r, 0):xs[-1] + r + 1]
+        out[win] = cv2.dilate(np.ascontiguousarray(m[win]), kernel)
+    return out
 
 
 def _corners(gray: np.ndarray, allowed: np.ndarray, existing: np.ndarray, n: int, strength: float) -> np.ndarray:

@@ -29,6 +29,7 @@ GROW_CHUNK = 60           # frames of sweep and of body vertices the growing vid
 MOMENT_FRAMES = 60        # frames back the growing video looks for the person's own moment
 MOMENT_STRIDE = 4         # every how many body vertices the growing video measures the parts' moves with
 GROW_RANGE_FRAMES = 150   # frames of the growing video per Ray task at least (a run on Ray; shorter: none)
+GROW_RANGE_MIN_CPUS = 4   # Ray CPUs from which the video goes as ranges: 2 on 2 cores lost (1200 frames: 310 -> 340 s)
 REPLAY_SHARE = 0.54       # a frame replayed (drawn, not composited) against one made (taiji: 200 in 24.7 s; 240 in 55 s)
 
 
@@ -208,20 +209,24 @@ def _moved_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_de
     part's, and a still part is drawn once (taiji: 39% of the faces, a cartwheel 68%)."""
     step = sc.cfg.video_tol / 2
     slots = np.array(sorted(sp.part_faces))
+    order = np.argsort(sp.part_v, kind="stable")                  # the vertices grouped by part slot
+    present, starts = np.unique(sp.part_v[order], return_index=True)
     last = None
     for st, P in _sweep_samples(sc, sp, times, key):
         if last is None:
             moved = slots
         else:
             d = np.zeros(MAX_PARTS)
-            np.maximum.at(d, sp.part_v, np.linalg.norm(P - last, axis=1))
+            d[present] = np.maximum.reduceat(np.linalg.norm(P - last, axis=1)[order], starts)
             moved = slots[d[slots] >= step]
         if len(moved) == 0:
             continue
         if last is None:
             last = P.copy()
         else:
-            rows = np.isin(sp.part_v, moved)
+            drawn = np.zeros(MAX_PARTS, bool)
+            drawn[moved] = True
+            rows = drawn[sp.part_v]
             last[rows] = P[rows]
         yield st, P, np.concatenate([sp.part_faces[int(j)] for j in moved]), moved
 
@@ -402,17 +407,21 @@ class _OwnMoment:
 def growing(sc: Scene, times: dict, progress=None) -> dict:
     """The video: each frame adds the samples up to ``t - lag`` to the accumulated sculpture
     buffers (never redrawing earlier ones) and composites them with the frame and the person,
-    who is shown over sculpture of their own moment (:class:`_OwnMoment`). On Ray (the scene's
-    ``cluster``), a span of more than :data:`GROW_RANGE_FRAMES` frames is made as ranges of
-    frames, one Ray task each (:func:`grow_range_file`), joined into one file: the same frames."""
+    who is shown over sculpture of their own moment (:class:`_OwnMoment`). On a Ray cluster of
+    :data:`GROW_RANGE_MIN_CPUS` CPUs or more (the scene's ``cluster``), a span of at least twice
+    :data:`GROW_RANGE_FRAMES` frames is made as ranges of frames, one Ray task each
+    (:func:`grow_range_file`), joined into one file: the same frames. Each range replays the
+    draws before it (:data:`REPLAY_SHARE` of a frame's cost), so N ranges take at best
+    (1 - q) / (1 - q^N) of the time, q = 1 - REPLAY_SHARE: 0.68 for 2, never under 0.54."""
     from ..cluster import task_mapper
     from ..video import VideoWriter
     a, b = sc.frames_span
     mapper = task_mapper(sc.cluster) if b - a + 1 >= 2 * GROW_RANGE_FRAMES else None
     if mapper is not None:
         try:
-            parts = min(mapper.cpus(), (b - a + 1) // GROW_RANGE_FRAMES)
-            return _growing_on_ray(sc, times, mapper, frame_ranges(a, b, parts), progress)
+            if mapper.cpus() >= GROW_RANGE_MIN_CPUS:
+                parts = min(mapper.cpus(), (b - a + 1) // GROW_RANGE_FRAMES)
+                return _growing_on_ray(sc, times, mapper, frame_ranges(a, b, parts), progress)
         finally:
             mapper.close()
     times["video_densify_s"] = 0.0
