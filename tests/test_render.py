@@ -422,7 +422,7 @@ def test_a_range_of_the_growing_video_equals_those_frames_of_the_whole_run(demo,
     sc = Scene(wd, cfg)
     n_part = grow_range(sc, {}, a + 50, a + 69, part.append, [], [])
     sc.renderer.release()
-    assert len(whole) == b - a + 1 == 90 and len(part) == 20 and n_part == n_whole > 100
+    assert len(whole) == b - a + 1 == 90 and len(part) == 20 and n_whole > 100 and n_part is None
     diff = [int(np.abs(whole[50 + i].astype(int) - p.astype(int)).max()) for i, p in enumerate(part)]
     assert diff == [0] * 20
 

@@ -448,12 +448,13 @@ def frame_ranges(first: int, last: int, parts: int, replay: float = REPLAY_SHARE
 
 
 def grow_range(sc: Scene, times: dict, first: int, last: int, write, ious_raw: list, ious: list,
-               progress=None) -> int:
+               progress=None) -> int | None:
     """The growing video's fit frames ``first``..``last`` (inclusive, within the span): each
     composited frame (H, W, 3) uint8 handed to ``write``, the person's mask agreement (raw and
     refined depth) appended to ``ious_raw`` and ``ious``. The frames before ``first`` are
     replayed without compositing (:func:`_replay`), so every frame equals the whole span's
-    run's. Returns the sculpture's samples over the whole span."""
+    run's. Returns the sculpture's samples over the whole span when ``last`` ends it, else None
+    (counting them would sweep the rest of the span)."""
     times.setdefault("video_densify_s", 0.0)
     a = sc.frames_span[0]
     grow = _Growth(sc, times)
@@ -475,7 +476,7 @@ def grow_range(sc: Scene, times: dict, first: int, last: int, write, ious_raw: l
         write(_growing_frame(sc, img, buf, pd, own))
         if progress:
             progress(t - first + 1)
-    n_samples = grow.total_samples()
+    n_samples = grow.total_samples() if last == sc.frames_span[1] else None
     grow.tags.release()
     return n_samples
 
@@ -502,7 +503,7 @@ def _replay(sc: Scene, grow: _Growth, moment: _OwnMoment, first: int) -> None:
 def grow_range_file(workdir, config, first: int, last: int, path) -> dict:
     """A Ray task of :func:`growing`: fit frames ``first``..``last`` of ``workdir``'s growing
     video (``config``: the :class:`~mosculp.config.RenderConfig`) written to ``path`` ->
-    {"samples", "ious_raw", "ious", "times"}."""
+    {"samples" (None but for the span's last range), "ious_raw", "ious", "times"}."""
     from ..video import VideoWriter
     sc = Scene(workdir, config)
     times: dict = {}
