@@ -416,7 +416,9 @@ def growing(sc: Scene, times: dict, progress=None) -> dict:
     from ..cluster import task_mapper
     from ..video import VideoWriter
     a, b = sc.frames_span
-    mapper = task_mapper(sc.cluster) if b - a + 1 >= 2 * GROW_RANGE_FRAMES else None
+    c = sc.cluster
+    big = c is not None and (c.address is not None or c.workers >= GROW_RANGE_MIN_CPUS)   # (no Ray start to ask)
+    mapper = task_mapper(c) if big and b - a + 1 >= 2 * GROW_RANGE_FRAMES else None
     if mapper is not None:
         try:
             if mapper.cpus() >= GROW_RANGE_MIN_CPUS:
