@@ -231,6 +231,29 @@ def _moved_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_de
         yield st, P, np.concatenate([sp.part_faces[int(j)] for j in moved]), moved
 
 
+def sample_meshes(sc: Scene, times: dict, batch: int = 64):
+    """The growing video's swept samples (only the parts that moved, :func:`_moved_samples`) as
+    meshes of ``batch`` samples each, with their normals, in time order: yields Mesh (each vertex
+    in its part's slot). Densifying seconds go to ``times["video_densify_s"]``."""
+    sp = _SweptParts.of(sc)
+    times.setdefault("video_densify_s", 0.0)
+    todo: list = []
+    for item in _moved_samples(sc, sp, times):
+        todo.append(item)
+        if len(todo) == batch:
+            yield _batch_mesh(sp, todo)
+            todo = []
+    if todo:
+        yield _batch_mesh(sp, todo)
+
+
+def _batch_mesh(sp: "_SweptParts", items: list) -> Mesh:
+    """[(time, (n_closed, 3) vertices, (k, 3) faces drawn, slots drawn)] -> one Mesh of them all."""
+    V = np.concatenate([P for _, P, _, _ in items])
+    faces = np.concatenate([f + sp.n_closed * i for i, (_, _, f, _) in enumerate(items)])
+    return Mesh(V, faces, np.tile(sp.part_v, len(items)), None, normals=sp.normals(V, [m for *_, m in items]))
+
+
 def _body_frames(sc: Scene, first: int, last: int):
     """(fit frame, (V, 3) whole-body world vertices) for fit frames ``first``..``last``, a chunk of frames at a time."""
     for c0 in range(first, last + 1, GROW_CHUNK):
