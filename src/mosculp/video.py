@@ -467,12 +467,9 @@ def join_videos(parts: list, path: str | os.PathLike) -> int:
     except BaseException:
         if out is not None:
             out.close()
-            out = None
             Path(path).unlink(missing_ok=True)              # no half-joined file left behind
         raise
-    finally:
-        if out is not None:
-            out.close()
+    out.close()
     return frames
 
 

@@ -88,13 +88,14 @@ def background_mask(mask, size: tuple[int, int], grow_px: float) -> np.ndarray:
 def _dilate_near(m: np.ndarray, kernel: np.ndarray, r: int) -> np.ndarray:
     """``cv2.dilate(m, kernel)`` of a (h, w) uint8 mask, computed only in the box of its set
     pixels grown by ``r`` (the kernel's reach): nothing outside that box can be reached, and
-    inside it the dilation sees what it sees in the whole frame (taiji: 4.4 -> 1.2 ms a frame)."""
+    inside it the dilation sees what it sees in the whole frame (taiji: 7.9 -> 5.3 ms a frame)."""
     import cv2
-    ys, xs = np.nonzero(m.any(1))[0], np.nonzero(m.any(0))[0]
+
+    from ..render.composite import mask_box
     out = np.zeros_like(m)
-    if len(ys):
-        win = np.s_[max(ys[0] - r, 0):ys[-1] + r + 1, max(xs[0] - r, 0):xs[-1] + r + 1]
-        out[win] = cv2.dilate(np.ascontiguousarray(m[win]), kernel)
+    if m.any():
+        y0, y1, x0, x1 = mask_box(m, r)
+        out[y0:y1, x0:x1] = cv2.dilate(np.ascontiguousarray(m[y0:y1, x0:x1]), kernel)
     return out
 
 

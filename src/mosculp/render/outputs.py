@@ -137,10 +137,9 @@ def _draw_tags(tagger: NearestTags, sp: "_SweptParts", batch: list) -> None:
     one call, each vertex tagged with its sample's time and its part slot."""
     if not batch:
         return
-    n = len(batch)
-    faces = np.concatenate([f + sp.n_closed * i for i, (_, _, f) in enumerate(batch)])
-    tags = np.stack([np.repeat([t for t, _, _ in batch], sp.n_closed), np.tile(sp.part_v, n)], 1)
-    tagger.draw(np.concatenate([P for _, P, _ in batch]), faces, tags)
+    V, faces = sp.stack([P for _, P, _ in batch], [f for _, _, f in batch])
+    tags = np.stack([np.repeat([t for t, _, _ in batch], sp.n_closed), np.tile(sp.part_v, len(batch))], 1)
+    tagger.draw(V, faces, tags)
 
 
 @dataclass
@@ -168,6 +167,11 @@ class _SweptParts:
         return cls(sel, lookup, n_closed, part_of_vertex(sel.faces, sel.part_id, n_closed),
                    np.searchsorted(sc.whole.vertices, sel.vertices), part_faces,
                    {j: _touching(sel.faces, f, n_closed) for j, f in part_faces.items()})
+
+    def stack(self, copies: list[np.ndarray], faces: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """k copies' (n_closed, 3) vertices and the (m_i, 3) faces drawn of each -> their
+        (k n_closed, 3) vertices and (sum m_i, 3) faces, as one mesh."""
+        return np.concatenate(copies), np.concatenate([f + self.n_closed * i for i, f in enumerate(faces)])
 
     def normals(self, V: np.ndarray, moved: list[np.ndarray]) -> np.ndarray:
         """(k n_closed, 3) vertices of k copies and, per copy, the part slots drawn -> (k n_closed, 3)
@@ -249,8 +253,7 @@ def sample_meshes(sc: Scene, times: dict, batch: int = 64):
 
 def _batch_mesh(sp: "_SweptParts", items: list) -> Mesh:
     """[(time, (n_closed, 3) vertices, (k, 3) faces drawn, slots drawn)] -> one Mesh of them all."""
-    V = np.concatenate([P for _, P, _, _ in items])
-    faces = np.concatenate([f + sp.n_closed * i for i, (_, _, f, _) in enumerate(items)])
+    V, faces = sp.stack([P for _, P, _, _ in items], [f for _, _, f, _ in items])
     return Mesh(V, faces, np.tile(sp.part_v, len(items)), None, normals=sp.normals(V, [m for *_, m in items]))
 
 
@@ -386,8 +389,7 @@ class _Growth:
             self.nxt = next(self.samples, None)
         if new_v:
             n_new = len(new_v)
-            V = np.concatenate(new_v)
-            faces = np.concatenate([f + sp.n_closed * i for i, f in enumerate(new_f)])
+            V, faces = sp.stack(new_v, new_f)
             self.acc.draw(Mesh(V, faces, np.tile(sp.part_v, n_new), np.concatenate(new_c) if self.original else None,
                                normals=sp.normals(V, new_m)), prepass=True)
             self.tags.draw(V, faces, np.stack([np.repeat(new_t, sp.n_closed), np.tile(sp.part_v, n_new)], 1))
@@ -444,8 +446,9 @@ def growing(sc: Scene, times: dict, progress=None) -> dict:
     mapper = task_mapper(c) if big and b - a + 1 >= 2 * GROW_RANGE_FRAMES else None
     if mapper is not None:
         try:
-            if mapper.cpus() >= GROW_RANGE_MIN_CPUS:
-                parts = min(mapper.cpus(), (b - a + 1) // GROW_RANGE_FRAMES)
+            cpus = mapper.cpus()
+            if cpus >= GROW_RANGE_MIN_CPUS:
+                parts = min(cpus, (b - a + 1) // GROW_RANGE_FRAMES)
                 return _growing_on_ray(sc, times, mapper, frame_ranges(a, b, parts), progress)
         finally:
             mapper.close()
