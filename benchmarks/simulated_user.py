@@ -13,7 +13,10 @@ settings. Printed, before and after: the wrong joint-frames, the still's front/b
 agreement with the known body (:func:`mosculp.render.evaluate.still_depth_order`), the share of
 the keyframe people shown, and the keyframe heads shown (benchmarks/gallery.py's checks).
 
-    python benchmarks/simulated_user.py WORKDIR [--out DIR] [--per-100 3] [--min-depth 0.05]
+With ``--moves`` the user drags joints in depth instead (the web app's depth slider,
+:func:`moves_from_truth`), and the still's figures say whether moves do what flips could not.
+
+    python benchmarks/simulated_user.py WORKDIR [--out DIR] [--per-100 3] [--min-depth 0.05] [--moves]
 """
 from __future__ import annotations
 
@@ -68,6 +71,29 @@ def corrections_from_truth(X, G, start: int, per_100: float, min_depth: float) -
     return [{"limb": c, "frames": [a + start, b + start], "segment": "upper"} for _, c, a, b in found[:most]]
 
 
+def moves_from_truth(X, G, start: int, per_100: float, min_error: float, most_m: float = 0.30) -> list[dict]:
+    """The user's depth moves (the web app's depth slider; ``move_m`` entries, video frames): per
+    chain and segment joint (upper: the elbow or knee, lower: the hand or foot), the stretches
+    where that joint's depth relative to the root is off from the truth's by ``min_error`` m or
+    more, one way; each moved by the stretch's median error, rounded to the cm and within the
+    slider's ``most_m``. The stretches with the most error (summed over their frames) first, at
+    most ``per_100`` per 100 frames."""
+    from mosculp.body.limbdepth import CHAINS, chain_index
+    found = []
+    for c in CHAINS:
+        r, m, e = chain_index(c)
+        for seg, j in (("upper", m), ("lower", e)):
+            err = (G[:, j, 2] - G[:, r, 2]) - (X[:, j, 2] - X[:, r, 2])        # > 0: the truth is deeper
+            for sign in (1, -1):
+                for a, b in stretches(sign * err >= min_error):
+                    move = float(np.clip(np.round(np.median(err[a:b + 1]), 2), -most_m, most_m))
+                    found.append((float(np.abs(err[a:b + 1]).sum()), c, seg, int(a), int(b), move))
+    found.sort(reverse=True)
+    most = int(np.floor(per_100 * len(X) / 100))
+    return [{"limb": c, "frames": [a + start, b + start], "segment": seg, "move_m": mv}
+            for _, c, seg, a, b, mv in found[:most] if mv != 0]
+
+
 def still_figures(wd, truth, body) -> dict:
     """The still's front/behind agreement with the known body, people shown, heads shown."""
     from gallery import head_visibility, keyframe_visibility
@@ -93,6 +119,8 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=None, help="where the corrected copy goes (default WORKDIR_corrected)")
     ap.add_argument("--per-100", type=float, default=3.0, help="most corrections per 100 frames")
     ap.add_argument("--min-depth", type=float, default=0.05, help="m: the truth's least depth from the root that counts")
+    ap.add_argument("--moves", action="store_true", help="the user drags joints in depth (the web app's depth slider) "
+                    "instead of flipping limbs: the stretches off by --min-depth m or more, moved by their median error")
     a = ap.parse_args()
     src = WorkDir(a.workdir)
     if not (a.workdir / "demo_truth.npz").exists() or not src.render_json.exists():
@@ -103,7 +131,7 @@ def main() -> int:
     fit = src.load_body()
     T = min(fit.num_frames, truth.num_frames)
     X, G = joints(fit, body)[:T], joints(truth, body)[:T]
-    corr = corrections_from_truth(X, G, fit.start, a.per_100, a.min_depth)
+    corr = (moves_from_truth if a.moves else corrections_from_truth)(X, G, fit.start, a.per_100, a.min_depth)
     before_wrong = {c: int(wrong_frames(X, G, c, a.min_depth).sum()) for c in CHAINS}
     out = a.out or a.workdir.with_name(a.workdir.name + "_corrected")
     shutil.rmtree(out, ignore_errors=True)
@@ -122,7 +150,8 @@ def main() -> int:
     b, f = still_figures(src, truth, body), still_figures(wd, truth, body)
     print(f"{a.workdir.name}: {T} frames, {len(corr)} corrections ({len(corr) * 100 / T:.1f} per 100 frames):")
     for c in corr:
-        print(f"  {c['limb']} frames {c['frames'][0]}-{c['frames'][1]} ({c['segment']})")
+        move = f", moved {c['move_m']:+.2f} m" if "move_m" in c else ""
+        print(f"  {c['limb']} frames {c['frames'][0]}-{c['frames'][1]} ({c['segment']}{move})")
     print("wrong-side joint-frames per chain, before -> after: "
           + ", ".join(f"{c} {before_wrong[c]} -> {after_wrong[c]}" for c in CHAINS))
     print(f"{'':14}{'front/behind':>14}{'people shown':>14}{'heads shown':>13}")

@@ -263,6 +263,35 @@ def test_read_corrections_and_their_errors():
             ld.read_corrections(bad)
 
 
+def test_read_corrections_takes_moves():
+    assert ld.read_corrections([{"limb": "arm.R", "frames": [2, 4], "segment": "lower", "move_m": -0.1},
+                                {"limb": "leg.L", "frames": [0, 1], "move_m": 1}]) == \
+        (("arm.R", 2, 4, "lower", -0.1), ("leg.L", 0, 1, "upper", 1.0))
+    for bad in (0, 0.0, 1.5, -2, "0.1", True):
+        with pytest.raises(MosculpError, match="move_m"):
+            ld.read_corrections([{"limb": "arm.L", "frames": [1, 2], "move_m": bad}])
+
+
+def test_a_move_holds_the_joints_depth_relative_to_the_root_and_frees_its_pixel():
+    """A move of the lower segment over frames 11-12 asks for the end 0.1 m deeper relative to
+    the root (two moves add up); the middle and the end are free but for that depth; other
+    frames, and flips, are not moves."""
+    J = np.zeros((4, 3, 3))
+    J[:, 0] = [0.0, 0.0, 3.0]
+    J[:, 1] = [0.2, 0.0, 2.9]
+    J[:, 2] = [0.4, 0.0, 3.1]
+    frames = np.arange(10, 14)
+    corr = (("arm.L", 11, 12, "lower", 0.05), ("arm.L", 12, 13, "lower", 0.05), ("arm.L", 10, 13, "upper"),
+            ("arm.R", 10, 13, "upper", 0.3))
+    held, rel = ld.moved(J, frames, "arm.L", corr)
+    assert np.allclose(rel[:, 1], [np.nan, 0.15, 0.2, 0.15], equal_nan=True) and np.isnan(rel[:, 0]).all()
+    assert np.allclose(held[0], J[0]) and np.allclose(held[1:, 0], J[1:, 0])        # not moved; the root
+    assert np.isnan(held[1:, 1]).all() and np.isnan(held[1:, 2, :2]).all()
+    assert np.allclose(held[1:, 2, 2], [3.15, 3.2, 3.15])
+    out, covered = ld.corrected(np.zeros(4, int), frames, "arm.L", corr)            # a move is no flip
+    assert out.tolist() == [2, 2, 2, 2] and covered.all()
+
+
 def test_a_correction_flips_its_segment_over_its_frames_only():
     states = np.array([0, 1, 2, 3, 0, 0])
     frames = np.arange(10, 16)
@@ -326,6 +355,36 @@ def test_a_depth_correction_changes_its_frames_and_blends_at_the_edges(body):
     assert fixed.stats["stage1"]["limb_depth"]["arm.L"]["corrected"] == list(range(8, 16))
     reproj = lambda f: np.nanmedian(np.linalg.norm(f.reprojected - kp, axis=-1))  # noqa: E731
     assert reproj(fixed) < 8.0
+
+
+@pytest.mark.parametrize("segment,joint,move", [("lower", "left_wrist", -0.10), ("upper", "left_elbow", 0.10)])
+def test_a_depth_move_moves_that_joint_over_its_frames_only(body, segment, joint, move):
+    """Issue 22 point 4, "drag a joint towards or away from the camera": a move of the left arm's
+    wrist (lower) or elbow (upper) over frames 8-15 puts that joint's depth relative to the
+    shoulder within 30% of the ask there (measured: the wrist -0.079 m of -0.10, the elbow
+    +0.085 of +0.10; the image holds the rest), leaves the body more than 4 frames away where it
+    was (the shape is the clip's: 1.626 -> 1.604 m tall for the wrist's move, 1.3 cm about the
+    pelvis), keeps the image explained, and the fit's record says which frames were moved."""
+    from mosculp.body import fit as F
+    from mosculp.config import FitConfig
+    T = 24
+    track, kp = _arm_track(body, -0.9 * np.sin(np.linspace(0, np.pi, T)), 0.5)
+    cfg = FitConfig(device="cpu", stage1_iters=40, stage2_iters=30, limb_depth="continuity")
+    plain = F.fit_body(track, cfg, body=body)
+    fixed = F.fit_body(track, dataclasses_replace(cfg, depth_corrections=(("arm.L", 8, 15, segment, move),)),
+                       body=body)
+    rel = lambda f: f.keypoints3d[:, KP[joint], 2] - f.keypoints3d[:, KP["left_shoulder"], 2]  # noqa: E731
+    got = (rel(fixed) - rel(plain))[8:16]
+    print(f"{joint} asked {move:+.2f} m, moved", np.round(got, 3))
+    assert np.all(np.abs(got - move) < 0.3 * abs(move)), got
+    pelvis = lambda f: (f.keypoints3d[:, KP["left_hip"]] + f.keypoints3d[:, KP["right_hip"]])[:, None] / 2  # noqa: E731
+    d = np.linalg.norm((fixed.keypoints3d - pelvis(fixed)) - (plain.keypoints3d - pelvis(plain)), axis=-1)
+    far = np.r_[0:4, 20:24]
+    assert np.median(d[far]) < 0.02 and d[far].max() < 0.03, d[far]
+    rec = fixed.stats["stage1"]["limb_depth"]["arm.L"]
+    assert rec["moved"] == list(range(8, 16)) and rec["corrected"] == []
+    reproj = lambda f: np.nanmedian(np.linalg.norm(f.reprojected - kp, axis=-1))  # noqa: E731
+    assert reproj(fixed) < 3.0
 
 
 def test_corrections_are_part_of_the_fit_key_only(tmp_path):

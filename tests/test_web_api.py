@@ -232,12 +232,17 @@ def test_depth_flips_refit_from_the_fit(finished):
         assert all(0 <= a <= b < SPAN for a, b in stretches)
     for bad in ({"limb": "arm.X", "frames": [1, 2]}, {"limb": "arm.L", "frames": [4, 2]},
                 {"limb": "arm.L", "frames": [2, SPAN]}, {"limb": "arm.L", "frames": [1, 2], "segment": "middle"},
-                {"limb": "arm.L", "frames": ["1", 2]}):
+                {"limb": "arm.L", "frames": ["1", 2]}, {"limb": "arm.L", "frames": [1, 2], "move_m": 0},
+                {"limb": "arm.L", "frames": [1, 2], "move_m": 1.5}, {"limb": "arm.L", "frames": [1, 2], "move_m": "0.1"}):
         r = requests.post(f"{server.url}/api/jobs/{jid}/depth", json=bad, timeout=30)
         assert r.status_code == 400, (bad, r.text)
     r = requests.post(f"{server.url}/api/jobs/{jid}/depth", json={"limb": "arm.L", "frames": [3, 7]}, timeout=30)
     assert r.status_code == 200 and r.json()["depth_corrections"] == [{"limb": "arm.L", "frames": [3, 7],
                                                                       "segment": "upper"}]
+    r = requests.post(f"{server.url}/api/jobs/{jid}/depth", json={"limb": "leg.R", "frames": [1, 2], "segment": "lower",
+                                                                   "move_m": -0.1}, timeout=30)     # a move
+    assert r.status_code == 200 and r.json()["depth_corrections"][1] == {"limb": "leg.R", "frames": [1, 2],
+                                                                         "segment": "lower", "move_m": -0.1}
     det, keys = (work / "detections.npz").stat().st_mtime_ns, (work / "keypoints.npz").stat().st_mtime_ns
     r = requests.post(f"{server.url}/api/jobs/{jid}/refit", timeout=30)
     assert r.status_code == 200 and r.json()["status"] == "queued"
@@ -245,6 +250,7 @@ def test_depth_flips_refit_from_the_fit(finished):
     assert all(after["stages"][s]["state"] == "done" for s in ("track", "fit", "sculpt", "render"))
     fit = json.loads((work / "fit.json").read_text())
     assert fit["stage1"]["limb_depth"]["arm.L"]["corrected"] == [3, 4, 5, 6, 7]
+    assert fit["stage1"]["limb_depth"]["leg.R"]["moved"] == [1, 2] and fit["stage1"]["limb_depth"]["arm.L"]["moved"] == []
     assert (work / "detections.npz").stat().st_mtime_ns == det and (work / "keypoints.npz").stat().st_mtime_ns == keys
     assert get(server, f"/api/jobs/{jid}/depth").json()["depth_corrections"][0]["frames"] == [3, 7]
 

@@ -373,9 +373,10 @@ def test_wrong_job_preview_is_dropped(app):
 
 def test_limb_depth_flip(app):
     """Issue 22 point 4: the 3D window lists the fit's unsure stretches per limb; a stretch picked
-    fills the flip form, Flip stores the flip with the job, Refit re-runs the job and the fit's
-    record has the flipped frames (that the track is reused is test_web_api's: this job is a copy,
-    whose video path, and so its track's key, is new)."""
+    fills the flip form, Flip stores the flip with the job, the depth slider dragged and Move store
+    a move, Refit re-runs the job and the fit's record has the flipped and the moved frames (that
+    the track is reused is test_web_api's: this job is a copy, whose video path, and so its
+    track's key, is new)."""
     import json
 
     from mosculp.web.jobs import JobStore
@@ -407,6 +408,24 @@ def test_limb_depth_flip(app):
     assert "1-2" in pg.inner_text("#flips") and not pg.is_disabled("#refit"), pg.inner_text("#error")
     flip = pg.locator("#unsure-bar .lane[data-limb='arm.L'] .flip-seg")      # the flip on the left arm's lane
     assert flip.count() == 1 and (flip.get_attribute("data-from"), flip.get_attribute("data-to")) == ("1", "2")
+    # a move: the right foot dragged farther over frames 2-3 (the slider dragged by the mouse)
+    pg.select_option("#flip-limb", "leg.R")
+    pg.select_option("#flip-segment", "lower")
+    pg.fill("#flip-from", "2")
+    pg.fill("#flip-to", "3")
+    assert pg.is_disabled("#move")                    # nothing to move by yet
+    box = pg.locator("#move-cm").bounding_box()
+    pg.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    pg.mouse.down()
+    pg.mouse.move(box["x"] + 0.8 * box["width"], box["y"] + box["height"] / 2, steps=5)
+    pg.mouse.up()
+    cm = int(pg.input_value("#move-cm"))
+    assert 5 <= cm <= 30 and "farther" in pg.inner_text("#move-cm-value") and not pg.is_disabled("#move"), cm
+    pg.click("#move")
+    pg.wait_for_function("document.querySelector('#flips').textContent.includes('moved')"
+                         " || !document.querySelector('#error').hidden", timeout=30000)
+    assert f"2-3 moved {cm} cm farther" in pg.inner_text("#flips"), pg.inner_text("#error")
+    assert pg.locator("#unsure-bar .lane[data-limb='leg.R'] .move-seg").count() == 1
     work = JobStore(app.server.data).workdir(jid)
     app.shot("limb_depth_flip.png", pg.locator("#view3d"))
     pg.click("#refit")
@@ -415,6 +434,7 @@ def test_limb_depth_flip(app):
     wait_job(pg)
     fit = json.loads((work / "fit.json").read_text())
     assert fit["stage1"]["limb_depth"]["arm.L"]["corrected"] == [1, 2]
+    assert fit["stage1"]["limb_depth"]["leg.R"]["moved"] == [2, 3]
     pg.wait_for_function("document.querySelector('#flips').textContent.includes('1-2')", timeout=60000)
     app.shot("limb_depth_refitted.png", pg.locator("#view3d"))
     assert app.errors == [], app.errors

@@ -124,7 +124,8 @@ def _depth_corrections(path: str) -> tuple:
 DEPTH_CORRECTIONS = Option("--depth-corrections", "depth_corrections", type=_depth_corrections,
                            help="a JSON file of limb depth corrections: [{\"limb\": \"arm.L\", \"frames\": "
                                 "[first, last], \"segment\": \"upper\"}] (video frames; upper or lower): "
-                                "each flips that segment's depth over those frames")
+                                "each flips that segment's depth over those frames; with \"move_m\": 0.1 it "
+                                "moves that segment's joint 0.1 m away from the camera instead (negative: nearer)")
 FIT = (Option("--device", "device", help="fit device: cpu, cuda or auto (cuda when available)"),
        Option("--focal", "focal_px", type=float, unit="px"),
        Option("--iters1", "stage1_iters", type=int),

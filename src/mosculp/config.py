@@ -268,10 +268,11 @@ class FitConfig:
     """limb depth as an explicit choice after stage 1 (mosculp.body.limbdepth): off, all, continuity,
     or a comma-separated subset of the cues prior, blazepose, occlusion, crossing (continuity is always
     on; occlusion and crossing need BlazePose's visibility, which the fit stage reads from the detections)"""
-    depth_corrections: tuple[tuple[str, int, int, str], ...] | None = None
+    depth_corrections: tuple[tuple, ...] | None = None
     """None, or the user's word on limb depth: (chain, first frame, last frame, segment), video frames inclusive; each flips
     that segment's depth (upper: the elbow or knee, and what hangs from it; lower: the hand or foot) from the
-    automatic choice over those frames (mosculp.body.limbdepth; a JSON file on the command line)"""
+    automatic choice over those frames; with a fifth item, a move in m, it slides that segment's joint that far away
+    from the camera instead (negative: nearer) (mosculp.body.limbdepth; a JSON file on the command line)"""
     floor_iters: int = 60
     """L-BFGS iterations of the floor pass: after stage 2, when some frame is fitted under the floor found
     from the whole clip, stage 2 goes on with the floor term (0: off)"""
@@ -294,10 +295,11 @@ class FitConfig:
         _check(self.stage1_iters >= 1, f"--iters1 {self.stage1_iters}: give 1 or more")
         _check(self.stage2_iters >= 0, f"--iters2 {self.stage2_iters}: give 0 or more")
         for c in self.depth_corrections or ():
-            _check(len(c) == 4 and c[0] in LIMB_CHAINS and c[3] in LIMB_SEGMENTS
-                   and isinstance(c[1], int) and isinstance(c[2], int) and 0 <= c[1] <= c[2],
+            _check(len(c) in (4, 5) and c[0] in LIMB_CHAINS and c[3] in LIMB_SEGMENTS
+                   and isinstance(c[1], int) and isinstance(c[2], int) and 0 <= c[1] <= c[2]
+                   and (len(c) == 4 or (isinstance(c[4], float) and 0 < abs(c[4]) <= 1.0)),
                    f"depth correction {c!r}: give (chain of {', '.join(LIMB_CHAINS)}, first frame, last frame, "
-                   f"upper or lower)")
+                   f"upper or lower[, move in m, 0 < |move| <= 1])")
         _check(self.floor_iters >= 0 and self.w_floor >= 0, "the floor pass needs floor_iters and w_floor >= 0")
         _check(self.window > 2 * self.overlap >= 0, f"fit window {self.window} must exceed 2 x overlap {self.overlap}")
 

@@ -48,6 +48,7 @@ FOOT_KP = [KP[n] for n in ("left_ankle", "right_ankle", "left_big_toe", "right_b
 #: depth is left to the 2D data (BlazePose's knee and ankle depth was no better than the fit's).
 # Anny rest pose in camera axes facing the camera: model Z (up) -> -y, model -Y (face) -> -z.
 FACING = (math.pi / 2, 0.0, 0.0)
+W_MOVE = 1e6             # per m^2: stage 2's hold of a user's depth move (1 cm off costs 100: 1e5 reached half of it)
 
 
 @dataclass
@@ -470,6 +471,9 @@ class _Stage1:
     X: np.ndarray
     flips: dict
     stats: dict
+    depth_holds: np.ndarray | None = None
+    """(n, 4, 2) m: each limb chain's middle and end depth relative to its root that the user's
+    moves ask for (:func:`limbdepth.moved`; chains in :data:`limbdepth.CHAINS`' order; nan: free)"""
 
 
 def _stage1_start(p: _Problem, cfg: FitConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -580,10 +584,12 @@ def _limb_depth(p: _Problem, cfg: FitConfig, track: Track, s1: _Stage1,
     with torch.no_grad():
         X = (p.body.forward(new, ph).keypoints + trans[:, None]).cpu().numpy()
     rec = {c: {"states": v["states"].tolist(), "margins": np.round(v["margins"], 3).tolist(),
-               "corrected": idx[v["corrected"]].tolist()} for c, v in chosen.items()}
+               "corrected": idx[v["corrected"]].tolist(), "moved": idx[v["moved"]].tolist()}
+           for c, v in chosen.items()}
     stats = dict(s1.stats, limb_depth={"cues": cfg.limb_depth, "seconds": time.perf_counter() - t0,
                                        "frames": idx.tolist(), **rec})
-    return dataclasses.replace(s1, x=x, X=X, stats=stats)
+    holds = np.stack([chosen[c]["depth"] for c in limbdepth.CHAINS], 1)
+    return dataclasses.replace(s1, x=x, X=X, stats=stats, depth_holds=holds if np.isfinite(holds).any() else None)
 
 
 def nearest_rows(idx: np.ndarray, num_frames: int) -> np.ndarray:
@@ -616,7 +622,18 @@ class _ClipLoss:
                else None)
         self.depth = None if dtg is None else (p.tensor(dtg[0]), p.tensor(dtg[1]))
         self.floor: torch.Tensor | None = None          # (4,) plane: the floor pass's (set_floor)
+        self.holds: tuple | None = None                 # the user's depth moves (set_depth_holds)
         self.offset = p.tensor(CONTACT_OFFSET.astype(np.float32))
+
+    def set_depth_holds(self, rows: np.ndarray, holds: np.ndarray) -> None:
+        """Turns on the user's depth moves (:data:`W_MOVE`): ``holds`` (n, 4, 2) m each limb chain's
+        middle and end depth relative to its root at frames ``rows`` (n,) (nan: free)."""
+        r, c, k = np.nonzero(np.isfinite(holds))
+        idx = [limbdepth.chain_index(name) for name in limbdepth.CHAINS]
+        joint = np.array([idx[ci][ki + 1] for ci, ki in zip(c, k)], np.int64)
+        root = np.array([idx[ci][0] for ci in c], np.int64)
+        self.holds = (torch.as_tensor(np.asarray(rows)[r]), torch.as_tensor(joint), torch.as_tensor(root),
+                      self.p.tensor(holds[r, c, k].astype(np.float32)))
 
     def set_floor(self, floor: np.ndarray) -> None:
         """Turns on :func:`floor_term` (weight ``cfg.w_floor``) for the (4,) plane ``floor``."""
@@ -649,6 +666,12 @@ class _ClipLoss:
             terms["depth"] = cfg.w_depth * depth_term(frames.X, *self.depth, self.p.cam.f, cfg.depth_sigma_m)
         if self.floor is not None:
             terms["floor"] = cfg.w_floor * floor_term(frames.X, self.floor, self.offset).sum()
+        if self.holds is not None:
+            f, j, r, want = self.holds
+            # in units of the body's size, as the temporal terms: a bigger body must not be the way
+            # to a deeper joint (at 1e6 per m^2 it was: 1.63 -> 1.86 m tall)
+            unit = self.stature0 / body.stature(ph)[0]
+            terms["moves"] = W_MOVE * (((frames.X[f, j, 2] - frames.X[f, r, 2]) * unit - want) ** 2).sum()
         return FitTerms(terms, frames.X, frames.proj, frames.posed)
 
 
@@ -760,6 +783,8 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     stats["stage1"] = s1.stats
     z, shape_u, row = _stage2_start(s1, T, cfg.stage1_shape)
     loss = _ClipLoss(p, cfg, track, shape_u, phenotype)
+    if s1.depth_holds is not None:
+        loss.set_depth_holds(s1.idx, s1.depth_holds)
     if cfg.stage2 and T > 1:
         z, stats["stage2"] = _stage2(loss, z, cfg, progress)
         z = _floor_pass(loss, z, track, cfg, stats, progress)

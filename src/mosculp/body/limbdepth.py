@@ -61,10 +61,16 @@ SEGMENT_BIT = {"upper": 2, "lower": 1}
 assert tuple(CHAINS) == LIMB_CHAINS and tuple(SEGMENT_BIT) == LIMB_SEGMENTS
 
 
-def read_corrections(data) -> tuple[tuple[str, int, int, str], ...]:
+MAX_MOVE_M = 1.0          # m: the largest depth move a correction may ask for
+
+
+def read_corrections(data) -> tuple[tuple, ...]:
     """The user's limb depth corrections from parsed JSON, a list of ``{"limb": "arm.L", "frames":
-    [first, last], "segment": "upper"}`` (video frames, inclusive; ``segment`` upper by default)
-    -> ``FitConfig.depth_corrections``; a one-line error for anything else."""
+    [first, last], "segment": "upper"}`` (video frames, inclusive; ``segment`` upper by default),
+    each a flip, or with ``"move_m": 0.1`` a move of that segment's joint (upper: the elbow or
+    knee, lower: the hand or foot) by that many metres away from the camera (negative: nearer;
+    :func:`moved`) -> ``FitConfig.depth_corrections``: (limb, first, last, segment) for a flip,
+    (limb, first, last, segment, move_m) for a move; a one-line error for anything else."""
     if not isinstance(data, list):
         raise MosculpError("depth corrections: give a list of {\"limb\", \"frames\": [first, last], \"segment\"}")
     out = []
@@ -72,26 +78,58 @@ def read_corrections(data) -> tuple[tuple[str, int, int, str], ...]:
         ok = isinstance(c, dict) and c.get("limb") in CHAINS and c.get("segment", "upper") in SEGMENT_BIT
         fr = c.get("frames") if isinstance(c, dict) else None
         ok = ok and isinstance(fr, list) and len(fr) == 2 and all(isinstance(x, int) and x >= 0 for x in fr)
+        mv = c.get("move_m") if isinstance(c, dict) else None
+        ok = ok and (mv is None or (isinstance(mv, (int, float)) and not isinstance(mv, bool)
+                                    and 0 < abs(mv) <= MAX_MOVE_M))
         if not ok or fr[0] > fr[1]:
             raise MosculpError(f"depth correction {i + 1}: {c!r}: give limb ({', '.join(CHAINS)}), frames "
-                               "[first, last] (video frames, first <= last) and segment (upper or lower)")
-        out.append((c["limb"], int(fr[0]), int(fr[1]), c.get("segment", "upper")))
+                               "[first, last] (video frames, first <= last), segment (upper or lower) and, "
+                               f"for a move, move_m (m away from the camera, 0 < |move_m| <= {MAX_MOVE_M:g})")
+        base = (c["limb"], int(fr[0]), int(fr[1]), c.get("segment", "upper"))
+        out.append(base if mv is None else base + (float(mv),))
     return tuple(out)
 
 
 def corrected(states: np.ndarray, frames: np.ndarray, chain: str, corrections) -> tuple[np.ndarray, np.ndarray]:
     """(n,) a chain's chosen states at (n,) video frames, ``FitConfig.depth_corrections`` -> ((n,)
-    states with each correction of this chain flipping its segment's bit over its frames, (n,)
-    bool frames a correction covers). Frames no correction covers keep their state: a correction
-    changes what it covers (stage 2's temporal terms then blend its edges)."""
+    states with each flip of this chain flipping its segment's bit over its frames, (n,) bool
+    frames a flip covers). Frames no flip covers keep their state: a correction changes what it
+    covers (stage 2's temporal terms then blend its edges). Moves are :func:`moved`'s."""
     out = np.asarray(states).copy()
     covered = np.zeros(len(out), bool)
-    for c, a, b, seg in corrections:
-        if c == chain:
+    for c, a, b, seg, *move in corrections:
+        if c == chain and not move:
             on = (frames >= a) & (frames <= b)
             out[on] ^= SEGMENT_BIT[seg]
             covered |= on
     return out, covered
+
+
+def moved(joints: np.ndarray, frames: np.ndarray, chain: str, corrections) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3, 3) a chain's chosen (root, middle, end) joints (camera frame, m) at (n,) video
+    frames, ``FitConfig.depth_corrections`` -> ((n, 3, 3) the joints the fit holds, nan where a
+    component is free; (n, 2) m the middle's and the end's depth relative to the root that the
+    fit holds, nan where no move asks). A move of a segment asks for its joint (upper: the
+    middle, lower: the end) ``move_m`` deeper relative to the root than the chosen state has it
+    (negative: nearer); moves of one joint over a frame add up. Only that depth is held: on a
+    moved frame the pixels of the middle and the end, and the depth of a joint not moved, are
+    left to the image (a joint's pixel and bone length fix its depth up to the mirror, so a depth
+    asked for moves the pixel a little). The root stays."""
+    joints = np.asarray(joints, np.float64)
+    rel = np.full((len(joints), 2), np.nan)
+    for c, a, b, seg, *move in corrections:
+        if c == chain and move:
+            on = (frames >= a) & (frames <= b)
+            k = 0 if seg == "upper" else 1
+            now = np.where(np.isfinite(rel[on, k]), rel[on, k], joints[on, k + 1, 2] - joints[on, 0, 2])
+            rel[on, k] = now + move[0]
+    out = joints.copy()
+    some = np.isfinite(rel).any(1)
+    out[some, 1:] = np.nan
+    for k in (0, 1):
+        on = np.isfinite(rel[:, k])
+        out[on, k + 1, 2] = joints[on, 0, 2] + rel[on, k]
+    return out, rel
 
 
 def usable(cues: tuple[str, ...], have_visibility: bool) -> bool:
@@ -368,14 +406,18 @@ def refine(frame_loss, pose: torch.Tensor, trans: torch.Tensor, phenotype: torch
     phenotype, tgt, w)`` -> an object with ``terms`` {name: (B,)}, ``X`` (B, 23, 3) and ``total()``
     (the fit's per-frame loss); (B, F, 3) start poses, (B, 3) translations (m, kept), (1, 6)
     phenotype, (B, 23, 2) px targets, (B, 23) weights, the keypoints ``kp`` (k,) held near
-    (B, k, 3) ``target`` (m) with ``w_target`` per m^2. Returns ((B, F, 3) poses, the fit's terms
-    {name: (B,) numpy} at them (the target left out), (B, 23, 3) keypoints m)."""
+    (B, k, 3) ``target`` (m) with ``w_target`` per m^2 (a nan component is free). Returns ((B, F,
+    3) poses, the fit's terms {name: (B,) numpy} at them (the target left out), (B, 23, 3)
+    keypoints m)."""
     from .optim import lbfgs
     B, F = pose.shape[:2]
 
+    held = torch.isfinite(target)
+    target = torch.where(held, target, torch.zeros_like(target))
+
     def loss(z, final=False):
         out = frame_loss(z.reshape(B, F, 3), trans, phenotype, tgt, w)
-        hold = w_target * ((out.X[:, kp] - target) ** 2).sum((1, 2))
+        hold = w_target * torch.where(held, (out.X[:, kp] - target) ** 2, torch.zeros_like(target)).sum((1, 2))
         return out if final else out.total() + hold
 
     z, _ = lbfgs(loss, pose.reshape(B, -1), iters, history=10)
@@ -444,8 +486,10 @@ def choose_limbs(body: Body, frame_loss, pose, trans, phenotype, tgt, w, conf: n
     :func:`continuity_cost` (``sigma_m`` at 30 fps, scaled by 30 / fps) as the transition, then the
     frames where any chain changed re-fitted with every chain's chosen joints held; ``corrections``
     (``FitConfig.depth_corrections``, at ``frames`` (T,) the rows' video frames) flip the chosen
-    states where they say (:func:`corrected`). Returns ((T, F, 3) poses, {chain: {"states": (T,) int,
-    "margins": (T,) fit loss units, "corrected": (T,) bool}})."""
+    states where they say (:func:`corrected`) and move the held joints where they say (:func:`moved`).
+    Returns ((T, F, 3) poses, {chain: {"states": (T,) int, "margins": (T,) fit loss units,
+    "corrected": (T,) bool, "moved": (T,) bool, "depth": (T, 2) m the middle's and the end's
+    depth relative to the root that stage 2 keeps holding (:func:`moved`; nan: none)}})."""
     with torch.no_grad():
         X = (body.forward(pose, phenotype).keypoints + trans[:, None]).cpu().numpy().astype(np.float64)
     Hs = {c: chain_states(X, c) for c in CHAINS}
@@ -460,11 +504,13 @@ def choose_limbs(body: Body, frame_loss, pose, trans, phenotype, tgt, w, conf: n
     for c, H in Hs.items():
         states, margins = choose(unary[c], k_continuity * continuity_cost(H, sig))
         states, covered = corrected(states, rows, c, corrections)
-        out[c] = {"states": states, "margins": margins, "corrected": covered}
-        changed |= states != 0
+        held, depth = moved(H[np.arange(len(H)), states], rows, c, corrections)
+        shifted = np.isfinite(depth).any(1)
+        out[c] = {"states": states, "margins": margins, "corrected": covered, "moved": shifted, "depth": depth}
+        changed |= (states != 0) | shifted
         new = pose_states(body, new, trans, phenotype, c, H, states)
         kp += chain_index(c)
-        target.append(H[np.arange(len(H)), states])
+        target.append(held)
     if changed.any():
         r = np.nonzero(changed)[0]
         tt = torch.as_tensor(np.concatenate(target, 1)[r], dtype=pose.dtype, device=pose.device)
@@ -474,4 +520,4 @@ def choose_limbs(body: Body, frame_loss, pose, trans, phenotype, tgt, w, conf: n
 __all__ = ["CHAINS", "CUES", "chain_states", "mirror_point", "continuity_cost", "blazepose_cost",
            "occlusion_cost", "min_marginals", "choose", "rotate_bone", "pose_states", "parse_cues",
            "refine", "prior_costs", "unary_costs", "choose_limbs", "crossing_cost", "segment_distance",
-           "track_visibility", "usable", "read_corrections", "corrected", "SEGMENT_BIT"]
+           "track_visibility", "usable", "read_corrections", "corrected", "moved", "SEGMENT_BIT", "MAX_MOVE_M"]

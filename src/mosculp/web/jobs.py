@@ -315,11 +315,11 @@ class Worker:
 
 def fit_corrections(options: dict) -> tuple | None:
     """A job's options -> ``FitConfig.depth_corrections`` (video frames: the span's start added to
-    the flips' frames, which are 0-based within it), None without flips."""
+    the flips' and moves' frames, which are 0-based within it), None without any."""
     start = int(options.get("start", 0))
     flips = options.get("depth_corrections") or []
     return tuple((f["limb"], start + int(f["frames"][0]), start + int(f["frames"][1]), f["segment"])
-                 for f in flips) or None
+                 + (() if f.get("move_m") is None else (float(f["move_m"]),)) for f in flips) or None
 
 
 def job_config(job: Job, config: ServeConfig) -> RunConfig:

@@ -1,5 +1,5 @@
 """The 3D window's limb depth (issue 22, point 4): ``GET /api/jobs/{id}/depth`` (the fit's unsure
-stretches per limb and the user's flips), ``POST /api/jobs/{id}/depth`` (a :class:`DepthFlip`)
+stretches per limb and the user's flips and moves), ``POST /api/jobs/{id}/depth`` (a :class:`DepthFlip`)
 and ``POST /api/jobs/{id}/refit`` (re-run from the fit on with the flips; the track is reused).
 
 Frames are 0-based within the job's span, as in the keypoint window; the job keeps its flips
@@ -12,6 +12,7 @@ import json
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict, model_validator
 
+from ...body.limbdepth import MAX_MOVE_M
 from ...config import LIMB_CHAINS, LIMB_SEGMENTS
 from ...workdir import WorkDir
 from ..api_errors import ApiError
@@ -26,13 +27,16 @@ UNSURE_MARGIN = 20.0
 
 class DepthFlip(BaseModel):
     """Flip ``limb``'s ``segment`` (upper: the elbow or knee and what hangs from it; lower: the
-    hand or foot) over ``frames`` [first, last] (0-based within the span, inclusive); ``clear``
-    drops every flip instead. Strict: unknown keys and strings for numbers are refused (400)."""
+    hand or foot) over ``frames`` [first, last] (0-based within the span, inclusive), or with
+    ``move_m`` move that segment's joint that many metres away from the camera (negative:
+    nearer; :func:`mosculp.body.limbdepth.moved`); ``clear`` drops every correction instead.
+    Strict: unknown keys and strings for numbers are refused (400)."""
     model_config = ConfigDict(extra="forbid", strict=True)
 
     limb: str | None = None
     frames: list[int] | None = None
     segment: str = "upper"
+    move_m: float | None = None
     clear: bool = False
 
     @model_validator(mode="after")
@@ -43,6 +47,8 @@ class DepthFlip(BaseModel):
             raise ValueError(f"give 'limb' ({', '.join(LIMB_CHAINS)}) and 'segment' ({', '.join(LIMB_SEGMENTS)})")
         if self.frames is None or len(self.frames) != 2 or not 0 <= self.frames[0] <= self.frames[1]:
             raise ValueError("give 'frames': [first, last], 0-based within the span, first <= last")
+        if self.move_m is not None and not 0 < abs(self.move_m) <= MAX_MOVE_M:
+            raise ValueError(f"give 'move_m' in m away from the camera, 0 < |move_m| <= {MAX_MOVE_M:g}")
         return self
 
 
@@ -73,13 +79,14 @@ def depth(job: JobDep, services: ServicesDep):
 
 @router.post("/depth")
 def flip(body: DepthFlip, job: JobDep, services: ServicesDep):
-    """Add one :class:`DepthFlip` (or clear them all) -> the job's flips."""
+    """Add one :class:`DepthFlip`, a flip or a move (or clear them all) -> the job's corrections."""
     n = job.options["frames"]
     if body.frames is not None and not body.clear and body.frames[1] >= n:
         raise ApiError(400, f"frames {body.frames} are outside 0-{n - 1}")
     flips = [] if body.clear else list(job.options.get("depth_corrections", []))
     if not body.clear:
-        flips.append({"limb": body.limb, "frames": list(body.frames), "segment": body.segment})
+        flips.append({"limb": body.limb, "frames": list(body.frames), "segment": body.segment,
+                      **({} if body.move_m is None else {"move_m": float(body.move_m)})})
     services.store.update(job.id, options=dict(job.options, depth_corrections=flips))
     return {"depth_corrections": flips}
 

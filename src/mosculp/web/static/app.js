@@ -524,10 +524,17 @@ async function loadDepth() {
   const last = state.depth.frames - 1;
   for (const id of ["flip-from", "flip-to"]) $(id).max = last;
   $("flip").disabled = false;
+  $("move").disabled = Number($("move-cm").value) === 0;
+}
+const PART_NAMES = { upper: "elbow / knee", lower: "hand / foot" };
+function correctionText(f) {
+  // a flip, or a move (move_m: metres away from the camera, negative nearer)
+  const what = f.move_m == null ? "flipped"
+    : `moved ${Math.abs(Math.round(100 * f.move_m))} cm ${f.move_m > 0 ? "farther" : "nearer"}`;
+  return `${LIMB_NAMES[f.limb] || f.limb} (${PART_NAMES[f.segment] || f.segment}) ${f.frames[0]}-${f.frames[1]} ${what}`;
 }
 function drawFlips(flips) {
-  $("flips").textContent = flips.length ? flips.map((f) =>
-    `${LIMB_NAMES[f.limb] || f.limb} (${f.segment === "upper" ? "elbow / knee" : "hand / foot"}) ${f.frames[0]}-${f.frames[1]}`).join("; ") : "none";
+  $("flips").textContent = flips.length ? flips.map(correctionText).join("; ") : "none";
   $("refit").disabled = !flips.length;
   drawDepthBar(flips);
 }
@@ -540,8 +547,8 @@ function drawDepthBar(flips) {
   $("unsure-bar").innerHTML = Object.entries(state.depth.unsure).map(([c, runs]) =>
     `<div class="lane" data-limb="${esc(c)}"><b>${esc(LIMB_NAMES[c] || c)}</b><div class="track">` +
     runs.map(([a, b]) => seg("unsure-seg", c, a, b, `unsure: frames ${a}-${b}`)).join("") +
-    flips.filter((f) => f.limb === c).map((f) => seg("flip-seg", c, f.frames[0], f.frames[1],
-      `flipped (${f.segment === "upper" ? "elbow / knee" : "hand / foot"}): frames ${f.frames[0]}-${f.frames[1]}`)).join("") +
+    flips.filter((f) => f.limb === c).map((f) => seg(f.move_m == null ? "flip-seg" : "move-seg", c, f.frames[0],
+      f.frames[1], correctionText(f))).join("") +
     "</div></div>").join("");
 }
 function pickStretch(el) {
@@ -561,7 +568,7 @@ $("unsure").addEventListener("click", (ev) => {
   pickStretch(a);
 });
 $("unsure-bar").addEventListener("click", (ev) => {
-  const s = ev.target.closest(".unsure-seg, .flip-seg");
+  const s = ev.target.closest(".unsure-seg, .flip-seg, .move-seg");
   if (s) pickStretch(s);
 });
 $("flip").addEventListener("click", async () => {
@@ -571,9 +578,22 @@ $("flip").addEventListener("click", async () => {
     drawFlips(r.depth_corrections);
   } catch (e) { showError(e.message); }
 });
+$("move-cm").addEventListener("input", () => {
+  const cm = Number($("move-cm").value);
+  $("move-cm-value").textContent = cm === 0 ? "(0 cm)" : `(${Math.abs(cm)} cm ${cm > 0 ? "farther" : "nearer"})`;
+  $("move").disabled = cm === 0 || !state.depth;
+});
+$("move").addEventListener("click", async () => {
+  try {
+    const r = await (await postJson(`/api/jobs/${state.job.id}/depth`, { limb: $("flip-limb").value,
+      segment: $("flip-segment").value, frames: [Number($("flip-from").value), Number($("flip-to").value)],
+      move_m: Number($("move-cm").value) / 100 })).json();
+    drawFlips(r.depth_corrections);
+  } catch (e) { showError(e.message); }
+});
 $("refit").addEventListener("click", async () => {
   try {
-    $("refit").disabled = true; $("flip").disabled = true;
+    $("refit").disabled = true; $("flip").disabled = true; $("move").disabled = true;
     await api(`/api/jobs/${state.job.id}/refit`, { method: "POST" });
     openJob(state.job.id, true);
   } catch (e) { showError(e.message); }
