@@ -13,8 +13,9 @@ settings. Printed, before and after: the wrong joint-frames, the still's front/b
 agreement with the known body (:func:`mosculp.render.evaluate.still_depth_order`), the share of
 the keyframe people shown, and the keyframe heads shown (benchmarks/gallery.py's checks).
 
-With ``--moves`` the user drags joints in depth instead (the web app's depth slider,
-:func:`moves_from_truth`), and the still's figures say whether moves do what flips could not.
+With ``--moves`` the user drags limbs in depth instead (the web app's depth slider,
+:func:`moves_from_still`): they look at the still for the stretch of frames whose sculpture is
+most visibly on the wrong side (:func:`wrong_stretch`) and drag the limbs that are off there.
 
     python benchmarks/simulated_user.py WORKDIR [--out DIR] [--per-100 3] [--min-depth 0.05] [--moves]
 """
@@ -71,27 +72,57 @@ def corrections_from_truth(X, G, start: int, per_100: float, min_depth: float) -
     return [{"limb": c, "frames": [a + start, b + start], "segment": "upper"} for _, c, a, b in found[:most]]
 
 
-def moves_from_truth(X, G, start: int, per_100: float, min_error: float, most_m: float = 0.30) -> list[dict]:
-    """The user's depth moves (the web app's depth slider; ``move_m`` entries, video frames): per
-    chain and segment joint (upper: the elbow or knee, lower: the hand or foot), the stretches
-    where that joint's depth relative to the root is off from the truth's by ``min_error`` m or
-    more, one way; each moved by the stretch's median error, rounded to the cm and within the
-    slider's ``most_m``. The stretches with the most error (summed over their frames) first, at
-    most ``per_100`` per 100 frames."""
+def wrong_stretch(wd, truth, body, pad: int = 2) -> tuple[int, int, int] | None:
+    """Where the still is most visibly wrong, as a user looking at it against the truth sees it:
+    the pixels whose front/behind decision disagrees with the known body's, their sculpture
+    samples' times (fit frames), and the run of frames around the most common time where each
+    frame holds at least a tenth of its count, grown by ``pad`` -> (first, last, wrong pixels), or
+    None when nothing is wrong."""
+    from mosculp.render.evaluate import still_truth_layers, true_overlap
+    L, gt, gt_s = still_truth_layers(wd, truth, body)
+    both, true_front = true_overlap(gt, gt_s)
+    front = L["sculpture_front"] & np.isfinite(L["sculpture_depth"].astype(np.float32))
+    t = L["sample_time"][both & (front != true_front)]
+    t = np.rint(t[np.isfinite(t)]).astype(int)
+    if len(t) == 0:
+        return None
+    count = np.bincount(t)
+    peak = int(np.argmax(count))
+    enough = count >= 0.1 * count[peak]
+    a = peak
+    while a > 0 and enough[a - 1]:
+        a -= 1
+    b = peak
+    while b + 1 < len(count) and enough[b + 1]:
+        b += 1
+    return max(a - pad, 0), b + pad, int(len(t))
+
+
+def moves_from_still(wd, truth, body, X, G, start: int, per_100: float, min_error: float,
+                     most_m: float = 0.30) -> list[dict]:
+    """The user's depth moves (the web app's depth slider; ``move_m`` entries, video frames): over
+    the stretch where the still is most visibly wrong (:func:`wrong_stretch`), the limbs whose
+    elbow or knee and hand or foot are farthest in depth (relative to the shoulder or hip) from
+    the truth, by ``min_error`` m or more, are each dragged (``upper``: the joint and what hangs
+    from it) by their median error there, rounded to the cm and within the slider's ``most_m``;
+    at most ``per_100`` per 100 frames."""
     from mosculp.body.limbdepth import CHAINS, chain_index
+    st = wrong_stretch(wd, truth, body)
+    if st is None:
+        return []
+    a, b, _ = st
+    b = min(b, len(X) - 1)
     found = []
     for c in CHAINS:
         r, m, e = chain_index(c)
-        for seg, j in (("upper", m), ("lower", e)):
-            err = (G[:, j, 2] - G[:, r, 2]) - (X[:, j, 2] - X[:, r, 2])        # > 0: the truth is deeper
-            for sign in (1, -1):
-                for a, b in stretches(sign * err >= min_error):
-                    move = float(np.clip(np.round(np.median(err[a:b + 1]), 2), -most_m, most_m))
-                    found.append((float(np.abs(err[a:b + 1]).sum()), c, seg, int(a), int(b), move))
+        err = ((G[a:b + 1, [m, e], 2] - G[a:b + 1, [r], 2]) - (X[a:b + 1, [m, e], 2] - X[a:b + 1, [r], 2])).mean(1)
+        move = float(np.clip(np.round(np.median(err), 2), -most_m, most_m))
+        if abs(move) >= min_error:
+            found.append((abs(move), c, move))
     found.sort(reverse=True)
     most = int(np.floor(per_100 * len(X) / 100))
-    return [{"limb": c, "frames": [a + start, b + start], "segment": seg, "move_m": mv}
-            for _, c, seg, a, b, mv in found[:most] if mv != 0]
+    return [{"limb": c, "frames": [a + start, b + start], "segment": "upper", "move_m": mv}
+            for _, c, mv in found[:most]]
 
 
 def still_figures(wd, truth, body) -> dict:
@@ -119,8 +150,9 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=None, help="where the corrected copy goes (default WORKDIR_corrected)")
     ap.add_argument("--per-100", type=float, default=3.0, help="most corrections per 100 frames")
     ap.add_argument("--min-depth", type=float, default=0.05, help="m: the truth's least depth from the root that counts")
-    ap.add_argument("--moves", action="store_true", help="the user drags joints in depth (the web app's depth slider) "
-                    "instead of flipping limbs: the stretches off by --min-depth m or more, moved by their median error")
+    ap.add_argument("--moves", action="store_true", help="the user drags limbs in depth (the web app's depth slider) "
+                    "instead of flipping them: over the stretch where the still is most visibly wrong, the limbs off by "
+                    "--min-depth m or more, by their median error")
     a = ap.parse_args()
     src = WorkDir(a.workdir)
     if not (a.workdir / "demo_truth.npz").exists() or not src.render_json.exists():
@@ -131,7 +163,8 @@ def main() -> int:
     fit = src.load_body()
     T = min(fit.num_frames, truth.num_frames)
     X, G = joints(fit, body)[:T], joints(truth, body)[:T]
-    corr = (moves_from_truth if a.moves else corrections_from_truth)(X, G, fit.start, a.per_100, a.min_depth)
+    corr = (moves_from_still(src, truth, body, X, G, fit.start, a.per_100, a.min_depth) if a.moves
+            else corrections_from_truth(X, G, fit.start, a.per_100, a.min_depth))
     before_wrong = {c: int(wrong_frames(X, G, c, a.min_depth).sum()) for c in CHAINS}
     out = a.out or a.workdir.with_name(a.workdir.name + "_corrected")
     shutil.rmtree(out, ignore_errors=True)

@@ -274,8 +274,8 @@ def test_read_corrections_takes_moves():
 
 def test_a_move_holds_the_joints_depth_relative_to_the_root_and_frees_its_pixel():
     """A move of the lower segment over frames 11-12 asks for the end 0.1 m deeper relative to
-    the root (two moves add up); the middle and the end are free but for that depth; other
-    frames, and flips, are not moves."""
+    the root (two moves add up), one of the upper segment for the middle and the end; the middle
+    and the end are free but for those depths; other frames, and flips, are not moves."""
     J = np.zeros((4, 3, 3))
     J[:, 0] = [0.0, 0.0, 3.0]
     J[:, 1] = [0.2, 0.0, 2.9]
@@ -285,6 +285,8 @@ def test_a_move_holds_the_joints_depth_relative_to_the_root_and_frees_its_pixel(
             ("arm.R", 10, 13, "upper", 0.3))
     held, rel = ld.moved(J, frames, "arm.L", corr)
     assert np.allclose(rel[:, 1], [np.nan, 0.15, 0.2, 0.15], equal_nan=True) and np.isnan(rel[:, 0]).all()
+    _, rel_up = ld.moved(J, frames, "arm.R", corr)                  # upper: the middle and what hangs from it
+    assert np.allclose(rel_up, [[0.2, 0.4]] * 4)
     assert np.allclose(held[0], J[0]) and np.allclose(held[1:, 0], J[1:, 0])        # not moved; the root
     assert np.isnan(held[1:, 1]).all() and np.isnan(held[1:, 2, :2]).all()
     assert np.allclose(held[1:, 2, 2], [3.15, 3.2, 3.15])
@@ -362,7 +364,7 @@ def test_a_depth_move_moves_that_joint_over_its_frames_only(body, segment, joint
     """Issue 22 point 4, "drag a joint towards or away from the camera": a move of the left arm's
     wrist (lower) or elbow (upper) over frames 8-15 puts that joint's depth relative to the
     shoulder within 30% of the ask there (measured: the wrist -0.079 m of -0.10, the elbow
-    +0.085 of +0.10; the image holds the rest), leaves the body more than 4 frames away where it
+    +0.077-0.080 of +0.10, the wrist with it; the image holds the rest), leaves the body more than 4 frames away where it
     was (the shape is the clip's: 1.626 -> 1.604 m tall for the wrist's move, 1.3 cm about the
     pelvis), keeps the image explained, and the fit's record says which frames were moved."""
     from mosculp.body import fit as F

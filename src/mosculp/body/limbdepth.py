@@ -109,20 +109,21 @@ def moved(joints: np.ndarray, frames: np.ndarray, chain: str, corrections) -> tu
     """(n, 3, 3) a chain's chosen (root, middle, end) joints (camera frame, m) at (n,) video
     frames, ``FitConfig.depth_corrections`` -> ((n, 3, 3) the joints the fit holds, nan where a
     component is free; (n, 2) m the middle's and the end's depth relative to the root that the
-    fit holds, nan where no move asks). A move of a segment asks for its joint (upper: the
-    middle, lower: the end) ``move_m`` deeper relative to the root than the chosen state has it
-    (negative: nearer); moves of one joint over a frame add up. Only that depth is held: on a
-    moved frame the pixels of the middle and the end, and the depth of a joint not moved, are
-    left to the image (a joint's pixel and bone length fix its depth up to the mirror, so a depth
-    asked for moves the pixel a little). The root stays."""
+    fit holds, nan where no move asks). A move of a segment asks for its joint and what hangs
+    from it (upper: the middle and the end, lower: the end), as a flip does, ``move_m`` deeper
+    relative to the root than the chosen state has them (negative: nearer); moves over a frame
+    add up. Only those depths are held: on a moved frame the pixels of the middle and the end,
+    and the depth of a joint not moved, are left to the image (a joint's pixel and bone length
+    fix its depth up to the mirror, so a depth asked for moves the pixel a little). The root
+    stays."""
     joints = np.asarray(joints, np.float64)
     rel = np.full((len(joints), 2), np.nan)
     for c, a, b, seg, *move in corrections:
         if c == chain and move:
             on = (frames >= a) & (frames <= b)
-            k = 0 if seg == "upper" else 1
-            now = np.where(np.isfinite(rel[on, k]), rel[on, k], joints[on, k + 1, 2] - joints[on, 0, 2])
-            rel[on, k] = now + move[0]
+            for k in ((0, 1) if seg == "upper" else (1,)):
+                now = np.where(np.isfinite(rel[on, k]), rel[on, k], joints[on, k + 1, 2] - joints[on, 0, 2])
+                rel[on, k] = now + move[0]
     out = joints.copy()
     some = np.isfinite(rel).any(1)
     out[some, 1:] = np.nan
