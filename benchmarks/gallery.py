@@ -25,6 +25,8 @@ Checks per clip, from the work folder's artifacts, and the bar each must meet:
 - straight seams: share of the keyframe people's front/behind boundary in the still that runs
   straight along a row or column for >= 5 % of the image's longer side, <= 2 % (seen: box-shaped
   cuts through the people where a crop's edge decided the depth order);
+- video person shown: the share of the current person's mask that ``growing.mp4`` shows at a
+  quarter, half, three quarters and the end of the span (the lowest is the figure): reported;
 - absent frames (no person found) and seconds per stage: reported.
 
 Writes OUT/index.html and OUT/contact_sheet.png (a row per clip: still, scene, a turntable
@@ -249,6 +251,20 @@ def frame_check(wd, fit, K: np.ndarray, size: tuple[int, int]) -> Check:
                  f"(bar >= {MIN_IN_FRAME * 100:g} %)", share >= MIN_IN_FRAME)
 
 
+def video_check(wd, at=(0.25, 0.5, 0.75, 1.0)) -> Check:
+    """How much of the current person ``growing.mp4`` shows (reported): the share of the person's
+    mask where the video frame shows through, at fractions ``at`` of the span, its lowest (seen:
+    taiji's man behind his own earlier stance, by the depth order of the fit; experiments.md, "The
+    growing video's own moment from any earlier pass")."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from video_person_shown import person_shown
+    a, b = wd.load_json(wd.sculpture_json)["frames"]
+    shown = person_shown(wd.root, [round(a + f * (b - a)) for f in at])
+    low = float(np.nanmin(list(shown.values()))) if shown else float("nan")
+    return Check("video person shown", low, "growing.mp4 shows the current person's mask: " + ", ".join(
+        f"{v * 100:.0f} % at frame {t}" for t, v in shown.items()))
+
+
 def absent_check(wd) -> Check:
     """Frames where the tracker found no person (reported)."""
     tr = wd.load_json(wd.track_json)
@@ -269,6 +285,8 @@ def workdir_checks(wd, enforce_heads: bool) -> list[Check]:
             layers = {k: z[k] for k in z.files}
         checks += still_checks(layers, fit, rj["still"]["keyframes"], enforce_heads)
         checks.append(frame_check(wd, fit, layers["K"], tuple(rj["size"])))
+    if fit is not None and wd.output("video").exists() and wd.sculpture_json.exists():
+        checks.append(video_check(wd))
     if fit is not None:
         checks += body_checks(fit)
     if wd.track_json.exists():

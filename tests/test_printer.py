@@ -15,8 +15,6 @@ import pytest
 from mosculp.testing.bodies import carried_fit
 import trimesh
 
-from mosculp.body.fit import BodyFit, Camera
-from mosculp.body.model import FREE_BONES
 from mosculp.config import SculptConfig
 from mosculp.errors import MosculpError
 from mosculp.sculpture.mesh import (SIMPLIFY_STEPS, closed_by_position, count_shells, from_manifold,

@@ -12,7 +12,6 @@ from mosculp.testing.bodies import carried_fit
 import torch
 import trimesh
 
-from mosculp.body.fit import BodyFit, Camera
 from mosculp.body.model import FREE_BONES
 from mosculp.config import SculptConfig
 from mosculp.errors import MosculpError

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from mosculp.render.composite import (front_mrf, own_moment, own_spans, own_tolerance, part_motion,
-                                      time_aware_front)
+                                      tied, time_aware_front)
 
 W, H = 320, 180
 
@@ -86,3 +86,48 @@ def test_a_whole_body_sculpture_shows_its_keyframe_people(carried):
         assert free.sum() > 0.6 * person.sum() > 1000
         assert (free & ~front).sum() / free.sum() >= 0.8
         assert (free & ~depth_only).sum() / free.sum() < 0.05
+
+
+def test_tied_is_sculpture_within_its_parts_tolerance_in_front():
+    """The growing video's tie: the sculpture no more than its sample's part tolerance nearer."""
+    person = np.array([[4.0, 4.0, 4.0, 4.0, np.inf, 4.0]], np.float32)
+    sculpture = np.array([[3.95, 3.85, 4.2, 3.95, 3.0, np.inf]], np.float32)
+    tags = np.array([[[1, 0], [1, 0], [1, 1], [1, 1], [1, 0], [1, 0]]], np.float32)
+    tol = np.array([0.1, 0.02], np.float32)
+    assert tied(person, sculpture, tags, tol).tolist() == [[True, False, True, False, False, False]]
+    tags[0, 0, 1] = np.nan                                          # no sample there: depth decides
+    assert not tied(person, sculpture, tags, tol)[0, 0]
+
+
+@pytest.mark.parametrize("back,least,most", [(0.04, 0.8, 1.0), (0.5, 0.0, 0.1)])
+def test_growing_video_shows_a_person_just_behind_their_earlier_body(body, back, most, least):
+    """The growing video's current person, ``back`` m farther than their own body of 20 frames
+    before (the whole-body sculpture of it, still), seen from 4 m: 4 cm is within the parts'
+    tolerances (a monocular fit's depth from frame to frame is no better): the person shows
+    (>= 80% of their pixels under the sculpture); half a metre behind, the earlier body hides them
+    (depth decides, <= 10%)."""
+    from mosculp.render.gl import MAX_PARTS, NearestTags, Renderer
+    from mosculp.render.scene import part_of_vertex
+    from mosculp.sculpture.parts import PartSet
+    from mosculp.sculpture.sweep import world_vertices
+    from mosculp.testing.bodies import carried_fit
+    fit = carried_fit(T=2, metres=0.0)
+    fit.translation[1, 2] += back
+    whole = PartSet.from_body(body).part("all")
+    part_v = part_of_vertex(whole.faces, whole.part_id, len(whole.vertices) + len(whole.loops))
+    K, wfc = fit.camera.K.copy(), fit.world_from_camera
+    K[:2] *= W / fit.camera.width
+    V = whole.close(world_vertices(fit, body, fit.pose, fit.translation, whole.vertices))     # (2, n, 3)
+    r = Renderer(W, H, "cpu")
+    tagger = NearestTags(W, H, r.ctx)
+    tagger.begin(K, wfc)
+    tagger.draw(V[0], whole.faces, np.stack([np.zeros(len(part_v)), part_v], 1))
+    s_depth, tags = r.depth_map(K, wfc, V[0], whole.faces), tagger.read()
+    person_d = r.depth_map(K, wfc, V[1], whole.faces)
+    r.release()
+    tol = own_tolerance(V[0], part_v, MAX_PARTS, 0.02)
+    front = time_aware_front(s_depth, person_d, tied(person_d, s_depth, tags, tol))
+    under = np.isfinite(person_d) & np.isfinite(s_depth)             # the person where the sculpture is too
+    shown = float((under & ~front).sum() / under.sum())
+    print(f"{back} m behind: {shown:.2f} of the person under the sculpture shown")
+    assert under.sum() > 1000 and least <= shown <= most

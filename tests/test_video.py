@@ -356,7 +356,6 @@ def test_track_records_size_fps_rotation_and_range(tmp_path, monkeypatch):
 
 def test_track_truncated_clip_uses_good_frames(tmp_path, monkeypatch, capsys):
     import mosculp.pipeline as pipeline
-    from mosculp.config import TrackConfig
     from mosculp.stages import track as track_stage
 
     seen = {}

@@ -194,6 +194,25 @@ def own_moment(person_k: np.ndarray, tags: np.ndarray, spans: np.ndarray) -> np.
     return out
 
 
+def tied(person_depth: np.ndarray, sculpture_depth: np.ndarray, tags: np.ndarray, tol: np.ndarray) -> np.ndarray:
+    """Where the sculpture is no more than its part's tolerance in front of the person: (H, W)
+    depths m (inf: absent), ``tags`` (H, W, 2) the nearest sample's time and part slot (nan:
+    none), ``tol`` (P,) m (:func:`own_tolerance`) -> (H, W) bool, both present and the
+    sculpture's depth >= the person's less the tolerance of the sample's part. Over a pixel the
+    union's surface lies up to a part's half-width in front of the person's own surface from the
+    part only turning or shifting by its own thickness, and a monocular fit cannot place a body's
+    depth from frame to frame better than that (the pelvis 0.13 m rms on the demo, experiments.md):
+    within it, depth cannot say which is in front."""
+    j = np.rint(tags[..., 1])
+    P = len(tol)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(person_depth) & np.isfinite(sculpture_depth) & (j >= 0) & (j < P)
+    out = np.zeros(person_depth.shape, bool)
+    if ok.any():
+        out[ok] = sculpture_depth[ok] >= person_depth[ok] - tol[j[ok].astype(np.int64)]
+    return out
+
+
 def time_aware_front(sculpture_depth: np.ndarray, person_depth: np.ndarray, own: np.ndarray,
                      beta: float = 1.5) -> np.ndarray:
     """Where the sculpture is shown over the person: (H, W) depths m (inf: absent) and ``own``

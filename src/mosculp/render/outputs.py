@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..sculpture.mesh import vertex_normals
-from .composite import (iou, mask_box, own_moment, own_spans, own_tolerance, over, part_motion, time_aware_front,
+from .composite import (iou, mask_box, own_moment, own_spans, own_tolerance, over, part_motion, tied, time_aware_front,
                         vertex_colours_from_image)
 from .gl import MAX_PARTS, Mesh, NearestTags, Renderer
 from .plate import plate_and_keyframes
@@ -501,6 +501,7 @@ def grow_range(sc: Scene, times: dict, first: int, last: int, write, ious_raw: l
         grow.add(t, img, Vb, raw, m)
         buf, tags = _grown_view(sc, grow, t)
         own = own_moment(np.where(np.isfinite(pd), 0, -1), tags, moment.spans(t, Vb))
+        own |= tied(pd, sc.split(buf)[0], tags, moment.tol)
         write(_growing_frame(sc, img, buf, pd, own))
         if progress:
             progress(t - first + 1)
