@@ -338,6 +338,31 @@ def test_demo_still_shows_what_is_nearer(demo, body):
     assert ev["agreement"] >= 0.6 and ev["person_depth_error_m"] < 0.35
 
 
+def test_rendering_one_output_again_keeps_the_others_records(demo, tmp_path):
+    """`mosculp render WD --outputs scene` after a whole render keeps the still's, the video's and
+    the turntable's records in render.json (their files are still right); a restyle drops them."""
+    import dataclasses
+    import shutil
+
+    from mosculp.config import RenderConfig
+    from mosculp.stages import render as render_stage
+    from mosculp.workdir import WorkDir
+    wd = tmp_path / "demo"
+    shutil.copytree(demo[0], wd, ignore=shutil.ignore_patterns("sculpture.stl", "sculpture.3mf", "*.mp4"))
+    shutil.copy2(demo[0] / "render" / "growing.mp4", wd / "render" / "growing.mp4")
+    before = json.loads((wd / "render" / "render.json").read_text())
+    assert {"still", "video", "turntable"} <= set(before)          # (the demo's whole render)
+    cfg = RenderConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in before["config"].items()})
+    render_stage.run(WorkDir(wd), dataclasses.replace(cfg, outputs=("scene",)))
+    after = json.loads((wd / "render" / "render.json").read_text())
+    assert after["still"] == before["still"] and after["video"] == before["video"]     # kept as they were
+    assert "turntable" not in after                                                     # its file was not copied
+    assert set(after["config"]["outputs"]) == {"still", "video", "scene"}
+    render_stage.run(WorkDir(wd), dataclasses.replace(cfg, outputs=("scene",), materials="wood"))
+    restyled = json.loads((wd / "render" / "render.json").read_text())
+    assert "still" not in restyled and "video" not in restyled and restyled["config"]["outputs"] == ["scene"]
+
+
 def test_rerun_with_another_style_only_renders(demo):
     wd, _ = demo
     r = subprocess.run([sys.executable, "-m", "mosculp.cli", "demo", "-o", str(wd), "--material", "wood",

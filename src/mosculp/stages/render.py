@@ -10,7 +10,7 @@ with ``still_layers.npz``, ``growing.mp4``, ``scene.png``, ``turntable.mp4``) an
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from ..config import RenderConfig
@@ -102,8 +102,32 @@ def run(workdir: WorkDir, config: RenderConfig = RenderConfig(), progress: Progr
             outputs["video"]["size"] = list(sc.video_size)
     finally:
         sc.renderer.release()
+    kept, kept_times = kept_outputs(wd, config)
+    made = dict(kept, **outputs)
+    record = replace(config, outputs=tuple(n for n in config.outputs + tuple(kept) if n in made))
     result = RenderResult.from_json({"size": [sc.W, sc.H], "materials": sc.style.material_of,
-                                     "lights": list(sc.style.lights), **outputs, "seconds": times,
-                                     "config": asdict(config)}, wd)
+                                     "lights": list(sc.style.lights), **made, "seconds": {**kept_times, **times},
+                                     "config": asdict(record)}, wd)
     result.save(wd.render_json)
     return result
+
+
+def kept_outputs(wd: WorkDir, config: RenderConfig) -> tuple[dict, dict]:
+    """The earlier ``render.json``'s outputs that a run of ``config`` does not make and that still
+    hold: made with the same settings but for ``outputs``, their files there and newer than the
+    fit and the display mesh -> ({name: figures}, the earlier seconds). So ``mosculp render WD
+    --outputs video`` after a whole render keeps the still's record (the gallery and the web app
+    read it); a restyle, a new fit or a new sculpture drops them."""
+    if not wd.render_json.exists():
+        return {}, {}
+    try:
+        old = RenderResult.load(wd)
+    except MosculpError:
+        return {}, {}
+    now = json.loads(json.dumps(asdict(config), default=float))
+    if {k: v for k, v in old.config.items() if k != "outputs"} != {k: v for k, v in now.items() if k != "outputs"}:
+        return {}, {}
+    since = max(p.stat().st_mtime_ns for p in (wd.body, wd.display) if p.exists())
+    keep = {k: v for k, v in old.outputs.items() if k not in config.outputs and wd.output(k).exists()
+            and wd.output(k).stat().st_mtime_ns >= since}
+    return keep, (old.seconds if keep else {})
