@@ -270,6 +270,8 @@ def test_read_corrections_takes_moves():
     for bad in (0, 0.0, 1.5, -2, "0.1", True):
         with pytest.raises(MosculpError, match="move_m"):
             ld.read_corrections([{"limb": "arm.L", "frames": [1, 2], "move_m": bad}])
+    with pytest.raises(MosculpError, match="no other keys"):                # a misspelt move is no flip
+        ld.read_corrections([{"limb": "arm.L", "frames": [1, 2], "move": 0.1}])
 
 
 def test_a_move_holds_the_joints_depth_relative_to_the_root_and_frees_its_pixel():

@@ -125,7 +125,8 @@ DEPTH_CORRECTIONS = Option("--depth-corrections", "depth_corrections", type=_dep
                            help="a JSON file of limb depth corrections: [{\"limb\": \"arm.L\", \"frames\": "
                                 "[first, last], \"segment\": \"upper\"}] (video frames; upper or lower): "
                                 "each flips that segment's depth over those frames; with \"move_m\": 0.1 it "
-                                "moves that segment's joint 0.1 m away from the camera instead (negative: nearer)")
+                                "moves that segment's joint and what hangs from it 0.1 m deeper instead (negative: "
+                                "nearer)")
 FIT = (Option("--device", "device", help="fit device: cpu, cuda or auto (cuda when available)"),
        Option("--focal", "focal_px", type=float, unit="px"),
        Option("--iters1", "stage1_iters", type=int),
@@ -274,16 +275,18 @@ def _render(args) -> int:
     from .stages import render
     from .workdir import WorkDir
     wd = WorkDir(args.workdir)
-    render.run(wd, config_from(args), as_progress(not args.quiet))
-    _report_render(wd)
+    config = config_from(args)
+    render.run(wd, config, as_progress(not args.quiet))
+    _report_render(wd, config.outputs)
     return 0
 
 
-def _report_render(wd) -> None:
+def _report_render(wd, asked) -> None:
+    """The outputs ``asked`` for that ``render.json`` records (it also keeps earlier ones)."""
     from .config import OUTPUTS
     st = wd.load_json(wd.render_json)
-    made = [wd.output(k).name for k in OUTPUTS if k in st]
-    if "video" in st:
+    made = [wd.output(k).name for k in OUTPUTS if k in st and k in asked]
+    if "video" in st and "video" in asked:
         v = st["video"]
         print(f"person depth vs mask: IoU {v['person_iou_refined']:.3f} refined ({v['person_iou_raw']:.3f} raw body)")
     print(f"wrote {', '.join(made)} in {wd.render_dir}/")
@@ -296,7 +299,7 @@ def _run(args) -> int:
     config = config_from(args)
     times = run(args.video, wd, config, progress=not args.quiet,
                 log=(lambda m: None) if args.quiet else print)
-    _report_render(wd)
+    _report_render(wd, config.render.outputs)
     from .stages.sculpt import SculptResult
     pr = SculptResult.load(wd.sculpture_json).stats["print"]
     beside = config.print_beside_render and "render" in times and "print" in times   # (its seconds overlap the render's)

@@ -15,6 +15,7 @@ import dataclasses
 import functools
 import inspect
 import math
+import numbers
 from dataclasses import dataclass, field
 
 from .errors import MosculpError
@@ -207,6 +208,7 @@ LIMB_DEPTH_CUES = ("prior", "blazepose", "occlusion", "crossing")
 #: the limb chains whose depth can be chosen and corrected, and the segments a correction flips
 LIMB_CHAINS = ("arm.L", "arm.R", "leg.L", "leg.R")
 LIMB_SEGMENTS = ("upper", "lower")
+MAX_MOVE_M = 1.0          # m: the largest depth move a limb depth correction may ask for
 
 
 @dataclass(frozen=True)
@@ -297,9 +299,10 @@ class FitConfig:
         for c in self.depth_corrections or ():
             _check(len(c) in (4, 5) and c[0] in LIMB_CHAINS and c[3] in LIMB_SEGMENTS
                    and isinstance(c[1], int) and isinstance(c[2], int) and 0 <= c[1] <= c[2]
-                   and (len(c) == 4 or (isinstance(c[4], float) and 0 < abs(c[4]) <= 1.0)),
+                   and (len(c) == 4 or (isinstance(c[4], numbers.Real) and not isinstance(c[4], bool)
+                                        and 0 < abs(c[4]) <= MAX_MOVE_M)),
                    f"depth correction {c!r}: give (chain of {', '.join(LIMB_CHAINS)}, first frame, last frame, "
-                   f"upper or lower[, move in m, 0 < |move| <= 1])")
+                   f"upper or lower[, move in m, 0 < |move| <= {MAX_MOVE_M:g}])")
         _check(self.floor_iters >= 0 and self.w_floor >= 0, "the floor pass needs floor_iters and w_floor >= 0")
         _check(self.window > 2 * self.overlap >= 0, f"fit window {self.window} must exceed 2 x overlap {self.overlap}")
 

@@ -36,7 +36,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..config import LIMB_CHAINS, LIMB_DEPTH_CUES, LIMB_SEGMENTS
+from ..config import LIMB_CHAINS, LIMB_DEPTH_CUES, LIMB_SEGMENTS, MAX_MOVE_M
 from ..errors import MosculpError
 from .model import FREE_BONES, KP, Body, rotmat_to_rotvec
 
@@ -58,19 +58,19 @@ TORSO = ("left_shoulder", "right_shoulder", "right_hip", "left_hip")     # a pol
 
 #: The state bit a correction of each segment flips (state = 2 a + b: a the middle joint, b the end).
 SEGMENT_BIT = {"upper": 2, "lower": 1}
+#: The keys a correction may have.
+CORRECTION_KEYS = {"limb", "frames", "segment", "move_m"}
 assert tuple(CHAINS) == LIMB_CHAINS and tuple(SEGMENT_BIT) == LIMB_SEGMENTS
-
-
-MAX_MOVE_M = 1.0          # m: the largest depth move a correction may ask for
 
 
 def read_corrections(data) -> tuple[tuple, ...]:
     """The user's limb depth corrections from parsed JSON, a list of ``{"limb": "arm.L", "frames":
     [first, last], "segment": "upper"}`` (video frames, inclusive; ``segment`` upper by default),
-    each a flip, or with ``"move_m": 0.1`` a move of that segment's joint (upper: the elbow or
-    knee, lower: the hand or foot) by that many metres away from the camera (negative: nearer;
-    :func:`moved`) -> ``FitConfig.depth_corrections``: (limb, first, last, segment) for a flip,
-    (limb, first, last, segment, move_m) for a move; a one-line error for anything else."""
+    each a flip, or with ``"move_m": 0.1`` a move of that segment's joint and what hangs from it
+    (upper: the elbow or knee and the hand or foot, lower: the hand or foot) by that many metres
+    away from the camera (negative: nearer; :func:`moved`) -> ``FitConfig.depth_corrections``:
+    (limb, first, last, segment) for a flip, (limb, first, last, segment, move_m) for a move; a
+    one-line error for anything else, an unknown key too (a misspelt ``move_m`` would be a flip)."""
     if not isinstance(data, list):
         raise MosculpError("depth corrections: give a list of {\"limb\", \"frames\": [first, last], \"segment\"}")
     out = []
@@ -80,11 +80,12 @@ def read_corrections(data) -> tuple[tuple, ...]:
         ok = ok and isinstance(fr, list) and len(fr) == 2 and all(isinstance(x, int) and x >= 0 for x in fr)
         mv = c.get("move_m") if isinstance(c, dict) else None
         ok = ok and (mv is None or (isinstance(mv, (int, float)) and not isinstance(mv, bool)
-                                    and 0 < abs(mv) <= MAX_MOVE_M))
+                                    and 0 < abs(mv) <= MAX_MOVE_M)) and set(c) <= CORRECTION_KEYS
         if not ok or fr[0] > fr[1]:
             raise MosculpError(f"depth correction {i + 1}: {c!r}: give limb ({', '.join(CHAINS)}), frames "
                                "[first, last] (video frames, first <= last), segment (upper or lower) and, "
-                               f"for a move, move_m (m away from the camera, 0 < |move_m| <= {MAX_MOVE_M:g})")
+                               f"for a move, move_m (m away from the camera, 0 < |move_m| <= {MAX_MOVE_M:g}); "
+                               "no other keys")
         base = (c["limb"], int(fr[0]), int(fr[1]), c.get("segment", "upper"))
         out.append(base if mv is None else base + (float(mv),))
     return tuple(out)

@@ -432,7 +432,9 @@ class _OwnMoment:
 def growing(sc: Scene, times: dict, progress=None) -> dict:
     """The video: each frame adds the samples up to ``t - lag`` to the accumulated sculpture
     buffers (never redrawing earlier ones) and composites them with the frame and the person,
-    who is shown over sculpture of their own moment (:class:`_OwnMoment`). On a Ray cluster of
+    who is shown over sculpture of their own moment (:class:`_OwnMoment`) and over sculpture no
+    more than its part's tolerance in front of them (a tie, :func:`~mosculp.render.composite.tied`).
+    On a Ray cluster of
     :data:`GROW_RANGE_MIN_CPUS` CPUs or more (the scene's ``cluster``), a span of at least twice
     :data:`GROW_RANGE_FRAMES` frames is made as ranges of frames, one Ray task each
     (:func:`grow_range_file`), joined into one file: the same frames. Each range replays the

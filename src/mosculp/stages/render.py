@@ -37,7 +37,7 @@ class RenderResult:
     ``[x0, y0, x1, y1]`` (x1, y1 exclusive; the turntable's: the union over its frames, each
     frame's in ``sculpture_boxes``), the scene its ``camera`` (K, world_from_camera); ``seconds``: the
     steps' timings, s; ``config``: the :class:`RenderConfig` as a dict; ``files``: {output name:
-    path} of the outputs made."""
+    path} of the outputs recorded (those made, and earlier ones still current: :func:`kept_outputs`)."""
     size: tuple[int, int]
     materials: dict[str, str]
     lights: tuple[str, ...]

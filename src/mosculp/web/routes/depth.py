@@ -1,6 +1,6 @@
 """The 3D window's limb depth (issue 22, point 4): ``GET /api/jobs/{id}/depth`` (the fit's unsure
 stretches per limb and the user's flips and moves), ``POST /api/jobs/{id}/depth`` (a :class:`DepthFlip`)
-and ``POST /api/jobs/{id}/refit`` (re-run from the fit on with the flips; the track is reused).
+and ``POST /api/jobs/{id}/refit`` (re-run from the fit on with the flips and moves; the track is reused).
 
 Frames are 0-based within the job's span, as in the keypoint window; the job keeps its flips
 in its options (``depth_corrections``) and :func:`mosculp.web.jobs.job_config` hands them to
@@ -12,8 +12,7 @@ import json
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict, model_validator
 
-from ...body.limbdepth import MAX_MOVE_M
-from ...config import LIMB_CHAINS, LIMB_SEGMENTS
+from ...config import LIMB_CHAINS, LIMB_SEGMENTS, MAX_MOVE_M
 from ...workdir import WorkDir
 from ..api_errors import ApiError
 from ..jobs import fresh_stages

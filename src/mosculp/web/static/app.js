@@ -581,7 +581,7 @@ $("flip").addEventListener("click", async () => {
 $("move-cm").addEventListener("input", () => {
   const cm = Number($("move-cm").value);
   $("move-cm-value").textContent = cm === 0 ? "(0 cm)" : `(${Math.abs(cm)} cm ${cm > 0 ? "farther" : "nearer"})`;
-  $("move").disabled = cm === 0 || !state.depth;
+  $("move").disabled = cm === 0 || !state.depth || !state.job || state.job.status !== "done";   // (not during a refit)
 });
 $("move").addEventListener("click", async () => {
   try {
