@@ -261,8 +261,8 @@ def video_check(wd, at=(0.25, 0.5, 0.75, 1.0)) -> Check:
     a, b = wd.load_json(wd.sculpture_json)["frames"]
     shown = person_shown(wd.root, [round(a + f * (b - a)) for f in at])
     low = float(np.nanmin(list(shown.values()))) if shown else float("nan")
-    return Check("video person shown", low, "growing.mp4 shows the current person's mask: " + ", ".join(
-        f"{v * 100:.0f} % at frame {t}" for t, v in shown.items()))
+    return Check("video person shown", low, "growing.mp4: " + "/".join(f"{v * 100:.0f}" for v in shown.values())
+                 + " % of the person at frames " + "/".join(str(t) for t in shown))
 
 
 def absent_check(wd) -> Check:
