@@ -413,6 +413,44 @@ def test_the_still_before_the_print_matches_the_print_surfaces(demo, tmp_path):
     assert diff < 1.0
 
 
+def test_the_still_from_inputs_made_beside_the_sculpt_stage_equals_one_made_in_the_render(demo, tmp_path):
+    """A run makes what the still needs besides the sculpture (plate, keyframe people, time tags) in a
+    second process while the sculpt stage runs (issue 23); the render read them back (render.json
+    says how long making them took), and its still equals, pixel for pixel, the still of a render
+    that made them itself. A newer fit makes them stale."""
+    import dataclasses
+    import os
+    import shutil
+
+    from mosculp.config import RenderConfig
+    from mosculp.render.outputs import StillInputs, still_key
+    from mosculp.render.scene import Scene
+    from mosculp.stages import render
+    from mosculp.workdir import WorkDir
+    wd = WorkDir(tmp_path / "demo")
+    shutil.copytree(demo[0], wd.root, ignore=shutil.ignore_patterns("*.stl", "*.3mf", "*.mp4"))
+    before = json.loads(wd.render_json.read_text())
+    assert before["seconds"]["still_inputs_read_s"] < 2.0 and before["seconds"]["ahead_time_tags_s"] > 0
+    assert "time_tags_s" not in before["seconds"]                  # (the render did not make them)
+    ahead = cv2.imread(str(wd.output("still")))
+    wd.still_inputs.unlink()
+    cfg = RenderConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in before["config"].items()})
+    render.run(wd, dataclasses.replace(cfg, outputs=("still",)))
+    after = json.loads(wd.render_json.read_text())
+    assert after["seconds"]["time_tags_s"] > 0 and "still_inputs_read_s" not in after["seconds"]
+    made = cv2.imread(str(wd.output("still")))
+    assert ahead.shape == made.shape and int(np.abs(ahead.astype(int) - made).max()) == 0
+    sc = Scene(wd, cfg)
+    key = still_key(sc)
+    sc.renderer.release()
+    assert StillInputs.load(wd.still_inputs, key) is not None
+    st = wd.body.stat()
+    os.utime(wd.body, ns=(st.st_atime_ns, st.st_mtime_ns + 10 ** 9))    # a new fit
+    sc = Scene(wd, cfg)
+    assert StillInputs.load(wd.still_inputs, still_key(sc)) is None
+    sc.renderer.release()
+
+
 def _linked_workdir(src, dst):
     """A work folder whose fit, detections and sculpture are links to ``src``'s: outputs rendered
     into it leave ``src``'s own alone."""

@@ -339,3 +339,28 @@ def test_labelled_display_lies_on_each_parts_own_surface(tmp_path, body):
         dist, _ = cKDTree(samples).query(new["vertices"][np.unique(new["faces"][new["part_id"] == p])])
         assert np.median(dist) < 0.25 * h and np.percentile(dist, 90) < 0.75 * h and (dist > h).mean() < 0.05, \
             (ATOMIC_NAMES[p], np.percentile(dist, [50, 90]), (dist > h).mean())
+
+
+def test_the_display_simplified_beside_other_work_is_the_same_mesh(monkeypatch):
+    """The sculpt stage simplifies the display in a second process while the run makes the still's
+    inputs in this one (issue 23): the same vertices and faces as in this process, the work beside
+    done once; a failing job beside costs nothing; and a second process that fails leaves the
+    simplification to this one (the same mesh again)."""
+    from mosculp.sculpture.mesh import enclosed_volume, simplify
+    m = trimesh.creation.icosphere(5, radius=0.3)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces, np.int64)
+    assert abs(enclosed_volume(v, f) - m.volume) < 1e-12
+    here = simplify(v, f, 0.002, for_files=False)
+    ran, seconds = [], {}
+    there = sculpt_stage.simplify_beside(v, f, 0.002, lambda: ran.append(1), seconds)
+    assert ran == [1] and seconds["beside_s"] >= 0 and seconds["simplify_wait_s"] >= 0
+    assert len(here[1]) < 0.6 * len(f)
+    assert np.array_equal(here[0], there[0]) and np.array_equal(here[1], there[1])
+
+    def fails():
+        raise RuntimeError("no video")
+    again = sculpt_stage.simplify_beside(v, f, 0.002, fails)
+    assert np.array_equal(here[1], again[1])
+    monkeypatch.setattr(sys, "executable", "/bin/false")              # a second process that fails at once
+    alone = sculpt_stage.simplify_beside(v, f, 0.002, lambda: ran.append(2))
+    assert ran == [1, 2] and np.array_equal(here[1], alone[1]) and np.array_equal(here[0], alone[0])

@@ -489,6 +489,10 @@ class RunConfig:
     print_beside_render: bool = True
     """the print stage in a second, lower-priority process while the render runs (its files are
     ready sooner; the render, waiting on OpenGL, leaves a core part idle); False: after it"""
+    still_beside_sculpt: bool = True
+    """what the still needs besides the sculpture (the plate, the keyframe people, the samples'
+    time tags) made during the sculpt stage, while its display is simplified in a second
+    process; False: by the render, after the sculpt stage"""
 
     @classmethod
     def demo(cls) -> "RunConfig":

@@ -66,10 +66,22 @@ def _run_one(stage: str, video, wd: WorkDir, config: RunConfig, progress: Progre
     if stage == "fit":
         return fit_stage.run(wd, config.fit, progress, cluster=config.cluster)
     if stage == "sculpt":
-        return sculpt_stage.solid(wd, config.sculpt, progress, cluster=config.cluster)
+        return sculpt_stage.solid(wd, config.sculpt, progress, cluster=config.cluster, beside=_still_ahead(wd, config))
     if stage == "print":
         return sculpt_stage.printed(wd, config.sculpt, progress)
     return render_stage.run(wd, config.render, progress, cluster=config.cluster)
+
+
+def _still_ahead(wd: WorkDir, config: RunConfig) -> Callable[[], None] | None:
+    """What the sculpt stage does beside its display's simplification: the still's inputs that do
+    not need the sculpture (:func:`mosculp.stages.render.still_inputs_ahead`), when
+    ``config.still_beside_sculpt`` and the render draws the still; else None."""
+    if not (config.still_beside_sculpt and "still" in config.render.outputs):
+        return None
+    import functools
+
+    from .stages import render as render_stage
+    return functools.partial(render_stage.still_inputs_ahead, wd, config.render, config.sculpt)
 
 
 def run_stage(stage: str, video, workdir, config: RunConfig | None = None, progress=True) -> StageEvent:
@@ -139,10 +151,8 @@ class _OnFirstReady:
 
 class _PrintBeside:
     """The print stage (:func:`mosculp.stages.sculpt.printed`) in a second Python process at the
-    lowest CPU priority (:func:`print_process`), started by :meth:`start`; :meth:`finish` waits
-    for it and records it as :func:`run_stage` does. A plain ``python -c`` child, not
-    multiprocessing's spawn, which would import the caller's main script again (a user's script
-    that calls :func:`run` without a ``__main__`` guard would run itself a second time)."""
+    lowest CPU priority (:func:`print_process`, a :class:`~mosculp.child.Child`), started by
+    :meth:`start`; :meth:`finish` waits for it and records it as :func:`run_stage` does."""
 
     def __init__(self, workdir, config: RunConfig, key: str):
         self.wd, self.config, self.key = as_workdir(workdir), config, key
@@ -150,21 +160,10 @@ class _PrintBeside:
 
     def start(self) -> None:
         """Marks the print started and starts its process (its settings pickled on its stdin)."""
-        import os
-        import pickle
-        import subprocess
-        import sys
-        import tempfile
+        from .child import Child
         self.t0, self.started = time.perf_counter(), True
         self.wd.make().mark_started("print")
-        here = str(Path(__file__).resolve().parents[1])                # the mosculp this process runs
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [here, os.environ.get("PYTHONPATH")]))}
-        self.err = tempfile.TemporaryFile()
-        self.proc = subprocess.Popen([sys.executable, "-c", "from mosculp.pipeline import print_process; print_process()",
-                                      str(self.wd.root)], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                                     stderr=self.err, env=env)
-        self.proc.stdin.write(pickle.dumps(self.config.sculpt))
-        self.proc.stdin.close()
+        self.child = Child("mosculp.pipeline", "print_process", [str(self.wd.root)], self.config.sculpt)
 
     def finish(self, progress: Progress | None, raise_error: bool = True) -> StageEvent | None:
         """Waits for the print; marks it done and announces its files -> its ``done`` event. Its
@@ -176,10 +175,7 @@ class _PrintBeside:
         prog = as_progress(progress)
         prog.stage = "print"
         prog.phase("print: simplify and check", 1)
-        rc = self.proc.wait()
-        self.err.seek(0)
-        said = self.err.read().decode(errors="replace").strip().splitlines()
-        self.err.close()
+        rc, said = self.child.wait()
         if rc != 0:
             if raise_error:
                 raise MosculpError(said[-1] if said else f"the print process ended with code {rc}")

@@ -198,6 +198,12 @@ class WorkDir:
         return self.render_dir / "still_layers.npz"
 
     @property
+    def still_inputs(self) -> Path:
+        """What the still needs that the sculpture does not change (plate, keyframe people, time
+        tags: :class:`~mosculp.render.outputs.StillInputs`), made beside the sculpt stage in a run."""
+        return self.render_dir / "still_inputs.npz"
+
+    @property
     def keyframes_cache(self) -> tuple[Path, Path]:
         """The background plate and keyframe people (npz) and the key they were made from (json)."""
         return self.render_dir / "keyframes.npz", self.render_dir / "keyframes.json"

@@ -71,11 +71,11 @@ def choose(span: tuple[int, int], k: int, ts: np.ndarray, score: np.ndarray, rea
 
 
 def score_key(sc) -> dict:
-    """What Scene ``sc``'s frame scores are made from: the fit and the display mesh (size and
-    time of their files), the span, the still's camera and the rule."""
-    files = {name: [p.stat().st_size, p.stat().st_mtime_ns] for name, p in
-             (("body", sc.wd.body), ("display", sc.wd.display))}
-    return {"files": files, "span": list(sc.frames_span), "size": [sc.W, sc.H],
+    """What Scene ``sc``'s frame scores are made from: the fit (size and time of its file), the
+    time-aware rule's resolution (:meth:`~mosculp.render.scene.Scene.own_resolution`: the
+    sculpture's voxel, known before the sculpture is made), the span, the still's camera and the rule."""
+    files = {"body": [sc.wd.body.stat().st_size, sc.wd.body.stat().st_mtime_ns]}
+    return {"files": files, "resolution": sc.own_resolution(), "span": list(sc.frames_span), "size": [sc.W, sc.H],
             "K": np.round(sc.K, 6).tolist(), "side": SCORE_SIDE, "most": MAX_SCORED, "rule": "other moments"}
 
 

@@ -13,8 +13,9 @@ returns its figures for ``render.json``.
 """
 from __future__ import annotations
 
+import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -36,15 +37,10 @@ REPLAY_SHARE = 0.54       # a frame replayed (drawn, not composited) against one
 def still(sc: Scene, times: dict, progress=None) -> dict:
     """The still: plate + keyframe people + the whole sculpture. A keyframe person is shown over
     sculpture of their own moment (the nearest sample's time within their span for its part,
-    :func:`keyframe_spans`); elsewhere depth decides (the MRF)."""
+    :func:`keyframe_spans`); elsewhere depth decides (the MRF). What does not depend on the
+    sculpture (:class:`StillInputs`) is read back when a run made it beside the sculpt stage."""
     st = sc.style
-    t0 = time.perf_counter()
-    K_ts = sc.keyframe_times(st.keyframes)
-    plate, imgs, masks = plate_and_keyframes(sc, K_ts)
-    times["plate_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    person_d, person_rgb, person_k = _keyframe_people(sc, K_ts, imgs, masks)
-    times["keyframes_s"] = time.perf_counter() - t0
+    ins = ready_still_inputs(sc, times)
     t0 = time.perf_counter()
     mesh = sc.sculpture_mesh()
     times["original_texture_s"] = time.perf_counter() - t0
@@ -52,14 +48,12 @@ def still(sc: Scene, times: dict, progress=None) -> dict:
     buf = sc.sculpture_buffers([mesh])
     times["sculpture_render_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    tags = sample_tags(sc, times) if len(K_ts) else np.full((sc.H, sc.W, 2), np.nan, np.float32)
-    own = own_moment(person_k, tags, keyframe_spans(sc, K_ts))
-    times["time_tags_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    person_d, person_k, tags, own = ins.person_depth, ins.person_keyframe, ins.tags, ins.own
     s_depth, shadow = sc.split(buf)
     front = time_aware_front(s_depth, person_d, own, beta=sc.cfg.mrf_beta)
-    img = plate.astype(np.float32) / 255
+    img = ins.plate.astype(np.float32) / 255
     person = np.isfinite(person_d)
+    person_rgb = ins.person_rgb.astype(np.float32) / 255
     img = np.where(shadow[..., None] > 0, img * (1 - shadow[..., None]), img)
     img[person] = person_rgb[person]
     out = over(img, buf.rgb, front * buf.alpha * (1 - st.transparency))
@@ -67,19 +61,114 @@ def still(sc: Scene, times: dict, progress=None) -> dict:
     write_png(sc.wd.output("still"), out)
     np.savez_compressed(sc.wd.still_layers, sculpture_depth=s_depth.astype(np.float16),
                         person_depth=person_d.astype(np.float16), sculpture_front=front,
-                        sculpture_rgb=(buf.rgb * 255).astype(np.uint8), person_rgb=(person_rgb * 255).astype(np.uint8),
+                        sculpture_rgb=(buf.rgb * 255).astype(np.uint8), person_rgb=ins.person_rgb,
                         K=sc.K, person_front=person & ~front, person_keyframe=person_k.astype(np.int16),
                         sample_time=tags[..., 0], own_moment=own)
-    return {"keyframes": [int(t) for t in K_ts], "sculpture_pixels": int(np.isfinite(s_depth).sum()),
+    return {"keyframes": [int(t) for t in ins.keyframes], "sculpture_pixels": int(np.isfinite(s_depth).sum()),
             "sculpture_front_pixels": int(front.sum()), "own_moment_pixels": int(own.sum()),
             "person_shown_share": float((person & ~front).sum() / max(person.sum(), 1))}
 
 
+@dataclass(frozen=True)
+class StillInputs:
+    """What the still needs that the sculpture does not change, seen by the still's camera (W, H):
+    ``keyframes`` (K,) int fit frames of the keyframe people; ``plate`` (H, W, 3) uint8 the clean
+    background; ``person_depth`` (H, W) float32 m, the nearest keyframe person's depth refined to
+    the mask (inf: none); ``person_rgb`` (H, W, 3) uint8 that person's video colour;
+    ``person_keyframe`` (H, W) int16 their index in ``keyframes`` (-1); ``tags`` (H, W, 2)
+    float32 the nearest swept sample's time (fit frames) and part slot (nan: none); ``own`` (H, W)
+    bool where the person is before sculpture of their own moment; ``key``: what they were made
+    from (:func:`still_key`); ``seconds``: what making them took ({step: s}, as ``times``).
+    ``render/still_inputs.npz`` holds them (:meth:`save`)."""
+    keyframes: np.ndarray
+    plate: np.ndarray
+    person_depth: np.ndarray
+    person_rgb: np.ndarray
+    person_keyframe: np.ndarray
+    tags: np.ndarray
+    own: np.ndarray
+    key: str
+    seconds: dict = field(default_factory=dict)
+
+    def save(self, path) -> None:
+        """Write them (uncompressed npz: read back in a fraction of a second), atomically."""
+        from pathlib import Path
+        path = Path(path)
+        part = path.with_name(path.stem + ".part.npz")
+        np.savez(part, keyframes=self.keyframes, plate=self.plate, person_depth=self.person_depth,
+                 person_rgb=self.person_rgb, person_keyframe=self.person_keyframe, tags=self.tags, own=self.own,
+                 key=np.array(self.key), seconds=np.array(json.dumps(self.seconds)))
+        part.replace(path)
+
+    @classmethod
+    def load(cls, path, key: str) -> "StillInputs | None":
+        """Those at ``path`` when they were made from ``key``, else None (missing, other, unreadable)."""
+        try:
+            with np.load(path) as z:
+                if str(z["key"]) != key:
+                    return None
+                return cls(*(z[k] for k in ("keyframes", "plate", "person_depth", "person_rgb", "person_keyframe",
+                                            "tags", "own")), key, json.loads(str(z["seconds"])))
+        except (OSError, KeyError, ValueError):
+            return None
+
+
+def still_key(sc: Scene) -> str:
+    """What Scene ``sc``'s :class:`StillInputs` are made from: the fit, the detections and the
+    track record (size and time of their files), the sculpture's parts, span and voxel, the
+    still's camera, and the render settings they use (not the style's materials and lights)."""
+    files = {name: [p.stat().st_size, p.stat().st_mtime_ns] for name, p in
+             (("body", sc.wd.body), ("detections", sc.wd.detections), ("track", sc.wd.track_json)) if p.exists()}
+    cfg = {k: getattr(sc.cfg, k) for k in ("keyframes", "keyframe_place", "size", "video_tol", "fill_fraction",
+                                            "device")}
+    return json.dumps({"files": files, "parts": list(sc.atomic), "span": list(sc.frames_span),
+                       "resolution": sc.own_resolution(), "size": [sc.W, sc.H], "K": np.round(sc.K, 6).tolist(),
+                       "wfc": np.round(sc.wfc, 6).tolist(), "config": cfg}, sort_keys=True, default=float)
+
+
+def still_inputs(sc: Scene, times: dict | None = None) -> StillInputs:
+    """The still's :class:`StillInputs` for Scene ``sc`` (which needs no display mesh): the keyframe
+    times, the plate and the keyframe people (``times["plate_s"]``, ``["keyframes_s"]``), the
+    swept samples' time tags and the people's own moments (``["time_tags_s"]``)."""
+    times = {} if times is None else times
+    mine: dict = {}
+    t0 = time.perf_counter()
+    K_ts = sc.keyframe_times(sc.style.keyframes)
+    plate, imgs, masks = plate_and_keyframes(sc, K_ts)
+    mine["plate_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    person_d, person_rgb, person_k = _keyframe_people(sc, K_ts, imgs, masks)
+    mine["keyframes_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    tags = sample_tags(sc, mine) if len(K_ts) else np.full((sc.H, sc.W, 2), np.nan, np.float32)
+    own = own_moment(person_k, tags, keyframe_spans(sc, K_ts))
+    mine["time_tags_s"] = time.perf_counter() - t0
+    times.update(mine)
+    return StillInputs(np.asarray(K_ts, np.int64), plate, person_d, person_rgb, person_k.astype(np.int16),
+                       tags.astype(np.float32), own, still_key(sc), mine)
+
+
+def ready_still_inputs(sc: Scene, times: dict) -> StillInputs:
+    """:class:`StillInputs` read from ``render/still_inputs.npz`` when made from what ``sc`` holds now
+    (:func:`still_key`; ``times["still_inputs_read_s"]``, and what making them took as
+    ``times["ahead_<step>"]``), else made (:func:`still_inputs`) and saved."""
+    t0 = time.perf_counter()
+    ins = StillInputs.load(sc.wd.still_inputs, still_key(sc))
+    if ins is not None:
+        times["still_inputs_read_s"] = time.perf_counter() - t0
+        times.update({f"ahead_{k}": v for k, v in ins.seconds.items()})
+        return ins
+    ins = still_inputs(sc, times)
+    sc.wd.render_dir.mkdir(exist_ok=True)
+    ins.save(sc.wd.still_inputs)
+    return ins
+
+
 def _keyframe_people(sc: Scene, ts, imgs: dict, masks: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The keyframe people at fit frames ``ts``: (depth refined to the mask (H, W) m, inf where
-    none; rgb (H, W, 3) 0-1 of the nearest one; (H, W) int index into ``ts`` of the nearest, -1)."""
+    none; rgb (H, W, 3) uint8 of the nearest one; (H, W) int index into ``ts`` of the nearest, -1)."""
     person_d = np.full((sc.H, sc.W), np.inf, np.float32)
-    person_rgb = np.zeros((sc.H, sc.W, 3), np.float32)
+    person_rgb = np.zeros((sc.H, sc.W, 3), np.uint8)
     person_k = np.full((sc.H, sc.W), -1, np.int64)
     if len(ts):
         Vk = sc.body_vertices(ts)
@@ -87,7 +176,7 @@ def _keyframe_people(sc: Scene, ts, imgs: dict, masks: dict) -> tuple[np.ndarray
             _, d = sc.person_depth(Vk[k], masks[t])
             near = d < person_d
             person_d[near] = d[near]
-            person_rgb[near] = imgs[t][near].astype(np.float32) / 255
+            person_rgb[near] = imgs[t][near]
             person_k[near] = k
     return person_d, person_rgb, person_k
 

@@ -69,6 +69,17 @@ def simplify(v: np.ndarray, f: np.ndarray, tol: float, for_files: bool = True,
     return from_manifold(m.simplify(tol)) if m.status() == m3d.Error.NoError else (v, f)
 
 
+def simplify_process() -> None:
+    """:func:`simplify` in a second process (``python -c``, :class:`~mosculp.child.Child`):
+    ((n, 3) vertices, (m, 3) faces, tolerance) pickled on stdin -> the mesh simplified with
+    ``for_files=False``, written to ``argv[1]`` (npz: vertices, faces)."""
+    import pickle
+    import sys
+    v, f, tol = pickle.load(sys.stdin.buffer)
+    sv, sf = simplify(v, f, tol, for_files=False)
+    np.savez(sys.argv[1], vertices=sv, faces=sf)
+
+
 SIMPLIFY_STEPS = 7      # tolerances tried: tol, tol / sqrt(2), ..., tol / 8
 MAX_FILLED = 1e-3       # the sealed voids filled may add at most this share of the volume
 
@@ -188,6 +199,18 @@ def union_manifold(meshes: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndar
     -> ((N, 3) float64 vertices, (M, 3) int64 faces)."""
     import manifold3d as m3d
     return from_manifold(m3d.Manifold.batch_boolean([to_manifold(v, f) for v, f in meshes], m3d.OpType.Add))
+
+
+def enclosed_volume(v: np.ndarray, f: np.ndarray, chunk: int = 1 << 20) -> float:
+    """m^3 enclosed by the closed surface (n, 3) m, (m, 3) faces: the sum of signed tetrahedra
+    (origin, a, b, c) / 6 in float64, ``chunk`` faces at a time (trimesh's figure, 11x sooner on
+    a cartwheel's 6.2 M triangles: it builds its mesh caches first)."""
+    v = np.asarray(v, np.float64)
+    total = 0.0
+    for i in range(0, len(f), chunk):
+        g = f[i:i + chunk]
+        total += float(np.einsum("ij,ij->", v[g[:, 0]], np.cross(v[g[:, 1]], v[g[:, 2]])))
+    return total / 6.0
 
 
 def closed_volumes(P: np.ndarray, F: np.ndarray) -> np.ndarray:

@@ -25,6 +25,7 @@ import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -33,7 +34,8 @@ from ..errors import MosculpError
 from ..progress import Progress, as_progress
 from ..sculpture.display import label_grid, labelled_display
 from ..sculpture.export import write_collection, write_display, write_print_files, write_view_file
-from ..sculpture.mesh import as_file_of, closed_by_position, separate_pinches, shells, simplify, simplify_closed
+from ..sculpture.mesh import as_file_of, closed_by_position, enclosed_volume, separate_pinches, shells, simplify, \
+    simplify_closed
 from ..sculpture.parts import ATOMIC_NAMES, PartSet, resolve
 from ..sculpture.printable import PART_MM, add_base, base_thickness, print_summary, print_warnings
 from ..sculpture.printer import MARGIN_MM, Bed, Placement, bed_of, fit_on_bed, place_on_bed, plan_print, \
@@ -117,13 +119,17 @@ def run(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Progr
 
 
 def solid(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Progress | None = None,
-          body=None, cluster=None) -> SculptResult:
+          body=None, cluster=None, beside: Callable[[], None] | None = None) -> SculptResult:
     """The sculpt stage: the sweep, its union and surface, and the renderer's display meshes
     (``display.npz``, the union's surface labelled by part) -> ``sculpture.json`` and
     ``solid.npz`` (:class:`Solid`, what :func:`printed` reads). No print file: a run draws the
     still from this before the print files are made. ``cluster``: a
     :class:`~mosculp.config.ClusterConfig`; when it asks for Ray, a span of more than one
-    ``config.chunk_frames`` chunk is swept as Ray tasks, one per chunk (the same solid)."""
+    ``config.chunk_frames`` chunk is swept as Ray tasks, one per chunk (the same solid).
+    ``beside``: other work of the run that does not need the sculpture (a run's still inputs,
+    :func:`~mosculp.stages.render.still_inputs_ahead`), done in this process while the display's
+    simplification, which holds a core and Python's lock, runs in a second one
+    (:func:`simplify_beside`); its errors are left to the stage that needs its results."""
     wd, prog = as_workdir(workdir), as_progress(progress)
     fit = wd.load_body()
     names = part_names(config.parts)
@@ -148,13 +154,13 @@ def solid(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Pro
     stats.update(samples=swept.samples, max_step_m=swept.max_step, chunks=swept.chunks)
     grid, placed, occ, v, f, solid_stats, seconds, pieces = _solid(swept, config)
     stats.update(solid_stats, triangles_marching_cubes=int(len(f)),
-                 volume_m3=float(trimesh_volume(v, f)))
+                 volume_m3=enclosed_volume(v, f))
     vols = swept.sample_volumes
     stats["sample_volume_max_m3"], stats["sample_volume_sum_m3"] = float(vols.max()), float(vols.sum())
     t0 = time.perf_counter()
     lab = label_grid(placed, grid)
     (dv, df, dpid, dn), simplified = _display((v, f), lab, placed, grid, config, prog,
-                                              display_tolerance(v, f, config))
+                                              display_tolerance(v, f, config), beside, seconds)
     write_display(wd.display, dv, df, dpid, dn)
     seconds["display_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -209,12 +215,6 @@ def printed(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: P
             wd.mark_ready(name, files[fmt])
             prog.ready(name, files[fmt])
     return SculptResult.load(wd.sculpture_json)
-
-
-def trimesh_volume(v: np.ndarray, f: np.ndarray) -> float:
-    """m^3 enclosed by the closed surface (n, 3) m, (m, 3) faces."""
-    import trimesh
-    return float(trimesh.Trimesh(v, f, process=False).volume)
 
 
 @dataclass(frozen=True)
@@ -428,7 +428,8 @@ def display_tolerance(v: np.ndarray, f: np.ndarray, config: SculptConfig) -> flo
 
 
 def _display(world_mesh: tuple[np.ndarray, np.ndarray], lab: np.ndarray, placed: dict, grid: VoxelGrid,
-             config: SculptConfig, prog: Progress, tol: float):
+             config: SculptConfig, prog: Progress, tol: float, beside: Callable[[], None] | None = None,
+             seconds: dict | None = None):
     """The renderer's meshes -> ((n, 3) m vertices, (m, 3) faces, (m,) part index, (n, 3) normals or
     None), and the simplified whole surface ((k, 3) m, (l, 3) faces, tolerance m) or None.
     ``config.display`` "labelled": the union's surface ``world_mesh``, simplified once by
@@ -437,21 +438,71 @@ def _display(world_mesh: tuple[np.ndarray, np.ndarray], lab: np.ndarray, placed:
     the render), each triangle labelled by part from ``lab``
     (:mod:`~mosculp.sculpture.display`); "parts" (and with a base plate, which belongs to no part):
     each part's own surface, blurred, marching cubes and simplified within half a voxel (2.5 mm),
-    part by part."""
+    part by part. ``beside`` (:func:`solid`) runs while the display is made (its seconds in
+    ``seconds["beside_s"]``)."""
+    seconds = {} if seconds is None else seconds
     if config.display == "labelled" and not config.base:
         prog.phase("sculpt: display", 1)
         v, f = world_mesh
         simplified = None
         if config.simplify_mm > 0 and len(f):
-            v, f = simplify(v, f, tol, for_files=False)
+            if beside is not None:
+                v, f = simplify_beside(v, f, tol, beside, seconds)
+            else:
+                v, f = simplify(v, f, tol, for_files=False)
             simplified = (v, f, tol)
+        elif beside is not None:
+            seconds["beside_s"] = _run_beside(beside)
         out = labelled_display(v, f, lab, grid)
         prog(1)
         prog.close()
         return out, simplified
     dv, df, dpid = part_surfaces(placed, grid, max(config.smooth, 0.6),
                                  config.detail / 2 if config.simplify_mm > 0 else 0.0, prog)
+    if beside is not None:
+        seconds["beside_s"] = _run_beside(beside)
     return (dv, df, dpid, None), None
+
+
+def simplify_beside(v: np.ndarray, f: np.ndarray, tol: float, beside: Callable[[], None],
+                    seconds: dict | None = None):
+    """:func:`~mosculp.sculpture.mesh.simplify` of the closed mesh ((n, 3), (m, 3); ``tol`` in its
+    units, ``for_files=False``) in a second process
+    (:func:`~mosculp.sculpture.mesh.simplify_process`) while ``beside()``
+    runs in this one -> the same mesh as in this process (manifold3d is deterministic); made here
+    when that process fails. ``seconds``: gets ``beside_s`` and ``simplify_wait_s`` (the wait
+    for the second process after ``beside``)."""
+    seconds = {} if seconds is None else seconds
+    import tempfile
+
+    from ..child import Child
+    with tempfile.TemporaryDirectory(prefix="mosculp-simplify-") as tmp:
+        out = Path(tmp) / "simplified.npz"
+        child = Child("mosculp.sculpture.mesh", "simplify_process", [str(out)], (v, f, tol))
+        try:
+            seconds["beside_s"] = _run_beside(beside)
+        finally:
+            t0 = time.perf_counter()
+            rc, _ = child.wait()
+            seconds["simplify_wait_s"] = time.perf_counter() - t0
+        if rc == 0:
+            try:
+                with np.load(out) as z:
+                    return z["vertices"], z["faces"]
+            except (OSError, KeyError, ValueError):
+                pass
+    return simplify(v, f, tol, for_files=False)
+
+
+def _run_beside(beside: Callable[[], None]) -> float:
+    """``beside()`` -> its seconds; its failure costs this stage nothing: the stage that needs its
+    results makes them again and reports its own error."""
+    t0 = time.perf_counter()
+    try:
+        beside()
+    except Exception:                                       # noqa: BLE001 (a head start only)
+        pass
+    return time.perf_counter() - t0
 
 
 def _view_files(wd: WorkDir, config: SculptConfig, v: np.ndarray, f: np.ndarray, part_id: np.ndarray,
