@@ -10,8 +10,9 @@ folder, then `mosculp run` goes from its pixels to the still.
 
 The time-aware truth (issue 21) is the same rule the still follows, on the known body: a keyframe
 person is in front of sculpture of their own moment (the nearest true sample's time within the
-person's span for that part, from the true motion), elsewhere the true depth order decides
-(ties within 3 cm left out there). "time-aware" is the share of the still's overlap pixels
+person's span for that part, from the true motion) and of sculpture no further in front of them
+than its part's tolerance (`composite.tied`), elsewhere the true depth order decides (ties within
+3 cm left out there). "time-aware" is the share of the still's overlap pixels
 whose decision matches it; "shown" the share of the keyframe people's pixels the still shows.
 
 The "truth as fit" column is the compositing's own ceiling: the same clip's tracks, masks and
@@ -70,7 +71,7 @@ def time_aware_truth(wd, truth, body, margin: float = 0.03) -> dict:
     the known motion ``truth``: agreement over the pixels where both true layers are (apart from
     depth ties away from the person's own moment), the share of those that are own-moment
     pixels, and the share of our keyframe people's pixels that the still shows."""
-    from mosculp.render.composite import own_moment, own_spans, own_tolerance, part_motion
+    from mosculp.render.composite import own_moment, own_spans, own_tolerance, part_motion, tied
     from mosculp.render.gl import MAX_PARTS, NearestTags, Renderer
     from mosculp.render.scene import part_of_vertex
     from mosculp.sculpture.parts import PartSet
@@ -107,7 +108,7 @@ def time_aware_truth(wd, truth, body, margin: float = 0.03) -> dict:
     r.release()
     tol = own_tolerance(V[ts[0] - a], part_v, MAX_PARTS, max(float(sj.get("detail_m", 0.005)), 0.02))
     spans = np.stack([own_spans(part_motion(V, V[t - a], part_v, MAX_PARTS), t - a, tol) + a for t in ts])
-    own = own_moment(person_k, tags, spans)
+    own = own_moment(person_k, tags, spans) | tied(person_d, s_d, tags, tol)
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(s_d) & np.isfinite(person_d) & (own | (np.abs(s_d - person_d) > margin))
         true_front = ~own & (s_d < person_d)

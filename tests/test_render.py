@@ -414,10 +414,11 @@ def test_the_still_before_the_print_matches_the_print_surfaces(demo, tmp_path):
 
 
 def test_the_still_from_inputs_made_beside_the_sculpt_stage_equals_one_made_in_the_render(demo, tmp_path):
-    """A run makes what the still needs besides the sculpture (plate, keyframe people, time tags) in a
-    second process while the sculpt stage runs (issue 23); the render read them back (render.json
-    says how long making them took), and its still equals, pixel for pixel, the still of a render
-    that made them itself. A newer fit makes them stale."""
+    """A run makes what the still needs besides the sculpture (plate, keyframe people, time tags)
+    during the sculpt stage (issue 23); the render read them back (render.json says how long making
+    them took), and its still equals, pixel for pixel, the still of a render that made them itself.
+    The still shows the people over sculpture of their own moment and over ties (issue 21). A
+    newer fit makes the inputs stale."""
     import dataclasses
     import os
     import shutil
@@ -443,7 +444,13 @@ def test_the_still_from_inputs_made_beside_the_sculpt_stage_equals_one_made_in_t
     sc = Scene(wd, cfg)
     key = still_key(sc)
     sc.renderer.release()
-    assert StillInputs.load(wd.still_inputs, key) is not None
+    ins = StillInputs.load(wd.still_inputs, key)
+    assert ins is not None
+    with np.load(wd.still_layers) as L:               # the still shows the people over ties too
+        own, s_depth = L["own_moment"], L["sculpture_depth"].astype(np.float32)
+    assert (own >= ins.own).all() and (own & ~ins.own).sum() > 1000
+    ties = own & ~ins.own
+    assert (ties & (s_depth < ins.person_depth)).sum() > 100       # where the sculpture is a little in front
     st = wd.body.stat()
     os.utime(wd.body, ns=(st.st_atime_ns, st.st_mtime_ns + 10 ** 9))    # a new fit
     sc = Scene(wd, cfg)

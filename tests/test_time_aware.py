@@ -89,7 +89,7 @@ def test_a_whole_body_sculpture_shows_its_keyframe_people(carried):
 
 
 def test_tied_is_sculpture_within_its_parts_tolerance_in_front():
-    """The growing video's tie: the sculpture no more than its sample's part tolerance nearer."""
+    """The still's and the growing video's tie: the sculpture no more than its sample's part tolerance nearer."""
     person = np.array([[4.0, 4.0, 4.0, 4.0, np.inf, 4.0]], np.float32)
     sculpture = np.array([[3.95, 3.85, 4.2, 3.95, 3.0, np.inf]], np.float32)
     tags = np.array([[[1, 0], [1, 0], [1, 1], [1, 1], [1, 0], [1, 0]]], np.float32)

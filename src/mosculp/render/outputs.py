@@ -37,8 +37,10 @@ REPLAY_SHARE = 0.54       # a frame replayed (drawn, not composited) against one
 def still(sc: Scene, times: dict, progress=None) -> dict:
     """The still: plate + keyframe people + the whole sculpture. A keyframe person is shown over
     sculpture of their own moment (the nearest sample's time within their span for its part,
-    :func:`keyframe_spans`); elsewhere depth decides (the MRF). What does not depend on the
-    sculpture (:class:`StillInputs`) is read back when a run made it beside the sculpt stage."""
+    :func:`keyframe_spans`), and where the sculpture is no further in front of them than its
+    part's tolerance (:func:`~mosculp.render.composite.tied`: within what a monocular fit can
+    place, as in the growing video); elsewhere depth decides (the MRF). What does not depend on
+    the sculpture (:class:`StillInputs`) is read back when a run made it beside the sculpt stage."""
     st = sc.style
     ins = ready_still_inputs(sc, times)
     t0 = time.perf_counter()
@@ -48,8 +50,9 @@ def still(sc: Scene, times: dict, progress=None) -> dict:
     buf = sc.sculpture_buffers([mesh])
     times["sculpture_render_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    person_d, person_k, tags, own = ins.person_depth, ins.person_keyframe, ins.tags, ins.own
+    person_d, person_k, tags = ins.person_depth, ins.person_keyframe, ins.tags
     s_depth, shadow = sc.split(buf)
+    own = ins.own | tied(person_d, s_depth, tags, ins.tolerance)
     front = time_aware_front(s_depth, person_d, own, beta=sc.cfg.mrf_beta)
     img = ins.plate.astype(np.float32) / 255
     person = np.isfinite(person_d)
@@ -77,8 +80,9 @@ class StillInputs:
     the mask (inf: none); ``person_rgb`` (H, W, 3) uint8 that person's video colour;
     ``person_keyframe`` (H, W) int16 their index in ``keyframes`` (-1); ``tags`` (H, W, 2)
     float32 the nearest swept sample's time (fit frames) and part slot (nan: none); ``own`` (H, W)
-    bool where the person is before sculpture of their own moment; ``key``: what they were made
-    from (:func:`still_key`); ``seconds``: what making them took ({step: s}, as ``times``).
+    bool where the person is before sculpture of their own moment; ``tolerance`` (MAX_PARTS,) m
+    each part's tolerance (:func:`part_tolerances`); ``key``: what they were made from
+    (:func:`still_key`); ``seconds``: what making them took ({step: s}, as ``times``).
     ``render/still_inputs.npz`` holds them (:meth:`save`)."""
     keyframes: np.ndarray
     plate: np.ndarray
@@ -87,6 +91,7 @@ class StillInputs:
     person_keyframe: np.ndarray
     tags: np.ndarray
     own: np.ndarray
+    tolerance: np.ndarray
     key: str
     seconds: dict = field(default_factory=dict)
 
@@ -97,6 +102,7 @@ class StillInputs:
         part = path.with_name(path.stem + ".part.npz")
         np.savez(part, keyframes=self.keyframes, plate=self.plate, person_depth=self.person_depth,
                  person_rgb=self.person_rgb, person_keyframe=self.person_keyframe, tags=self.tags, own=self.own,
+                 tolerance=self.tolerance,
                  key=np.array(self.key), seconds=np.array(json.dumps(self.seconds)))
         part.replace(path)
 
@@ -108,7 +114,7 @@ class StillInputs:
                 if str(z["key"]) != key:
                     return None
                 return cls(*(z[k] for k in ("keyframes", "plate", "person_depth", "person_rgb", "person_keyframe",
-                                            "tags", "own")), key, json.loads(str(z["seconds"])))
+                                            "tags", "own", "tolerance")), key, json.loads(str(z["seconds"])))
         except (OSError, KeyError, ValueError):
             return None
 
@@ -141,11 +147,12 @@ def still_inputs(sc: Scene, times: dict | None = None) -> StillInputs:
     mine["keyframes_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     tags = sample_tags(sc, mine) if len(K_ts) else np.full((sc.H, sc.W, 2), np.nan, np.float32)
-    own = own_moment(person_k, tags, keyframe_spans(sc, K_ts))
+    tol = part_tolerances(sc, K_ts)
+    own = own_moment(person_k, tags, keyframe_spans(sc, K_ts, tol))
     mine["time_tags_s"] = time.perf_counter() - t0
     times.update(mine)
     return StillInputs(np.asarray(K_ts, np.int64), plate, person_d, person_rgb, person_k.astype(np.int16),
-                       tags.astype(np.float32), own, still_key(sc), mine)
+                       tags.astype(np.float32), own, tol, still_key(sc), mine)
 
 
 def ready_still_inputs(sc: Scene, times: dict) -> StillInputs:
@@ -181,18 +188,27 @@ def _keyframe_people(sc: Scene, ts, imgs: dict, masks: dict) -> tuple[np.ndarray
     return person_d, person_rgb, person_k
 
 
-def keyframe_spans(sc: Scene, ts) -> np.ndarray:
+def part_tolerances(sc: Scene, ts) -> np.ndarray:
+    """(MAX_PARTS,) m: each part's :func:`~mosculp.render.composite.own_tolerance`, from the body
+    at the first of fit frames ``ts`` (zeros without keyframes)."""
+    if len(ts) == 0:
+        return np.zeros(MAX_PARTS)
+    ref = sc.body_vertices(np.asarray(ts, int)[:1])[0]
+    return own_tolerance(ref, sc.whole_part_slots(), MAX_PARTS, sc.own_resolution())
+
+
+def keyframe_spans(sc: Scene, ts, tol: np.ndarray | None = None) -> np.ndarray:
     """(K, MAX_PARTS, 2) fit frames, first and last (inclusive), of each keyframe person's own
     moment per part (:func:`~mosculp.render.composite.own_spans`): the frames around ``ts[k]``
     in which that part stays within its :func:`~mosculp.render.composite.own_tolerance` of its
-    pose at ``ts[k]`` (from the first keyframe's body)."""
+    pose at ``ts[k]`` (``tol``: :func:`part_tolerances`, computed when not given)."""
     a, b = sc.frames_span
     ts = np.asarray(ts, int)
     if len(ts) == 0:
         return np.zeros((0, MAX_PARTS, 2), np.float32)
     part_v = sc.whole_part_slots()
     ref = sc.body_vertices(ts)
-    tol = own_tolerance(ref[0], part_v, MAX_PARTS, sc.own_resolution())
+    tol = part_tolerances(sc, ts) if tol is None else tol
     motion = [[] for _ in ts]
     for c0 in range(a, b + 1, GROW_CHUNK):
         V = sc.body_vertices(np.arange(c0, min(c0 + GROW_CHUNK, b + 1)))
