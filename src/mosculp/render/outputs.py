@@ -608,8 +608,9 @@ def grow_range(sc: Scene, times: dict, first: int, last: int, write, ious_raw: l
         grow.add(t, img, Vb, raw, m)
         buf, tags = _grown_view(sc, grow, t)
         own = own_moment(np.where(np.isfinite(pd), 0, -1), tags, moment.spans(t, Vb))
-        own |= tied(pd, sc.split(buf)[0], tags, moment.tol)
-        write(_growing_frame(sc, img, buf, pd, own))
+        split = sc.split(buf)
+        own |= tied(pd, split[0], tags, moment.tol)
+        write(_growing_frame(sc, img, buf, pd, own, split))
         if progress:
             progress(t - first + 1)
     n_samples = grow.total_samples() if last == sc.frames_span[1] else None
@@ -689,12 +690,14 @@ def _grown_view(sc: Scene, grow: _Growth, t: int):
     return warp_buffers(grow.frame.read(box), grow.tag_frame.read(box), box, H, sc.video_size, factor)
 
 
-def _growing_frame(sc: Scene, img: np.ndarray, buf, person_d: np.ndarray, own: np.ndarray) -> np.ndarray:
+def _growing_frame(sc: Scene, img: np.ndarray, buf, person_d: np.ndarray, own: np.ndarray,
+                   split: tuple | None = None) -> np.ndarray:
     """One frame of the growing video: video frame ``img`` (H, W, 3) uint8, the accumulated
-    sculpture's buffers, the person's depth (H, W) m and where the sculpture is of their own
+    sculpture's buffers (and ``split``: their :meth:`~mosculp.render.scene.Scene.split`, when
+    already made), the person's depth (H, W) m and where the sculpture is of their own
     moment (H, W) bool -> (H, W, 3) uint8. Composited only inside the box of the sculpture and
     its shadow grown by a pixel (the MRF's fixed rim); elsewhere the frame is the video's."""
-    s_depth, shadow = sc.split(buf)
+    s_depth, shadow = sc.split(buf) if split is None else split
     drawn = np.isfinite(s_depth) | (shadow > 0)
     if not drawn.any():
         return img
