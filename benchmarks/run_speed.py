@@ -51,10 +51,31 @@ def env_for(src: Path | None) -> dict:
     return env
 
 
+#: what :func:`warm` runs: the body model, a small sculpture of a 5-frame body and a plate median,
+#: so numba's kernels (skinning, sweep steps, union, volume, the plate's median) are compiled and
+#: cached next to the code at ``src`` before the timing (a fresh worktree otherwise compiles them
+#: inside its timed run: about 10 s before the still in runs 11-13 of docs/experiments.md)
+WARM = """
+import tempfile
+import numpy as np
+from mosculp.render.composite import masked_median
+masked_median(np.zeros((3, 4, 4, 3), np.uint8), np.ones((3, 4, 4), bool))
+from mosculp.body.model import Body
+from mosculp.config import SculptConfig
+from mosculp.stages import sculpt
+from mosculp.testing.bodies import carried_fit
+from mosculp.workdir import WorkDir
+body = Body('cpu')
+with tempfile.TemporaryDirectory() as d:
+    wd = WorkDir(d).make()
+    carried_fit(T=5, metres=0.3).save(wd.body)
+    sculpt.run(wd, SculptConfig(parts='hand.R', formats=('stl',), collection=0), None, body)
+"""
+
+
 def warm(src: Path | None) -> None:
-    """Build the Anny cache the code at ``src`` reads (and numba's caches), outside the timing."""
-    subprocess.run([sys.executable, "-c", "from mosculp.body.model import Body; Body('cpu')"],
-                   env=env_for(src), check=True, capture_output=True)
+    """Build the Anny cache the code at ``src`` reads and numba's caches (:data:`WARM`), outside the timing."""
+    subprocess.run([sys.executable, "-c", WARM], env=env_for(src), check=True, capture_output=True)
 
 
 def timed(cmd: list[str], src: Path | None, timeout: float) -> dict:
