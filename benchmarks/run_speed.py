@@ -58,18 +58,21 @@ def env_for(src: Path | None) -> dict:
 WARM = """
 import tempfile
 import numpy as np
-from mosculp.render.composite import masked_median
-masked_median(np.zeros((3, 4, 4, 3), np.uint8), np.ones((3, 4, 4), bool))
 from mosculp.body.model import Body
-from mosculp.config import SculptConfig
-from mosculp.stages import sculpt
-from mosculp.testing.bodies import carried_fit
-from mosculp.workdir import WorkDir
 body = Body('cpu')
-with tempfile.TemporaryDirectory() as d:
-    wd = WorkDir(d).make()
-    carried_fit(T=5, metres=0.3).save(wd.body)
-    sculpt.run(wd, SculptConfig(parts='hand.R', formats=('stl',), collection=0), None, body)
+try:                                    # (an older tree may lack a name here: it warms what it has)
+    from mosculp.render.composite import masked_median
+    masked_median(np.zeros((3, 4, 4, 3), np.uint8), np.ones((3, 4, 4), bool))
+    from mosculp.config import SculptConfig
+    from mosculp.stages import sculpt
+    from mosculp.testing.bodies import carried_fit
+    from mosculp.workdir import WorkDir
+    with tempfile.TemporaryDirectory() as d:
+        wd = WorkDir(d).make()
+        carried_fit(T=5, metres=0.3).save(wd.body)
+        sculpt.run(wd, SculptConfig(parts='hand.R', formats=('stl',), collection=0), None, body)
+except Exception as e:
+    print('warm: ' + type(e).__name__ + ': ' + str(e))
 """
 
 
