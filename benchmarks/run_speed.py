@@ -63,6 +63,9 @@ body = Body('cpu')
 try:                                    # (an older tree may lack a name here: it warms what it has)
     from mosculp.render.composite import masked_median
     masked_median(np.zeros((3, 4, 4, 3), np.uint8), np.ones((3, 4, 4), bool))
+except Exception as e:
+    print('warm: ' + type(e).__name__ + ': ' + str(e))
+try:
     from mosculp.config import SculptConfig
     from mosculp.stages import sculpt
     from mosculp.testing.bodies import carried_fit
