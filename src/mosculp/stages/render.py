@@ -145,7 +145,6 @@ def still_inputs_ahead(workdir: WorkDir, config: RenderConfig, sculpt: SculptCon
     start, end = span(sculpt, fit.fps, fit.num_frames)
     sc = Scene(wd, config, body, sculpt={"parts": list(part_names(sculpt.parts)), "frames": [float(start), float(end)],
                                          "detail_m": sculpt.detail})
-    wd.render_dir.mkdir(exist_ok=True)
     try:
         ready_still_inputs(sc, {})
     finally:
