@@ -435,6 +435,7 @@ def test_the_still_from_inputs_made_beside_the_sculpt_stage_equals_one_made_in_t
     assert "time_tags_s" not in before["seconds"]                  # (the render did not make them)
     ahead = cv2.imread(str(wd.output("still")))
     wd.still_inputs.unlink()
+    wd.output("scene").unlink(missing_ok=True)        # (no earlier record kept: render.json's seconds are this render's)
     cfg = RenderConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in before["config"].items()})
     render.run(wd, dataclasses.replace(cfg, outputs=("still",)))
     after = json.loads(wd.render_json.read_text())
