@@ -129,6 +129,9 @@ DEPTH_CORRECTIONS = Option("--depth-corrections", "depth_corrections", type=_dep
                                 "nearer)")
 FIT = (Option("--device", "device", help="fit device: cpu, cuda or auto (cuda when available)"),
        Option("--focal", "focal_px", type=float, unit="px"),
+       Option("--height", "height_m", 0.01, "cm", float,
+              help="the person's standing height, cm, when known: the sculpture and print take their true "
+                   "size (default: an adult's, 165 cm, held loosely)"),
        Option("--iters1", "stage1_iters", type=int),
        Option("--iters2", "stage2_iters", type=int, help="stage 2 iterations (0: skip stage 2)"),
        Option("--limb-depth", "limb_depth"), DEPTH_CORRECTIONS)
@@ -177,7 +180,7 @@ def prefixed(options: tuple[Option, ...], prefix: str) -> tuple[Option, ...]:
     return tuple(dataclasses.replace(o, path=prefix + o.path) for o in options)
 
 
-RUN_STAGES = prefixed(TRACK_RANGE, "track.") + prefixed(FIT[:1] + (DEPTH_CORRECTIONS,), "fit.") \
+RUN_STAGES = prefixed(TRACK_RANGE, "track.") + prefixed(FIT[:1] + FIT[2:3] + (DEPTH_CORRECTIONS,), "fit.") \
     + prefixed(SCULPT, "sculpt.") + prefixed(RENDER, "render.")
 CLUSTER = (Option("--address", "address", help="an existing Ray cluster (ray://host:10001 or auto) for the fit's "
                                                "windows of a long clip"),

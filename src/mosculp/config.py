@@ -236,6 +236,11 @@ class FitConfig:
     """alpha1's share for interpenetration"""
     w_shape: float = 10.0
     """weight of the shape prior, per frame with data"""
+    height_m: float | None = None
+    """the person's standing height, m, when known (held within 1 cm); None: unknown, an adult's
+    height is assumed loosely (ADULT_HEIGHT_M, sd ADULT_HEIGHT_SD_M): one camera cannot see the size"""
+    w_height: float = 10.0
+    """weight of the height prior, per frame with data (0: off)"""
     flip_px: float = 100.0
     """the seed's pose-flip threshold, px at a 1469 px image diagonal (1280x720; scaled with the video's size)"""
     flip_switch_cost: float = 500.0
@@ -290,6 +295,9 @@ class FitConfig:
     def __post_init__(self):
         check_device("--device", self.device)
         _check(self.focal_px is None or self.focal_px > 0, f"--focal {self.focal_px}: give a positive number of px")
+        _check(self.height_m is None or 0.5 <= self.height_m <= 2.5,
+               f"--height {self.height_m if self.height_m is None else round(self.height_m * 100, 1)} cm: give 50 to 250")
+        _check(self.w_height >= 0, f"height prior weight {self.w_height}: give 0 or more")
         cues = [c.strip() for c in self.limb_depth.lower().split(",") if c.strip()]
         _check(self.limb_depth.strip().lower() in ("", "off", "none", "all")
                or all(c in LIMB_DEPTH_CUES + ("continuity",) for c in cues),

@@ -186,6 +186,22 @@ def shape_prior(phenotype: torch.Tensor, reduce: bool = True) -> torch.Tensor:
     return v.sum() if reduce else v
 
 
+#: The height prior when the person's height is not given (``FitConfig.height_m`` None): an adult
+#: of either sex, m (the mean of typical men's and women's heights, 1.71 and 1.59), and its spread
+#: (the two sexes pooled). A monocular fit cannot see the absolute size; without this the data
+#: term's small preferences in the body's proportions set it (fits 3-14 % too tall, docs/fit.md).
+ADULT_HEIGHT_M, ADULT_HEIGHT_SD_M = 1.65, 0.09
+KNOWN_HEIGHT_SD_M = 0.01       # a height the user gave: held within about this
+
+
+def height_term(height: torch.Tensor, known: float | None) -> torch.Tensor:
+    """The height prior: (B,) standing heights m -> (B,) ((h - mu) / sd)^2, mu and sd the
+    user's ``known`` height (m) and :data:`KNOWN_HEIGHT_SD_M`, else :data:`ADULT_HEIGHT_M` and
+    :data:`ADULT_HEIGHT_SD_M`."""
+    mu, sd = (known, KNOWN_HEIGHT_SD_M) if known else (ADULT_HEIGHT_M, ADULT_HEIGHT_SD_M)
+    return ((height - mu) / sd) ** 2
+
+
 def global_term(translation: torch.Tensor) -> torch.Tensor:
     """Eq. 11: (T, 3) -> (T-1,) ||T^t - T^t+1||^2."""
     return ((translation[1:] - translation[:-1]) ** 2).sum(-1)
@@ -617,6 +633,9 @@ class _ClipLoss:
         self.k_temporal = cfg.alpha2 * (track.fps / 30.0) ** 2
         self.moments = p.body.vertex_moments(torch.sigmoid(shape_u))
         self.stature0 = float(p.body.stature(p.mean_body())[0])
+        # standing height over the skeleton's head-to-heel span: within 1.5 % of 1.157 over the
+        # phenotypes, so the height prior costs no skinning per step
+        self.height_per_stature = float(height_of(p.body, p.mean_body())) / self.stature0
         self.fixed = None if phenotype is None else p.tensor(np.asarray(phenotype, np.float32)[None])
         dtg = (depth_targets(track, p.w * p.valid[:, None], names=tuple(cfg.depth_kp)) if cfg.w_depth > 0
                else None)
@@ -655,6 +674,9 @@ class _ClipLoss:
         frames = self.p.loss(pose, trans, ph, self.tgt, self.w)
         terms = {k: v.sum() for k, v in frames.terms.items()}
         terms["shape"] = cfg.w_shape * self.nvalid * shape_prior(ph)
+        if cfg.w_height > 0 and self.fixed is None:
+            height = body.stature(ph)[0] * self.height_per_stature
+            terms["height"] = cfg.w_height * self.nvalid * height_term(height, cfg.height_m)
         if self.T > 1:
             # in units of the body's size: a smaller body must not make the motion cheaper
             size2 = (body.stature(ph)[0] / self.stature0) ** 2
