@@ -211,6 +211,7 @@ def test_first_screen_explains(app):
     assert rows[0] < rows[1] < rows[2]
     # a picked clip gets its own estimate: FEW frames asked for
     pg.fill("#end", str(FEW))
+    pg.fill("#person-height", "172")              # the dancer's height, for the fit (checked below)
     pg.set_input_files("#file", str(CLIP))
     pg.wait_for_selector("#estimate-total", timeout=30000)
     text = pg.inner_text("#estimate-pick")
@@ -241,6 +242,16 @@ def test_stage_names_and_time_left(app):
     app.jobs["dance"] = pg.get_attribute("body", "data-job")
     row = pg.locator(f"#job-list tr[data-job='{app.jobs['dance']}']")
     assert "dance_studio.mp4" in row.inner_text() and row.get_attribute("data-status") == "done"
+    # the height typed on the first screen reached the fit: the body is 1.72 m tall
+    import requests
+    import torch
+    from mosculp.body.model import height_of, shared_body
+    job = next(j for j in app.api("/api/jobs")["jobs"] if j["id"] == app.jobs["dance"])
+    assert job["options"]["person_height_cm"] == 172
+    r = requests.get(f"{app.server.url}/api/jobs/{app.jobs['dance']}/files/body.npz", timeout=60)
+    body = shared_body("cpu")
+    ph = torch.as_tensor(np.load(io.BytesIO(r.content))["phenotype"][None], dtype=body.dtype)
+    assert abs(float(height_of(body, ph)) - 1.72) < 0.03
     assert row.locator("button.delete").count() == 1 and row.locator("button.retry").count() == 0
 
 

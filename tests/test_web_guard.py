@@ -208,3 +208,25 @@ def test_multipart_upload_is_accepted(app_and_job, tmp_path):
     assert job["options"]["frames"] == 6 and job["name"] == "tiny.mp4"
     r = c.post("/api/jobs", files={"note": (None, "no file here")})
     assert r.status_code == 400 and "no video file" in r.json()["error"]
+
+
+def test_an_upload_gives_the_persons_height_to_the_fit(app_and_job, tmp_path):
+    """``height_cm`` (the form's "person's height"): kept in the job and handed to the fit as
+    ``height_m``; out of 50-250 cm it is refused with one line and no job."""
+    from mosculp.testing.clips import level_frames, write_clip
+    from mosculp.web.config import ServeConfig
+    from mosculp.web.jobs import Job, job_config
+    c, _ = app_and_job
+    clip = write_clip(tmp_path / "tall.mp4", level_frames(6, 64, 48)).read_bytes()
+    r = c.post("/api/jobs?name=tall.mp4&height_cm=185", content=clip, headers={"Content-Type": "video/mp4"})
+    assert r.status_code == 201, r.text
+    opts = r.json()["options"]
+    assert opts["person_height_cm"] == 185
+    job = Job(**{**{f: None for f in Job.__dataclass_fields__}, "options": opts})
+    assert job_config(job, ServeConfig()).fit.height_m == pytest.approx(1.85)
+    assert job_config(Job(**{**job.__dict__, "options": {**opts, "person_height_cm": None}}),
+                      ServeConfig()).fit.height_m is None
+    before = len(c.get("/api/jobs").json()["jobs"])
+    r = c.post("/api/jobs?name=tall.mp4&height_cm=400", content=clip, headers={"Content-Type": "video/mp4"})
+    assert r.status_code == 400 and "50-250 cm" in r.json()["error"] and "\n" not in r.json()["error"]
+    assert len(c.get("/api/jobs").json()["jobs"]) == before

@@ -323,12 +323,14 @@ def fit_corrections(options: dict) -> tuple | None:
 
 
 def job_config(job: Job, config: ServeConfig) -> RunConfig:
-    """The job's settings: the library's defaults, its frame span and the server's device and size."""
+    """The job's settings: the library's defaults, its frame span, the person's height when the upload
+    gave it, and the server's device and size."""
     o = job.options
     base = RunConfig()
     return base.replace(
         track=dataclasses.replace(base.track, start=int(o.get("start", 0)), end=o.get("end")),
-        fit=dataclasses.replace(base.fit, device=config.device, depth_corrections=fit_corrections(o)),
+        fit=dataclasses.replace(base.fit, device=config.device, depth_corrections=fit_corrections(o),
+                                height_m=None if o.get("person_height_cm") is None else o["person_height_cm"] / 100),
         sculpt=dataclasses.replace(base.sculpt, formats=("stl", "3mf", "glb")),
         render=dataclasses.replace(base.render, size=config.render_size, device=config.device,
                                    turntable_size=min(base.render.turntable_size, config.render_size)))

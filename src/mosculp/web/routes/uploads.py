@@ -23,17 +23,22 @@ SUFFIX = {"mov,mp4,m4a,3gp,3g2,mj2": ".mp4", "avi": ".avi", "matroska,webm": ".m
 router = APIRouter(prefix="/api/jobs")
 #: the shortest span a job takes, frames
 MIN_FRAMES = 2
+MIN_HEIGHT_CM, MAX_HEIGHT_CM = 50, 250      # the fit's bounds on a given height (FitConfig.height_m)
 
 
 @router.post("", status_code=201)
 async def upload(request: Request, services: ServicesDep, name: str | None = None, start: int = 0,
-                 end: int | None = None):
-    """Store the upload as the job's ``input<suffix>``, record the job and queue it."""
+                 end: int | None = None, height_cm: float | None = None):
+    """Store the upload as the job's ``input<suffix>``, record the job and queue it. ``height_cm``:
+    the person's standing height when known (the fit's ``height_m``; absent: an adult's, loosely)."""
     cfg, store = services.config, services.store
     _check_announced_size(request, cfg)
     if start < 0 or (end is not None and end < start + MIN_FRAMES):
         raise ApiError(400, f"frame span [{start}, {end}) is too short: a motion sculpture needs at least "
                             f"{MIN_FRAMES} frames")
+    if height_cm is not None and not MIN_HEIGHT_CM <= height_cm <= MAX_HEIGHT_CM:
+        raise ApiError(400, f"height {height_cm:g} cm: give the person's standing height, "
+                            f"{MIN_HEIGHT_CM}-{MAX_HEIGHT_CM} cm, or leave it out")
     job_id = store.new_id()
     folder = store.folder(job_id)
     folder.mkdir(parents=True)
@@ -49,7 +54,8 @@ async def upload(request: Request, services: ServicesDep, name: str | None = Non
         raise ApiError(400, f"{shown}: frames {start}-{start + frames - 1} are {frames}: a motion sculpture "
                             f"needs at least {MIN_FRAMES}")
     job = store.add(job_id, shown, stored.name, {"start": start, "end": end, "frames": frames,
-                                                  "width": info.width, "height": info.height, "fps": info.fps})
+                                                  "width": info.width, "height": info.height, "fps": info.fps,
+                                                  "person_height_cm": height_cm})
     services.worker.submit(job_id)
     return services.view(job)
 

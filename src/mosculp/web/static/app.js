@@ -296,6 +296,7 @@ $("upload-form").addEventListener("submit", async (ev) => {
   clampInt($("end"), Number($("start").value || 0) + 2, 1e7);
   const q = new URLSearchParams({ name: file.name, start: $("start").value || "0" });
   if ($("end").value) q.set("end", $("end").value);
+  if ($("person-height").value) q.set("height_cm", String(Math.min(250, Math.max(50, Number($("person-height").value)))));
   showError("");
   $("upload").disabled = true;
   try {
