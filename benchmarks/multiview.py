@@ -7,8 +7,9 @@ synchronised, calibrated cameras (``../shared/data/multiview/pose2sim_single``).
    smaller mean error); the triangulation's own reprojection error is printed.
 3. The monocular pipeline's fit of ``cam01`` alone (``mosculp fit``) is compared with the
    triangulated joints in cam01's camera frame: MPJPE and PA-MPJPE, per-joint depth error
-   relative to the pelvis, and the ordinal depth accuracy of the limb pairs that decide
-   occlusion (each wrist, elbow, knee and ankle against the torso and against each other).
+   relative to the pelvis, the ordinal depth accuracy of the limb pairs that decide
+   occlusion (each wrist, elbow, knee and ankle against the torso and against each other), and
+   the body's size against the reference's (its limb and trunk segments summed: the height prior).
 
 The calibration (Qualisys ``.qca.txt``): per camera a rotation r11..r33 and a position x, y, z in
 mm, intrinsics in sensor sub-pixel units (1/64 px) and radial/tangential distortion. Which way
@@ -207,6 +208,23 @@ def pose_scores(P: np.ndarray, G: np.ndarray) -> dict:
     return {"mpjpe_mm": float(np.nanmean(e) * 1000), "pa_mpjpe_mm": float(pa), "frames_full": int(full.sum())}
 
 
+#: the limb and trunk segments whose summed length compares the fitted body's size with the reference's
+SEGMENTS = [(f"{s}_{a}", f"{s}_{b}") for s in ("left", "right")
+            for a, b in (("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"), ("knee", "ankle"), ("shoulder", "hip"))]
+
+
+def size_ratio(P: np.ndarray, G: np.ndarray) -> float:
+    """(T, J, 3) fitted and reference joints (NAMES order, m) -> the median over frames of the fit's
+    summed :data:`SEGMENTS` lengths over the reference's (1: the same size; frames where the
+    reference lacks a joint are left out). One camera cannot see the size; this says how far
+    the fit's assumed height is from this person's."""
+    ix = {n: i for i, n in enumerate(NAMES)}
+    def total(X):
+        return sum(np.linalg.norm(X[:, ix[a]] - X[:, ix[b]], axis=-1) for a, b in SEGMENTS)
+    r = total(P) / total(G)
+    return float(np.nanmedian(r))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--work", type=Path, default=Path("/tmp/mosculp_multiview"), help="work folders of the views")
@@ -237,7 +255,8 @@ def main() -> int:
     s = pose_scores(P, G)
     d = depth_scores(P, G)
     print(f"monocular cam01 vs the triangulated reference ({s['frames_full']} frames with every joint): "
-          f"MPJPE {s['mpjpe_mm']:.1f} mm, PA-MPJPE {s['pa_mpjpe_mm']:.1f} mm")
+          f"MPJPE {s['mpjpe_mm']:.1f} mm, PA-MPJPE {s['pa_mpjpe_mm']:.1f} mm; body size fit / reference "
+          f"{size_ratio(P, G):.3f} (limb and trunk segments summed)")
     print(f"ordinal depth accuracy (pairs apart > 5 cm in the reference, {d['ordinal_pairs']} pair-frames): "
           f"limb joint vs torso {d['ordinal_vs_torso']:.3f}, limb joint vs limb joint {d['ordinal_limb_limb']:.3f}")
     print("depth error relative to the pelvis, rms mm: "

@@ -14,8 +14,9 @@ import numpy as np
 import torch
 
 from mosculp.body import fit as F
-from mosculp.body.model import COCO23, FREE_BONES
+from mosculp.body.model import FREE_BONES
 from mosculp.keypoints.temporal import Track
+from mosculp.testing.mocap import exact_track
 
 
 def _turning_track(body, width: int, height: int, frames: int = 8) -> Track:
@@ -32,14 +33,7 @@ def _turning_track(body, width: int, height: int, frames: int = 8) -> Track:
     with torch.no_grad():
         X = body.forward(pose, torch.full((1, 6), 0.5)).keypoints + torch.tensor([0.0, 0.2, 3.2])
         uv = cam.project(X).numpy()
-    kp = np.full((frames, 33, 2), np.nan, np.float32)
-    conf = np.zeros((frames, 33), np.float32)
-    for i in range(len(COCO23)):
-        j = F.BLAZEPOSE_OF_COCO23[i]
-        if j >= 0:
-            kp[:, j], conf[:, j] = uv[:, i], 1.0
-    return Track(kp, conf, np.ones(frames, bool), np.zeros((frames, 33), bool), np.zeros((frames, 3), bool),
-                 np.full(33, 3.0, np.float32), (width, height), 30.0)
+    return exact_track(uv, (width, height))
 
 
 def test_a_small_video_has_the_ambiguous_frames_of_the_same_scene_at_720p(body):

@@ -4,8 +4,9 @@ import numpy as np
 import torch
 
 from mosculp.body import fit as F
-from mosculp.body.model import COCO23, FREE_BONES, height_of
+from mosculp.body.model import FREE_BONES, height_of
 from mosculp.keypoints.temporal import Track
+from mosculp.testing.mocap import exact_track
 
 TALL = torch.tensor([[0.5, 0.7, 0.5, 0.5, 0.6, 0.5]])      # Anny at 1.94 m
 
@@ -29,14 +30,7 @@ def _track(body, frames: int = 6, depth: float = 4.0) -> tuple[Track, float]:
     with torch.no_grad():
         X = body.forward(pose, TALL).keypoints + torch.tensor([0.0, 0.1, depth])
         uv = cam.project(X).numpy()
-    kp = np.full((frames, 33, 2), np.nan, np.float32)
-    conf = np.zeros((frames, 33), np.float32)
-    for i in range(len(COCO23)):
-        j = F.BLAZEPOSE_OF_COCO23[i]
-        if j >= 0:
-            kp[:, j], conf[:, j] = uv[:, i], 1.0
-    return Track(kp, conf, np.ones(frames, bool), np.zeros((frames, 33), bool), np.zeros((frames, 3), bool),
-                 np.full(33, 3.0, np.float32), (1280, 720), 30.0), float(np.median(X[:, 11:13, 2].numpy()))
+    return exact_track(uv, (1280, 720)), float(np.median(X[:, 11:13, 2].numpy()))
 
 
 def test_a_given_height_is_held_and_sets_the_true_distance(body):

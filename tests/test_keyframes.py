@@ -54,23 +54,35 @@ def test_a_small_gain_does_not_move_a_keyframe_far():
     assert choose((0, 90), 4, ts, score)[1] == 30
 
 
-def test_own_runs_are_the_frames_that_stay_near():
-    from mosculp.render.keyframes import own_runs
-    x = np.array([0.0, 0.01, 0.02, 0.2, 0.21, 0.5])          # a body's position over 6 frames, m
-    disp = np.abs(x[:, None] - x[None])
-    assert own_runs(disp, 0.05).tolist() == [[0, 2], [0, 2], [0, 2], [3, 4], [3, 4], [5, 5]]
-
-
 def test_shown_shares_compare_with_the_other_moments_only():
-    """Three frames: frame 1 is nearer than frame 0 everywhere they overlap and frame 2 is far
-    behind; with each frame its own moment, frame 0 is hidden where frame 1 covers it, frame 1
-    shows whole, frame 2 is hidden where either covers it."""
+    """Three frames of one part: frame 1 is nearer than frame 0 everywhere they overlap and
+    frame 2 is far behind; with each frame its own moment, frame 0 is hidden where frame 1
+    covers it, frame 1 shows whole, frame 2 is hidden where either covers it."""
     from mosculp.render.keyframes import shown_shares
     d = np.full((3, 1, 4), np.inf, np.float32)
     d[0, 0, :] = 3.0
     d[1, 0, :2] = 2.5
     d[2, 0, 1:] = 5.0
-    runs = np.array([[0, 0], [1, 1], [2, 2]])
-    assert shown_shares(d, runs, 0.01).tolist() == pytest.approx([0.5, 1.0, 0.0])
-    together = np.array([[0, 1], [0, 1], [2, 2]])             # frames 0 and 1 one moment: 0 shows whole
-    assert shown_shares(d, together, 0.01)[0] == pytest.approx(1.0)
+    parts = np.where(np.isfinite(d), 0, -1)
+    tol = np.array([0.01])
+    runs = np.array([[[0, 0]], [[1, 1]], [[2, 2]]], np.float32)
+    assert shown_shares(d, parts, runs, tol).tolist() == pytest.approx([0.5, 1.0, 0.0])
+    together = np.array([[[0, 1]], [[0, 1]], [[2, 2]]], np.float32)    # frames 0 and 1 one moment: 0 shows whole
+    assert shown_shares(d, parts, together, tol)[0] == pytest.approx(1.0)
+    assert shown_shares(d, parts, runs, np.array([0.6]))[0] == pytest.approx(1.0)   # within the tolerance: tied
+
+
+def test_shown_shares_take_the_span_of_the_part_in_front():
+    """Frame 1's pixels are part 1 (an arm); frame 0's are part 0 (the torso). Frame 0's own
+    span holds frame 1 for part 1 only: frame 1's arm in front of frame 0 is its own moment,
+    while the same pixels as part 0 would hide it."""
+    from mosculp.render.keyframes import shown_shares
+    d = np.full((2, 1, 2), np.inf, np.float32)
+    d[0, 0, :] = 3.0
+    d[1, 0, :] = 2.0
+    tol = np.array([0.01, 0.01])
+    runs = np.array([[[0, 0], [0, 1]], [[1, 1], [0, 1]]], np.float32)   # (frame, part, [first, last])
+    arm = np.array([[[0, 0]], [[1, 1]]])
+    assert shown_shares(d, arm, runs, tol)[0] == pytest.approx(1.0)
+    torso = np.array([[[0, 0]], [[0, 0]]])
+    assert shown_shares(d, torso, runs, tol)[0] == pytest.approx(0.0)

@@ -10,12 +10,14 @@ by up to :data:`REACH` of the spacing between them, to the frame whose body show
 of the sculpture (:func:`frame_scores`): the keyframes stay spread over the clip, in order,
 and a user sees the person instead of a shell.
 
-A frame's score is the share of its body's pixels in front of the bodies of every other
-moment (:func:`shown_shares`), as the still's time-aware rule decides: the frames around it
-whose body stays within the parts' median own-moment tolerance of it are its own moment
-(:func:`own_runs`; a part moved by up to its half-width is still the person's own surface,
-:func:`~mosculp.render.composite.own_tolerance`), and the nearest body of the others, on small
-depth maps (:data:`SCORE_SIDE` px) from the still's camera, is the sculpture they swept.
+A frame's score is the share of its body's pixels the still's time-aware rule would show
+against the bodies of every other moment (:func:`shown_shares`), on small depth and part maps
+(:data:`SCORE_SIDE` px) from the still's camera: per part, the frames around it in which that
+part stays within its tolerance (:func:`~mosculp.render.composite.own_spans`; a part moved by up
+to its half-width is still the person's own surface, :func:`~mosculp.render.composite.own_tolerance`)
+are its own moment; the nearest body of the other frames where the part seen is outside that
+span is the sculpture they swept, and the person shows where it is no more than that part's
+tolerance in front of them (:func:`~mosculp.render.composite.tied`).
 The scores are kept in ``render/keyframe_scores.npz`` with the key of the inputs they came from.
 """
 from __future__ import annotations
@@ -31,7 +33,7 @@ MAX_SCORED = 150          # frames scored, spread evenly over the sculpture's sp
 REACH = 0.35              # of the spacing between even keyframes, how far a keyframe may move
 CENTRE_PULL = 0.1         # score given up for a move of the whole reach (ties stay even)
 CHUNK = 60                # frames of body vertices made at a time
-VERTEX_STRIDE = 16        # every how many body vertices measure how far the body moved
+VERTEX_STRIDE = 4         # every how many body vertices measure how far each part moved
 
 
 def visible_share(body_depth: np.ndarray, sculpture_depth: np.ndarray, tol: float) -> float:
@@ -76,7 +78,7 @@ def score_key(sc) -> dict:
     sculpture's voxel, known before the sculpture is made), the span, the still's camera and the rule."""
     files = {"body": [sc.wd.body.stat().st_size, sc.wd.body.stat().st_mtime_ns]}
     return {"files": files, "resolution": sc.own_resolution(), "span": list(sc.frames_span), "size": [sc.W, sc.H],
-            "K": np.round(sc.K, 6).tolist(), "side": SCORE_SIDE, "most": MAX_SCORED, "rule": "other moments"}
+            "K": np.round(sc.K, 6).tolist(), "side": SCORE_SIDE, "most": MAX_SCORED, "rule": "other moments per part, tied"}
 
 
 def frame_scores(sc) -> tuple[np.ndarray, np.ndarray]:
@@ -98,38 +100,35 @@ def frame_scores(sc) -> tuple[np.ndarray, np.ndarray]:
     return ts, score
 
 
-def own_runs(disp: np.ndarray, tol: float) -> np.ndarray:
-    """(n, n) mean distance (m) between the body's vertices at scored frames i and j -> (n, 2)
-    int, per frame i the first and last index of the run of frames around i whose body stays
-    within ``tol`` of frame i's: the frames whose surface is that person's own."""
-    n = len(disp)
-    out = np.empty((n, 2), int)
-    for i in range(n):
-        far = disp[i] > tol
-        lo = np.nonzero(far[:i])[0]
-        hi = np.nonzero(far[i + 1:])[0]
-        out[i] = (lo[-1] + 1 if len(lo) else 0, i + hi[0] if len(hi) else n - 1)
-    return out
-
-
-def shown_shares(depths: np.ndarray, runs: np.ndarray, tie: float) -> np.ndarray:
-    """(n, H, W) m each scored frame's body depth (inf off it), (n, 2) :func:`own_runs`, ``tie``
-    m -> (n,) :func:`visible_share` of each frame's body against the nearest of the bodies of
-    all frames outside its own run (the sculpture of the other moments), ``tie`` m allowed."""
+def shown_shares(depths: np.ndarray, parts: np.ndarray, runs: np.ndarray, tol: np.ndarray) -> np.ndarray:
+    """The still's time-aware rule on small maps: (n, H, W) m each scored frame's body depth (inf
+    off it), (n, H, W) int the body part seen there (-1: none), (n, P, 2) each frame's own span
+    per part (indices into the scored frames, :func:`~mosculp.render.composite.own_spans`), (P,)
+    m each part's tolerance -> (n,) share of each frame's body pixels not behind the sculpture of
+    the other moments (the nearest of the frames' bodies where the part seen is outside frame
+    i's own span for that part) by more than that part's tolerance (:func:`visible_share`, the
+    still's ``composite.tied``)."""
     n = len(depths)
-    pre = np.minimum.accumulate(depths, axis=0)               # pre[i]: min over frames 0..i
-    suf = np.minimum.accumulate(depths[::-1], axis=0)[::-1]   # suf[i]: min over frames i..n-1
+    other = np.full(depths.shape, np.inf, np.float32)
+    slack = np.zeros(depths.shape, np.float32)              # the tolerance of the part in front
+    lo = np.ceil(np.asarray(runs)[..., 0] - 1e-6).astype(int)
+    hi = np.floor(np.asarray(runs)[..., 1] + 1e-6).astype(int)
     inf = np.full(depths.shape[1:], np.inf, np.float32)
-    out = np.empty(n)
-    for i, (a, b) in enumerate(runs):
-        other = np.minimum(pre[a - 1] if a > 0 else inf, suf[b + 1] if b + 1 < n else inf)
-        out[i] = visible_share(depths[i], other, tie)
-    return out
+    for p in np.unique(parts[parts >= 0]):
+        d = np.where(parts == p, depths, np.inf).astype(np.float32)
+        pre = np.minimum.accumulate(d, axis=0)               # pre[i]: min over frames 0..i
+        suf = np.minimum.accumulate(d[::-1], axis=0)[::-1]   # suf[i]: min over frames i..n-1
+        for i in range(n):
+            a, b = lo[i, p], hi[i, p]
+            o = np.minimum(pre[a - 1] if a > 0 else inf, suf[b + 1] if b + 1 < n else inf)
+            nearer = o < other[i]
+            other[i][nearer], slack[i][nearer] = o[nearer], tol[p]
+    return np.array([visible_share(depths[i], other[i] + slack[i], 0.0) for i in range(n)])
 
 
 def _score(sc) -> tuple[np.ndarray, np.ndarray]:
-    from .composite import own_tolerance
-    from .gl import MAX_PARTS, Renderer
+    from .composite import own_spans, own_tolerance, part_motion
+    from .gl import MAX_PARTS, NearestTags, Renderer
     a, b = sc.frames_span
     ts = np.unique(np.linspace(a, b, min(MAX_SCORED, b - a + 1)).round().astype(int))
     s = SCORE_SIDE / max(sc.W, sc.H)
@@ -137,19 +136,29 @@ def _score(sc) -> tuple[np.ndarray, np.ndarray]:
     K = sc.K.copy()
     K[0] *= w / sc.W
     K[1] *= h / sc.H
-    # a small renderer on the scene's context (its release would end the context: it goes with it)
+    # a small renderer and tagger on the scene's context (its release would end the context: they go with it)
     small = Renderer(w, h, ctx=sc.renderer.ctx, shadow_size=16)
+    tagger = NearestTags(w, h, sc.renderer.ctx)
     slots = sc.whole_part_slots()
+    faces = sc.whole.faces
+    vtags = np.stack([np.zeros(len(slots)), slots], 1).astype(np.float32)
     depths = np.empty((len(ts), h, w), np.float32)
+    parts = np.empty((len(ts), h, w), np.int16)
     pts = []
     tol = None
     for c0 in range(0, len(ts), CHUNK):
         V = sc.body_vertices(ts[c0:c0 + CHUNK])
         if tol is None:
-            tol = float(np.median(own_tolerance(V[0], slots, MAX_PARTS, sc.own_resolution())[np.unique(slots)]))
+            tol = own_tolerance(V[0], slots, MAX_PARTS, sc.own_resolution())
         for i, Vi in enumerate(V):
-            depths[c0 + i] = small.depth_map(K, sc.wfc, Vi, sc.whole.faces)
+            depths[c0 + i] = small.depth_map(K, sc.wfc, Vi, faces)
+            tagger.begin(K, sc.wfc)
+            tagger.draw(Vi, faces, vtags)
+            j = tagger.read()[..., 1]
+            parts[c0 + i] = np.where(np.isfinite(j), np.rint(np.nan_to_num(j, nan=-1.0)), -1)
         pts.append(V[:, ::VERTEX_STRIDE])
+    tagger.release()
     P = np.concatenate(pts)                                   # (n, m, 3)
-    disp = np.stack([np.linalg.norm(P - P[i], axis=-1).mean(1) for i in range(len(P))])
-    return ts, shown_shares(depths, own_runs(disp, tol), sc.own_resolution())
+    sl = slots[::VERTEX_STRIDE]
+    runs = np.stack([own_spans(part_motion(P, P[i], sl, MAX_PARTS), i, tol) for i in range(len(P))])
+    return ts, shown_shares(depths, parts, runs, tol)

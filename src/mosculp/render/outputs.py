@@ -67,9 +67,11 @@ def still(sc: Scene, times: dict, progress=None) -> dict:
                         sculpture_rgb=(buf.rgb * 255).astype(np.uint8), person_rgb=ins.person_rgb,
                         K=sc.K, person_front=person & ~front, person_keyframe=person_k.astype(np.int16),
                         sample_time=tags[..., 0], own_moment=own)
+    shown = [float((~front[person_k == k]).mean()) for k in range(len(ins.keyframes)) if (person_k == k).any()]
     return {"keyframes": [int(t) for t in ins.keyframes], "sculpture_pixels": int(np.isfinite(s_depth).sum()),
             "sculpture_front_pixels": int(front.sum()), "own_moment_pixels": int(own.sum()),
-            "person_shown_share": float((person & ~front).sum() / max(person.sum(), 1))}
+            "person_shown_share": float((person & ~front).sum() / max(person.sum(), 1)),
+            "person_shown_mean": float(np.mean(shown)) if shown else 1.0}
 
 
 @dataclass(frozen=True)

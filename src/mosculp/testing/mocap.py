@@ -81,6 +81,21 @@ def synthetic_track(J: np.ndarray, names: list[str], fps: float, sigma: float = 
     return trk, X, R
 
 
+def exact_track(uv: np.ndarray, image_size: tuple[int, int], fps: float = 30.0) -> Track:
+    """(T, 23, 2) px of the body model's COCO-23 keypoints -> a Track of them at BlazePose's
+    indices, confidence 1 (joints BlazePose lacks: absent), every frame present: what a perfect
+    tracker would give."""
+    from mosculp.body.model import BLAZEPOSE_OF_COCO23
+    T = len(uv)
+    kp = np.full((T, 33, 2), np.nan, np.float32)
+    conf = np.zeros((T, 33), np.float32)
+    for i, j in enumerate(BLAZEPOSE_OF_COCO23):
+        if j >= 0:
+            kp[:, j], conf[:, j] = uv[:, i], 1.0
+    return Track(kp, conf, np.ones(T, bool), np.zeros((T, 33), bool), np.zeros((T, 3), bool),
+                 np.full(33, 3.0, np.float32), tuple(image_size), fps)
+
+
 def coco_index(names: list[str]) -> np.ndarray:
     """``(J,) int``: the body model's COCO-23 keypoint index of each joint name."""
     return np.array([KP[n] for n in names])
