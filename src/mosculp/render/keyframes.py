@@ -33,7 +33,7 @@ MAX_SCORED = 150          # frames scored, spread evenly over the sculpture's sp
 REACH = 0.35              # of the spacing between even keyframes, how far a keyframe may move
 CENTRE_PULL = 0.1         # score given up for a move of the whole reach (ties stay even)
 CHUNK = 60                # frames of body vertices made at a time
-VERTEX_STRIDE = 4         # every how many body vertices measure how far each part moved
+VERTEX_STRIDE = 16        # every how many body vertices measure how far each part moved
 
 
 def visible_share(body_depth: np.ndarray, sculpture_depth: np.ndarray, tol: float) -> float:
@@ -113,16 +113,20 @@ def shown_shares(depths: np.ndarray, parts: np.ndarray, runs: np.ndarray, tol: n
     slack = np.zeros(depths.shape, np.float32)              # the tolerance of the part in front
     lo = np.ceil(np.asarray(runs)[..., 0] - 1e-6).astype(int)
     hi = np.floor(np.asarray(runs)[..., 1] + 1e-6).astype(int)
-    inf = np.full(depths.shape[1:], np.inf, np.float32)
     for p in np.unique(parts[parts >= 0]):
-        d = np.where(parts == p, depths, np.inf).astype(np.float32)
+        m = parts == p
+        ys, xs = np.nonzero(m.any((0, 2)))[0], np.nonzero(m.any((0, 1)))[0]
+        win = (slice(None), slice(ys[0], ys[-1] + 1), slice(xs[0], xs[-1] + 1))   # where the part ever is
+        d = np.where(m[win], depths[win], np.inf).astype(np.float32)
         pre = np.minimum.accumulate(d, axis=0)               # pre[i]: min over frames 0..i
         suf = np.minimum.accumulate(d[::-1], axis=0)[::-1]   # suf[i]: min over frames i..n-1
+        inf = np.full(d.shape[1:], np.inf, np.float32)
         for i in range(n):
             a, b = lo[i, p], hi[i, p]
             o = np.minimum(pre[a - 1] if a > 0 else inf, suf[b + 1] if b + 1 < n else inf)
-            nearer = o < other[i]
-            other[i][nearer], slack[i][nearer] = o[nearer], tol[p]
+            oi, si = other[i][win[1:]], slack[i][win[1:]]
+            nearer = o < oi
+            oi[nearer], si[nearer] = o[nearer], tol[p]
     return np.array([visible_share(depths[i], other[i] + slack[i], 0.0) for i in range(n)])
 
 
