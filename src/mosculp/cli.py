@@ -130,8 +130,8 @@ DEPTH_CORRECTIONS = Option("--depth-corrections", "depth_corrections", type=_dep
 FIT = (Option("--device", "device", help="fit device: cpu, cuda or auto (cuda when available)"),
        Option("--focal", "focal_px", type=float, unit="px"),
        Option("--height", "height_m", 0.01, "cm", float,
-              help="the person's standing height, cm, when known: the sculpture and print take their true "
-                   "size (default: an adult's, 165 cm, held loosely)"),
+              help="the person's standing height, cm, when known: the body's distance, its path and the "
+                   "sculpture's size in metres are then the true ones (default: an adult's, 165 cm, held loosely)"),
        Option("--iters1", "stage1_iters", type=int),
        Option("--iters2", "stage2_iters", type=int, help="stage 2 iterations (0: skip stage 2)"),
        Option("--limb-depth", "limb_depth"), DEPTH_CORRECTIONS)

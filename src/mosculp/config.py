@@ -208,6 +208,7 @@ LIMB_DEPTH_CUES = ("prior", "blazepose", "occlusion", "crossing")
 #: the limb chains whose depth can be chosen and corrected, and the segments a correction flips
 LIMB_CHAINS = ("arm.L", "arm.R", "leg.L", "leg.R")
 LIMB_SEGMENTS = ("upper", "lower")
+HEIGHT_RANGE_M = (0.5, 2.5)  # m: the standing heights a user may give (FitConfig.height_m)
 MAX_MOVE_M = 1.0          # m: the largest depth move a limb depth correction may ask for
 
 
@@ -295,8 +296,10 @@ class FitConfig:
     def __post_init__(self):
         check_device("--device", self.device)
         _check(self.focal_px is None or self.focal_px > 0, f"--focal {self.focal_px}: give a positive number of px")
-        _check(self.height_m is None or 0.5 <= self.height_m <= 2.5,
-               f"--height {self.height_m if self.height_m is None else round(self.height_m * 100, 1)} cm: give 50 to 250")
+        lo, hi = HEIGHT_RANGE_M
+        _check(self.height_m is None or lo <= self.height_m <= hi,
+               f"--height {self.height_m if self.height_m is None else round(self.height_m * 100, 1)} cm: "
+               f"give {lo * 100:.0f} to {hi * 100:.0f}")
         _check(self.w_height >= 0, f"height prior weight {self.w_height}: give 0 or more")
         cues = [c.strip() for c in self.limb_depth.lower().split(",") if c.strip()]
         _check(self.limb_depth.strip().lower() in ("", "off", "none", "all")

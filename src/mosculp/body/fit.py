@@ -189,7 +189,7 @@ def shape_prior(phenotype: torch.Tensor, reduce: bool = True) -> torch.Tensor:
 #: The height prior when the person's height is not given (``FitConfig.height_m`` None): an adult
 #: of either sex, m (the mean of typical men's and women's heights, 1.71 and 1.59), and its spread
 #: (the two sexes pooled). A monocular fit cannot see the absolute size; without this the data
-#: term's small preferences in the body's proportions set it (fits 3-14 % too tall, docs/fit.md).
+#: term's small preferences in the body's proportions set it (fits 3-14 % too tall, docs/body-fit.md).
 ADULT_HEIGHT_M, ADULT_HEIGHT_SD_M = 1.65, 0.09
 KNOWN_HEIGHT_SD_M = 0.01       # a height the user gave: held within about this
 
@@ -674,12 +674,12 @@ class _ClipLoss:
         frames = self.p.loss(pose, trans, ph, self.tgt, self.w)
         terms = {k: v.sum() for k, v in frames.terms.items()}
         terms["shape"] = cfg.w_shape * self.nvalid * shape_prior(ph)
+        stature = body.stature(ph)[0]
         if cfg.w_height > 0 and self.fixed is None:
-            height = body.stature(ph)[0] * self.height_per_stature
-            terms["height"] = cfg.w_height * self.nvalid * height_term(height, cfg.height_m)
+            terms["height"] = cfg.w_height * self.nvalid * height_term(stature * self.height_per_stature, cfg.height_m)
         if self.T > 1:
             # in units of the body's size: a smaller body must not make the motion cheaper
-            size2 = (body.stature(ph)[0] / self.stature0) ** 2
+            size2 = (stature / self.stature0) ** 2
             terms["global"] = k_temporal * cfg.lam_global * global_term(trans).sum() / size2
             terms["local"] = k_temporal * cfg.lam_local / size2 * body.local_vertex_loss(
                 frames.posed, self.moments).sum()
@@ -692,7 +692,7 @@ class _ClipLoss:
             f, j, r, want = self.holds
             # in units of the body's size, as the temporal terms: a bigger body must not be the way
             # to a deeper joint (at 1e6 per m^2 it was: 1.63 -> 1.86 m tall)
-            unit = self.stature0 / body.stature(ph)[0]
+            unit = self.stature0 / stature
             terms["moves"] = W_MOVE * (((frames.X[f, j, 2] - frames.X[f, r, 2]) * unit - want) ** 2).sum()
         return FitTerms(terms, frames.X, frames.proj, frames.posed)
 

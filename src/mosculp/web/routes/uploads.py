@@ -11,6 +11,7 @@ from pathlib import Path
 from fastapi import APIRouter, Request
 from starlette.requests import ClientDisconnect
 
+from ...config import HEIGHT_RANGE_M
 from ...errors import MosculpError
 from ..api_errors import ApiError
 from ..config import ServeConfig
@@ -23,7 +24,7 @@ SUFFIX = {"mov,mp4,m4a,3gp,3g2,mj2": ".mp4", "avi": ".avi", "matroska,webm": ".m
 router = APIRouter(prefix="/api/jobs")
 #: the shortest span a job takes, frames
 MIN_FRAMES = 2
-MIN_HEIGHT_CM, MAX_HEIGHT_CM = 50, 250      # the fit's bounds on a given height (FitConfig.height_m)
+MIN_HEIGHT_CM, MAX_HEIGHT_CM = (round(v * 100) for v in HEIGHT_RANGE_M)   # the fit's bounds on a given height
 
 
 @router.post("", status_code=201)
