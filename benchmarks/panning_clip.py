@@ -55,14 +55,50 @@ def frame_homographies(fit, size: tuple[int, int]) -> np.ndarray:
     return frame_to_reference(K, frame_intrinsics(K, fit.camera_focal, sx, sy), fit.camera_rotation)
 
 
-def klt_drift(video: str, start: int, masks, Hs: np.ndarray, size: tuple[int, int], anchors: int = 4,
+def homography_predictor(Hs: np.ndarray):
+    """A :func:`klt_drift` predictor from (T, 3, 3) frame px -> reference px homographies."""
+    def predict(k: int, t: int, p: np.ndarray):
+        M = np.linalg.inv(Hs[t]) @ Hs[k]                                  # anchor frame px -> frame t px
+        q = np.concatenate([p, np.ones((len(p), 1))], 1) @ M.T
+        return q[:, :2] / q[:, 2:3], np.ones(len(p), bool)
+    return predict
+
+
+def floor_predictor(fit, size: tuple[int, int], reach: float = 2.0):
+    """A :func:`klt_drift` predictor for a camera that travels: an anchor point is lifted onto the
+    fitted floor through its frame's camera (rotation, focal, centre) and projected through frame
+    t's. Only points on the floor within ``reach`` times the person's distance of the camera count
+    (the floor the sculpture stands on; a wall's foot would lift past the wall)."""
+    from mosculp.render.panorama import frame_intrinsics
+    cam = fit.camera
+    sx, sy = size[0] / cam.width, size[1] / cam.height
+    K = cam.K.copy()
+    K[0] *= sx
+    K[1] *= sy
+    Ks = frame_intrinsics(K, fit.camera_focal, sx, sy)
+    n, d = fit.floor[:3], float(fit.floor[3])
+    pel = (fit.keypoints3d[:, L_HIP] + fit.keypoints3d[:, R_HIP]) / 2
+
+    def predict(k: int, t: int, p: np.ndarray):
+        Rk, ck = np.asarray(fit.camera_rotation[k], np.float64), fit.frame_centre(k)
+        rays = np.concatenate([p, np.ones((len(p), 1))], 1) @ np.linalg.inv(Ks[k]).T @ Rk   # R^T K^-1 x, rows
+        lam = -(n @ ck + d) / (rays @ n)
+        X = ck + lam[:, None] * rays
+        ok = (lam > 0) & (np.linalg.norm(X - ck, axis=1) < reach * np.linalg.norm(pel[k] - ck))
+        Rt, ct = np.asarray(fit.camera_rotation[t], np.float64), fit.frame_centre(t)
+        q = (X - ct) @ Rt.T @ Ks[t].T
+        return q[:, :2] / q[:, 2:3], ok & (q[:, 2] > 0)
+    return predict
+
+
+def klt_drift(video: str, start: int, masks, predict, T: int, size: tuple[int, int], anchors: int = 4,
               max_corners: int = 300) -> np.ndarray:
     """(n,) px: per tracked background point and frame after its anchor, the distance between its
-    KLT position and where the cameras' homographies ``Hs`` put it (see the module docstring)."""
+    KLT position and where the recovered cameras put it (``predict(anchor, t, points)`` -> (points
+    (n, 2) px in frame t, which of them count); see the module docstring), over ``T`` frames."""
     import cv2
 
     from mosculp.video import iter_frames
-    T = len(Hs)
     anchor_ts = set(np.linspace(0, T - 1, anchors + 1)[:-1].round().astype(int).tolist())
     tracks: list[dict] = []                     # each: anchor t, anchor points (n, 2), current points, alive
     errs, prev = [], None
@@ -81,9 +117,8 @@ def klt_drift(video: str, start: int, masks, Hs: np.ndarray, size: tuple[int, in
                 ok &= inside
                 ok[ok] &= free[p1[ok, 0, 1].astype(int), p1[ok, 0, 0].astype(int)] > 0
                 tr["p"], tr["a"] = p1[ok], tr["a"][ok]
-                M = np.linalg.inv(Hs[t]) @ Hs[tr["t"]]                      # anchor frame px -> frame t px
-                q = np.concatenate([tr["a"][:, 0], np.ones((len(tr["a"]), 1))], 1) @ M.T
-                errs.append(np.linalg.norm(q[:, :2] / q[:, 2:3] - tr["p"][:, 0], axis=1))
+                q, use = predict(tr["t"], t, tr["a"][:, 0].astype(np.float64))
+                errs.append(np.linalg.norm(q - tr["p"][:, 0], axis=1)[use])
         if t in anchor_ts:
             c = cv2.goodFeaturesToTrack(g, max_corners, 0.01, 12, mask=free)
             if c is not None:
@@ -127,10 +162,15 @@ def check(wd: Path, clip: str) -> list[tuple[str, bool | None, str]]:
     rows.append(("panorama", bool(pano) and inside >= 1.0,
                  f"still {still.shape[1]}x{still.shape[0]} vs frames {vw}x{vh}; keypoints inside {inside:.3f}"))
     det = Detections.load(w.detections)
-    Hs = frame_homographies(fit, (vw, vh))
     masks = lambda t: det.person_mask(t + fit.start - det.start, size=(vw, vh))  # noqa: E731
-    e = klt_drift(clip, int(track.get("start", fit.start)), masks, Hs, (vw, vh))
-    rows.append(drift_row("sticks to the track", "background drift under the recovered cameras", e))
+    if fit.camera_centre is not None:
+        rows.append(("camera travel", None, f"{np.linalg.norm(np.diff(fit.camera_centre, axis=0), axis=1).sum():.2f} m "
+                                            f"from the resting feet"))
+        predict, what = floor_predictor(fit, (vw, vh)), "floor drift under the recovered travelling cameras"
+    else:
+        predict, what = homography_predictor(frame_homographies(fit, (vw, vh))), "background drift under the recovered cameras"
+    e = klt_drift(clip, int(track.get("start", fit.start)), masks, predict, fit.num_frames, (vw, vh))
+    rows.append(drift_row("sticks to the track", what, e))
     return rows
 
 

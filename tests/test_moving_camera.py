@@ -138,3 +138,39 @@ def test_world_path_of_the_fit(panning_clip, fitted, body):
     ratio = pn.path_length(P) / pn.path_length(G)
     assert abs(ratio - 1) < 0.10, f"path length {pn.path_length(P):.2f} m, truth {pn.path_length(G):.2f} m"
     assert pn.straightness(P) < pn.straightness(G) + 0.02
+
+
+@pytest.fixture(scope="module")
+def travelling_run(tmp_path_factory, body):
+    """The walk filmed by a camera on a dolly beside it (40 frames, 640x360), through `mosculp
+    track` and `mosculp fit`: (work folder, clip, scene)."""
+    shared("mocap", "joints", "amp_humanoid_walk_joints.npz")
+    scene = pn.panning_scenes(body, FRAMES, W, H)["travelling"]
+    clip = pn.make_panning_clip(tmp_path_factory.mktemp("travelling") / "clip.mp4", *scene, body)
+    wd = tmp_path_factory.mktemp("travelling_run")
+    for cmd in (["track", str(clip), "-o", str(wd)], ["fit", str(wd)]):
+        r = subprocess.run([sys.executable, "-m", "mosculp.cli", *cmd, "-q"], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr[-800:]
+    return wd, clip, scene
+
+
+@pytest.mark.slow
+def test_travelling_camera_puts_the_walk_in_the_world(travelling_run, body):
+    """A camera that travels with the walker (2 m): named moving, a camera path from the resting
+    feet, and the body's world path within 30% of the truth's and as straight (+0.02), where the
+    rotation-only fit walked 0.9 m. (The bar is looser than the turning camera's 10%: at 640x360
+    the fit's feet are noisy and the travel comes out 20-25% short, docs/experiments.md.)"""
+    from mosculp.body.fit import BodyFit
+    wd, clip, (truth, K, wfc) = travelling_run
+    ct = np.load(clip.with_name("camera_truth.npz"))
+    assert str(ct["kind"]) == "travelling"
+    assert pn.path_length(ct["centre"][:, [0, 2]]) > 1.5                     # the camera went along
+    fit = BodyFit.load(wd / "body.npz")
+    cam = fit.stats["camera"]
+    assert cam["kind"] == "moving" and fit.camera_centre is not None and cam["travel_steps"] > 10
+    assert "kept" in cam["turns"] and cam["turns"]["corners"] > 50            # the background weighed the turn
+    P = pn.smoothed(pn.pelvis_of(fit, body)[:, :2], 15)
+    G = pn.smoothed(pn.pelvis_of(truth, body)[:, :2], 15)
+    ratio = pn.path_length(P) / pn.path_length(G)
+    assert abs(ratio - 1) < 0.30, f"path length {pn.path_length(P):.2f} m, truth {pn.path_length(G):.2f} m"
+    assert pn.straightness(P) < pn.straightness(G) + 0.02

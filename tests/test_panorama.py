@@ -101,3 +101,45 @@ def test_static_camera_is_the_identity(zoom):
     pano = panorama(K_ref, frame_intrinsics(K_ref, f, 1.0, 1.0), R, (W, H), max_side=10000)
     assert pano.size == (W, H)
     assert np.allclose(pano.from_frame, np.eye(3)) and np.allclose(pano.K, K_ref)
+
+
+def test_travelling_homography_is_exact_on_the_persons_plane():
+    """A camera that travels: frame t's pixels of points on the plane z = d (reference frame) land
+    where the reference camera sees those points; points off the plane do not."""
+    from scipy.spatial.transform import Rotation
+
+    from mosculp.render.panorama import travelling_to_reference
+    rng = np.random.default_rng(3)
+    K_ref = np.array([[900.0, 0, 640], [0, 900, 360], [0, 0, 1]])
+    K_t = np.array([[1000.0, 0, 640], [0, 1000, 360], [0, 0, 1]])
+    R = Rotation.from_euler("xyz", [2, -5, 1], degrees=True).as_matrix()
+    c, d = np.array([1.5, 0.1, 0.3]), 5.0
+    H = travelling_to_reference(K_ref, K_t[None], R[None], c[None], np.array([d]))[0]
+    X = np.c_[rng.uniform(-1, 1, (20, 2)), np.full(20, d)]
+    for Z, exact in ((X, True), (X + [0, 0, 1.0], False)):
+        x_t = (Z - c) @ R.T @ K_t.T
+        x_t = x_t[:, :2] / x_t[:, 2:]
+        q = np.c_[x_t, np.ones(len(x_t))] @ H.T
+        q = q[:, :2] / q[:, 2:]
+        ref = Z @ K_ref.T
+        err = np.linalg.norm(q - ref[:, :2] / ref[:, 2:], axis=1).max()
+        assert (err < 1e-6) if exact else (err > 10)
+
+
+def test_travelling_panorama_holds_the_plate_and_the_person():
+    """The canvas of a travelling camera holds every frame's plate footprint and the person's
+    points; the plate keeps the rotation's map, the person the plane's."""
+    from mosculp.render.panorama import frame_to_reference, panorama
+    K = np.array([[800.0, 0, 320], [0, 800, 180], [0, 0, 1]])
+    T = 5
+    Ks, R = np.repeat(K[None], T, 0), np.repeat(np.eye(3)[None], T, 0)
+    c = np.stack([np.linspace(0, 2.0, T), np.zeros(T), np.zeros(T)], 1)
+    hold = np.stack([c[:, 0], np.zeros(T), np.full(T, 4.0)], 1)                # the person beside the camera
+    p = panorama(K, Ks, R, (640, 360), 4000, centre=c, depth=np.full(T, 4.0), hold=hold)
+    assert p.plate_from_frame is not None and not np.allclose(p.plate_from_frame, p.from_frame)
+    A = p.plate_homographies() @ np.linalg.inv(frame_to_reference(K, Ks, R))
+    assert np.allclose(A / A[:, 2:3, 2:3], A[0] / A[0, 2, 2])                  # one canvas map of the rotation's
+    u = hold @ p.K.T
+    u = u[:, :2] / u[:, 2:]
+    assert ((u >= 0) & (u < np.array(p.size))).all()
+    assert p.size[0] >= 320 + 2.0 * 800 / 4.0 + 0.1 * 360 - 2                 # wide enough for 2 m at 4 m, and a margin

@@ -245,8 +245,11 @@ def _fit(args) -> int:
     res = fit(args.workdir, config_from(args), progress=not args.quiet)
     st = res.stats
     rep = np.nanmedian(np.linalg.norm(res.reprojected - WorkDir(args.workdir).load_track().keypoints, axis=-1))
+    cam = st.get("camera", {})
+    travel = (f"the camera travelled {cam['travel_m']:.1f} m (from the resting feet), "
+              if "travel_m" in cam else "")
     print(f"fitted {st['frames']} frames ({st['frames_with_data']} with keypoints) in {st['seconds']:.1f} s: "
-          f"height {st['height_m']:.2f} m, median reprojection {rep:.1f} px; "
+          f"height {st['height_m']:.2f} m, median reprojection {rep:.1f} px; {travel}"
           f"wrote {args.workdir}/body.npz, body.glb, body.bvh, fit.json")
     return 0
 

@@ -92,7 +92,9 @@ class BodyFit:
     - a moving camera (issue 25; None for a static one): ``camera_rotation`` (T, 3, 3)
       camera_t_from_reference, where ``camera`` is the reference camera (the world's: every 3D field
       is in its frame), and ``camera_focal`` (T,) px of each frame's camera (principal point as
-      ``camera``'s); ``reprojected`` is then in each frame's own pixels;
+      ``camera``'s); ``reprojected`` is then in each frame's own pixels; a camera that also travels
+      (:mod:`~mosculp.body.odometry`): ``camera_centre`` (T, 3) m, each frame's camera centre in the
+      reference camera's frame (None: every frame's is the reference's, the origin);
     - from :func:`fit_body` on one window only (not saved): ``stage1_keypoints3d`` (T, 23, 3) stage 1's
       keypoints (m), ``flips`` the facing choice on the ambiguous frames: ``frames`` (m,), ``prior`` and
       ``data`` (m, 2) as initialised / turned around, ``turned`` (m,) bool.
@@ -111,6 +113,7 @@ class BodyFit:
     stats: dict = field(default_factory=dict)
     camera_rotation: np.ndarray | None = None
     camera_focal: np.ndarray | None = None
+    camera_centre: np.ndarray | None = None
     stage1_keypoints3d: np.ndarray | None = field(default=None, repr=False, compare=False)
     flips: dict | None = field(default=None, repr=False, compare=False)
 
@@ -122,6 +125,18 @@ class BodyFit:
     def moving_camera(self) -> bool:
         """True when each frame has its own camera (:attr:`camera_rotation`)."""
         return self.camera_rotation is not None
+
+    def frame_centre(self, t: int) -> np.ndarray:
+        """(3,) m: fit frame ``t``'s camera centre in the reference camera's frame (0 unless it travels)."""
+        return np.zeros(3) if self.camera_centre is None else np.asarray(self.camera_centre[t], np.float64)
+
+    def reference_from_frame(self, t: int) -> np.ndarray:
+        """(4, 4) fit frame ``t``'s camera -> the reference camera's frame (identity for a static camera)."""
+        M = np.eye(4)
+        if self.moving_camera:
+            M[:3, :3] = np.asarray(self.camera_rotation[t], np.float64).T
+            M[:3, 3] = self.frame_centre(t)
+        return M
 
     def frame_camera(self, t: int) -> tuple[np.ndarray, np.ndarray]:
         """Fit frame ``t``'s camera at the fit's image size: (K (3, 3) px, R (3, 3)
@@ -142,6 +157,8 @@ class BodyFit:
                 extra["deltas_rotvec"] = body.world_rotvecs(p).cpu().numpy()
         if self.moving_camera:
             extra.update(camera_rotation=self.camera_rotation, camera_focal=self.camera_focal)
+        if self.camera_centre is not None:
+            extra.update(camera_centre=self.camera_centre)
         np.savez(path, phenotype=self.phenotype, pose=self.pose, translation=self.translation,
                  keypoints3d=self.keypoints3d, reprojected=self.reprojected, valid=self.valid,
                  K=self.camera.K, image_size=np.array([self.camera.width, self.camera.height]),
@@ -159,7 +176,8 @@ class BodyFit:
             return cls(z["phenotype"], z["pose"], z["translation"], z["keypoints3d"], z["reprojected"],
                        z["valid"], cam, z["floor"], z["world_from_camera"], float(z["fps"]), int(z["start"]),
                        json.loads(str(z["stats"])), z["camera_rotation"] if moving else None,
-                       z["camera_focal"] if moving else None)
+                       z["camera_focal"] if moving else None,
+                       z["camera_centre"] if "camera_centre" in z.files else None)
 
 
 # --- loss terms (pure functions; tests check each against hand values) -----------------

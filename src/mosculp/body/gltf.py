@@ -139,21 +139,21 @@ def _animation(buf: _Buffer, quat: np.ndarray, trans: np.ndarray, times: int) ->
 
 def camera_poses(fit: BodyFit) -> np.ndarray:
     """(T, 4, 4) each frame's world_from_camera (the fit's world, Z up, OpenCV camera axes): the
-    reference camera turned by the frame's rotation (:attr:`BodyFit.camera_rotation`)."""
-    T = fit.num_frames
-    ref_from_t = np.repeat(np.eye(4)[None], T, 0)
-    if fit.moving_camera:
-        ref_from_t[:, :3, :3] = np.transpose(np.asarray(fit.camera_rotation, np.float64), (0, 2, 1))
+    reference camera turned by the frame's rotation (:attr:`BodyFit.camera_rotation`) and, when it
+    travels, moved to the frame's centre (:attr:`BodyFit.camera_centre`)."""
+    ref_from_t = np.stack([fit.reference_from_frame(t) for t in range(fit.num_frames)])
     return fit.world_from_camera[None] @ ref_from_t
 
 
 def _animate_camera(buf: "_Buffer", animation: dict, fit: BodyFit, times: int, node: int) -> None:
-    """Adds the camera node's rotation per frame to ``animation`` (glTF cannot animate the field of
+    """Adds the camera node's rotation (and, when it travels, its translation) per frame to ``animation`` (glTF cannot animate the field of
     view without an extension: each frame's focal, px, goes in the animation's extras)."""
-    cq, _ = _rigid_parts(Z_UP_TO_Y_UP @ camera_poses(fit) @ OPENCV_TO_GLTF_CAMERA)
-    out = buf.add(cq.astype(np.float32), F32, "VEC4")
-    animation["samplers"].append({"input": times, "output": out, "interpolation": "LINEAR"})
-    animation["channels"].append({"sampler": len(animation["samplers"]) - 1, "target": {"node": node, "path": "rotation"}})
+    cq, ct = _rigid_parts(Z_UP_TO_Y_UP @ camera_poses(fit) @ OPENCV_TO_GLTF_CAMERA)
+    paths = [("rotation", cq, "VEC4")] + ([("translation", ct, "VEC3")] if fit.camera_centre is not None else [])
+    for path_, arr, typ in paths:
+        out = buf.add(arr.astype(np.float32), F32, typ)
+        animation["samplers"].append({"input": times, "output": out, "interpolation": "LINEAR"})
+        animation["channels"].append({"sampler": len(animation["samplers"]) - 1, "target": {"node": node, "path": path_}})
     animation["extras"] = {"camera_focal_px": [float(f) for f in fit.camera_focal],
                            "image_size": [fit.camera.width, fit.camera.height]}
 

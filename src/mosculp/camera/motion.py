@@ -17,7 +17,7 @@ import numpy as np
 
 from ..config import CameraConfig
 from ..errors import MosculpError
-from .adjust import bundle_adjust, centre_of, chained_motion, middle_frame
+from .adjust import bundle_adjust, centre_of, chained_motion, middle_frame, select
 from .features import FeatureTracks, track_features
 
 KINDS = ("static", "rotating", "moving")
@@ -41,7 +41,10 @@ class CameraMotion:
     - ``reference``: frame (0-based within the range) whose camera is the world camera (the middle of a pan);
     - ``residual_px`` (T,): median background reprojection residual under the model, px (NaN: no corners);
     - ``shift_px`` (T,): median background motion from the previous frame, px (NaN: not measured);
-    - ``notes``: one-line findings for the user.
+    - ``notes``: one-line findings for the user;
+    - ``background`` (a moving camera only, else None): the background corners the adjustment used,
+      (frame (n,) int, corner (n,) int, xy (n, 2) px at ``image_size``), for the fit stage's
+      estimate of the turns once the camera's travel is known (:mod:`.turns`).
     """
 
     kind: str
@@ -53,6 +56,7 @@ class CameraMotion:
     residual_px: np.ndarray
     shift_px: np.ndarray
     notes: tuple[str, ...] = ()
+    background: tuple | None = None
 
     def __post_init__(self):
         T = len(self.focal)
@@ -110,7 +114,8 @@ class CameraMotion:
         """To ``path`` (npz); ``key`` (optional) names the input it was made from (:func:`saved_key`)."""
         np.savez(path, kind=self.kind, rotation=self.rotation, focal=self.focal, image_size=np.array(self.image_size),
                  principal=np.array(self.principal), reference=self.reference, residual_px=self.residual_px,
-                 shift_px=self.shift_px, notes=np.array(self.notes, dtype=str), key=key)
+                 shift_px=self.shift_px, notes=np.array(self.notes, dtype=str), key=key,
+                 **({} if self.background is None else dict(zip(("bg_frame", "bg_track", "bg_xy"), self.background))))
 
     @classmethod
     def load(cls, path) -> "CameraMotion":
@@ -118,7 +123,8 @@ class CameraMotion:
             return cls(str(z["kind"]), z["rotation"].astype(np.float64), z["focal"].astype(np.float64),
                        tuple(int(v) for v in z["image_size"]), tuple(float(v) for v in z["principal"]),
                        int(z["reference"]), z["residual_px"].astype(np.float64), z["shift_px"].astype(np.float64),
-                       tuple(str(n) for n in z["notes"]))
+                       tuple(str(n) for n in z["notes"]),
+                       (z["bg_frame"], z["bg_track"], z["bg_xy"].astype(np.float64)) if "bg_xy" in z.files else None)
 
     def summary(self, start: int = 0) -> dict:
         """The ``camera`` block of ``track.json``: kind, reference (video frame), per frame the angle from
@@ -199,8 +205,12 @@ def fit_motion(tracks: FeatureTracks, cfg: CameraConfig, focal_px: float | None 
     elif not measure:
         notes.append(f"the camera turns {extent:.1f} deg, too little to measure its focal length: "
                      f"{f_prior:.0f} px assumed")
+    bg = None
+    if kind == "moving":
+        i = select(tracks, cfg.ba_points)
+        bg = (tracks.frame[i].astype(np.int32), tracks.track[i].astype(np.int32), tracks.xy[i].astype(np.float32))
     return CameraMotion(kind, adj.rotation, adj.focal, tuple(size), centre_of(size), ref, adj.per_frame(T),
-                        shift, tuple(notes))
+                        shift, tuple(notes), bg)
 
 
 def estimate_motion(frames: Iterable[np.ndarray], masks: Iterable | None, image_size: tuple[int, int], fps: float,

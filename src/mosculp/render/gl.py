@@ -227,10 +227,12 @@ class Renderer:
 
     def begin(self, K: np.ndarray, world_from_camera: np.ndarray, rig: LightRig, materials: list[Material],
               base_colours: list[tuple] | None = None, specular: bool = True, shadows: bool = True,
-              near: float = 0.05, far: float = 100.0, mirror: bool = False) -> None:
+              near: float = 0.05, far: float = 100.0, mirror: bool = False, keep_shadows: bool = False) -> None:
         """Clears the buffers and shadow maps and sets camera, lights and the material slots
         (``materials[i]`` for vertices with ``part == i``; ``base_colours[i]`` overrides the
-        colour, e.g. the part colour for the plain material)."""
+        colour, e.g. the part colour for the plain material). ``keep_shadows``: the shadow maps
+        stay as the last draws left them (they depend on the lights and what casts, not on the
+        camera), for a frame drawn again from another camera under the same lights."""
         self.view = gl_view(world_from_camera)
         if mirror:                                      # reflection in the floor z = 0
             self.view = self.view @ np.diag([1.0, 1, -1, 1])
@@ -264,7 +266,8 @@ class Renderer:
         self.fbo.use()
         self.fbo.clear(0, 0, 0, 0, depth=1.0)
         self._info_fbo.clear(float("inf"), -1.0, 0.0, 0.0)   # (a clear, not a 15 MB upload a frame)
-        self.shadow.clear()
+        if not keep_shadows:
+            self.shadow.clear()
 
     def _vao(self, prog, data: np.ndarray, faces: np.ndarray, attrs):
         vbo = self.ctx.buffer(np.ascontiguousarray(data, "f4").tobytes())

@@ -31,6 +31,9 @@ MOMENT_FRAMES = 60        # frames back the growing video looks for the person's
 MOMENT_STRIDE = 4         # every how many body vertices the growing video measures the parts' moves with
 GROW_RANGE_FRAMES = 150   # frames of the growing video per Ray task at least (a run on Ray; shorter: none)
 GROW_RANGE_MIN_CPUS = 4   # Ray CPUs from which the video goes as ranges: 2 on 2 cores lost (1200 frames: 310 -> 340 s)
+TRAVEL_TAG_STRIDE = 8     # every how many sample vertices give the display's times under a travelling camera
+TRAVEL_VIDEO_PX = 0.75    # ... its sculpture simplified within this share of the video's pixel (4x fewer triangles)
+TRAVEL_SHADOW_FRAMES = 8  # ... and every how many frames its shadows are cast again (3 of a frame's 4 draws)
 REPLAY_SHARE = 0.54       # a frame replayed (drawn, not composited) against one made (taiji: 200 in 24.7 s; 240 in 55 s)
 
 
@@ -511,6 +514,100 @@ class _Growth:
         return self.n_samples + (self.nxt is not None) + sum(1 for _ in self.samples)
 
 
+class _TravelGrowth:
+    """The growing video's sculpture under a camera that travels (issue 25): no one view holds the
+    sculpture for every frame, so each frame draws it through its own camera. Redrawing every
+    sample so far each frame would cost the square of the clip's samples; instead the display
+    mesh (the union's surface) is drawn, its triangles whose samples are all in the past: each
+    display vertex takes the time of the nearest sample vertex. Where a later sample covers an
+    earlier surface the union has no triangle, so the growing front can show a gap the finished
+    sculpture closes. The shadow maps (the lights are the world's) are cast again every
+    :data:`TRAVEL_SHADOW_FRAMES` frames: the newest growth casts its shadow up to that late. Same interface as :class:`_Growth`; ``add`` records the frame, :meth:`view`
+    draws it."""
+
+    def __init__(self, sc: Scene, times: dict):
+        from scipy.spatial import cKDTree
+        self.sc = sc
+        sp = _SweptParts.of(sc)
+        pts, tim = [], []
+        self.n_samples = 0
+        for st, P, f, _ in _moved_samples(sc, sp, times):
+            idx = np.unique(f)[::TRAVEL_TAG_STRIDE]
+            pts.append(P[idx])
+            tim.append(np.full(len(idx), st, np.float32))
+            self.n_samples += 1
+        mesh = travel_video_mesh(sc)
+        if pts and len(mesh.vertices):
+            _, near = cKDTree(np.concatenate(pts)).query(mesh.vertices, workers=2)
+            vtime = np.concatenate(tim)[near]
+        else:
+            vtime = np.full(len(mesh.vertices), np.inf, np.float32)
+        ftime = vtime[mesh.faces].max(1) if len(mesh.faces) else np.zeros(0)
+        order = np.argsort(ftime, kind="stable")
+        self.faces, self.face_time = mesh.faces[order], ftime[order]
+        self.mesh, self.data = mesh, mesh.interleaved()
+        self.vtags = np.stack([vtime, mesh.part.astype(np.float32)], 1).astype(np.float32)
+        W, H = sc.video_size
+        self.acc = Renderer(W, H, ctx=sc.renderer.ctx)
+        self.tags = NearestTags(W, H, sc.renderer.ctx)
+        self.t = self.shadow_t = None
+        self.original = False            # (the display's own colours: nothing to take from each frame)
+
+    def add(self, t: int, *_) -> None:
+        self.t = t
+
+    def view(self, t: int):
+        """(Buffers, (H, W, 2) time tags) of the sculpture grown by fit frame ``t`` (its samples up to
+        ``t - lag``) as frame ``t``'s camera sees it."""
+        import dataclasses
+        sc = self.sc
+        K, wfc = sc.video_camera(t)
+        faces = self.faces[:int(np.searchsorted(self.face_time, t - sc.cfg.lag, side="right"))]
+        cast = self.shadow_t is None or abs(t - self.shadow_t) >= TRAVEL_SHADOW_FRAMES
+        self.acc.begin(K, wfc, sc.rig, sc.slots, base_colours=sc.base, specular=sc.style.specular,
+                       shadows=sc.style.shadows, keep_shadows=not cast)
+        self.acc.draw(sc.floor_quad(), cast_shadows=False)
+        self.tags.begin(K, wfc)
+        if len(faces):
+            self.acc.draw(dataclasses.replace(self.mesh, faces=faces), data=self.data, cast_shadows=cast, prepass=True)
+            self.tags.draw(self.mesh.vertices, faces, self.vtags)
+        if cast:
+            self.shadow_t = t
+        return self.acc.read(), self.tags.read()
+
+    def total_samples(self) -> int:
+        return self.n_samples
+
+
+def travel_video_mesh(sc: Scene) -> Mesh:
+    """The display sculpture for a travelling camera's growing video (:class:`_TravelGrowth`), which
+    draws it whole every frame: the union's surface simplified within :data:`TRAVEL_VIDEO_PX` of
+    the video's pixel at the person's nearest distance, labelled by part as the display is
+    (:func:`~mosculp.sculpture.display.labelled_display`); the display itself when the sculpt
+    stage's solid is not there or is no finer than that. Original-texture colours: each vertex
+    takes its nearest display vertex's."""
+    from scipy.spatial import cKDTree
+
+    from ..sculpture.display import labelled_display
+    from ..sculpture.mesh import simplify
+    from ..stages.sculpt import Solid
+    full = sc.sculpture_mesh()
+    f_px = float(np.min(sc.video_K[:, 0, 0])) if sc.pano is not None else float(sc.K[0, 0])
+    tol = TRAVEL_VIDEO_PX * max(float(np.min(sc.person_depths())) - 1.0, 0.5) / f_px
+    if not sc.wd.solid.exists():
+        return full
+    sol = Solid.load(sc.wd.solid)
+    if sol.simplified is None or sol.simplified[2] >= tol:
+        return full
+    v, f = simplify(sol.simplified[0], sol.simplified[1], tol, for_files=False)
+    dv, df, pid, dn = labelled_display(v, f, sol.labels, sol.grid)
+    cols = None
+    if full.colours is not None and len(full.vertices):
+        _, near = cKDTree(full.vertices).query(dv, workers=2)
+        cols = full.colours[near]
+    return Mesh(dv, df, part_of_vertex(df, pid, len(dv)), cols, normals=dn)
+
+
 class _OwnMoment:
     """The growing video's own moment of the current person: the last ``MOMENT_FRAMES`` frames'
     bodies (every ``MOMENT_STRIDE``-th vertex: the parts' largest moves barely change) and,
@@ -594,7 +691,7 @@ def grow_range(sc: Scene, times: dict, first: int, last: int, write, ious_raw: l
     (counting them would sweep the rest of the span)."""
     times.setdefault("video_densify_s", 0.0)
     a = sc.frames_span[0]
-    grow = _Growth(sc, times)
+    grow = _TravelGrowth(sc, times) if sc.travelling else _Growth(sc, times)
     moment = _OwnMoment(sc)
     if first > a:
         _replay(sc, grow, moment, first)
@@ -683,6 +780,8 @@ def _grown_view(sc: Scene, grow: _Growth, t: int):
     """The grown sculpture as fit frame ``t``'s camera sees it: (Buffers, (H, W, 2) time tags) at
     the video's size; under a turning camera, the panorama's crop under the frame, warped."""
     from .panorama import box_of, depth_factor, warp_buffers
+    if isinstance(grow, _TravelGrowth):
+        return grow.view(t)
     if sc.grow_pano is None:
         return grow.frame.read(), grow.tag_frame.read()
     H = sc.grow_pano.from_frame[t]

@@ -27,12 +27,19 @@ class Panorama:
     """The panorama's camera and how each frame lands in it.
 
     ``K`` (3, 3) px intrinsics (the reference camera's orientation); ``size`` (W, H) px;
-    ``from_frame`` (T, 3, 3): a frame's output px -> panorama px; ``scale`` panorama px per
-    reference output px (1 unless the canvas was capped)."""
+    ``from_frame`` (T, 3, 3): a frame's output px -> panorama px (the person's and the sculpture's
+    map); ``scale`` panorama px per reference output px (1 unless the canvas was capped);
+    ``plate_from_frame``: the background's map when it differs (a camera that travels), else None."""
     K: np.ndarray
     size: tuple[int, int]
     from_frame: np.ndarray
     scale: float
+    plate_from_frame: np.ndarray | None = None
+
+    def plate_homographies(self) -> np.ndarray:
+        """(T, 3, 3) a frame's output px -> panorama px for the background plate: ``from_frame``
+        unless the camera travels (then the background's own registration, see :func:`panorama`)."""
+        return self.from_frame if self.plate_from_frame is None else self.plate_from_frame
 
     def to_json(self) -> dict:
         """The camera as ``render.json`` records it."""
@@ -50,21 +57,53 @@ def frame_intrinsics(K_ref: np.ndarray, focal: np.ndarray, sx: float, sy: float)
     return K
 
 
+def travelling_to_reference(K_ref: np.ndarray, K_frames: np.ndarray, rotation: np.ndarray, centre: np.ndarray,
+                            depth: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) homographies frame t px -> reference px of a camera that also travels (centre
+    ``centre`` (T, 3) m in the reference camera's frame), exact for points on the plane facing
+    the reference camera at ``depth`` (T,) m: ``K_ref (I + c n^T / (d - c_z)) R_t^T K_t^-1``,
+    n = (0, 0, 1). With the person's depth each frame, the person lands where the reference
+    camera sees their body."""
+    n = np.array([0.0, 0.0, 1.0])
+    out = []
+    for K, R, c, d in zip(K_frames, np.asarray(rotation, np.float64), np.asarray(centre, np.float64), depth):
+        lift = np.eye(3) + np.outer(c, n) / max(float(d) - c[2], 1e-3)
+        out.append(K_ref @ lift @ R.T @ np.linalg.inv(K))
+    return np.stack(out)
+
+
 def panorama(K_ref: np.ndarray, K_frames: np.ndarray, rotation: np.ndarray, size: tuple[int, int],
-             max_side: int) -> Panorama:
+             max_side: int, centre: np.ndarray | None = None, depth: np.ndarray | None = None,
+             hold: np.ndarray | None = None, plate_rotation: np.ndarray | None = None) -> Panorama:
     """The canvas holding every frame's footprint in the reference view (frames of ``size``
-    (W, H) px at output size), scaled so its longer side is at most ``max_side`` px (even sizes)."""
+    (W, H) px at output size), scaled so its longer side is at most ``max_side`` px (even sizes).
+    A camera that travels (``centre`` (T, 3) m, the person's ``depth`` (T,) m, as
+    :func:`travelling_to_reference`): the person's frames map by the plane at their depth, the
+    background plate by a rotation alone, ``plate_rotation`` (T, 3, 3) (the camera estimate's: the
+    background's own registration; None: ``rotation``); the canvas holds the plate's footprints and
+    the points ``hold`` ((n, 3) m in the reference camera's frame: the person's keypoints), with
+    a margin of a tenth of a frame's height."""
     W, H = size
     Hs = frame_to_reference(K_ref, K_frames, rotation)
+    plate = None
+    if centre is not None:
+        plate = Hs if plate_rotation is None else frame_to_reference(K_ref, K_frames, plate_rotation)
+        Hs = travelling_to_reference(K_ref, K_frames, rotation, centre, depth)
     corners = np.array([[0, 0, 1], [W, 0, 1], [W, H, 1], [0, H, 1]], np.float64)
-    p = corners @ np.transpose(Hs, (0, 2, 1))                          # (T, 4, 3)
-    p = p[..., :2] / p[..., 2:3]
-    lo, hi = np.floor(p.reshape(-1, 2).min(0)), np.ceil(p.reshape(-1, 2).max(0))
+    p = corners @ np.transpose(Hs if plate is None else plate, (0, 2, 1))   # (T, 4, 3)
+    p = (p[..., :2] / p[..., 2:3]).reshape(-1, 2)
+    if plate is not None and hold is not None:
+        q = np.asarray(hold, np.float64).reshape(-1, 3)
+        q = q[np.isfinite(q).all(1) & (q[:, 2] > 0)] @ K_ref.T
+        q = q[:, :2] / q[:, 2:3]
+        p = np.concatenate([p, q - 0.1 * H, q + 0.1 * H])
+    lo, hi = np.floor(p.min(0)), np.ceil(p.max(0))
     span = hi - lo
     s = min(1.0, max_side / float(span.max()))
     Wp, Hp = (max(2, int(round(v * s / 2)) * 2) for v in span)
     A = np.array([[s, 0, -lo[0] * s], [0, s, -lo[1] * s], [0, 0, 1.0]])
-    return Panorama(A @ K_ref, (Wp, Hp), np.einsum("ij,tjk->tik", A, Hs), float(s))
+    to = lambda M: None if M is None else np.einsum("ij,tjk->tik", A, M)      # noqa: E731
+    return Panorama(A @ K_ref, (Wp, Hp), to(Hs), float(s), to(plate))
 
 
 def warp_into(img: np.ndarray, H: np.ndarray, size: tuple[int, int], nearest: bool = False,

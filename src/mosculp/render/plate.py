@@ -99,10 +99,26 @@ def plate_and_keyframes(sc, key_ts) -> tuple[np.ndarray, dict, dict]:
     kkey = frames_key(sc, key_ts)
     imgs = cached_keyframes(sc.wd, kkey) if cached is not None else None
     if imgs is None:
-        want = key_ts if cached is not None else np.union1d(plate_ts, key_ts)
+        want = key_ts if cached is not None or maps_apart(sc) else np.union1d(plate_ts, key_ts)
         imgs = dict(sc.frames(want))
         save_keyframes(sc.wd, kkey, imgs)
     masks = {t: sc.mask(t) for t in imgs}
-    seen = None if sc.pano is None or cached is not None else {t: sc.footprint(t) for t in plate_ts}
-    plate = cached if cached is not None else make_plate(sc.wd, key, plate_ts, imgs, masks, seen)
+    plate = cached if cached is not None else plate_from_frames(sc, key, plate_ts, imgs, masks)
     return plate, imgs, masks
+
+
+def maps_apart(sc) -> bool:
+    """True when the plate takes the frames by another map than the people (a travelling camera)."""
+    return sc.pano is not None and sc.pano.plate_from_frame is not None
+
+
+def plate_from_frames(sc, key: dict, plate_ts, imgs: dict, masks: dict | None = None) -> np.ndarray:
+    """:func:`make_plate` of Scene ``sc``'s plate frames ``plate_ts``: from ``imgs`` and ``masks``
+    (the still's frames, when they hold ``plate_ts``) unless the plate takes the frames by its own
+    map (:func:`maps_apart`), with each frame's footprint in a panorama."""
+    if maps_apart(sc):
+        imgs, masks = dict(sc.frames(plate_ts, plate=True)), {t: sc.mask(t, plate=True) for t in plate_ts}
+    elif masks is None:
+        masks = {t: sc.mask(t) for t in plate_ts}
+    seen = None if sc.pano is None else {t: sc.footprint(t, plate=True) for t in plate_ts}
+    return make_plate(sc.wd, key, plate_ts, imgs, masks, seen)

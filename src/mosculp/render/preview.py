@@ -59,7 +59,7 @@ from ..sculpture.mesh import vertex_normals
 from .composite import mask_box, over, refine_depth, time_aware_front
 from .gl import ID_FLOOR, ID_WALL, MAX_PARTS, GBufferRenderer, LightRig
 from .materials import LIGHTS
-from .plate import cached_frames, cached_plate, frames_key, make_plate, plate_times
+from .plate import cached_frames, cached_plate, frames_key, plate_from_frames, plate_times
 from .scene import Scene, material_slots
 
 
@@ -274,8 +274,7 @@ class Preview:
         if want:
             imgs.update(sc.frames(want))
         if plate is None:
-            masks = {int(t): sc.mask(int(t)) for t in plate_ts}
-            plate = make_plate(sc.wd, key, plate_ts, imgs, masks)
+            plate = plate_from_frames(sc, key, [int(t) for t in plate_ts], imgs)
         self.plate = plate.astype(np.float32) / 255
         new = [t for t in ts if t not in self._people]
         if new:

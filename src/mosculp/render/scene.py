@@ -117,10 +117,14 @@ class Scene:
         self.pano = self.grow_pano = None
         if self.fit.moving_camera:
             self.video_K = frame_intrinsics(self.K, self.fit.camera_focal, self.W / cam.width, self.H / cam.height)
+            travel = {} if not self.travelling else {"centre": self.fit.camera_centre, "depth": self.person_depths(),
+                                                     "hold": self.fit.keypoints3d,
+                                                     "plate_rotation": self.background_rotation()}
             self.pano = panorama(self.K, self.video_K, self.fit.camera_rotation, self.video_size,
-                                 int(PANORAMA_SIDE * self.cfg.size))
-            self.grow_pano = panorama(self.K, self.video_K, self.fit.camera_rotation, self.video_size,
-                                      int(GROW_PANORAMA_SIDE * self.cfg.size))
+                                 int(PANORAMA_SIDE * self.cfg.size), **travel)
+            if not self.travelling:            # (a travelling camera's video draws through each frame's camera)
+                self.grow_pano = panorama(self.K, self.video_K, self.fit.camera_rotation, self.video_size,
+                                          int(GROW_PANORAMA_SIDE * self.cfg.size))
             self.K = self.pano.K.copy()
             self.W, self.H = self.pano.size
         self.centre = self.radius = self.rig = None
@@ -129,13 +133,36 @@ class Scene:
             self.centre, self.radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
             self.rig = LightRig.around(self.centre, self.radius, self.wfc, self.style.lights)
 
+    @property
+    def travelling(self) -> bool:
+        """True when the camera travels (the fit has each frame's camera centre, issue 25)."""
+        return self.fit.camera_centre is not None
+
+    def background_rotation(self) -> np.ndarray:
+        """(T, 3, 3) per fit frame the track stage's rotation-only camera estimate (``camera.npz``): the
+        background's own registration, which the plate takes even when the fit kept no turn of a
+        travelling camera (:mod:`~mosculp.camera.turns`); the fit's rotations when it is not there."""
+        R = self.fit.camera_rotation
+        if self.wd.camera.exists():
+            est = self.wd.load_camera().rotation
+            a = self.fit.start - int(self.track.get("start", self.fit.start))
+            if 0 <= a and a + self.fit.num_frames <= len(est):
+                R = est[a:a + self.fit.num_frames]
+        return np.asarray(R, np.float64)
+
+    def person_depths(self) -> np.ndarray:
+        """(T,) m: the pelvis's depth along the reference camera's axis per fit frame (held over gaps)."""
+        from ..body.floor import KP
+        z = (self.fit.keypoints3d[:, KP["left_hip"], 2] + self.fit.keypoints3d[:, KP["right_hip"], 2]) / 2
+        z = np.asarray(z, np.float64)
+        ok = np.isfinite(z)
+        return np.interp(np.arange(len(z)), np.flatnonzero(ok), z[ok]) if ok.any() else np.full(len(z), 5.0)
+
     def video_camera(self, t: int) -> tuple[np.ndarray, np.ndarray]:
         """Fit frame ``t``'s camera at ``video_size``: (K (3, 3), world_from_camera (4, 4))."""
         if self.pano is None:
             return self.K, self.wfc
-        ref_from_t = np.eye(4)
-        ref_from_t[:3, :3] = np.asarray(self.fit.camera_rotation[t], np.float64).T
-        return self.video_K[t], self.wfc @ ref_from_t
+        return self.video_K[t], self.wfc @ self.fit.reference_from_frame(t)
 
     def video_renderer(self) -> Renderer:
         """A renderer at ``video_size`` (the Scene's own when the still has the video's size)."""
@@ -172,12 +199,18 @@ class Scene:
                     img = cv2.resize(img, (W, H), interpolation=cv2.INTER_LANCZOS4 if up else cv2.INTER_AREA)
                 yield t, img
 
-    def frames(self, ts):
+    def _to_still(self, t: int, plate: bool) -> np.ndarray:
+        """(3, 3) fit frame ``t``'s video px -> the still's px under a moving camera (``plate``: the
+        background's map, :meth:`~mosculp.render.panorama.Panorama.plate_homographies`)."""
+        return (self.pano.plate_homographies() if plate else self.pano.from_frame)[t]
+
+    def frames(self, ts, plate: bool = False):
         """The frames as the still's camera sees them (:meth:`video_frames`, warped into the
-        panorama under a turning camera; black outside the frame's footprint): yields (t, frame)."""
+        panorama under a turning camera; black outside the frame's footprint): yields (t, frame).
+        ``plate``: as the background plate takes them (they differ when the camera travels)."""
         from .panorama import warp_into
         for t, img in self.video_frames(ts):
-            yield t, img if self.pano is None else warp_into(img, self.pano.from_frame[t], (self.W, self.H))
+            yield t, img if self.pano is None else warp_into(img, self._to_still(t, plate), (self.W, self.H))
 
     def video_mask(self, t: int) -> np.ndarray:
         """(H, W) bool person mask at fit frame ``t`` at ``video_size`` (empty outside the
@@ -188,21 +221,21 @@ class Scene:
             return self.det.person_mask(i, size=self.video_size)
         return np.zeros(self.video_size[::-1], bool)
 
-    def mask(self, t: int) -> np.ndarray:
+    def mask(self, t: int, plate: bool = False) -> np.ndarray:
         """(H, W) bool person mask at fit frame ``t`` in the still's camera (:meth:`video_mask`,
-        warped into the panorama under a turning camera)."""
+        warped into the panorama under a turning camera; ``plate`` as :meth:`frames`)."""
         from .panorama import warp_into
         m = self.video_mask(t)
         if self.pano is None:
             return m
-        return warp_into(m.astype(np.float32), self.pano.from_frame[t], (self.W, self.H)) > 0.5
+        return warp_into(m.astype(np.float32), self._to_still(t, plate), (self.W, self.H)) > 0.5
 
-    def footprint(self, t: int) -> np.ndarray | None:
+    def footprint(self, t: int, plate: bool = False) -> np.ndarray | None:
         """(H, W) bool: the still's pixels fit frame ``t`` sees (None: all, a static camera)."""
         from .panorama import footprint
         if self.pano is None:
             return None
-        return footprint(self.pano.from_frame[t], self.video_size, (self.W, self.H))
+        return footprint(self._to_still(t, plate), self.video_size, (self.W, self.H))
 
     def own_resolution(self) -> float:
         """m: the finest motion the time-aware rule can tell apart: a voxel of the display mesh, or

@@ -26,9 +26,8 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
     building Anny again when one process runs several fits). ``cluster``: a
     :class:`~mosculp.config.ClusterConfig`; when it asks for Ray, the windows of a clip longer
     than ``config.window`` frames after the first are fitted as Ray tasks (:mod:`mosculp.cluster`)."""
-    from ..cluster import task_mapper
     from ..body.bvh import write_bvh
-    from ..body.fit import fit_body, resolve_device
+    from ..body.fit import resolve_device
     from ..body.gltf import write_glb
     from ..body.model import shared_body
 
@@ -36,29 +35,24 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
     workdir = as_workdir(workdir)
     trk = workdir.load_track()
     motion = camera_motion(workdir, trk)
-    if motion is not None:                   # a camera that turns: fit in the reference camera's frame
-        from ..body.moving import track_in_reference
-        f_ref = float(motion.focal[motion.reference])
-        trk = track_in_reference(trk, motion.rotation, motion.focal, f_ref)
-        cfg = dataclasses.replace(cfg, focal_px=f_ref)
-    prog = as_progress(progress)
     t0 = time.perf_counter()
     body = body if body is not None else shared_body(cfg.device)       # (the later stages reuse it)
     body_seconds = time.perf_counter() - t0      # the first run on a machine builds Anny's cache (1-2 min)
-    c0 = time.process_time()
-    mapper = task_mapper(cluster) if trk.num_frames > cfg.window else None
-    try:
-        result = fit_body(trk, cfg, progress=prog, body=body, visibility=limb_visibility(workdir, trk, cfg),
-                          map_windows=mapper)
-    finally:
-        prog.close()
-        if mapper is not None:
-            mapper.close()
     # CPU seconds beside the wall-clock ones: on a shared machine the wall clock alone cannot tell a slow fit
     # from a busy machine (issue 21: a 94-frame fit took 326 s of wall clock and 20 s of CPU under load)
+    c0 = time.process_time()
+    result = fit_in_camera(workdir, trk, motion, cfg, progress, body, cluster)
+    if motion is not None and motion.kind == "moving" and motion.background is not None:
+        # is the estimated turn a turn, or the travel's parallax? fit with the travel alone too, keep the one
+        # whose cameras explain the background better
+        from ..camera.turns import turn_or_travel
+        straight = dataclasses.replace(motion, rotation=np.repeat(np.eye(3)[None], motion.num_frames, 0))
+        other = fit_in_camera(workdir, trk, straight, cfg, progress, body, cluster)
+        keep, turns = turn_or_travel(motion.background, motion.rotation, result.camera_centre,
+                                     other.camera_centre, motion.focal, motion.principal)
+        result = result if keep else other
+        result.stats["camera"]["turns"] = dict(turns, kept=bool(keep))
     cpu_seconds = time.process_time() - c0
-    if motion is not None:
-        result = with_camera_motion(result, motion)
     result.save(workdir.body, body)
     t0 = time.perf_counter()
     glb = write_glb(workdir.body_glb, body, result)
@@ -68,6 +62,29 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
                  glb_seconds=glb_seconds, bvh=bvh, device=cfg.device)
     workdir.fit_json.write_text(json.dumps(stats, indent=2, default=float))
     return result
+
+
+def fit_in_camera(workdir: WorkDir, track, motion, cfg: FitConfig, progress, body, cluster):
+    """:func:`~mosculp.body.fit.fit_body` of ``track`` seen by ``motion``'s cameras (None: the
+    one camera): a camera that turns is fitted in the reference camera's frame, its keypoints
+    moved there, then each frame's camera is recorded (:func:`with_camera_motion`)."""
+    from ..body.fit import fit_body
+    from ..cluster import task_mapper
+    if motion is not None:                   # a camera that turns: fit in the reference camera's frame
+        from ..body.moving import track_in_reference
+        f_ref = float(motion.focal[motion.reference])
+        track = track_in_reference(track, motion.rotation, motion.focal, f_ref)
+        cfg = dataclasses.replace(cfg, focal_px=f_ref)
+    prog = as_progress(progress)
+    mapper = task_mapper(cluster) if track.num_frames > cfg.window else None
+    try:
+        result = fit_body(track, cfg, progress=prog, body=body, visibility=limb_visibility(workdir, track, cfg),
+                          map_windows=mapper)
+    finally:
+        prog.close()
+        if mapper is not None:
+            mapper.close()
+    return result if motion is None else with_camera_motion(result, motion)
 
 
 def limb_visibility(workdir: WorkDir, track, cfg: FitConfig):
@@ -106,4 +123,24 @@ def with_camera_motion(result, motion):
     result.camera_rotation = np.asarray(motion.rotation, np.float32)
     result.camera_focal = np.asarray(motion.focal, np.float32)
     result.stats["camera"] = {"kind": motion.kind, "reference": int(motion.reference), "focal_px": f_ref}
+    if motion.kind == "moving":
+        result = with_camera_travel(result, int(motion.reference))
+    return result
+
+
+def with_camera_travel(result, reference: int):
+    """``result`` (fitted in the reference camera's frame under a camera that travels) moved into
+    the world: the camera's path from the resting feet (:func:`~mosculp.body.odometry.camera_travel`)
+    is added to the body's translation and keypoints and recorded as ``camera_centre``; what each
+    frame's camera sees (``reprojected``) is unchanged."""
+    from ..body.odometry import camera_travel, to_camera_axes
+    wfc = result.world_from_camera
+    W = result.keypoints3d.astype(np.float64) @ wfc[:3, :3].T + wfc[:3, 3]
+    travel = camera_travel(W, result.fps, reference)
+    c = to_camera_axes(travel.centre, wfc)
+    result.translation = (result.translation + c).astype(result.translation.dtype)
+    result.keypoints3d = (result.keypoints3d + c[:, None]).astype(result.keypoints3d.dtype)
+    result.camera_centre = c.astype(np.float32)
+    result.stats["camera"].update(travel_m=travel.length_m, travel_displacement_m=travel.displacement_m,
+                                  travel_steps=travel.steps)
     return result

@@ -103,6 +103,17 @@ def follow_cameras(pelvis: np.ndarray, eye: np.ndarray, focal_ref: float, zoom: 
     return np.stack([look_from(eye, p) for p in target]), focal
 
 
+def travelling_cameras(pelvis: np.ndarray, distance: float) -> np.ndarray:
+    """(T, 3) world pelvis -> (T, 4, 4) world_from_camera of a camera that travels beside it: at
+    eye height, ``distance`` m in front of the path (y), level and facing it, its x a cubic fit
+    over time of the pelvis's (it keeps the person near the middle, no turn)."""
+    T = len(pelvis)
+    s = np.linspace(0, 1, T)
+    x = np.polyval(np.polyfit(s, pelvis[:, 0], min(3, T - 1)), s)
+    eyes = np.stack([x, np.full(T, -distance), np.full(T, EYE_HEIGHT)], 1)
+    return np.stack([look_from(e, e + np.array([0.0, distance, pelvis[:, 2].mean() - EYE_HEIGHT])) for e in eyes])
+
+
 def transformed_fit(fit: BodyFit, R: np.ndarray, t: np.ndarray, body, camera: Camera | None = None) -> BodyFit:
     """A BodyFit moved rigidly into another camera frame, x' = R x + t ((3, 3), (3,) m): the root
     orientation turned by R, the translation chosen so that every keypoint lands on R kp + t,
@@ -183,13 +194,15 @@ def tiled_room(x_half: float = 24.0, y_near: float = -8.0, y_wall: float = 3.0, 
 
 def panning_scenes(body, frames: int = 90, width: int = 1280, height: int = 720, fps: float = 30.0,
                    distance: float = 3.5, height_share: float = 0.55, zoom: float = 0.08) -> dict:
-    """The walk (:func:`level_truth`) filmed two ways: {"panning": ..., "static": ...}, each a
+    """The walk (:func:`level_truth`) filmed three ways: {"panning": ..., "static": ...,
+    "travelling": ...}, each a
     tuple (truth BodyFit in that clip's reference camera frame, (T, 3, 3) K px, (T, 4, 4)
     world_from_camera). Panning: the camera ``distance`` m in front of the path follows it
     (:func:`follow_cameras`), the middle frame's focal making a 1.75 m person ``height_share``
     of the image height. Static: focal = the image diagonal (what ``mosculp fit`` assumes), as
     far back on the same line as the whole path needs (0.35 m beyond the pelvis within 84% of the
-    width, 2 m within 85% of the height)."""
+    width, 2 m within 85% of the height). Travelling: a camera on a dolly ``distance`` m in front
+    of the path, beside the person (:func:`travelling_cameras`), the panning clip's middle focal."""
     eye = np.array([0.0, -distance, EYE_HEIGHT])
     level = level_truth(body, frames, fps, eye)
     L = level.world_from_camera
@@ -203,7 +216,9 @@ def panning_scenes(body, frames: int = 90, width: int = 1280, height: int = 720,
     eye_s = np.array([0.0, -max(distance, reach * f_static / (0.42 * width), 2.0 * f_static / (0.85 * height)),
                       EYE_HEIGHT])
     wfc_s = np.repeat(look_from(eye_s, np.array([0.0, 0.0, pelvis[:, 2].mean()]))[None], T, 0)
-    for name, wfcs, fs in (("panning", wfc_p, focal), ("static", wfc_s, np.full(T, f_static))):
+    wfc_t = travelling_cameras(pelvis, distance)
+    for name, wfcs, fs in (("panning", wfc_p, focal), ("static", wfc_s, np.full(T, f_static)),
+                           ("travelling", wfc_t, np.full(T, f_ref))):
         ref = wfcs[T // 2]
         R = ref[:3, :3].T @ L[:3, :3]                                  # reference camera from level camera
         t = ref[:3, :3].T @ (L[:3, 3] - ref[:3, 3])
@@ -221,13 +236,15 @@ def intrinsics(focal: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
 
 def camera_truth(K: np.ndarray, world_from_camera: np.ndarray, reference: int) -> dict:
     """(T, 3, 3) K, (T, 4, 4) world_from_camera -> the camera-motion truth: ``rotation`` (T, 3, 3)
-    camera_t_from_reference (x_cam_t = R[t] x_ref), ``focal`` (T,) px, ``reference``, ``kind``
-    ("static" when every frame's camera is the reference's, else "rotating")."""
+    camera_t_from_reference (x_cam_t = R[t] x_ref), ``focal`` (T,) px, ``reference``, ``centre``
+    (T, 3) m each camera's centre in the reference camera's frame, ``kind`` ("static" when every
+    frame's camera is the reference's, "travelling" when the centre moves, else "rotating")."""
     Rw = world_from_camera[:, :3, :3]
     R = np.einsum("tji,jk->tik", Rw, Rw[reference])
+    centre = (world_from_camera[:, :3, 3] - world_from_camera[reference, :3, 3]) @ Rw[reference]    # reference axes
     moving = not (np.allclose(R, np.eye(3), atol=1e-9) and np.allclose(K[:, 0, 0], K[reference, 0, 0]))
-    return {"kind": "rotating" if moving else "static", "rotation": R, "focal": K[:, 0, 0].copy(),
-            "reference": int(reference)}
+    kind = "travelling" if np.abs(centre).max() > 1e-6 else "rotating" if moving else "static"
+    return {"kind": kind, "rotation": R, "focal": K[:, 0, 0].copy(), "reference": int(reference), "centre": centre}
 
 
 def save_camera_truth(path, K: np.ndarray, world_from_camera: np.ndarray, reference: int,
@@ -235,7 +252,7 @@ def save_camera_truth(path, K: np.ndarray, world_from_camera: np.ndarray, refere
     """Writes :func:`camera_truth` and ``image_size`` (W, H), ``world_from_camera`` (T, 4, 4) to ``path`` (npz)."""
     c = camera_truth(K, world_from_camera, reference)
     np.savez(path, kind=np.array(c["kind"]), rotation=c["rotation"], focal=c["focal"], reference=c["reference"],
-             image_size=np.array(image_size), world_from_camera=world_from_camera)
+             centre=c["centre"], image_size=np.array(image_size), world_from_camera=world_from_camera)
 
 
 def make_panning_clip(path, truth: BodyFit, K: np.ndarray, world_from_camera: np.ndarray, body,
