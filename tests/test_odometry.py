@@ -98,3 +98,14 @@ def test_camera_axes_turn_back_the_world_axes():
     c_world = np.array([[0.0, 0, 0], [1.0, 2.0, 0]])
     c_cam = to_camera_axes(c_world, wfc)
     assert np.allclose(c_cam @ wfc[:3, :3].T, c_world)
+
+
+def test_frames_without_the_person_are_bridged():
+    """Frames whose keypoints are missing (NaN) carry no evidence; the travel goes on through them."""
+    W = walk()
+    c = dolly(len(W), 3.0)
+    X = seen_from(W, c)
+    X[50:62] = np.nan
+    tr = camera_travel(X, FPS)
+    assert np.isfinite(tr.centre).all()
+    assert abs(tr.length_m - 3.0) < 0.35

@@ -94,11 +94,13 @@ def stance_share(W: np.ndarray, fps: float) -> np.ndarray:
     walk the swinging toe clears the floor by a centimetre or two, so height alone cannot tell them."""
     from .floor import KP
     pelvis = (W[:, KP["left_hip"], :2] + W[:, KP["right_hip"], :2]) / 2
-    rel = np.stack([np.linalg.norm(np.diff(np.nanmean(W[:, ks, :2], axis=1) - pelvis, axis=0), axis=-1)
-                    for ks in FOOT_POINTS], 1)                                       # (T-1, 2) m per frame
+    rel = np.stack([np.linalg.norm(np.diff(W[:, ks, :2].mean(1) - pelvis, axis=0), axis=-1)
+                    for ks in FOOT_POINTS], 1)                                       # (T-1, 2) m per frame (NaN: unseen)
     rel = np.where(np.isfinite(rel), rel, np.inf)
     low = rel.min(1, keepdims=True) + STANCE_NOISE / fps
-    return np.clip(2.0 - rel / low, 0.0, 1.0)
+    with np.errstate(invalid="ignore"):
+        share = np.clip(2.0 - rel / low, 0.0, 1.0)
+    return np.nan_to_num(share)                              # (no foot seen at a step: no evidence)
 
 
 def camera_travel(W: np.ndarray, fps: float, reference: int = 0, rounds: int = 3) -> Travel:
@@ -115,6 +117,7 @@ def camera_travel(W: np.ndarray, fps: float, reference: int = 0, rounds: int = 3
         return Travel(np.zeros((T, 3)), rest, 0)
     dp = np.stack([pivot_steps(W[:, ks], CONTACT_OFFSET[ks]) for ks in FOOT_POINTS], 1)                  # (T-1, 2 feet, 2)
     w = np.minimum(rest[1:], rest[:-1]) * stance_share(W, fps) * np.isfinite(dp).all(-1)   # (T-1, 2)
+    w = np.nan_to_num(w)
     dp = np.nan_to_num(dp)
     # unknown c (T,) per axis; rows: steps (c_t - c_{t-1} = -dp), acceleration, velocity, gauge
     n = T - 1
