@@ -197,6 +197,12 @@ def test_static_mode_and_the_file_round_trip(tmp_path):
     assert np.array_equal(back.rotation, moved.rotation) and np.array_equal(back.focal, moved.focal)
     assert back.summary(start=10)["reference_frame"] == 13
     assert np.allclose(back.homography(3), np.eye(3))
+    assert back.background is None
+    bg = (np.array([0, 1, 1]), np.array([4, 4, 5]), np.array([[1.0, 2], [3, 4], [5, 6]]))
+    import dataclasses
+    dataclasses.replace(moved, kind="moving", background=bg).save(tmp_path / "moving.npz")
+    fr, tr, xy = CameraMotion.load(tmp_path / "moving.npz").background     # a travelling camera's corners
+    assert np.array_equal(fr, bg[0]) and np.array_equal(tr, bg[1]) and np.allclose(xy, bg[2])
     with pytest.raises(MosculpError, match="camera kind 'panning'"):
         CameraMotion("panning", moved.rotation, moved.focal, (64, 36), (32.0, 18.0), 3, moved.residual_px,
                      moved.shift_px)

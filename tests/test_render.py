@@ -539,3 +539,59 @@ def test_growing_video_on_ray_equals_the_one_in_this_process(demo, tmp_path, mon
           f"({noise_here.max():.3f}), on Ray {noise_ray.mean():.3f} ({noise_ray.max():.3f})")
     assert noise_ray.mean() < 1.25 * noise_here.mean() and noise_ray.max() < 1.5 * noise_here.max()
     assert not list((wd / "render").glob("growing.part*")) and times["video_s"] > 0
+
+
+def _travelling_copy(src, dst, centre):
+    """``src``'s work folder with its fit made a travelling camera's: every frame's camera the
+    reference's orientation and focal, at ``centre`` (3,) m (the same for every frame)."""
+    import shutil
+
+    from mosculp.body.fit import BodyFit
+    _linked_workdir(src, dst)
+    (dst / "body.npz").unlink()
+    shutil.copy(src / "sculpture" / "solid.npz", dst / "sculpture" / "solid.npz")
+    fit = BodyFit.load(src / "body.npz")
+    T = fit.num_frames
+    fit.camera_rotation = np.repeat(np.eye(3, dtype=np.float32)[None], T, 0)
+    fit.camera_focal = np.full(T, fit.camera.f, np.float32)
+    fit.camera_centre = np.repeat(np.asarray(centre, np.float32)[None], T, 0)
+    fit.save(dst / "body.npz")
+    return dst
+
+
+def test_a_travelling_cameras_growing_sculpture_is_drawn_through_each_frames_camera(demo, tmp_path):
+    """Issue 25: under a camera that travels, each frame draws the display sculpture grown so far
+    through its own camera (outputs._TravelGrowth). With no travel it covers what the static
+    camera's accumulated samples cover (IoU over 0.85, depths within 2 cm where both); with the
+    camera 0.25 m to the right the sculpture moves left by the focal x 0.25 m / its depth."""
+    import dataclasses
+
+    from mosculp.config import RenderConfig
+    from mosculp.render import outputs
+    from mosculp.render.scene import Scene
+    wd, _ = demo
+    cfg = dataclasses.replace(RenderConfig(), size=256)
+    sc = Scene(wd, cfg)
+    a, b = sc.frames_span
+    t = a + 60
+    grow = outputs._Growth(sc, {"video_densify_s": 0.0})
+    for k in range(a, t + 1):
+        grow.add(k, None, None, None, None)
+    ref, _ = outputs._grown_view(sc, grow, t)
+    views = {}
+    for name, c in (("still", (0.0, 0, 0)), ("moved", (0.25, 0, 0))):
+        sct = Scene(_travelling_copy(wd, tmp_path / name, c), cfg)
+        assert sct.travelling and sct.video_size == sc.video_size
+        g = outputs._TravelGrowth(sct, {"video_densify_s": 0.0})
+        g.add(t)
+        views[name], _ = outputs._grown_view(sct, g, t)
+    from mosculp.render.gl import ID_FLOOR
+    is_s = lambda B: (B.part >= 0) & (B.part < ID_FLOOR) & np.isfinite(B.depth)      # noqa: E731  (not the floor)
+    A, S, M = is_s(ref), is_s(views["still"]), is_s(views["moved"])
+    assert A.sum() > 500
+    assert (A & S).sum() / (A | S).sum() > 0.85                             # (0.90 on the demo at frame 60)
+    both = A & S
+    assert np.median(np.abs(ref.depth[both] - views["still"].depth[both])) < 0.02
+    shift = np.nonzero(S)[1].mean() - np.nonzero(M)[1].mean()
+    expected = sc.K[0, 0] * 0.25 / np.median(views["still"].depth[S])
+    assert abs(shift - expected) < 0.15 * expected, f"moved {shift:.1f} px, expected {expected:.1f}"

@@ -107,9 +107,14 @@ def detect(video, info: VideoInfo, wd: WorkDir, cfg: TrackConfig, progress: Prog
     return Detections.load(wd.detections)
 
 
+#: what a camera.npz holds: 2 adds a travelling camera's background corners (the fit weighs its turn with them)
+CAMERA_FORMAT = 2
+
+
 def camera_key(fp: str, cfg: TrackConfig) -> str:
-    """Identifies the input of the camera estimate: the detections' fingerprint and the camera settings."""
-    key = dict(detections=fp, camera=asdict(cfg.camera))
+    """Identifies the input of the camera estimate: the detections' fingerprint, the camera settings and
+    :data:`CAMERA_FORMAT` (an older file is made again)."""
+    key = dict(detections=fp, camera=asdict(cfg.camera), format=CAMERA_FORMAT)
     return hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()
 
 
