@@ -60,10 +60,9 @@ def background_fit(background: tuple, rotation: np.ndarray, focal: np.ndarray, p
         e = err(np.full(N, g))
         rho, best = np.where(e < best, g, rho), np.minimum(e, best)
     step = RHO_GRID[2] / RHO_GRID[1]
-    centre = np.maximum(rho, RHO_GRID[1])
+    about = np.maximum(rho, RHO_GRID[1])
     for k in np.linspace(-1, 1, 21):
-        e = err(centre * step ** k)
-        best = np.minimum(e, best)
+        best = np.minimum(err(about * step ** k), best)
     return best
 
 

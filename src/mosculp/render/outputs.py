@@ -522,8 +522,8 @@ class _TravelGrowth:
     display vertex takes the time of the nearest sample vertex. Where a later sample covers an
     earlier surface the union has no triangle, so the growing front can show a gap the finished
     sculpture closes. The shadow maps (the lights are the world's) are cast again every
-    :data:`TRAVEL_SHADOW_FRAMES` frames: the newest growth casts its shadow up to that late. Same interface as :class:`_Growth`; ``add`` records the frame, :meth:`view`
-    draws it."""
+    :data:`TRAVEL_SHADOW_FRAMES` frames: the newest growth casts its shadow up to that late. Same
+    interface as :class:`_Growth`, but ``add`` draws nothing: :meth:`view` draws a frame whole."""
 
     def __init__(self, sc: Scene, times: dict):
         from scipy.spatial import cKDTree
@@ -550,11 +550,11 @@ class _TravelGrowth:
         W, H = sc.video_size
         self.acc = Renderer(W, H, ctx=sc.renderer.ctx)
         self.tags = NearestTags(W, H, sc.renderer.ctx)
-        self.t = self.shadow_t = None
+        self.shadow_t = None
         self.original = False            # (the display's own colours: nothing to take from each frame)
 
     def add(self, t: int, *_) -> None:
-        self.t = t
+        """Nothing to accumulate: each frame is drawn whole by :meth:`view`."""
 
     def view(self, t: int):
         """(Buffers, (H, W, 2) time tags) of the sculpture grown by fit frame ``t`` (its samples up to
