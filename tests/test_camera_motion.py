@@ -274,6 +274,42 @@ def test_the_track_stage_estimates_once_and_keeps_it(tmp_path, monkeypatch):
     assert wd.load_camera().is_static
 
 
+def test_the_sampled_check_finds_a_static_camera_and_leaves_a_pan_to_the_whole_estimate():
+    """The sample of frame pairs (every 8th) calls 72 noisy frames of one view static, as the whole
+    estimate does, with each sampled shift under a pixel and NaN where not sampled; a pan of 10 degrees
+    over the same 72 frames (about 1.5 px a frame) and a cut leave it in doubt (None), and the whole
+    estimate names them."""
+    from mosculp.camera.motion import SAMPLE_EVERY, sampled_motion
+    rng = np.random.default_rng(4)
+    size, T = (640, 360), 72
+    base = texture(360, 640, 9).astype(np.float32)
+    still = [np.clip(base + rng.normal(0, 1.5, base.shape), 0, 255).astype(np.uint8) for _ in range(T)]
+    cam = sampled_motion(iter(still), lambda t: None, T, size, CFG)
+    assert cam is not None and cam.kind == "static" and cam.num_frames == T
+    assert estimate_motion(still, None, size, 30.0, CFG).kind == "static"
+    measured = np.isfinite(cam.shift_px)
+    assert measured.sum() == (T - 1) // SAMPLE_EVERY + 1 and np.nanmax(cam.shift_px) < 1.0
+    assert np.array_equal(np.flatnonzero(measured)[1:] % SAMPLE_EVERY, np.zeros(measured.sum() - 1, int))
+    R, f = pan(T, 10.0, 1.0, 600.0, tilt=0.5, roll=0.0)
+    panned = pan_frames(R, f, size, seed=9)
+    assert sampled_motion(iter(panned), lambda t: None, T, size, CFG) is None
+    assert estimate_motion(panned, None, size, 30.0, CFG).kind == "rotating"
+    other = texture(360, 640, 10)
+    cut = still[:40] + [other] * (T - 40)
+    assert sampled_motion(iter(cut), lambda t: None, T, size, CFG) is None
+    assert sampled_motion(iter(still[:40]), lambda t: None, 40, size, CFG) is None     # too short to sample
+
+
+def test_the_sampled_check_on_real_clips():
+    """taiji.mp4's phone held still: static from the sample; run_track_panning.mp4's travelling camera:
+    left to the whole estimate."""
+    from mosculp.camera.motion import sampled_motion
+    for name, static in (("taiji.mp4", True), ("run_track_panning.mp4", False)):
+        frames, size = _real_clip(name, 72)
+        cam = sampled_motion(iter(frames), lambda t: None, len(frames), size, CFG)
+        assert (cam is not None and cam.is_static) == static, name
+
+
 def test_dilating_only_near_the_mask_equals_dilating_the_whole_frame():
     """The grown person mask is dilated only in the box of its pixels grown by the kernel's
     reach: the same pixels as OpenCV's dilation of the whole frame, for blobs anywhere (at the

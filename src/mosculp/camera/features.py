@@ -163,17 +163,17 @@ class _Follower:
         """Working pixel-index positions -> continuous image px."""
         return (pts.astype(np.float64) + 0.5) * self.scale
 
-    def _motion(self, a: np.ndarray, b: np.ndarray) -> float:
+    def median_motion(self, a: np.ndarray, b: np.ndarray) -> float:
         return float(np.median(np.linalg.norm((b - a) * self.scale, axis=1))) if len(a) else float("nan")
 
-    def _drift(self, gray: np.ndarray, allowed: np.ndarray) -> float:
+    def first_drift(self, gray: np.ndarray, allowed: np.ndarray) -> float:
         """Median displacement of frame 0's corners into this frame, image px (inf once unknowable)."""
         if self.rows and not np.isfinite(self.rows[-1][4]) or len(self.first_pts) < 8:
             return float("inf")
         p1, ok, _ = _follow(self.first, gray, self.first_pts, allowed)
         if ok.sum() < 8:
             return float("inf")
-        d = self._motion(self.first_pts[ok], p1[ok])
+        d = self.median_motion(self.first_pts[ok], p1[ok])
         return d if d < self.cfg.static_drift * self.diagonal else float("inf")
 
     def step(self, t: int, gray: np.ndarray, allowed: np.ndarray) -> None:
@@ -186,9 +186,9 @@ class _Follower:
             base = len(p1) - int(walked.sum())
             kept = ok.sum() / base if base else 1.0
             lost = base >= cfg.min_features and kept < cfg.cut_fraction
-            shift = self._motion(self.pts[good], p1[good])
+            shift = self.median_motion(self.pts[good], p1[good])
             self.pts, self.ids = p1[good], self.ids[good]
-            drift = self._drift(gray, allowed)
+            drift = self.first_drift(gray, allowed)
         new = _corners(gray, allowed, self.pts, cfg.max_corners - len(self.pts), cfg.corner_strength)
         self.pts = np.concatenate([self.pts, new])
         self.ids = np.concatenate([self.ids, np.arange(self.next_id, self.next_id + len(new))])
@@ -220,3 +220,61 @@ def track_features(frames: Iterable[np.ndarray], masks: Iterable | None, image_s
     return FeatureTracks(frame, np.concatenate([o[1] for o in f.obs]), np.concatenate([o[2] for o in f.obs]),
                          cols[0].astype(int), cols[1].astype(float), cols[2].astype(bool), cols[3].astype(float),
                          cols[4].astype(float), cols[5].astype(float), tuple(image_size))
+
+
+@dataclass(frozen=True)
+class SampledPairs:
+    """The background's motion measured on a sample of frame pairs (:func:`sample_pairs`), per frame
+    (T,), NaN where not measured: ``shift_px`` the median motion from the previous frame, ``drift_px``
+    the median displacement of frame 0's corners (inf once lost or over ``static_drift`` of the
+    diagonal), ``count`` the corners found on the background of the pair's first frame,
+    ``background`` the share of the frame outside the grown person mask."""
+
+    shift_px: np.ndarray
+    drift_px: np.ndarray
+    count: np.ndarray
+    background: np.ndarray
+
+    @property
+    def measured(self) -> np.ndarray:
+        """(T,) bool: the frames whose pair was measured."""
+        return np.isfinite(self.count)
+
+
+def sample_pairs(frames: Iterable[np.ndarray], mask_of, image_size: tuple[int, int], cfg: CameraConfig,
+                 every: int, progress=None) -> SampledPairs:
+    """The background's motion between frames ``t - 1`` and ``t`` for every ``every``-th ``t`` (and
+    frame 0's corners followed into each such ``t``), from the same corners, KLT and RANSAC as
+    :func:`track_features`, at a fraction of its cost: the other frames are only decoded.
+    ``frames`` as there; ``mask_of(t)``: frame ``t``'s person mask (any size, bool) or None;
+    ``progress(done)`` is called per frame."""
+    size = working_size(image_size, cfg.max_side)
+    f = _Follower(size, image_size, cfg)
+    if every < 2:
+        raise ValueError(f"sample_pairs: every {every}; give 2 or more")
+    rows: dict[int, tuple] = {}
+    prev, T = None, 0
+    for t, img in enumerate(frames):
+        T = t + 1
+        if progress:
+            progress(T)
+        if t % every not in (0, every - 1):
+            continue
+        gray = _gray(img, size)
+        allowed = background_mask(mask_of(t), size, f.grow)
+        if t == 0:
+            f.first, f.first_pts = gray, _corners(gray, allowed, np.zeros((0, 2)), cfg.max_corners,
+                                                  cfg.corner_strength)
+        if t % every == every - 1:
+            prev = (gray, _corners(gray, allowed, np.zeros((0, 2)), cfg.max_corners, cfg.corner_strength),
+                    float(allowed.mean()))
+        if t % every == 0 and t > 0 and prev is not None:
+            p1, ok, _ = _follow(prev[0], gray, prev[1], allowed)
+            good = np.zeros(len(p1), bool)
+            good[ok] = _consistent(prev[1][ok], p1[ok])
+            rows[t] = (f.median_motion(prev[1][good], p1[good]), f.first_drift(gray, allowed), len(prev[1]), prev[2])
+            prev = None
+    out = np.full((4, T), np.nan)
+    for t, r in rows.items():
+        out[:, t] = r
+    return SampledPairs(*out)

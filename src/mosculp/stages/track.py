@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..camera.features import working_size
-from ..camera.motion import CameraMotion, estimate_motion, saved_key
+from ..camera.motion import CameraMotion, estimate_motion, sampled_motion, saved_key
 from ..config import TrackConfig
 from ..errors import NoPersonError
 from ..keypoints.detections import Detections
@@ -121,7 +121,9 @@ def camera_key(fp: str, cfg: TrackConfig) -> str:
 def camera_motion(video, wd: WorkDir, cfg: TrackConfig, det: Detections, fp: str, progress: Progress) -> CameraMotion:
     """The camera's motion over the range (``wd.camera``): reused when made from the same detections and
     camera settings, else estimated from the frames (decoded again, as ``detect`` did) outside the person's
-    masks; ``--camera static`` writes the static camera without looking."""
+    masks; ``--camera static`` writes the static camera without looking. A sample of frame pairs comes
+    first (:func:`~mosculp.camera.motion.sampled_motion`): when it shows a static camera beyond doubt,
+    the whole estimate is not made."""
     key = camera_key(fp, cfg)
     if saved_key(wd.camera) == key:
         return wd.load_camera()
@@ -130,11 +132,14 @@ def camera_motion(video, wd: WorkDir, cfg: TrackConfig, det: Detections, fp: str
         cam = CameraMotion.static(T, det.image_size)
     else:
         size = working_size(det.image_size, cfg.camera.max_side)
-        frames = itertools.islice(iter_frames(video, cfg.start, cfg.end), T)
-        masks = (det.person_mask(t, size=size) for t in range(T))
+        frames = lambda: prefetch(itertools.islice(iter_frames(video, cfg.start, cfg.end), T))   # noqa: E731
         try:
-            cam = estimate_motion(prefetch(frames), masks, det.image_size, det.fps, cfg.camera,
-                                  progress.phase("camera", max(T, 1)), start=cfg.start)
+            cam = sampled_motion(frames(), lambda t: det.person_mask(t, size=size), T, det.image_size, cfg.camera,
+                                 progress.phase("camera", max(T, 1)))
+            if cam is None:
+                masks = (det.person_mask(t, size=size) for t in range(T))
+                cam = estimate_motion(frames(), masks, det.image_size, det.fps, cfg.camera,
+                                      progress.phase("camera", max(T, 1)), start=cfg.start)
         finally:
             progress.close()
     cam.save(wd.camera, key=key)
