@@ -6,7 +6,10 @@ to 30 fps): the 12 limb joints are projected through a known 1280x720 camera,
 fitted. Printed per clip and stage: MPJPE and PA-MPJPE (mm, 12 shared joints,
 pelvis-aligned / per-frame similarity-aligned), acceleration error (mm/frame^2,
 pelvis-aligned joints) and foot sliding (mm per frame, 3D motion of the fitted
-ankle while the true ankle rests on the ground).
+ankle while the true ankle rests on the ground); then per clip the root's depth
+(the pelvis's camera z): its range over the clip against the truth's and its rms
+error after the one scale that fits it best (the monocular size ambiguity), cm, and
+the fitted floor's angle from the true one (deg).
 
     python benchmarks/fit_accuracy.py [--clips walk,run] [--frames N]
 """
@@ -22,6 +25,28 @@ from mosculp.body.fit import FitConfig, fit_body
 from mosculp.body.model import Body
 from mosculp.testing import mocap
 from mosculp.testing.fit_metrics import metrics
+
+
+def root_depth(P: np.ndarray, G: np.ndarray) -> tuple[float, float, float]:
+    """(T, 12, 3) fitted and true camera-frame joints (m; COCO's hips at 6 and 7 of the 12) ->
+    (the fitted pelvis depth's range m, the true one's, its rms error m after the best scale)."""
+    zp, zg = P[:, 6:8, 2].mean(1), G[:, 6:8, 2].mean(1)
+    ok = np.isfinite(zp) & np.isfinite(zg)
+    zp, zg = zp[ok], zg[ok]
+    s = float(zp @ zg / (zp @ zp))
+    return float(np.ptp(zp)), float(np.ptp(zg)), float(np.sqrt(np.mean((s * zp - zg) ** 2)))
+
+
+def floor_angle(floor: np.ndarray, G: np.ndarray, G_world: np.ndarray) -> float:
+    """Degrees between the fitted floor's up (camera frame) and the true up: the world's z turned
+    into the camera frame by the rotation that best maps the true world joints onto the true
+    camera-frame ones (Kabsch)."""
+    a = G_world.reshape(-1, 3) - G_world.reshape(-1, 3).mean(0)
+    b = G.reshape(-1, 3) - G.reshape(-1, 3).mean(0)
+    U, _, Vt = np.linalg.svd(a.T @ b)
+    R = (U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt).T        # camera_from_world
+    up = R @ np.array([0.0, 0.0, 1.0])
+    return float(np.degrees(np.arccos(np.clip(abs(floor[:3] @ up) / np.linalg.norm(floor[:3]), -1, 1))))
 
 
 def main() -> int:
@@ -60,6 +85,9 @@ def main() -> int:
                   f"{st['seconds'] if stage == '2' else st['seconds']:6.1f}")
         print(f"       turned around (flip heuristic): {fit.stats['stage1']['turned_around']} of "
               f"{fit.stats['stage1']['ambiguous_frames']} ambiguous frames; total {el:.1f} s")
+        zr, zt, zerr = root_depth(fit.keypoints3d[:, ci].astype(np.float64), X)
+        print(f"       root depth range {zr:.2f} m (true {zt:.2f}), rms error after scale {zerr * 100:.1f} cm; "
+              f"floor {floor_angle(fit.floor, X, J):.1f} deg off")
     ok = True
     print("\nstage 2 vs stage 1:")
     for name in args.clips.split(","):
