@@ -8,10 +8,12 @@ The figures are measured, never modelled:
   its GPU if any;
 - before that, :data:`MEASURED`: the stage records of a real 90-frame run of
   ``dance_studio.mp4`` (1920x1080) on this machine, at render size 1280, while it was lightly
-  loaded (``python benchmarks/web_stage_costs.py --workdirs DIR`` prints them; the same run's
-  log: "stages run: track 11 s, fit 30 s, sculpt 94 s, render 150 s"). A 12-frame job measured
-  under heavy load (load average 30 on 2 cores) took 1242 s to fit, 300x longer per frame: the
-  page says which figures it uses, and a server's own jobs soon replace these.
+  loaded (the gallery's, ``python benchmarks/gallery.py --clips dance_studio``, at 9295f37;
+  ``python benchmarks/web_stage_costs.py --data D --workdirs DIR`` prints its records: track
+  14.5 s with the process's start, fit 19.4 s, sculpt 17.7 s, render 43.6 s, the print ended
+  before the render). A 12-frame job measured under heavy load (load average 30 on 2 cores)
+  took 1242 s to fit, 300x longer per frame: the page says which figures it uses, and a
+  server's own jobs soon replace these.
 """
 from __future__ import annotations
 
@@ -22,17 +24,16 @@ import numpy as np
 
 from ..workdir import STAGES, WorkDir
 
-#: stage -> (fixed s, s per frame); ``hmm`` is the part of ``track`` that Done re-runs. From the
-#: 90-frame run the module docstring names, split by its stages' own sub-timings: render's fixed
-#: part is what does not grow with the clip (turntable 24.4 s, scene 5.4 s, keyframes, composite
-#: and the rest: 36.7 of its 149.8 s), the video and the plate (112 s) per frame; sculpt's fixed
-#: part the mesh's checks, simplification and print files (58.6 of 93.8 s), densify and union per
-#: frame; fit's iterations each cost in proportion to the frames; track adds the process's start.
-#: Since the print files became a stage of their own, that run's sculpt figures are split between
-#: sculpt and print as taiji's 240 frames split them (26 s and 36 s), not measured again
+#: stage -> (fixed s, s per frame); ``hmm`` is the part of ``track`` that Done re-runs. The
+#: 90-frame run the module docstring names, each stage split between fixed and per frame as an
+#: earlier run of the same clip split it (``calibrate`` of that one job: the old table's shares,
+#: which came from its stages' own sub-timings: render's turntable, scene and composite fixed, its
+#: video and plate per frame; sculpt's checks fixed, its densify and union per frame; fit per
+#: frame; track with the process's start). The print ended before the render: 0. Before this run
+#: the table (of a 90-frame run before the speed work of issue 23) promised 291 s for this job
 MEASURED: dict[str, tuple[float, float]] = {
-    "track": (11.0, 0.072), "fit": (0.0, 0.332), "sculpt": (26.3, 0.175), "render": (36.7, 1.257),
-    "print": (32.3, 0.216), "hmm": (0.0, 0.027),
+    "track": (9.12, 0.0597), "fit": (0.0, 0.2156), "sculpt": (11.1, 0.0738), "render": (10.68, 0.3658),
+    "print": (0.0, 0.0), "hmm": (0.0, 0.0144),
 }
 #: the ``--render-size`` :data:`MEASURED` was taken at, px
 MEASURED_RENDER_SIZE = 1280
