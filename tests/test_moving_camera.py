@@ -169,6 +169,8 @@ def test_travelling_camera_puts_the_walk_in_the_world(travelling_run, body):
     cam = fit.stats["camera"]
     assert cam["kind"] == "moving" and fit.camera_centre is not None and cam["travel_steps"] > 10
     assert "kept" in cam["turns"] and cam["turns"]["corners"] > 50            # the background weighed the turn
+    assert len(cam["turns"]["fit_seconds"]) == 2                              # both fits' time is the stage's
+    assert fit.stats["seconds"] == pytest.approx(sum(cam["turns"]["fit_seconds"]))
     P = pn.smoothed(pn.pelvis_of(fit, body)[:, :2], 15)
     G = pn.smoothed(pn.pelvis_of(truth, body)[:, :2], 15)
     ratio = pn.path_length(P) / pn.path_length(G)

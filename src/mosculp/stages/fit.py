@@ -50,8 +50,10 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
         other = fit_in_camera(workdir, trk, straight, cfg, progress, body, cluster)
         keep, turns = turn_or_travel(motion.background, motion.rotation, result.camera_centre,
                                      other.camera_centre, motion.focal, motion.principal)
+        seconds = (float(result.stats["seconds"]), float(other.stats["seconds"]))
         result = result if keep else other
-        result.stats["camera"]["turns"] = dict(turns, kept=bool(keep))
+        result.stats["camera"]["turns"] = dict(turns, kept=bool(keep), fit_seconds=list(seconds))
+        result.stats["seconds"] = sum(seconds)            # both fits: what `mosculp fit` took
     cpu_seconds = time.process_time() - c0
     result.save(workdir.body, body)
     t0 = time.perf_counter()
