@@ -222,16 +222,24 @@ def keyframe_spans(sc: Scene, ts, tol: np.ndarray | None = None) -> np.ndarray:
     return np.stack([own_spans(np.concatenate(m), int(t) - a, tol) + a for m, t in zip(motion, ts)])
 
 
+#: the still's time tags sample the sweep this many times more coarsely than the growing video
+#: (``video_tol``): a tag only says when, and a part's own span is several of its tolerances long
+#: (taiji's 240 frames: the tags 6.8 -> 4.3 s, the still 0.14/255 from the one at ``video_tol``;
+#: the cartwheel 5.5 -> 2.9 s, 0.019/255; docs/experiments.md)
+TAGS_TOL = 2.0
+
+
 def sample_tags(sc: Scene, times: dict) -> np.ndarray:
     """(H, W, 2) float32 time (fit frames) and part slot of the nearest swept sample of the
     sculpture's parts over the span, seen from the video's camera (nan: none), drawn a chunk
-    of samples at a time (the display mesh is what is shown; the samples only say when)."""
+    of samples at a time (the display mesh is what is shown; the samples only say when), the
+    samples :data:`TAGS_TOL` times ``video_tol`` apart."""
     sp = _SweptParts.of(sc)
     tagger = NearestTags(sc.W, sc.H, sc.renderer.ctx)
     tagger.begin(sc.K, sc.wfc)
     times.setdefault("still_densify_s", 0.0)
     batch: list = []
-    for st, P, faces, _ in _moved_samples(sc, sp, times, "still_densify_s"):
+    for st, P, faces, _ in _moved_samples(sc, sp, times, "still_densify_s", TAGS_TOL * sc.cfg.video_tol):
         batch.append((st, P, faces))
         if len(batch) == 64:
             _draw_tags(tagger, sp, batch)
@@ -301,32 +309,35 @@ def _touching(faces: np.ndarray, some: np.ndarray, n: int) -> np.ndarray:
     return used[faces].any(1)
 
 
-def _sweep_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_densify_s"):
+def _sweep_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_densify_s", tol: float | None = None):
     """(time, (n_closed, 3) closed part meshes) of the growing sculpture's samples in time order,
-    densified a chunk of frames at a time (seconds added to ``times[key]``)."""
+    densified a chunk of frames at a time, ``tol`` m apart (None: ``video_tol``; seconds added to
+    ``times[key]``)."""
     from ..sculpture.sweep import densify, time_chunks
     a, b = sc.frames_span
     for k, (c0, c1) in enumerate(time_chunks(a, b, GROW_CHUNK)):
         t1 = time.perf_counter()
-        sw = densify(sc.fit, sc.body, sp.mesh.vertices, c0, c1, sc.cfg.video_tol)
+        sw = densify(sc.fit, sc.body, sp.mesh.vertices, c0, c1, sc.cfg.video_tol if tol is None else tol)
         P = sp.mesh.close(sw.vertices[:, sp.lookup[sp.mesh.vertices]])
         times[key] += time.perf_counter() - t1
         for s in range(1 if k else 0, len(sw.times)):      # a chunk's first sample ended the last one
             yield float(sw.times[s]), P[s]
 
 
-def _moved_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_densify_s"):
+def _moved_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_densify_s", tol: float | None = None):
     """:func:`_sweep_samples` with, per sample, the (k, 3) faces of the parts to draw and those
     parts' slots. The parts drawn are those that moved at least half of ``video_tol`` (largest vertex move) since their last drawn
     copy, all of them at the first. A part that moves s < tol/2 a sample is drawn every
     ceil(tol/2 / s) samples, so its copies stay under ``video_tol`` apart like the fastest
-    part's, and a still part is drawn once (taiji: 39% of the faces, a cartwheel 68%)."""
-    step = sc.cfg.video_tol / 2
+    part's, and a still part is drawn once (taiji: 39% of the faces, a cartwheel 68%). ``tol``:
+    that spacing, m (None: ``video_tol``)."""
+    tol = sc.cfg.video_tol if tol is None else tol
+    step = tol / 2
     slots = np.array(sorted(sp.part_faces))
     order = np.argsort(sp.part_v, kind="stable")                  # the vertices grouped by part slot
     present, starts = np.unique(sp.part_v[order], return_index=True)
     last = None
-    for st, P in _sweep_samples(sc, sp, times, key):
+    for st, P in _sweep_samples(sc, sp, times, key, tol):
         if last is None:
             moved = slots
         else:
