@@ -143,3 +143,20 @@ def test_travelling_panorama_holds_the_plate_and_the_person():
     u = u[:, :2] / u[:, 2:]
     assert ((u >= 0) & (u < np.array(p.size))).all()
     assert p.size[0] >= 320 + 2.0 * 800 / 4.0 + 0.1 * 360 - 2                 # wide enough for 2 m at 4 m, and a margin
+
+
+def test_a_travelling_plate_takes_each_pixel_from_the_nearest_views():
+    """``background_plate`` with each frame's distance from the reference view: where the nearest
+    frames show the background, the far ones (whose warps disagree by their parallax) do not count;
+    where only a far frame shows it free, that frame's pixels are the plate."""
+    from mosculp.render.composite import background_plate
+    H, W = 40, 60
+    frames = np.stack([np.full((H, W, 3), v, np.uint8) for v in (100, 110, 200, 210)])
+    masks = np.zeros((4, H, W), bool)
+    masks[:2, :, :20] = True                      # the near frames have the person on the left third
+    apart = np.array([0.0, 0.1, 2.0, 2.1])        # m from the reference camera
+    plate = background_plate(frames, masks, dilate_px=1, apart=apart, reach=0.3)
+    assert plate[20, 50].tolist() == [105] * 3     # the near frames' median; the far ones left out
+    assert plate[20, 5].tolist() == [205] * 3      # only the far frames show it: theirs
+    everyone = background_plate(frames, masks, dilate_px=1)
+    assert everyone[20, 50].tolist() == [155] * 3  # the whole median mixes the two views

@@ -223,17 +223,25 @@ def time_aware_front(sculpture_depth: np.ndarray, person_depth: np.ndarray, own:
 
 
 def background_plate(frames: np.ndarray, masks: np.ndarray, dilate_px: int = 9,
-                     seen: np.ndarray | None = None) -> np.ndarray:
+                     seen: np.ndarray | None = None, apart: np.ndarray | None = None,
+                     reach: float = np.inf) -> np.ndarray:
     """(N, H, W, 3) frames and (N, H, W) person masks -> (H, W, 3) clean background: the per-pixel
     temporal median of the frames where the (dilated) person is absent; pixels the person never
     leaves are inpainted from their surroundings. ``seen`` (N, H, W) bool: the pixels each frame
-    holds at all (a panorama's footprints; default all); pixels no frame holds stay black."""
+    holds at all (a panorama's footprints; default all); pixels no frame holds stay black.
+    ``apart`` (N,): how far each frame's view is from the plate's (a travelling camera's distance
+    from the reference camera, m); per pixel only the frames within ``reach`` of the nearest one
+    that shows it free count (frames far apart disagree by their parallax)."""
     import cv2
     N, H, W, _ = frames.shape
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1))
     free = np.stack([~cv2.dilate(m.astype(np.uint8), k).astype(bool) for m in masks])      # (N, H, W)
     if seen is not None:
         free &= seen
+    if apart is not None and np.isfinite(reach):
+        d = np.asarray(apart, np.float64)[:, None, None]
+        nearest = np.where(free, d, np.inf).min(0)                                         # (H, W)
+        free &= d <= nearest + reach
     plate = masked_median(frames, free)
     hole = ~free.any(0) if seen is None else ~free.any(0) & seen.any(0)
     plate = np.where(np.isfinite(plate), plate, 0).astype(np.uint8 if frames.dtype == np.uint8 else np.float32)

@@ -17,6 +17,12 @@ from .composite import background_plate
 PLATE_FRAMES = 40
 
 
+#: m: a travelling camera's plate takes each pixel from the frames whose camera was within this of
+#: the nearest (to the reference camera) that shows it free of the person: the rotation-only warps of
+#: frames far apart disagree by their parallax (run_track_panning's ceiling came out doubled)
+TRAVEL_PLATE_M = 0.3
+
+
 def plate_times(span: tuple[int, int]) -> np.ndarray:
     """(k,) int fit frames the plate is made from: up to PLATE_FRAMES spread over ``span`` (inclusive)."""
     a, b = span
@@ -34,6 +40,15 @@ def frames_key(sc, ts) -> dict:
     return {"video": str(sc.track.get("video")), "frames": [int(x) for x in ts], "size": [sc.W, sc.H]}
 
 
+def plate_key(sc, ts) -> dict:
+    """What Scene ``sc``'s plate of fit frames ``ts`` is made from: :func:`frames_key`, and for a
+    travelling camera the reach of its nearest views (:data:`TRAVEL_PLATE_M`)."""
+    key = frames_key(sc, ts)
+    if sc.travelling:
+        key["travel_plate_m"] = TRAVEL_PLATE_M
+    return key
+
+
 def cached_plate(wd, key: dict) -> np.ndarray | None:
     """(H, W, 3) uint8 RGB plate from an earlier render of work folder ``wd`` made from ``key``, or None."""
     import cv2
@@ -45,13 +60,18 @@ def cached_plate(wd, key: dict) -> np.ndarray | None:
     return None
 
 
-def make_plate(wd, key: dict, ts, imgs: dict, masks: dict, seen: dict | None = None) -> np.ndarray:
+def make_plate(wd, key: dict, ts, imgs: dict, masks: dict, seen: dict | None = None,
+               apart: dict | None = None) -> np.ndarray:
     """Temporal-median plate (H, W, 3) uint8 of frames ``imgs[t]`` and person masks ``masks[t]``
-    over fit frames ``ts`` (``seen[t]``: the pixels frame t holds, a panorama's; None: all);
-    written to ``wd``'s plate cache with ``key``."""
+    over fit frames ``ts`` (``seen[t]``: the pixels frame t holds, a panorama's; None: all;
+    ``apart[t]``: a travelling camera's distance from the reference camera, m, then each pixel
+    from the frames within :data:`TRAVEL_PLATE_M` of the nearest that shows it); written to
+    ``wd``'s plate cache with ``key``."""
     import cv2
     plate = background_plate(np.stack([imgs[t] for t in ts]), np.stack([masks[t] for t in ts]),
-                             seen=None if seen is None else np.stack([seen[t] for t in ts]))
+                             seen=None if seen is None else np.stack([seen[t] for t in ts]),
+                             apart=None if apart is None else np.array([apart[t] for t in ts]),
+                             reach=TRAVEL_PLATE_M)
     p, meta = wd.plate_cache
     p.parent.mkdir(exist_ok=True)
     cv2.imwrite(str(p), cv2.cvtColor(plate, cv2.COLOR_RGB2BGR))
@@ -93,7 +113,7 @@ def plate_and_keyframes(sc, key_ts) -> tuple[np.ndarray, dict, dict]:
     uint8, video frames ``{t: (H, W, 3) uint8}``, person masks ``{t: (H, W) bool}``), from the
     cache when it matches, else decoded (and cached)."""
     plate_ts = plate_times(sc.frames_span)
-    key = frames_key(sc, plate_ts)
+    key = plate_key(sc, plate_ts)
     sc.wd.render_dir.mkdir(exist_ok=True)
     cached = cached_plate(sc.wd, key)
     kkey = frames_key(sc, key_ts)
@@ -121,4 +141,8 @@ def plate_from_frames(sc, key: dict, plate_ts, imgs: dict, masks: dict | None = 
     elif masks is None:
         masks = {t: sc.mask(t) for t in plate_ts}
     seen = None if sc.pano is None else {t: sc.footprint(t, plate=True) for t in plate_ts}
-    return make_plate(sc.wd, key, plate_ts, imgs, masks, seen)
+    apart = None
+    if sc.travelling:
+        ref = sc.fit.frame_centre(int(sc.fit.stats.get("camera", {}).get("reference", 0)))
+        apart = {t: float(np.linalg.norm(sc.fit.frame_centre(t) - ref)) for t in plate_ts}
+    return make_plate(sc.wd, key, plate_ts, imgs, masks, seen, apart)

@@ -59,7 +59,7 @@ from ..sculpture.mesh import vertex_normals
 from .composite import mask_box, over, refine_depth, time_aware_front
 from .gl import ID_FLOOR, ID_WALL, MAX_PARTS, GBufferRenderer, LightRig
 from .materials import LIGHTS
-from .plate import cached_frames, cached_plate, frames_key, plate_from_frames, plate_times
+from .plate import cached_frames, cached_plate, plate_from_frames, plate_key, plate_times
 from .scene import Scene, material_slots
 
 
@@ -265,7 +265,7 @@ class Preview:
         frames ``ts``: video pixels and refined depth, cropped (``self._people[t]``)."""
         sc = self.sc
         plate_ts = plate_times(sc.frames_span)
-        key = frames_key(sc, plate_ts)
+        key = plate_key(sc, plate_ts)
         plate = cached_plate(sc.wd, key)
         imgs = cached_frames(sc.wd, key, ts) if plate is not None else {}
         want = [t for t in ts if t not in imgs and t not in self._people]
