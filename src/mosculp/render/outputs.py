@@ -132,6 +132,7 @@ def still_key(sc: Scene) -> str:
              (("body", sc.wd.body), ("detections", sc.wd.detections), ("track", sc.wd.track_json)) if p.exists()}
     cfg = {k: getattr(sc.cfg, k) for k in ("keyframes", "keyframe_place", "size", "video_tol", "fill_fraction",
                                             "device")}
+    cfg["tags_tol"] = TAGS_TOL
     return json.dumps({"files": files, "parts": list(sc.atomic), "span": list(sc.frames_span),
                        "resolution": sc.own_resolution(), "size": [sc.W, sc.H], "K": np.round(sc.K, 6).tolist(),
                        "wfc": np.round(sc.wfc, 6).tolist(), "config": cfg}, sort_keys=True, default=float)
@@ -309,15 +310,14 @@ def _touching(faces: np.ndarray, some: np.ndarray, n: int) -> np.ndarray:
     return used[faces].any(1)
 
 
-def _sweep_samples(sc: Scene, sp: _SweptParts, times: dict, key: str = "video_densify_s", tol: float | None = None):
+def _sweep_samples(sc: Scene, sp: _SweptParts, times: dict, key: str, tol: float):
     """(time, (n_closed, 3) closed part meshes) of the growing sculpture's samples in time order,
-    densified a chunk of frames at a time, ``tol`` m apart (None: ``video_tol``; seconds added to
-    ``times[key]``)."""
+    densified a chunk of frames at a time, ``tol`` m apart (seconds added to ``times[key]``)."""
     from ..sculpture.sweep import densify, time_chunks
     a, b = sc.frames_span
     for k, (c0, c1) in enumerate(time_chunks(a, b, GROW_CHUNK)):
         t1 = time.perf_counter()
-        sw = densify(sc.fit, sc.body, sp.mesh.vertices, c0, c1, sc.cfg.video_tol if tol is None else tol)
+        sw = densify(sc.fit, sc.body, sp.mesh.vertices, c0, c1, tol)
         P = sp.mesh.close(sw.vertices[:, sp.lookup[sp.mesh.vertices]])
         times[key] += time.perf_counter() - t1
         for s in range(1 if k else 0, len(sw.times)):      # a chunk's first sample ended the last one

@@ -141,8 +141,6 @@ def plate_from_frames(sc, key: dict, plate_ts, imgs: dict, masks: dict | None = 
     elif masks is None:
         masks = {t: sc.mask(t) for t in plate_ts}
     seen = None if sc.pano is None else {t: sc.footprint(t, plate=True) for t in plate_ts}
-    apart = None
-    if sc.travelling:
-        ref = sc.fit.frame_centre(int(sc.fit.stats.get("camera", {}).get("reference", 0)))
-        apart = {t: float(np.linalg.norm(sc.fit.frame_centre(t) - ref)) for t in plate_ts}
+    # the centres are in the reference camera's frame: its own is the origin
+    apart = {t: float(np.linalg.norm(sc.fit.frame_centre(t))) for t in plate_ts} if sc.travelling else None
     return make_plate(sc.wd, key, plate_ts, imgs, masks, seen, apart)

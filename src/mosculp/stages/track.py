@@ -132,7 +132,8 @@ def camera_motion(video, wd: WorkDir, cfg: TrackConfig, det: Detections, fp: str
         cam = CameraMotion.static(T, det.image_size)
     else:
         size = working_size(det.image_size, cfg.camera.max_side)
-        frames = lambda: prefetch(itertools.islice(iter_frames(video, cfg.start, cfg.end), T))   # noqa: E731
+        def frames():
+            return prefetch(itertools.islice(iter_frames(video, cfg.start, cfg.end), T))
         try:
             cam = sampled_motion(frames(), lambda t: det.person_mask(t, size=size), T, det.image_size, cfg.camera,
                                  progress.phase("camera", max(T, 1)))
