@@ -163,6 +163,16 @@ def test_dance_is_framed_with_the_floor_under_it(dance, body):
     check_framing(dance, body)
 
 
+def test_the_scene_shows_its_keyframe_bodies_inside_a_whole_body_sculpture(synthetic):
+    """The union of the bodies holds each keyframe body; the scene shows a body over sculpture of
+    its own moment (issue 21's rule, as the still): the two bodies at the sweep's ends, which
+    nothing else is in front of, show at least 80% of their pixels (by depth alone: stripes)."""
+    sc = json.loads((synthetic / "render" / "render.json").read_text())["scene"]
+    print(sc["keyframe_bodies"], sc["own_moment_pixels"], sc["bodies_shown_share"])
+    assert sc["keyframe_bodies"] == 2 and sc["own_moment_pixels"] > 1000
+    assert sc["bodies_shown_share"] >= 0.8
+
+
 def test_still_box_is_the_sculptures_pixels(synthetic):
     """render.json's still box is the box of the still's sculpture pixels (still_layers.npz)."""
     st = json.loads((synthetic / "render" / "render.json").read_text())

@@ -347,10 +347,14 @@ class Renderer:
         finally:
             self.fbo.color_mask = ((True,) * 4, (True,) * 4)
 
-    def render(self, meshes: list[Mesh], K, world_from_camera, rig, materials, **kw) -> Buffers:
+    def render(self, meshes: list[Mesh], K, world_from_camera, rig, materials, casters: list[Mesh] = (),
+               **kw) -> Buffers:
         """All meshes cast shadows on all (shadow maps first), then a depth-only pass so that
-        the shading pass shades each pixel once (the sculpture's layers overdraw heavily)."""
+        the shading pass shades each pixel once (the sculpture's layers overdraw heavily).
+        ``casters``: meshes that only cast their shadows (not drawn, hiding nothing)."""
         self.begin(K, world_from_camera, rig, materials, **kw)
+        for m in casters:
+            self.draw(m, shade=False)
         data = [m.interleaved() for m in meshes]
         catcher = [bool(len(m.part)) and bool((self._patterns[np.asarray(m.part, int)] == SHADOW_CATCHER).all())
                    for m in meshes]                     # takes shadows, casts none, hides nothing

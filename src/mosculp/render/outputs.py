@@ -230,17 +230,20 @@ def keyframe_spans(sc: Scene, ts, tol: np.ndarray | None = None) -> np.ndarray:
 TAGS_TOL = 2.0
 
 
-def sample_tags(sc: Scene, times: dict) -> np.ndarray:
+def sample_tags(sc: Scene, times: dict, view: tuple[np.ndarray, np.ndarray, tuple[int, int]] | None = None,
+                key: str = "still_densify_s") -> np.ndarray:
     """(H, W, 2) float32 time (fit frames) and part slot of the nearest swept sample of the
-    sculpture's parts over the span, seen from the video's camera (nan: none), drawn a chunk
+    sculpture's parts over the span, seen from the still's camera (nan: none), drawn a chunk
     of samples at a time (the display mesh is what is shown; the samples only say when), the
-    samples :data:`TAGS_TOL` times ``video_tol`` apart."""
+    samples :data:`TAGS_TOL` times ``video_tol`` apart. ``view``: another camera, (K (3, 3) px,
+    world_from_camera (4, 4), (W, H) px); ``key``: the ``times`` entry the densifying adds to."""
     sp = _SweptParts.of(sc)
-    tagger = NearestTags(sc.W, sc.H, sc.renderer.ctx)
-    tagger.begin(sc.K, sc.wfc)
-    times.setdefault("still_densify_s", 0.0)
+    K, wfc, (W, H) = view if view is not None else (sc.K, sc.wfc, (sc.W, sc.H))
+    tagger = NearestTags(W, H, sc.renderer.ctx)
+    tagger.begin(K, wfc)
+    times.setdefault(key, 0.0)
     batch: list = []
-    for st, P, faces, _ in _moved_samples(sc, sp, times, "still_densify_s", TAGS_TOL * sc.cfg.video_tol):
+    for st, P, faces, _ in _moved_samples(sc, sp, times, key, TAGS_TOL * sc.cfg.video_tol):
         batch.append((st, P, faces))
         if len(batch) == 64:
             _draw_tags(tagger, sp, batch)

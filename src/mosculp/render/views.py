@@ -14,15 +14,21 @@ from __future__ import annotations
 
 import time
 
+import cv2
 import numpy as np
 
-from .composite import over, vertex_colours_from_image
+from .composite import own_moment, over, tied, time_aware_front, vertex_colours_from_image
 from .framing import (SCENE_ELEVATION, TURNTABLE_ELEVATION, TURNTABLE_FOV, azimuth_elevation, hull_points, int_box,
                       orbit_cameras, pixel_box, scene_camera)
-from .gl import ID_FLOOR, MAX_PARTS, LightRig, Mesh, Renderer
+from .gl import ID_FLOOR, ID_WALL, MAX_PARTS, Buffers, LightRig, Mesh, NearestTags, Renderer
 from .materials import MATERIALS
-from .outputs import write_png
+from .outputs import keyframe_spans, part_tolerances, sample_tags, write_png
 from .scene import Scene, material_slots
+
+#: sculpture in front of a keyframe body narrower than this share of the image's diagonal is taken as the
+#: swept samples' ribs at the edge of the body's own moment (:func:`bodies_in_their_moment`): 13 px at
+#: 720x1280, where 7 px left a comb of teeth along the edge of a sweep
+TEETH_SHARE = 0.009
 
 
 def scene_view(sc: Scene, bodies: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -80,6 +86,16 @@ def scene(sc: Scene, times: dict, progress=None) -> dict:
     rnd = sc.video_renderer()
     kw = dict(base_colours=base, specular=st.specular, shadows=st.shadows)
     main = rnd.render(meshes + [floor, wall], K, wfc, rig, slots, **kw)
+    shown = None, None
+    if len(K_ts):
+        t1 = time.perf_counter()
+        behind = rnd.render(meshes[1:] + [floor, wall], K, wfc, rig, slots, casters=meshes[:1], **kw)
+        show = bodies_in_their_moment(sc, main, behind, meshes[1:], K_ts, (K, wfc, sc.video_size), skin, times)
+        for a, b in ((main.rgb, behind.rgb), (main.depth, behind.depth), (main.part, behind.part)):
+            a[show] = b[show]
+        body = behind.part == skin
+        shown = int(show.sum()), float((body & (main.part == skin)).sum() / max(body.sum(), 1))
+        times["scene_own_moment_s"] = time.perf_counter() - t1
     mirror = rnd.render(meshes, K, wfc, rig, slots, mirror=True, **kw)
     img = np.where(np.isfinite(main.depth)[..., None], main.rgb, 0.0)
     on_floor = main.part == ID_FLOOR
@@ -87,8 +103,43 @@ def scene(sc: Scene, times: dict, progress=None) -> dict:
     img[refl] = img[refl] * 0.62 + mirror.rgb[refl] * 0.38
     times["scene_s"] = time.perf_counter() - t0
     write_png(sc.wd.output("scene"), img)
-    return {"keyframe_bodies": len(K_ts), "sculpture_box": int_box(pixel_box(sc.sculpture_hull(), K, wfc), *sc.video_size),
+    return {"keyframe_bodies": len(K_ts), "own_moment_pixels": shown[0], "bodies_shown_share": shown[1],
+            "sculpture_box": int_box(pixel_box(sc.sculpture_hull(), K, wfc), *sc.video_size),
             "camera": {"K": K.tolist(), "world_from_camera": wfc.tolist()}}
+
+
+def bodies_in_their_moment(sc: Scene, main: Buffers, behind: Buffers, bodies: list[Mesh], ts,
+                           view: tuple[np.ndarray, np.ndarray, tuple[int, int]], skin: int, times: dict) -> np.ndarray:
+    """Where the scene shows a keyframe body over the sculpture, as the still shows its people:
+    ``main`` the scene drawn whole, ``behind`` the same without the sculpture (its shadows kept),
+    ``bodies`` the keyframe bodies (world m) at fit frames ``ts``, ``view`` the scene's camera (K,
+    world_from_camera, (W, H)), ``skin`` the bodies' slot -> (H, W) bool. The union of the bodies
+    over time holds each keyframe body, so a body is under sculpture of its own moment wherever
+    it is seen; there (the nearest swept sample's time within the body's span for its part,
+    :func:`~mosculp.render.outputs.keyframe_spans`, or no further in front than the part's
+    tolerance) the body is shown; elsewhere depth decides (the MRF), as in the still, and sculpture
+    before a body narrower than :data:`TEETH_SHARE` of the diagonal gives way to it."""
+    K, wfc, (W, H) = view
+    which = NearestTags(W, H, sc.renderer.ctx)
+    which.begin(K, wfc)
+    for k, m in enumerate(bodies):
+        which.draw(m.vertices, m.faces, np.tile([float(k), 0.0], (len(m.vertices), 1)))
+    body_k = which.read()[..., 0]
+    which.release()
+    tags = sample_tags(sc, times, view, key="scene_densify_s")
+    tol = part_tolerances(sc, ts)
+    is_body = behind.part == skin
+    body_d = np.where(is_body, behind.depth, np.inf)
+    person_k = np.where(is_body & np.isfinite(body_k), np.nan_to_num(body_k, nan=-1), -1).astype(np.int64)
+    sculpt = (main.part >= 0) & (main.part != skin) & (main.part != ID_FLOOR) & (main.part != ID_WALL)
+    s_depth = np.where(sculpt, main.depth, np.inf)
+    own = own_moment(person_k, tags, keyframe_spans(sc, ts, tol)) | tied(body_d, s_depth, tags, tol)
+    front = time_aware_front(s_depth, body_d, own & np.isfinite(s_depth), beta=sc.cfg.mrf_beta)
+    # the samples' ribs at the edge of an own span leave sculpture teeth a few px wide over the body
+    d = 2 * int(TEETH_SHARE * np.hypot(W, H) / 2) + 1
+    front = cv2.morphologyEx(front.astype(np.uint8), cv2.MORPH_OPEN,
+                             cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))).astype(bool)
+    return sculpt & is_body & ~front
 
 
 def turntable_views(sc: Scene) -> tuple[np.ndarray, np.ndarray, int]:
