@@ -19,6 +19,7 @@ Checks per clip, from the work folder's artifacts, and the bar each must meet:
   the still at most of them; enforced on the demo, reported on the real clips;
 - upright: share of frames whose head is above the ankles along the floor normal, >= 95 %
   (a body fitted upside down passes the floor checks when it stands on its head);
+- scene bodies shown: share of the keyframe bodies' pixels ``scene.png`` shows, >= 50 %;
 - sculpture in frame: share of the display sculpture's vertices in front of the camera and
   inside the image (the still and scene.png share that camera), >= 95 %;
 - still not empty: the sculpture covers >= 1 % of the still and shows in front at >= 0.5 %;
@@ -50,6 +51,7 @@ import numpy as np
 
 from mosculp.testing.data import REPO, SHARED_DATA
 
+MIN_SCENE_BODIES = 0.5     # keyframe bodies' pixels shown in scene.png
 MIN_VISIBLE = 0.5          # keyframe people's pixels shown
 MAX_ROLL_DEG = 10.0
 MAX_BELOW_SHARE = 0.05     # frames with the body more than BELOW_TOL_M under the floor
@@ -274,6 +276,17 @@ def absent_check(wd) -> Check:
                  + (f" ({shown})" if absent else ""))
 
 
+def scene_check(rj: dict) -> Check | None:
+    """How much of the keyframe bodies ``scene.png`` shows (render.json's ``bodies_shown_share``;
+    seen: the bodies buried in their own sculpture but for stripes of skin, before the scene
+    followed the still's rule); None when the scene was not rendered or has no bodies."""
+    share = (rj.get("scene") or {}).get("bodies_shown_share")
+    if share is None:
+        return None
+    return Check("scene bodies shown", share, f"{_pct(share)} of the keyframe bodies' pixels shown in scene.png "
+                 f"(bar >= {MIN_SCENE_BODIES * 100:g} %)", bool(share >= MIN_SCENE_BODIES))
+
+
 def workdir_checks(wd, enforce_heads: bool) -> list[Check]:
     """Every check a work folder (a :class:`~mosculp.workdir.WorkDir`) has the artifacts for: the
     still's when it is rendered, the fit's when it is fitted, the absent frames when it is tracked."""
@@ -285,6 +298,7 @@ def workdir_checks(wd, enforce_heads: bool) -> list[Check]:
             layers = {k: z[k] for k in z.files}
         checks += still_checks(layers, fit, rj["still"]["keyframes"], enforce_heads)
         checks.append(frame_check(wd, fit, layers["K"], tuple(rj["size"])))
+        checks += [c for c in [scene_check(rj)] if c is not None]
     if fit is not None and wd.output("video").exists() and wd.sculpture_json.exists():
         checks.append(video_check(wd))
     if fit is not None:

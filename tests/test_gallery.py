@@ -144,3 +144,11 @@ def test_straight_seam_share(gallery):
     h = present[:-1] & present[1:] & (mixed[:-1] != mixed[1:])
     assert share == pytest.approx(40 / (v.sum() + h.sum()))   # the vertical seam alone is long
     assert gallery.straight_seam_share(present, present, 5) == 0.0
+
+
+def test_scene_check(gallery):
+    """The scene's bodies check reads render.json's share against its bar, and is absent without a scene."""
+    assert gallery.scene_check({"scene": {"bodies_shown_share": 0.92}}).ok is True
+    assert gallery.scene_check({"scene": {"bodies_shown_share": 0.2}}).ok is False
+    assert gallery.scene_check({"still": {}}) is None
+    assert gallery.scene_check({"scene": {"keyframe_bodies": 0, "bodies_shown_share": None}}) is None
