@@ -169,8 +169,9 @@ def cartwheel_run(body, tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="measured on this clip: roll -6.0 deg (true -6.0) but pitch 11.2 deg "
-                   "(true 20.1), 8.9 deg off; the fitted body's depth scale is 14% off, so the camera height too")
+@pytest.mark.xfail(strict=False, reason="measured on this clip (2026-12-24): roll -5.8 deg (true -6.0), pitch 17.0 "
+                   "(true 20.1), 3.1 deg off, within the bar; but the true floor under the body is 12.1 cm off "
+                   "(7.8 cm with the fit's depth scaled to the truth's, 0.987), over the 5 cm bar")
 def test_rendered_cartwheel_floor_within_5_degrees_and_5_cm(cartwheel_run):
     from mosculp.body.fit import BodyFit
     wd, truth = cartwheel_run
