@@ -3,8 +3,8 @@ their own moment; elsewhere depth decides. Small synthetic bodies, rendered at 3
 import numpy as np
 import pytest
 
-from mosculp.render.composite import (front_mrf, own_moment, own_spans, own_tolerance, part_motion,
-                                      tied, time_aware_front)
+from mosculp.render.composite import (front_mrf, give_way, own_moment, own_spans, own_tolerance, part_motion,
+                                      teeth_px, tied, time_aware_front)
 
 W, H = 320, 180
 
@@ -131,3 +131,25 @@ def test_growing_video_shows_a_person_just_behind_their_earlier_body(body, back,
     shown = float((under & ~front).sum() / under.sum())
     print(f"{back} m behind: {shown:.2f} of the person under the sculpture shown")
     assert under.sum() > 1000 and least <= shown <= most
+
+
+def test_a_sweeps_teeth_give_way_to_the_person_at_the_edge_of_their_own_moment():
+    """A band of sculpture 30 px wide with a comb of 4 px teeth hanging from it over a person
+    whose own moment is just below the teeth on the left: those teeth give way (13 px at
+    1280x720); the band, the teeth off the person and the teeth far from the own moment stay."""
+    assert teeth_px(1280, 720) == 13 and teeth_px(320, 180) == 3
+    front = np.zeros((100, 300), bool)
+    front[10:40] = True                                             # the band
+    for x in range(0, 300, 8):
+        front[40:55, x:x + 4] = True                                # the teeth
+    person = np.zeros_like(front)
+    person[:, :200] = True
+    own = np.zeros_like(front)
+    own[56:70, :90] = True                                          # the person's own moment, left
+    gone = give_way(front, person, own, 13)
+    out = front & ~gone
+    assert not out[43:55, :88].any()                                # teeth there: gone (but their
+    assert out[40:55, :88].sum() < 0.25 * front[40:55, :88].sum()   # roots, where the disk fits)
+    assert (out[40:55, 110:] == front[40:55, 110:]).all()           # far from it, or off the person: kept
+    assert out[12:38].all()                                         # the band: kept
+    assert not give_way(front, person, own, 1).any() and not give_way(front, person, own & False, 13).any()

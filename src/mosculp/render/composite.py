@@ -6,6 +6,8 @@ optical axis with ``inf`` where a layer is absent; masks ``(H, W) bool``.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.ndimage import binary_erosion, distance_transform_edt
 
@@ -220,6 +222,35 @@ def time_aware_front(sculpture_depth: np.ndarray, person_depth: np.ndarray, own:
     (the sculpture there is their own surface); elsewhere :func:`front_mrf` decides by depth,
     with the own pixels as the person's fixed neighbours."""
     return front_mrf(np.where(own, np.inf, sculpture_depth), person_depth, beta=beta) & ~own
+
+
+#: sculpture in front of a person, at the edge of their own moment, narrower than this share of the
+#: image's diagonal gives way to them (:func:`give_way`): 13 px at 1280x720, where 7 px left a comb of teeth along the edge of a sweep
+TEETH_SHARE = 0.009
+
+
+def teeth_px(width: int, height: int) -> int:
+    """The :func:`give_way` width (odd px) for an image of ``width`` x ``height`` px."""
+    return 2 * int(TEETH_SHARE * math.hypot(width, height) / 2) + 1
+
+
+def give_way(front: np.ndarray, person: np.ndarray, own: np.ndarray, width_px: int) -> np.ndarray:
+    """Where the sculpture's teeth at the edge of a person's own moment give way to the person:
+    (H, W) bool where the sculpture is shown over a person, the person, their own moment
+    (:func:`own_moment`), a width (px) -> (H, W) bool, the sculpture over the person narrower than
+    ``width_px`` (what a morphological opening of that diameter removes) within ``width_px`` of
+    the own moment. There the swept samples' ribs alternate between the person's own time and
+    the next and leave a comb of sculpture teeth over them; the time-aware rule shows the
+    person there as in the own moment itself (``front & ~give_way(...)``)."""
+    import cv2
+    none = np.zeros(front.shape, bool)
+    if width_px < 3 or not (front & person).any() or not own.any():
+        return none
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (width_px, width_px))
+    opened = cv2.morphologyEx(front.astype(np.uint8), cv2.MORPH_OPEN, k).astype(bool)
+    reach = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * width_px + 1, 2 * width_px + 1))
+    near = cv2.dilate(own.astype(np.uint8), reach).astype(bool)
+    return front & ~opened & person & near
 
 
 def background_plate(frames: np.ndarray, masks: np.ndarray, dilate_px: int = 9,

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..sculpture.mesh import vertex_normals
-from .composite import (iou, mask_box, own_moment, own_spans, own_tolerance, over, part_motion, tied, time_aware_front,
-                        vertex_colours_from_image)
+from .composite import (give_way, iou, mask_box, own_moment, own_spans, own_tolerance, over, part_motion, teeth_px,
+                        tied, time_aware_front, vertex_colours_from_image)
 from .gl import MAX_PARTS, Mesh, NearestTags, Renderer
 from .plate import plate_and_keyframes
 from .scene import Scene, part_of_vertex
@@ -56,9 +56,12 @@ def still(sc: Scene, times: dict, progress=None) -> dict:
     person_d, person_k, tags = ins.person_depth, ins.person_keyframe, ins.tags
     s_depth, shadow = sc.split(buf)
     own = ins.own | tied(person_d, s_depth, tags, ins.tolerance)
-    front = time_aware_front(s_depth, person_d, own, beta=sc.cfg.mrf_beta)
-    img = ins.plate.astype(np.float32) / 255
     person = np.isfinite(person_d)
+    front = time_aware_front(s_depth, person_d, own, beta=sc.cfg.mrf_beta)
+    teeth = give_way(front, person, own, teeth_px(sc.W, sc.H))
+    front &= ~teeth
+    own = own | teeth
+    img = ins.plate.astype(np.float32) / 255
     person_rgb = ins.person_rgb.astype(np.float32) / 255
     img = np.where(shadow[..., None] > 0, img * (1 - shadow[..., None]), img)
     img[person] = person_rgb[person]
@@ -819,6 +822,7 @@ def _growing_frame(sc: Scene, img: np.ndarray, buf, person_d: np.ndarray, own: n
     y0, y1, x0, x1 = mask_box(drawn, 1)
     win = np.s_[y0:y1, x0:x1]
     front = time_aware_front(s_depth[win], person_d[win], own[win], beta=sc.cfg.mrf_beta)
+    front &= ~give_way(front, np.isfinite(person_d[win]), own[win], teeth_px(*img.shape[1::-1]))
     sh = shadow[win]
     out = img[win].astype(np.float32) / 255
     no_person = ~np.isfinite(person_d[win])

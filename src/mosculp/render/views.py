@@ -14,22 +14,15 @@ from __future__ import annotations
 
 import time
 
-import cv2
 import numpy as np
 
-from .composite import own_moment, over, tied, time_aware_front, vertex_colours_from_image
+from .composite import give_way, own_moment, over, teeth_px, tied, time_aware_front, vertex_colours_from_image
 from .framing import (SCENE_ELEVATION, TURNTABLE_ELEVATION, TURNTABLE_FOV, azimuth_elevation, hull_points, int_box,
                       orbit_cameras, pixel_box, scene_camera)
 from .gl import ID_FLOOR, ID_WALL, MAX_PARTS, Buffers, LightRig, Mesh, NearestTags, Renderer
 from .materials import MATERIALS
 from .outputs import keyframe_spans, part_tolerances, sample_tags, write_png
 from .scene import Scene, material_slots
-
-#: sculpture in front of a keyframe body narrower than this share of the image's diagonal is taken as the
-#: swept samples' ribs at the edge of the body's own moment (:func:`bodies_in_their_moment`): 13 px at
-#: 720x1280, where 7 px left a comb of teeth along the edge of a sweep
-TEETH_SHARE = 0.009
-
 
 def scene_view(sc: Scene, bodies: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The scene's camera: from the video camera's side of the sculpture (its azimuth about the
@@ -134,11 +127,9 @@ def bodies_in_their_moment(sc: Scene, main: Buffers, behind: Buffers, bodies: li
     sculpt = (main.part >= 0) & (main.part != skin) & (main.part != ID_FLOOR) & (main.part != ID_WALL)
     s_depth = np.where(sculpt, main.depth, np.inf)
     own = own_moment(person_k, tags, keyframe_spans(sc, ts, tol)) | tied(body_d, s_depth, tags, tol)
-    front = time_aware_front(s_depth, body_d, own & np.isfinite(s_depth), beta=sc.cfg.mrf_beta)
-    # the samples' ribs at the edge of an own span leave sculpture teeth a few px wide over the body
-    d = 2 * int(TEETH_SHARE * np.hypot(W, H) / 2) + 1
-    front = cv2.morphologyEx(front.astype(np.uint8), cv2.MORPH_OPEN,
-                             cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))).astype(bool)
+    own &= np.isfinite(s_depth)
+    front = time_aware_front(s_depth, body_d, own, beta=sc.cfg.mrf_beta)
+    front &= ~give_way(front, is_body, own, teeth_px(W, H))
     return sculpt & is_body & ~front
 
 
