@@ -110,8 +110,9 @@ def bodies_in_their_moment(sc: Scene, main: Buffers, behind: Buffers, bodies: li
     over time holds each keyframe body, so a body is under sculpture of its own moment wherever
     it is seen; there (the nearest swept sample's time within the body's span for its part,
     :func:`~mosculp.render.outputs.keyframe_spans`, or no further in front than the part's
-    tolerance) the body is shown; elsewhere depth decides (the MRF), as in the still, and sculpture
-    before a body narrower than :data:`TEETH_SHARE` of the diagonal gives way to it."""
+    tolerance) the body is shown; elsewhere depth decides (the MRF), as in the still, and the
+    sweep's teeth at the edge of a body's own moment give way to it
+    (:func:`~mosculp.render.composite.give_way`)."""
     K, wfc, (W, H) = view
     which = NearestTags(W, H, sc.renderer.ctx)
     which.begin(K, wfc)
