@@ -298,7 +298,9 @@ def workdir_checks(wd, enforce_heads: bool) -> list[Check]:
             layers = {k: z[k] for k in z.files}
         checks += still_checks(layers, fit, rj["still"]["keyframes"], enforce_heads)
         checks.append(frame_check(wd, fit, layers["K"], tuple(rj["size"])))
-        checks += [c for c in [scene_check(rj)] if c is not None]
+        scene = scene_check(rj)
+        if scene is not None:
+            checks.append(scene)
     if fit is not None and wd.output("video").exists() and wd.sculpture_json.exists():
         checks.append(video_check(wd))
     if fit is not None:

@@ -216,16 +216,21 @@ def tied(person_depth: np.ndarray, sculpture_depth: np.ndarray, tags: np.ndarray
 
 
 def time_aware_front(sculpture_depth: np.ndarray, person_depth: np.ndarray, own: np.ndarray,
-                     beta: float = 1.5) -> np.ndarray:
+                     beta: float = 1.5, teeth: int = 0) -> np.ndarray:
     """Where the sculpture is shown over the person: (H, W) depths m (inf: absent) and ``own``
     (H, W) bool (:func:`own_moment`) -> (H, W) bool. At ``own`` pixels the person is shown
     (the sculpture there is their own surface); elsewhere :func:`front_mrf` decides by depth,
-    with the own pixels as the person's fixed neighbours."""
-    return front_mrf(np.where(own, np.inf, sculpture_depth), person_depth, beta=beta) & ~own
+    with the own pixels as the person's fixed neighbours. ``teeth`` > 0 (px, :func:`teeth_px`):
+    the sweep's teeth at the edge of the own moment give way to the person too (:func:`give_way`)."""
+    front = front_mrf(np.where(own, np.inf, sculpture_depth), person_depth, beta=beta) & ~own
+    if teeth:
+        front &= ~give_way(front, np.isfinite(person_depth), own, teeth)
+    return front
 
 
 #: sculpture in front of a person, at the edge of their own moment, narrower than this share of the
-#: image's diagonal gives way to them (:func:`give_way`): 13 px at 1280x720, where 7 px left a comb of teeth along the edge of a sweep
+#: image's diagonal gives way to them (:func:`give_way`): 13 px at 1280x720, where 7 px left a comb
+#: of teeth along the edge of a sweep
 TEETH_SHARE = 0.009
 
 

@@ -58,7 +58,7 @@ def still(sc: Scene, times: dict, progress=None) -> dict:
     own = ins.own | tied(person_d, s_depth, tags, ins.tolerance)
     person = np.isfinite(person_d)
     front = time_aware_front(s_depth, person_d, own, beta=sc.cfg.mrf_beta)
-    teeth = give_way(front, person, own, teeth_px(sc.W, sc.H))
+    teeth = give_way(front, person, own, teeth_px(sc.W, sc.H))          # recorded as the own moment
     front &= ~teeth
     own = own | teeth
     img = ins.plate.astype(np.float32) / 255
@@ -821,8 +821,8 @@ def _growing_frame(sc: Scene, img: np.ndarray, buf, person_d: np.ndarray, own: n
         return img
     y0, y1, x0, x1 = mask_box(drawn, 1)
     win = np.s_[y0:y1, x0:x1]
-    front = time_aware_front(s_depth[win], person_d[win], own[win], beta=sc.cfg.mrf_beta)
-    front &= ~give_way(front, np.isfinite(person_d[win]), own[win], teeth_px(*img.shape[1::-1]))
+    front = time_aware_front(s_depth[win], person_d[win], own[win], beta=sc.cfg.mrf_beta,
+                             teeth=teeth_px(*img.shape[1::-1]))
     sh = shadow[win]
     out = img[win].astype(np.float32) / 255
     no_person = ~np.isfinite(person_d[win])

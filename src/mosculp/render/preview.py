@@ -56,7 +56,7 @@ import numpy as np
 from ..config import RenderConfig, Style
 from ..errors import MosculpError
 from ..sculpture.mesh import vertex_normals
-from .composite import give_way, mask_box, over, refine_depth, teeth_px, time_aware_front
+from .composite import mask_box, over, refine_depth, teeth_px, time_aware_front
 from .gl import ID_FLOOR, ID_WALL, MAX_PARTS, GBufferRenderer, LightRig
 from .materials import LIGHTS
 from .plate import cached_frames, cached_plate, plate_from_frames, plate_key, plate_times
@@ -471,14 +471,9 @@ class Preview:
         people = self._cached(("people",) + ppl_key, lambda: self._people_layer(*ppl_key))
         own = self._own_for(s)
         front = self._cached(("front",) + geo_key + ppl_key,
-                             lambda: self._front(sculpt["depth"], people[0], own & np.isfinite(sculpt["depth"])))
+                             lambda: time_aware_front(sculpt["depth"], people[0], own & np.isfinite(sculpt["depth"]),
+                                                      beta=self.cfg.mrf_beta, teeth=teeth_px(*people[0].shape[::-1])))
         return sculpt, people, front
-
-    def _front(self, s_depth: np.ndarray, person_d: np.ndarray, own: np.ndarray) -> np.ndarray:
-        """Where the sculpture is shown over the people, as the still decides it (time-aware, the
-        MRF, the teeth at the edge of a person's own moment giving way)."""
-        front = time_aware_front(s_depth, person_d, own, beta=self.cfg.mrf_beta)
-        return front & ~give_way(front, np.isfinite(person_d), own, teeth_px(*person_d.shape[::-1]))
 
     def _still_own_moment(self) -> tuple[tuple[int, ...], np.ndarray] | None:
         """The still's keyframes and its time-aware ``own_moment`` pixels (``still_layers.npz``;

@@ -16,13 +16,14 @@ import time
 
 import numpy as np
 
-from .composite import give_way, own_moment, over, teeth_px, tied, time_aware_front, vertex_colours_from_image
+from .composite import own_moment, over, teeth_px, tied, time_aware_front, vertex_colours_from_image
 from .framing import (SCENE_ELEVATION, TURNTABLE_ELEVATION, TURNTABLE_FOV, azimuth_elevation, hull_points, int_box,
                       orbit_cameras, pixel_box, scene_camera)
 from .gl import ID_FLOOR, ID_WALL, MAX_PARTS, Buffers, LightRig, Mesh, NearestTags, Renderer
 from .materials import MATERIALS
 from .outputs import keyframe_spans, part_tolerances, sample_tags, write_png
 from .scene import Scene, material_slots
+
 
 def scene_view(sc: Scene, bodies: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The scene's camera: from the video camera's side of the sculpture (its azimuth about the
@@ -79,7 +80,7 @@ def scene(sc: Scene, times: dict, progress=None) -> dict:
     rnd = sc.video_renderer()
     kw = dict(base_colours=base, specular=st.specular, shadows=st.shadows)
     main = rnd.render(meshes + [floor, wall], K, wfc, rig, slots, **kw)
-    shown = None, None
+    own_px, shown_share = None, None
     if len(K_ts):
         t1 = time.perf_counter()
         behind = rnd.render(meshes[1:] + [floor, wall], K, wfc, rig, slots, casters=meshes[:1], **kw)
@@ -87,7 +88,7 @@ def scene(sc: Scene, times: dict, progress=None) -> dict:
         for a, b in ((main.rgb, behind.rgb), (main.depth, behind.depth), (main.part, behind.part)):
             a[show] = b[show]
         body = behind.part == skin
-        shown = int(show.sum()), float((body & (main.part == skin)).sum() / max(body.sum(), 1))
+        own_px, shown_share = int(show.sum()), float((body & (main.part == skin)).sum() / max(body.sum(), 1))
         times["scene_own_moment_s"] = time.perf_counter() - t1
     mirror = rnd.render(meshes, K, wfc, rig, slots, mirror=True, **kw)
     img = np.where(np.isfinite(main.depth)[..., None], main.rgb, 0.0)
@@ -96,7 +97,7 @@ def scene(sc: Scene, times: dict, progress=None) -> dict:
     img[refl] = img[refl] * 0.62 + mirror.rgb[refl] * 0.38
     times["scene_s"] = time.perf_counter() - t0
     write_png(sc.wd.output("scene"), img)
-    return {"keyframe_bodies": len(K_ts), "own_moment_pixels": shown[0], "bodies_shown_share": shown[1],
+    return {"keyframe_bodies": len(K_ts), "own_moment_pixels": own_px, "bodies_shown_share": shown_share,
             "sculpture_box": int_box(pixel_box(sc.sculpture_hull(), K, wfc), *sc.video_size),
             "camera": {"K": K.tolist(), "world_from_camera": wfc.tolist()}}
 
@@ -129,8 +130,7 @@ def bodies_in_their_moment(sc: Scene, main: Buffers, behind: Buffers, bodies: li
     s_depth = np.where(sculpt, main.depth, np.inf)
     own = own_moment(person_k, tags, keyframe_spans(sc, ts, tol)) | tied(body_d, s_depth, tags, tol)
     own &= np.isfinite(s_depth)
-    front = time_aware_front(s_depth, body_d, own, beta=sc.cfg.mrf_beta)
-    front &= ~give_way(front, is_body, own, teeth_px(W, H))
+    front = time_aware_front(s_depth, body_d, own, beta=sc.cfg.mrf_beta, teeth=teeth_px(W, H))
     return sculpt & is_body & ~front
 
 
