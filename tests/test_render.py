@@ -413,12 +413,12 @@ def test_the_still_before_the_print_matches_the_print_surfaces(demo, tmp_path):
     assert diff < 1.0
 
 
-def test_the_still_from_inputs_made_beside_the_sculpt_stage_equals_one_made_in_the_render(demo, tmp_path):
-    """A run makes what the still needs besides the sculpture (plate, keyframe people, time tags)
-    during the sculpt stage (issue 23); the render read them back (render.json says how long making
-    them took), and its still equals, pixel for pixel, the still of a render that made them itself.
-    The still shows the people over sculpture of their own moment and over ties (issue 21). A
-    newer fit makes the inputs stale."""
+def test_the_still_from_inputs_read_back_equals_one_made_in_the_render(demo, tmp_path):
+    """The render keeps what the still needs besides the sculpture (plate, keyframe people, time
+    tags) in render/still_inputs.npz (issue 23); a restyle reads them back (render.json says how
+    long making them took), and its still equals, pixel for pixel, the still of the render that
+    made them. The still shows the people over sculpture of their own moment and over ties (issue
+    21). A newer fit makes the inputs stale."""
     import dataclasses
     import os
     import shutil
@@ -431,17 +431,17 @@ def test_the_still_from_inputs_made_beside_the_sculpt_stage_equals_one_made_in_t
     wd = WorkDir(tmp_path / "demo")
     shutil.copytree(demo[0], wd.root, ignore=shutil.ignore_patterns("*.stl", "*.3mf", "*.mp4"))
     before = json.loads(wd.render_json.read_text())
-    assert before["seconds"]["still_inputs_read_s"] < 2.0 and before["seconds"]["ahead_time_tags_s"] > 0
-    assert "time_tags_s" not in before["seconds"]                  # (the render did not make them)
-    ahead = cv2.imread(str(wd.output("still")))
-    wd.still_inputs.unlink()
+    assert before["seconds"]["time_tags_s"] > 0 and "still_inputs_read_s" not in before["seconds"]
+    made = cv2.imread(str(wd.output("still")))
     wd.output("scene").unlink(missing_ok=True)        # (no earlier record kept: render.json's seconds are this render's)
     cfg = RenderConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in before["config"].items()})
-    render.run(wd, dataclasses.replace(cfg, outputs=("still",)))
+    render.run(wd, dataclasses.replace(cfg, outputs=("still",), materials="wood"))
     after = json.loads(wd.render_json.read_text())
-    assert after["seconds"]["time_tags_s"] > 0 and "still_inputs_read_s" not in after["seconds"]
-    made = cv2.imread(str(wd.output("still")))
-    assert ahead.shape == made.shape and int(np.abs(ahead.astype(int) - made).max()) == 0
+    assert after["seconds"]["still_inputs_read_s"] < 2.0 and after["seconds"]["ahead_time_tags_s"] > 0
+    assert "time_tags_s" not in after["seconds"]                    # (the render did not make them)
+    render.run(wd, dataclasses.replace(cfg, outputs=("still",)))
+    again = cv2.imread(str(wd.output("still")))
+    assert again.shape == made.shape and int(np.abs(again.astype(int) - made).max()) == 0
     sc = Scene(wd, cfg)
     key = still_key(sc)
     sc.renderer.release()

@@ -95,6 +95,40 @@ def test_compiled_union_equals_the_numpy_one(body, parts):
     assert (a.occupancy() == b.occupancy()).all() and a.occupancy().sum() > 1000
 
 
+def test_compiled_void_fill_running_sum_and_label_counts_equal_numpys():
+    """The sculpt stage's compiled grid passes (issue 23) against their numpy and scipy
+    references: the void fill (axis rays, then a flood) on 40 random grids and on a hollow box
+    whose void reaches the outside only after turns; each column's running sum of a union's
+    differences; the pieces' voxel counts; and pieces_of past 65,535 pieces (four-byte labels)."""
+    from scipy.ndimage import label
+
+    from mosculp.sculpture.voxel import fill_voids, fill_voids_labelled, label_sizes, pieces_of
+    rng = np.random.default_rng(7)
+    for t in range(40):
+        o = rng.random(tuple(rng.integers(1, 16, 3))) < rng.uniform(0.2, 0.8)
+        assert np.array_equal(fill_voids(o), fill_voids_labelled(o)), t
+    box = np.zeros((20, 20, 20), bool)
+    box[2:18, 2:18, 2:18] = True
+    box[4:16, 4:16, 4:16] = False                                       # a sealed void: filled
+    assert fill_voids(box)[4:16, 4:16, 4:16].all()
+    box[4:6, 4:6, 16:19] = False                                        # a chimney, then a turn along x
+    box[6:10, 4:6, 16:17] = False
+    box[4:6, 4:6, 17:19] = True
+    box[8:10, 4:6, 17:19] = False                                       # up to the outside
+    filled = fill_voids(box)
+    assert np.array_equal(filled, fill_voids_labelled(box)) and not filled[4:16, 4:16, 4:16].any()
+    u = VoxelUnion(VoxelGrid(np.zeros(3), 0.01, (7, 9, 11)))
+    u.diff[:] = rng.integers(-2, 3, u.diff.size)
+    ref = np.cumsum(u.diff.reshape(7, 9, 12), axis=2)[..., :11] > 0
+    assert np.array_equal(u.occupancy(), ref)
+    lab = rng.integers(0, 300, (30, 40, 50)).astype(np.uint16)
+    assert np.array_equal(label_sizes(lab, 299), np.bincount(lab.ravel(), minlength=300))
+    dots = np.zeros((84, 84, 84), bool)
+    dots[::2, ::2, ::2] = True                                          # 74,088 pieces
+    lab, n = pieces_of(dots)
+    assert n == label(dots)[1] == 42 ** 3 and lab.dtype.itemsize == 4 and lab.max() == n
+
+
 def _moving_fit(T=5, metres=1.0, fps=30.0):
     return carried_fit(T=T, metres=metres, fps=fps)
 
@@ -306,12 +340,10 @@ def test_label_grid_holds_the_per_part_unions_voxel_for_voxel():
 
 
 def test_labelled_display_lies_on_each_parts_own_surface(tmp_path, body):
-    """The display from one labelled grid (the print surface, each triangle labelled by part) lies on
-    the per-part surfaces of the old path: per part, the median distance of its vertices to that
-    part's own old surface under a quarter voxel, 90 % within 3/4 voxel, under 5 % beyond a voxel
-    (4 % while the display was the print surface; simplified within 0.2 voxel since issue 23, its
-    larger triangles put 4.7 % of thigh.R's vertices beyond; 0.1 voxel gives under 4 %);
-    the print passes the same checks either way."""
+    """The display from one labelled grid (the union's surface clustered, each triangle labelled by
+    part) lies on the per-part surfaces of the old path: per part, the median distance of its
+    vertices to that part's own old surface under a quarter voxel, 90 % within 3/4 voxel, under
+    5 % beyond a voxel; the print, simplified from the union's surface either way, is the same."""
     from scipy.spatial import cKDTree
     fit = _moving_fit(T=3, metres=0.3)
     fit.save(tmp_path / "body.npz")
@@ -319,19 +351,11 @@ def test_labelled_display_lies_on_each_parts_own_surface(tmp_path, body):
     for mode in ("parts", "labelled"):
         st = _sculpt(tmp_path, body, parts="all", formats=("stl",), collection=0, detail=h, display=mode).stats
         with np.load(tmp_path / "sculpture" / "display.npz") as z:
-            d[mode] = {k: z[k] for k in z.files} | {"print": st["print"], "simplified_from": st["simplified_from"]}
+            d[mode] = {k: z[k] for k in z.files} | {"print": st["print"], "triangles": st["triangles_display"],
+                                                    "marching_cubes": st["triangles_marching_cubes"]}
     old, new = d["parts"], d["labelled"]
-    assert (old["simplified_from"], new["simplified_from"]) == ("surface", "display")
-    # the labelled display's print goes on from the display's simplified surface: the same checks,
-    # placement and size, the same volume within 0.1 %, the triangles within 5 %
-    same = ("watertight", "pieces", "shells", "thin_spots", "fits_bed", "bed")
-    assert {k: new["print"][k] for k in same} == {k: old["print"][k] for k in same}
-    turn_new, turn_old = dict(new["print"]["orientation"]), dict(old["print"]["orientation"])
-    np.testing.assert_allclose(turn_new.pop("translation_mm"), turn_old.pop("translation_mm"), atol=0.05)
-    assert turn_new == turn_old
-    assert new["print"]["volume_mm3"] == pytest.approx(old["print"]["volume_mm3"], rel=1e-3)
-    assert new["print"]["longest_side_mm"] == pytest.approx(old["print"]["longest_side_mm"], abs=0.05)
-    assert new["print"]["triangles"] == pytest.approx(old["print"]["triangles"], rel=0.05)
+    assert new["print"] == old["print"]
+    assert new["triangles"] == len(new["faces"]) < 0.4 * new["marching_cubes"], new["marching_cubes"]
     assert set(np.unique(new["part_id"])) == set(range(len(ATOMIC_NAMES)))
     for p in range(len(ATOMIC_NAMES)):
         m = trimesh.Trimesh(old["vertices"], old["faces"][old["part_id"] == p], process=False)
@@ -341,26 +365,24 @@ def test_labelled_display_lies_on_each_parts_own_surface(tmp_path, body):
             (ATOMIC_NAMES[p], np.percentile(dist, [50, 90]), (dist > h).mean())
 
 
-def test_the_display_simplified_beside_other_work_is_the_same_mesh(monkeypatch):
-    """The sculpt stage simplifies the display in a second process while the run makes the still's
-    inputs in this one (issue 23): the same vertices and faces as in this process, the work beside
-    done once; a failing job beside costs nothing; and a second process that fails leaves the
-    simplification to this one (the same mesh again)."""
-    from mosculp.sculpture.mesh import enclosed_volume, simplify
-    m = trimesh.creation.icosphere(5, radius=0.3)
-    v, f = np.asarray(m.vertices), np.asarray(m.faces, np.int64)
-    assert abs(enclosed_volume(v, f) - m.volume) < 1e-12
-    here = simplify(v, f, 0.002, for_files=False)
-    ran, seconds = [], {}
-    there = sculpt_stage.simplify_beside(v, f, 0.002, lambda: ran.append(1), seconds)
-    assert ran == [1] and seconds["beside_s"] >= 0 and seconds["simplify_wait_s"] >= 0
-    assert len(here[1]) < 0.6 * len(f)
-    assert np.array_equal(here[0], there[0]) and np.array_equal(here[1], there[1])
-
-    def fails():
-        raise RuntimeError("no video")
-    again = sculpt_stage.simplify_beside(v, f, 0.002, fails)
-    assert np.array_equal(here[1], again[1])
-    monkeypatch.setattr(sys, "executable", "/bin/false")              # a second process that fails at once
-    alone = sculpt_stage.simplify_beside(v, f, 0.002, lambda: ran.append(2))
-    assert ran == [1, 2] and np.array_equal(here[1], alone[1]) and np.array_equal(here[0], alone[0])
+def test_the_display_clusters_a_surface_within_a_fraction_of_a_voxel():
+    """:func:`~mosculp.sculpture.display.cluster_surface` on the marching cubes of a voxelised
+    ball (r 0.2 m, 5 mm voxels): under a third of the triangles; its vertices as far from the
+    true sphere as the marching cubes' own (within 0.05 voxel, the largest and the mean), the
+    enclosed volume within 0.5 % with its sign (the orientation); every vertex used."""
+    from mosculp.sculpture.display import cluster_surface
+    from mosculp.sculpture.mesh import enclosed_volume
+    from mosculp.sculpture.voxel import VoxelGrid, surface
+    h, r = 0.005, 0.2
+    grid = VoxelGrid.around(np.full(3, -r), np.full(3, r), h)
+    x = [grid.origin[k] + h * np.arange(grid.shape[k]) for k in range(3)]
+    X, Y, Z = np.meshgrid(*x, indexing="ij")
+    v, f = surface(X ** 2 + Y ** 2 + Z ** 2 <= r * r, grid, 0.8)
+    cv, cf = cluster_surface(v, f, grid)
+    off = lambda p: np.abs(np.linalg.norm(p, axis=1) - r) / h          # noqa: E731
+    assert len(cf) < len(f) / 3
+    assert off(cv).max() < off(v).max() + 0.05, (off(v).max(), off(cv).max())
+    assert abs(off(cv).mean() - off(v).mean()) < 0.05, (off(v).mean(), off(cv).mean())
+    assert enclosed_volume(cv, cf) == pytest.approx(enclosed_volume(v, f), rel=5e-3)
+    assert enclosed_volume(cv, cf) > 0
+    assert cf.max() == len(cv) - 1 and np.unique(cf).size == len(cv)

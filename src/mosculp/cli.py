@@ -187,9 +187,7 @@ CLUSTER = (Option("--address", "address", help="an existing Ray cluster (ray://h
            Option("--workers", "workers", type=int), Option("--threads", "threads", type=int))
 RUN = RUN_STAGES + prefixed(CLUSTER, "cluster.") + (
     Option("--print-after", "print_beside_render", negate=True,
-           help="make the print files after the render, not in a second process beside it"),
-    Option("--still-after", "still_beside_sculpt", negate=True,
-           help="make the still's plate, keyframe people and time tags in the render, not beside the sculpt stage"),)
+           help="make the print files after the render, not in a second process beside it"),)
 DEMO = prefixed(FIT[:1], "fit.") + prefixed(SCULPT, "sculpt.") + prefixed(RENDER, "render.")
 BATCH = (Option("--address", "address", help="an existing Ray cluster (ray://host:10001 or auto); default: "
                                               "a local instance"),

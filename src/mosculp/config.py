@@ -365,7 +365,7 @@ class SculptConfig:
     chunk_frames: int = 150
     """the sweep is built this many frames at a time, so memory does not grow with the clip (same result)"""
     display: str = "labelled"
-    """display meshes: labelled (the union's surface, simplified within a fifth of a voxel, each triangle labelled
+    """display meshes: labelled (the union's surface, its vertices clustered on 2-voxel cubes, each triangle labelled
     by part) or parts (each part's own surface, as before issue 23; always with a base plate)"""
 
     def __post_init__(self):
@@ -500,10 +500,6 @@ class RunConfig:
     print_beside_render: bool = True
     """the print stage in a second, lower-priority process while the render runs (its files are
     ready sooner; the render, waiting on OpenGL, leaves a core part idle); False: after it"""
-    still_beside_sculpt: bool = True
-    """what the still needs besides the sculpture (the plate, the keyframe people, the samples'
-    time tags) made during the sculpt stage, while its display is simplified in a second
-    process; False: by the render, after the sculpt stage"""
 
     @classmethod
     def demo(cls) -> "RunConfig":

@@ -66,22 +66,10 @@ def _run_one(stage: str, video, wd: WorkDir, config: RunConfig, progress: Progre
     if stage == "fit":
         return fit_stage.run(wd, config.fit, progress, cluster=config.cluster)
     if stage == "sculpt":
-        return sculpt_stage.solid(wd, config.sculpt, progress, cluster=config.cluster, beside=_still_ahead(wd, config))
+        return sculpt_stage.solid(wd, config.sculpt, progress, cluster=config.cluster)
     if stage == "print":
         return sculpt_stage.printed(wd, config.sculpt, progress)
     return render_stage.run(wd, config.render, progress, cluster=config.cluster)
-
-
-def _still_ahead(wd: WorkDir, config: RunConfig) -> Callable[[], None] | None:
-    """What the sculpt stage does beside its display's simplification: the still's inputs that do
-    not need the sculpture (:func:`mosculp.stages.render.still_inputs_ahead`), when
-    ``config.still_beside_sculpt`` and the render draws the still; else None."""
-    if not (config.still_beside_sculpt and "still" in config.render.outputs):
-        return None
-    import functools
-
-    from .stages import render as render_stage
-    return functools.partial(render_stage.still_inputs_ahead, wd, config.render, config.sculpt)
 
 
 def run_stage(stage: str, video, workdir, config: RunConfig | None = None, progress=True) -> StageEvent:

@@ -32,7 +32,7 @@ MOMENT_STRIDE = 4         # every how many body vertices the growing video measu
 GROW_RANGE_FRAMES = 150   # frames of the growing video per Ray task at least (a run on Ray; shorter: none)
 GROW_RANGE_MIN_CPUS = 4   # Ray CPUs from which the video goes as ranges: 2 on 2 cores lost (1200 frames: 310 -> 340 s)
 TRAVEL_TAG_STRIDE = 8     # every how many sample vertices give the display's times under a travelling camera
-TRAVEL_VIDEO_PX = 0.75    # ... its sculpture simplified within this share of the video's pixel (4x fewer triangles)
+TRAVEL_VIDEO_PX = 2.0     # ... its sculpture clustered on cubes of this many video pixels (where coarser than the display's)
 TRAVEL_SHADOW_FRAMES = 8  # ... and every how many frames its shadows are cast again (3 of a frame's 4 draws)
 REPLAY_SHARE = 0.54       # a frame replayed (drawn, not composited) against one made (taiji: 200 in 24.7 s; 240 in 55 s)
 
@@ -598,15 +598,15 @@ class _TravelGrowth:
 
 def travel_video_mesh(sc: Scene) -> Mesh:
     """The display sculpture for a travelling camera's growing video (:class:`_TravelGrowth`), which
-    draws it whole every frame: the union's surface simplified within :data:`TRAVEL_VIDEO_PX` of
-    the video's pixel at the person's nearest distance, labelled by part as the display is
+    draws it whole every frame: the union's surface clustered on cubes of :data:`TRAVEL_VIDEO_PX`
+    video pixels at the person's nearest distance
+    (:func:`~mosculp.sculpture.display.cluster_surface`), labelled by part as the display is
     (:func:`~mosculp.sculpture.display.labelled_display`); the display itself when the sculpt
-    stage's solid is not there or is no finer than that. Original-texture colours: each vertex
-    takes its nearest display vertex's."""
+    stage's solid is not there or its cubes are no smaller than that. Original-texture colours:
+    each vertex takes its nearest display vertex's."""
     from scipy.spatial import cKDTree
 
-    from ..sculpture.display import labelled_display
-    from ..sculpture.mesh import simplify
+    from ..sculpture.display import DISPLAY_CELL, cluster_surface, labelled_display
     from ..stages.sculpt import Solid
     full = sc.sculpture_mesh()
     f_px = float(np.min(sc.video_K[:, 0, 0])) if sc.pano is not None else float(sc.K[0, 0])
@@ -614,10 +614,10 @@ def travel_video_mesh(sc: Scene) -> Mesh:
     if not sc.wd.solid.exists():
         return full
     sol = Solid.load(sc.wd.solid)
-    if sol.simplified is None or sol.simplified[2] >= tol:
+    cells = tol / sol.grid.h
+    if cells <= DISPLAY_CELL or len(sol.faces) == 0:
         return full
-    v, f = simplify(sol.simplified[0], sol.simplified[1], tol, for_files=False)
-    dv, df, pid, dn = labelled_display(v, f, sol.labels, sol.grid)
+    dv, df, pid, dn = labelled_display(*cluster_surface(sol.vertices, sol.faces, sol.grid, cells), sol.labels, sol.grid)
     cols = None
     if full.colours is not None and len(full.vertices):
         _, near = cKDTree(full.vertices).query(dv, workers=2)

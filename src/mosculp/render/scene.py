@@ -59,12 +59,9 @@ class Scene:
     :class:`~mosculp.body.model.Body` to reuse (else the process's CPU one, `shared_body`: a run
     builds it once for the fit, the sculpt and the render); ``cluster``: a
     :class:`~mosculp.config.ClusterConfig` when the outputs may hand pieces to Ray (the growing
-    video's ranges of frames), else None. ``sculpt``: what the sculpture will be, given before
-    the sculpt stage has run (``parts``, ``frames`` [start, end], ``detail_m``, as
-    ``sculpture.json`` will say): a Scene without the display mesh (``dv`` and the light rig
-    None), enough for the still's inputs that do not depend on it (:func:`~mosculp.render.outputs.still_inputs`)."""
+    video's ranges of frames), else None."""
 
-    def __init__(self, workdir, config: RenderConfig, body=None, cluster=None, sculpt: dict | None = None):
+    def __init__(self, workdir, config: RenderConfig, body=None, cluster=None):
         from ..body.model import shared_body
         from ..keypoints.detections import Detections
         from ..sculpture.parts import PartSet
@@ -72,19 +69,16 @@ class Scene:
         self.wd = wd = as_workdir(workdir)
         self.cfg = config
         self.cluster = cluster
-        needed = (("fit", wd.body), ("track", wd.detections)) + ((("sculpt", wd.display),) if sculpt is None else ())
-        for stage, p in needed:
+        for stage, p in (("fit", wd.body), ("track", wd.detections), ("sculpt", wd.display)):
             if not p.exists():
                 raise MosculpError(f"{p} not found: run `mosculp {stage}` first")
         self.fit = wd.load_body()
         self.det = Detections.load(wd.detections)
         self.track = wd.load_json(wd.track_json) if wd.track_json.exists() else {}
-        self.sculpt = wd.load_json(wd.sculpture_json) if sculpt is None else dict(sculpt)
-        self.dv = self.df = self.dpid = self.dn = None
-        if sculpt is None:
-            with np.load(wd.display) as d:
-                self.dv, self.df, self.dpid = d["vertices"], d["faces"].astype(np.int64), d["part_id"].astype(np.int64)
-                self.dn = d["normals"] if "normals" in d.files else None
+        self.sculpt = wd.load_json(wd.sculpture_json)
+        with np.load(wd.display) as d:
+            self.dv, self.df, self.dpid = d["vertices"], d["faces"].astype(np.int64), d["part_id"].astype(np.int64)
+            self.dn = d["normals"] if "normals" in d.files else None
         self.body = body or shared_body("cpu")
         self.parts = PartSet.from_body(self.body)
         self.whole = self.parts.part("all")
@@ -127,11 +121,9 @@ class Scene:
                                           int(GROW_PANORAMA_SIDE * self.cfg.size))
             self.K = self.pano.K.copy()
             self.W, self.H = self.pano.size
-        self.centre = self.radius = self.rig = None
-        if self.dv is not None:
-            lo, hi = self.dv.min(0), self.dv.max(0)
-            self.centre, self.radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
-            self.rig = LightRig.around(self.centre, self.radius, self.wfc, self.style.lights)
+        lo, hi = self.dv.min(0), self.dv.max(0)
+        self.centre, self.radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
+        self.rig = LightRig.around(self.centre, self.radius, self.wfc, self.style.lights)
 
     @property
     def travelling(self) -> bool:

@@ -1,10 +1,14 @@
-"""The display sculpture from one labelled voxel grid: the union's surface, each triangle given the
-part whose voxels it bounds.
+"""The display sculpture from one labelled voxel grid: the union's surface, made lighter by
+vertex clustering, each triangle given the part whose voxels it bounds.
 
 The renderer draws the sculpture opaque, so what it shows of the parts' overlapping surfaces is
-their union's outer surface. That surface exists already (the print mesh, simplified once, at
-print scale); here each of its triangles is labelled by one lookup in a grid that holds, per
-voxel, a part that fills it, instead of a blur, marching cubes and a simplification per part.
+their union's outer surface. That surface exists already (the union's marching cubes); here it is
+made lighter for the renderer by clustering its vertices on a lattice of :data:`DISPLAY_CELL`
+voxels, each cluster's vertex placed where its triangles' planes meet best
+(:func:`cluster_surface`: about 4x fewer triangles, no vertex more than a millimetre off, in a
+second where a mesh simplification took 26 s), and each triangle is labelled by one lookup in a
+grid that holds, per voxel, a part that fills it, instead of a blur, marching cubes and a
+simplification per part. The print mesh is simplified on its own, once, at print scale.
 Each part's triangles get their own copies of their vertices (the renderer gives each vertex
 its part's material slot), with the normals of the shared surface, so no seam shows between parts.
 Coordinates: the fit's world frame (floor at z = 0, Z up, metres).
@@ -16,6 +20,62 @@ import numpy as np
 from .mesh import vertex_normals
 from .parts import ATOMIC_NAMES
 from .voxel import VoxelGrid
+
+#: the display's clustering cell, voxels: at 2 (1 cm at the default 5 mm voxels) the cartwheel's
+#: 5.1 M marching-cubes triangles become 1.05 M, 99.9 % of the vertices within 0.94 mm of the
+#: surface, and its scene moves 1.1/255 from a manifold3d simplification within 1 mm
+#: (docs/experiments.md, "The display by vertex clustering")
+DISPLAY_CELL = 2
+
+
+def cluster_surface(v: np.ndarray, f: np.ndarray, grid: VoxelGrid, cells: float = DISPLAY_CELL
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """A closed surface on ``grid`` ((n, 3) m vertices, (m, 3) faces, outward; marching cubes of
+    its occupancy) -> a lighter one for display ((k, 3) m, (l, 3) faces, the same orientation):
+    vertices clustered on cubes of ``cells`` voxels (offset a quarter voxel from the voxel
+    centres, so that no marching-cubes vertex lies on a cube's side), each cluster one vertex at
+    the point that minimises the area-weighted squared distances to its triangles' planes (their
+    quadric, regularised towards the cluster's mean by 1e-3 of its trace, kept within 0.75 cube
+    of that mean); triangles whose corners fall in fewer than three clusters are dropped, and
+    repeated ones kept once. The result need not be closed or manifold (a sheet thinner than a
+    cube folds onto itself): it is for drawing, not for printing."""
+    if len(f) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    f = np.asarray(f, np.int64)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    n = np.cross(b - a, c - a)
+    area = np.linalg.norm(n, axis=1)
+    n /= np.maximum(area, 1e-300)[:, None]
+    d = -(n * a).sum(1)
+    w = 0.5 * area
+    ijk = np.floor(((v - grid.origin) / grid.h - 0.25) / cells).astype(np.int64)
+    ijk -= ijk.min(0)
+    dims = ijk.max(0) + 1
+    uniq, cid = np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], return_inverse=True)
+    k = len(uniq)
+    fc = cid.reshape(-1)[f]                                              # (m, 3) the corners' clusters
+    rows = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    terms = [w * n[:, i] * n[:, j] for i, j in rows] + [w * n[:, i] * d for i in range(3)]
+    q = np.stack([sum(np.bincount(fc[:, corner], t, minlength=k) for corner in range(3)) for t in terms], 1)
+    count = np.bincount(cid.reshape(-1), minlength=k)
+    mean = np.stack([np.bincount(cid.reshape(-1), v[:, j], minlength=k) for j in range(3)], 1) / count[:, None]
+    A = np.empty((k, 3, 3))
+    for r, (i, j) in enumerate(rows):
+        A[:, i, j] = A[:, j, i] = q[:, r]
+    eps = 1e-3 * (q[:, 0] + q[:, 3] + q[:, 5]) + 1e-30
+    A += eps[:, None, None] * np.eye(3)
+    x = np.linalg.solve(A, (eps[:, None] * mean - q[:, 6:9])[..., None])[..., 0]
+    reach = 0.75 * cells * grid.h
+    x = mean + np.clip(x - mean, -reach, reach)
+    fc = fc[(fc[:, 0] != fc[:, 1]) & (fc[:, 1] != fc[:, 2]) & (fc[:, 0] != fc[:, 2])]
+    lo = fc.argmin(1)                                                    # each triangle from its lowest corner:
+    fc = np.take_along_axis(fc, (lo[:, None] + np.arange(3)) % 3, 1)     # one key per orientation
+    _, first = np.unique((fc[:, 0] * k + fc[:, 1]) * k + fc[:, 2], return_index=True)
+    fc = fc[np.sort(first)]
+    used = np.zeros(k, bool)
+    used[fc.ravel()] = True
+    new = np.cumsum(used) - 1
+    return x[used], new[fc]
 
 
 def label_grid(placed: dict, grid: VoxelGrid) -> np.ndarray:

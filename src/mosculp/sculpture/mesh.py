@@ -69,17 +69,6 @@ def simplify(v: np.ndarray, f: np.ndarray, tol: float, for_files: bool = True,
     return from_manifold(m.simplify(tol)) if m.status() == m3d.Error.NoError else (v, f)
 
 
-def simplify_process() -> None:
-    """:func:`simplify` in a second process (``python -c``, :class:`~mosculp.child.Child`):
-    ((n, 3) vertices, (m, 3) faces, tolerance) pickled on stdin -> the mesh simplified with
-    ``for_files=False``, written to ``argv[1]`` (npz: vertices, faces)."""
-    import pickle
-    import sys
-    v, f, tol = pickle.load(sys.stdin.buffer)
-    sv, sf = simplify(v, f, tol, for_files=False)
-    np.savez(sys.argv[1], vertices=sv, faces=sf)
-
-
 SIMPLIFY_STEPS = 7      # tolerances tried: tol, tol / sqrt(2), ..., tol / 8
 MAX_FILLED = 1e-3       # the sealed voids filled may add at most this share of the volume
 

@@ -120,9 +120,18 @@ class VoxelUnion:
         self.diff -= np.bincount(c[m] * (nz + 1) + k1[m], minlength=n).astype(np.int32)
 
     def occupancy(self) -> np.ndarray:
-        """(nx, ny, nz) bool: inside at least one mesh."""
+        """(nx, ny, nz) bool: inside at least one mesh (each column's running sum of the
+        difference array; compiled when numba is installed: numpy's cumsum of a hand's 431 MB
+        box took 3.4 s, the compiled lines 0.1 s, docs/experiments.md)."""
         nx, ny, nz = self.grid.shape
-        return np.cumsum(self.diff.reshape(nx, ny, nz + 1), axis=2)[..., :nz] > 0
+        diff = self.diff.reshape(nx * ny, nz + 1)
+        try:
+            kernel = _running_kernel()
+        except ImportError:
+            return (np.cumsum(diff, axis=1)[:, :nz] > 0).reshape(nx, ny, nz)
+        out = np.empty((nx * ny, nz), bool)
+        kernel(diff, out)
+        return out.reshape(nx, ny, nz)
 
 
 def surface(occ: np.ndarray, grid: VoxelGrid, smooth: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -166,8 +175,19 @@ def blur(vol: np.ndarray, sigma: float, workers: int = 2) -> np.ndarray:
 
 def fill_voids(occ: np.ndarray) -> np.ndarray:
     """(nx, ny, nz) bool -> the same with every enclosed empty region filled: empty voxels not
-    face-connected to the grid's border become solid (scipy's ``binary_fill_holes``, by one
-    labelling of the empty space instead of repeated dilations: ~3x faster)."""
+    face-connected to the grid's border become solid (scipy's ``binary_fill_holes``). Compiled
+    when numba is installed (:func:`outside_compiled`), else by one labelling of the empty space
+    (:func:`fill_voids_labelled`); the same voxels either way."""
+    try:
+        kernels = _outside_kernels()
+    except ImportError:
+        return fill_voids_labelled(occ)
+    return occ | ~outside_compiled(occ, kernels)
+
+
+def fill_voids_labelled(occ: np.ndarray) -> np.ndarray:
+    """:func:`fill_voids` by one labelling of the empty space instead of repeated dilations (~3x
+    faster than ``binary_fill_holes``; its int32 labels are 4 bytes a voxel)."""
     from scipy.ndimage import label
     lab, n = label(~occ)
     outside = np.zeros(n + 1, bool)
@@ -175,6 +195,123 @@ def fill_voids(occ: np.ndarray) -> np.ndarray:
         outside[np.unique(face)] = True
     outside[0] = True                                     # label 0: the solid itself
     return occ | ~outside[lab]
+
+
+def outside_compiled(occ: np.ndarray, kernels=None) -> np.ndarray:
+    """(nx, ny, nz) bool -> (nx, ny, nz) bool: the empty voxels face-connected to the grid's
+    border. First every empty voxel that sees the border along an axis, both ways, through empty
+    voxels (one pass per axis, lines in parallel); then a flood from those through the few empty
+    voxels left (pockets, loops' insides), one byte a voxel instead of a labelling's four
+    (the cartwheel's 200 M voxel grid: the labelling 1.4-4 s with its first-touch page faults,
+    docs/experiments.md)."""
+    rays, flood = kernels or _outside_kernels()
+    occ = np.ascontiguousarray(occ, bool)
+    out = np.zeros(occ.shape, np.uint8)
+    rays(occ, out)
+    flood(occ, out)
+    return out.view(bool)
+
+
+_OUTSIDE = None
+
+
+def _outside_kernels():
+    """The two compiled passes of :func:`outside_compiled` (ImportError without numba)."""
+    global _OUTSIDE
+    if _OUTSIDE is not None:
+        return _OUTSIDE
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def across(o, f):                                       # pragma: no cover - compiled
+        free = np.ones(o.shape[1], np.bool_)                # (a, b) plane: along its first axis, both ways
+        for start, stop, step in ((0, o.shape[0], 1), (o.shape[0] - 1, -1, -1)):
+            free[:] = True
+            for a in range(start, stop, step):
+                for b in range(o.shape[1]):
+                    if o[a, b]:
+                        free[b] = False
+                    elif free[b]:
+                        f[a, b] = 1
+
+    @numba.njit(parallel=True, cache=True, nogil=True)
+    def rays(occ, out):                                     # pragma: no cover - compiled
+        nx, ny, nz = occ.shape
+        for ij in numba.prange(nx * ny):                    # along z
+            i, j = ij // ny, ij % ny
+            k = 0
+            while k < nz and not occ[i, j, k]:
+                out[i, j, k] = 1
+                k += 1
+            k = nz - 1
+            while k >= 0 and not occ[i, j, k]:
+                out[i, j, k] = 1
+                k -= 1
+        for i in numba.prange(nx):                          # along y
+            across(occ[i], out[i])
+        for j in numba.prange(ny):                          # along x
+            across(occ[:, j, :], out[:, j, :])
+
+    @numba.njit(cache=True, nogil=True)
+    def flood(occ, out):                                    # pragma: no cover - compiled
+        nx, ny, nz = occ.shape
+        o, f = occ.ravel(), out.ravel()
+        sy, sx = nz, ny * nz
+        left = 0
+        for q in range(o.size):
+            if not o[q] and f[q] == 0:
+                left += 1
+        if left == 0:
+            return
+        stack = np.empty(left, np.int64)
+        top = 0
+        for q in range(o.size):                             # the unknown empty voxels beside an outside one
+            if o[q] or f[q] != 0:
+                continue
+            i, j, k = q // sx, (q // sy) % ny, q % nz
+            if ((k > 0 and f[q - 1] == 1) or (k < nz - 1 and f[q + 1] == 1)
+                    or (j > 0 and f[q - sy] == 1) or (j < ny - 1 and f[q + sy] == 1)
+                    or (i > 0 and f[q - sx] == 1) or (i < nx - 1 and f[q + sx] == 1)):
+                f[q] = 2                                    # queued (outside, not yet spread)
+                stack[top] = q
+                top += 1
+        while top > 0:
+            top -= 1
+            q = stack[top]
+            f[q] = 1
+            i, j, k = q // sx, (q // sy) % ny, q % nz
+            for d in range(6):
+                if d == 0:
+                    if k == 0:
+                        continue
+                    r = q - 1
+                elif d == 1:
+                    if k == nz - 1:
+                        continue
+                    r = q + 1
+                elif d == 2:
+                    if j == 0:
+                        continue
+                    r = q - sy
+                elif d == 3:
+                    if j == ny - 1:
+                        continue
+                    r = q + sy
+                elif d == 4:
+                    if i == 0:
+                        continue
+                    r = q - sx
+                else:
+                    if i == nx - 1:
+                        continue
+                    r = q + sx
+                if not o[r] and f[r] == 0:
+                    f[r] = 2
+                    stack[top] = r
+                    top += 1
+
+    _OUTSIDE = (rays, flood)
+    return _OUTSIDE
 
 
 def merge_box(old: tuple[np.ndarray, np.ndarray] | None, i0: np.ndarray,
@@ -202,17 +339,60 @@ def clean_occupancy(occ: np.ndarray, keep_fraction: float = 0.01) -> tuple[np.nd
     """(nx, ny, nz) bool -> (the same with sealed cavities filled and islands smaller than
     ``keep_fraction`` of the largest piece dropped, islands dropped, face-connected pieces kept).
     The islands are voxel crumbs of fingers thinner than a voxel."""
-    from scipy.ndimage import label
     occ = fill_voids(occ)
-    lab, n = label(occ)
+    lab, n = pieces_of(occ)
     if n <= 1:
         return occ, 0, int(n)
-    size = np.bincount(lab.ravel())
+    size = label_sizes(lab, n)
     size[0] = 0
     small = size < keep_fraction * size.max()
     small[0] = True
     dropped = int(small[1:].sum())
     return ~small[lab], dropped, int(n) - dropped
+
+
+def label_sizes(lab: np.ndarray, n: int) -> np.ndarray:
+    """(...) integer labels 0..n -> (n + 1,) int64 voxels of each: ``np.bincount``, compiled when
+    numba is installed (bincount casts two-byte labels to eight: 1.6 GB on the cartwheel's grid,
+    up to 5 s)."""
+    try:
+        kernel = _count_kernel()
+    except ImportError:
+        return np.bincount(lab.ravel(), minlength=n + 1)
+    out = np.zeros(n + 1, np.int64)
+    kernel(lab.ravel(), out)
+    return out
+
+
+_COUNT = None
+
+
+def _count_kernel():
+    """The compiled counter of :func:`label_sizes` (ImportError without numba)."""
+    global _COUNT
+    if _COUNT is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def count(lab, out):                                # pragma: no cover - compiled
+            for q in range(lab.size):
+                out[lab[q]] += 1
+        _COUNT = count
+    return _COUNT
+
+
+def pieces_of(occ: np.ndarray) -> tuple[np.ndarray, int]:
+    """(nx, ny, nz) bool -> (labels of its face-connected pieces, 1..n, 0 outside; n): scipy's
+    ``label``, into two bytes a voxel where n allows (a fresh 4-byte array of the cartwheel's
+    200 M voxels cost up to 3 s of first-touch page faults)."""
+    from scipy.ndimage import label
+    lab = np.empty(occ.shape, np.uint16)
+    try:
+        return lab, int(label(occ, output=lab))
+    except RuntimeError:                                    # more than 65,535 pieces
+        del lab
+        lab, n = label(occ)
+        return lab, int(n)
 
 
 def thin_spots(occ: np.ndarray, grid: VoxelGrid, min_wall: float) -> tuple[int, np.ndarray | None]:
@@ -479,6 +659,25 @@ def _parity_kernel():
 
 
 _KERNEL = None
+_RUNNING = None
+
+
+def _running_kernel():
+    """The compiled running sum of :meth:`VoxelUnion.occupancy` (ImportError without numba):
+    (columns, nz + 1) int32 differences -> (columns, nz) bool, lines in parallel."""
+    global _RUNNING
+    if _RUNNING is None:
+        import numba
+
+        @numba.njit(parallel=True, cache=True, nogil=True)
+        def running(diff, out):                                     # pragma: no cover - compiled
+            for c in numba.prange(out.shape[0]):
+                acc = 0
+                for k in range(out.shape[1]):
+                    acc += diff[c, k]
+                    out[c, k] = acc > 0
+        _RUNNING = running
+    return _RUNNING
 
 
 def add_compiled(u: "VoxelUnion", V: np.ndarray, F: np.ndarray) -> None:

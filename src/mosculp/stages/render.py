@@ -13,7 +13,7 @@ import json
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from ..config import RenderConfig, SculptConfig
+from ..config import RenderConfig
 from ..errors import MosculpError
 from ..progress import Progress, as_progress
 from ..render.framing import int_box, pixel_box
@@ -132,20 +132,3 @@ def kept_outputs(wd: WorkDir, config: RenderConfig) -> tuple[dict, dict]:
             and wd.output(k).stat().st_mtime_ns >= since}
     return keep, (old.seconds if keep else {})
 
-
-def still_inputs_ahead(workdir: WorkDir, config: RenderConfig, sculpt: SculptConfig, body=None) -> None:
-    """The still's :class:`~mosculp.render.outputs.StillInputs` for the sculpture that ``sculpt``'s
-    settings will make (its parts, span and voxel), written to ``render/still_inputs.npz`` before
-    the sculpture exists: what a run does beside the sculpt stage. The render reads them back
-    when nothing they depend on has changed since (:func:`~mosculp.render.outputs.still_key`)."""
-    from ..render.outputs import ready_still_inputs
-    from .sculpt import part_names, span
-    wd = as_workdir(workdir)
-    fit = wd.load_body()
-    start, end = span(sculpt, fit.fps, fit.num_frames)
-    sc = Scene(wd, config, body, sculpt={"parts": list(part_names(sculpt.parts)), "frames": [float(start), float(end)],
-                                         "detail_m": sculpt.detail})
-    try:
-        ready_still_inputs(sc, {})
-    finally:
-        sc.renderer.release()

@@ -4,8 +4,9 @@ sculpture's files out.
 Sculpt (:func:`solid`): the chosen parts as closed surfaces (:mod:`~mosculp.sculpture.parts`);
 swept over the span and unioned part by part, chunk by chunk in time
 (:mod:`~mosculp.sculpture.union`); merged, cleaned and surfaced (:mod:`~mosculp.sculpture.voxel`);
-optionally on a base plate; the display meshes the renderer draws: that surface, each triangle
-labelled by part (:mod:`~mosculp.sculpture.display`); ``sculpture.json`` and ``solid.npz``.
+optionally on a base plate; the display meshes the renderer draws: that surface made lighter by
+vertex clustering, each triangle labelled by part (:mod:`~mosculp.sculpture.display`);
+``sculpture.json`` and ``solid.npz``.
 
 Print (:func:`printed`), which a run makes after the still and the videos: turned to need the
 least support, scaled to the print size (default: the largest that fits the printer's bed),
@@ -25,30 +26,22 @@ import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from ..config import PRINT_FORMATS, VIEW_FORMATS, SculptConfig, span_frame
 from ..errors import MosculpError
 from ..progress import Progress, as_progress
-from ..sculpture.display import label_grid, labelled_display
+from ..sculpture.display import DISPLAY_CELL, cluster_surface, label_grid, labelled_display
 from ..sculpture.export import write_collection, write_display, write_print_files, write_view_file
-from ..sculpture.mesh import as_file_of, closed_by_position, enclosed_volume, separate_pinches, shells, simplify, \
-    simplify_closed
+from ..sculpture.mesh import closed_by_position, enclosed_volume, separate_pinches, simplify_closed
 from ..sculpture.parts import ATOMIC_NAMES, PartSet, resolve
 from ..sculpture.printable import PART_MM, add_base, base_thickness, print_summary, print_warnings
 from ..sculpture.printer import MARGIN_MM, Bed, Placement, bed_of, fit_on_bed, place_on_bed, plan_print, \
     plate_summary
 from ..sculpture.union import SweptParts, merge_parts, part_surfaces, sweep_parts
-from ..sculpture.voxel import VoxelGrid, clean_occupancy, surface, thin_spots
+from ..sculpture.voxel import VoxelGrid, clean_occupancy, pieces_of, surface, thin_spots
 from ..workdir import WorkDir, as_workdir
-
-
-#: the display meshes are simplified within this share of a voxel: the unsimplified surface (1.7 M
-#: triangles on 10 s of taiji) made the turntable 2x and a cartwheel's render 3x slower, and its
-#: still differed from the print surface's by 1.27/255 on the cartwheel (docs/experiments.md)
-DISPLAY_SIMPLIFY = 0.2
 
 
 @dataclass(frozen=True)
@@ -56,9 +49,8 @@ class SculptResult:
     """What the stages made. ``stats``: the content of ``sculpture.json`` (the sculpt stage's) with
     ``print.json``'s merged in once the print stage ran: ``parts``, ``method``,
     ``tol_m``, ``detail_m``, ``frames`` [start, end], ``samples``, ``max_step_m``, ``chunks``,
-    ``islands_dropped``, ``triangles_swept``, ``triangles_marching_cubes``, ``simplified_mm`` (the
-    print mesh's simplification tolerance, 0: not simplified), ``simplified_from`` ("display": it
-    went on from the display's simplified surface, "surface": from the union's own), ``print`` (checks of
+    ``islands_dropped``, ``triangles_swept``, ``triangles_marching_cubes``, ``triangles_display``,
+    ``simplified_mm`` (the print mesh's simplification tolerance, 0: not simplified), ``print`` (checks of
     the written print file, with the ``bed``, the ``orientation``, ``overhang_area_mm2`` and
     ``contact_area_mm2``: :func:`~mosculp.sculpture.printer.plate_summary`), ``volume_m3``,
     ``warnings``, ``sample_volume_max_m3``, ``sample_volume_sum_m3``, ``files``, ``seconds``,
@@ -119,17 +111,13 @@ def run(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Progr
 
 
 def solid(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Progress | None = None,
-          body=None, cluster=None, beside: Callable[[], None] | None = None) -> SculptResult:
+          body=None, cluster=None) -> SculptResult:
     """The sculpt stage: the sweep, its union and surface, and the renderer's display meshes
-    (``display.npz``, the union's surface labelled by part) -> ``sculpture.json`` and
+    (``display.npz``, the union's surface clustered and labelled by part) -> ``sculpture.json`` and
     ``solid.npz`` (:class:`Solid`, what :func:`printed` reads). No print file: a run draws the
     still from this before the print files are made. ``cluster``: a
     :class:`~mosculp.config.ClusterConfig`; when it asks for Ray, a span of more than one
-    ``config.chunk_frames`` chunk is swept as Ray tasks, one per chunk (the same solid).
-    ``beside``: other work of the run that does not need the sculpture (a run's still inputs,
-    :func:`~mosculp.stages.render.still_inputs_ahead`), done in this process while the display's
-    simplification, which holds a core and Python's lock, runs in a second one
-    (:func:`simplify_beside`); its errors are left to the stage that needs its results."""
+    ``config.chunk_frames`` chunk is swept as Ray tasks, one per chunk (the same solid)."""
     wd, prog = as_workdir(workdir), as_progress(progress)
     fit = wd.load_body()
     names = part_names(config.parts)
@@ -159,12 +147,12 @@ def solid(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: Pro
     stats["sample_volume_max_m3"], stats["sample_volume_sum_m3"] = float(vols.max()), float(vols.sum())
     t0 = time.perf_counter()
     lab = label_grid(placed, grid)
-    (dv, df, dpid, dn), simplified = _display((v, f), lab, placed, grid, config, prog,
-                                              display_tolerance(v, f, config), beside, seconds)
+    dv, df, dpid, dn = _display((v, f), lab, placed, grid, config, prog)
     write_display(wd.display, dv, df, dpid, dn)
+    stats["triangles_display"] = int(len(df))
     seconds["display_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    Solid(occ, lab, grid, v, f, -1 if pieces is None else int(pieces), simplified).save(wd.solid)
+    Solid(occ, lab, grid, v, f, -1 if pieces is None else int(pieces)).save(wd.solid)
     seconds["solid_save_s"] = time.perf_counter() - t0
     stats["files"] = {}
     stats["seconds"] = seconds
@@ -187,7 +175,7 @@ def printed(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: P
     names = tuple(sculpt_stats["parts"])
     prog.phase("print: simplify and check", 1)
     stats, files, seconds, world_mesh = _print(wd, sol.vertices, sol.faces, sol.occupancy, sol.grid, config,
-                                               None if sol.pieces < 0 else sol.pieces, sol.simplified)
+                                               None if sol.pieces < 0 else sol.pieces)
     prog(1)
     prog.close()
     t0 = time.perf_counter()
@@ -223,24 +211,19 @@ class Solid:
     bool, cleaned, with a base plate when asked; ``labels`` (nx, ny, nz) int8 part index per voxel
     (-1: none; :func:`~mosculp.sculpture.display.label_grid`); ``grid``; its surface ``vertices``
     (n, 3) m world, ``faces`` (m, 3); ``pieces``: face-connected pieces of the occupancy (-1: not
-    counted, with a base plate); ``simplified``: that surface as the display's simplification
-    left it, ((k, 3) m, (l, 3) faces, the tolerance m), or None (not simplified), where the
-    print's own simplification starts when it allows as much (:func:`_on_plate`)."""
+    counted, with a base plate)."""
     occupancy: np.ndarray
     labels: np.ndarray
     grid: VoxelGrid
     vertices: np.ndarray
     faces: np.ndarray
     pieces: int
-    simplified: tuple | None = None
 
     def save(self, path: Path) -> None:
         """Write ``solid.npz`` (the occupancy as packed bits)."""
-        sv, sf, tol = self.simplified or (np.zeros((0, 3)), np.zeros((0, 3), np.int32), 0.0)
         np.savez(path, occupancy=np.packbits(self.occupancy, axis=None), labels=self.labels,
                  shape=np.array(self.grid.shape), origin=self.grid.origin, h=self.grid.h,
-                 vertices=self.vertices, faces=self.faces.astype(np.int32), pieces=self.pieces,
-                 simplified_vertices=sv, simplified_faces=np.asarray(sf, np.int32), simplified_m=tol)
+                 vertices=self.vertices, faces=self.faces.astype(np.int32), pieces=self.pieces)
 
     @classmethod
     def load(cls, path: Path) -> "Solid":
@@ -250,10 +233,7 @@ class Solid:
                 shape = tuple(int(x) for x in z["shape"])
                 occ = np.unpackbits(z["occupancy"], count=int(np.prod(shape))).reshape(shape).astype(bool)
                 grid = VoxelGrid(np.asarray(z["origin"], np.float64), float(z["h"]), shape)
-                simp = None
-                if "simplified_m" in z.files and float(z["simplified_m"]) > 0:
-                    simp = (z["simplified_vertices"], z["simplified_faces"].astype(np.int64), float(z["simplified_m"]))
-                return cls(occ, z["labels"], grid, z["vertices"], z["faces"].astype(np.int64), int(z["pieces"]), simp)
+                return cls(occ, z["labels"], grid, z["vertices"], z["faces"].astype(np.int64), int(z["pieces"]))
         except FileNotFoundError:
             raise MosculpError(f"{path} not found: run `mosculp sculpt` first") from None
         except (ValueError, KeyError, OSError) as e:
@@ -316,65 +296,33 @@ def _base_scale(lo: np.ndarray, hi: np.ndarray, config: SculptConfig) -> float:
     return fit_on_bed(corners, bed_of(config.printer, config.bed).usable(MARGIN_MM))[1]
 
 
-def _on_plate(v: np.ndarray, f: np.ndarray, plan: Placement, bed: Bed, simplify_mm: float,
-              simplified: tuple | None = None):
+def _on_plate(v: np.ndarray, f: np.ndarray, plan: Placement, bed: Bed, simplify_mm: float):
     """The world surface ((n, 3) m, (m, 3) faces) turned, scaled, simplified (``simplify_mm``) and
     placed on the plate -> ((k, 3) mm at float32 positions, as an STL stores them (normals come
     from what the file holds); (l, 3) faces; (3,) mm translation after the turn and scale; the
-    tolerance simplified within, mm, 0: not simplified; what it went on from, "display" or
-    "surface"). Where two sheets of the surface touch at a point they are parted by
-    :data:`PART_MM`, so the STL stays closed once read back.
-
-    ``simplified`` (:attr:`Solid.simplified`): the same surface already simplified within a
-    tolerance (m). When that is at most ``simplify_mm`` at print scale and the mesh passes
-    :func:`~mosculp.sculpture.mesh.as_file_of` (the same pieces, closed by position), the print
-    goes on from it, simplified within what is left of ``simplify_mm`` when that is more than a
-    quarter of it: one simplification of the whole surface per run, not two (taiji: 13.9 s of the
-    print stage's 31)."""
+    tolerance simplified within, mm, 0: not simplified). Where two sheets of the surface touch at
+    a point they are parted by :data:`PART_MM`, so the STL stays closed once read back. The one
+    simplification of the surface in a run: the display clusters its own
+    (:func:`~mosculp.sculpture.display.cluster_surface`)."""
     p, t = place_on_bed((v @ plan.rotation.T) * plan.mm_per_m, bed)
     used = 0.0
-    start = _from_simplified(p, f, t, plan, simplify_mm, simplified) if simplify_mm > 0 else None
-    if start is not None:
-        p, f, used = start
-        if simplify_mm - used > simplify_mm / 4:
-            p, f, more = simplify_closed(p, f, simplify_mm - used, PART_MM)
-            used += more if more > 0 else 0.0
-    else:
-        p = separate_pinches(p, f, PART_MM)
-        if simplify_mm > 0:
-            p, f, used = simplify_closed(p, f, simplify_mm, PART_MM)
+    p = separate_pinches(p, f, PART_MM)
     if simplify_mm > 0:
+        p, f, used = simplify_closed(p, f, simplify_mm, PART_MM)
         drop = np.array([0.0, 0.0, p[:, 2].min()])        # simplifying may take out the lowest vertex
         if drop[2] != 0 and closed_by_position(p - drop, f):
             p, t = p - drop, t - drop
-    return p.astype(np.float32).astype(np.float64), f, t, used, "display" if start is not None else "surface"
-
-
-def _from_simplified(p: np.ndarray, f: np.ndarray, t: np.ndarray, plan: Placement, simplify_mm: float,
-                     simplified: tuple | None):
-    """:func:`_on_plate`'s start from the display's simplified surface: ((k, 3) mm on the plate as
-    the whole surface ``p`` (mm, faces ``f``) is placed by ``t``, (l, 3) faces, its tolerance mm),
-    or None where it is not one to go on from."""
-    if simplified is None:
-        return None
-    sv, sf, tol_m = simplified
-    done = tol_m * plan.mm_per_m
-    if not 0 < done <= simplify_mm * (1 + 1e-9) or len(sf) == 0:
-        return None
-    kept = as_file_of((sv @ plan.rotation.T) * plan.mm_per_m + t, sf, shells(p, f)[1], PART_MM)
-    return None if kept is None else (kept[0], kept[1], done)
+    return p.astype(np.float32).astype(np.float64), f, t, used
 
 
 def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: VoxelGrid, config: SculptConfig,
-           pieces: int | None = None, simplified: tuple | None = None):
+           pieces: int | None = None):
     """Turn the surface to need the least support, scale it to the print size, simplify it, place it
     on the plate, write the print files, and check what was written (read back) -> (stats,
     {format: path}, seconds, the simplified print mesh back in the world frame ((n, 3) m, (m, 3)
-    faces)). ``pieces``: the occupancy's face-connected pieces when already counted;
-    ``simplified``: :attr:`Solid.simplified`. A one-line error when the print size does not fit
-    the bed."""
+    faces)). ``pieces``: the occupancy's face-connected pieces when already counted. A one-line
+    error when the print size does not fit the bed."""
     import trimesh
-    from scipy.ndimage import label
 
     bed = bed_of(config.printer, config.bed)
     t0 = time.perf_counter()
@@ -383,8 +331,7 @@ def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: Vox
     seconds = {"orient_s": time.perf_counter() - t0}
     stats = {}
     t0 = time.perf_counter()
-    pv, pf, shift, stats["simplified_mm"], stats["simplified_from"] = _on_plate(v, f, plan, bed, config.simplify_mm,
-                                                                             simplified)
+    pv, pf, shift, stats["simplified_mm"] = _on_plate(v, f, plan, bed, config.simplify_mm)
     printed = trimesh.Trimesh(pv, pf, process=False)
     seconds["simplify_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -394,7 +341,7 @@ def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: Vox
     back = trimesh.load(files.get("stl") or files.get("3mf"), force="mesh") if files else printed
     seconds["read_back_s"] = time.perf_counter() - t1
     if pieces is None:
-        pieces = int(label(occ)[1])                                        # face-connected voxels
+        pieces = pieces_of(occ)[1]                                         # face-connected voxels
     t1 = time.perf_counter()
     thin = thin_spots(occ, grid, config.min_wall_mm / plan.mm_per_m)
     seconds["thin_spots_s"] = time.perf_counter() - t1
@@ -409,100 +356,25 @@ def _print(wd: WorkDir, v: np.ndarray, f: np.ndarray, occ: np.ndarray, grid: Vox
     return stats, files, seconds, world
 
 
-def display_tolerance(v: np.ndarray, f: np.ndarray, config: SculptConfig) -> float:
-    """m: what the display simplifies the union's surface ((n, 3) m, (m, 3) faces) within:
-    :data:`DISPLAY_SIMPLIFY` of a voxel, or less where the print's ``simplify_mm`` at its print
-    scale is less (taiji: 0.91 mm, not 1), so that the print can go on from the display's
-    mesh (:func:`_on_plate`). The print scale is the print stage's own plan (the same
-    deterministic choice, made again there); a print that does not fit the bed leaves the voxel
-    figure (the print stage says why)."""
-    tol = config.detail * DISPLAY_SIMPLIFY
-    if config.simplify_mm > 0 and len(f):
-        try:
-            plan = plan_print(v, f, bed_of(config.printer, config.bed), config.print_size,
-                              upright_only=config.upright or config.base)
-        except MosculpError:
-            return tol
-        tol = min(tol, config.simplify_mm / plan.mm_per_m)
-    return tol
-
-
 def _display(world_mesh: tuple[np.ndarray, np.ndarray], lab: np.ndarray, placed: dict, grid: VoxelGrid,
-             config: SculptConfig, prog: Progress, tol: float, beside: Callable[[], None] | None = None,
-             seconds: dict | None = None):
+             config: SculptConfig, prog: Progress) -> tuple[np.ndarray, ...]:
     """The renderer's meshes -> ((n, 3) m vertices, (m, 3) faces, (m,) part index, (n, 3) normals or
-    None), and the simplified whole surface ((k, 3) m, (l, 3) faces, tolerance m) or None.
-    ``config.display`` "labelled": the union's surface ``world_mesh``, simplified once by
-    manifold3d within ``tol`` m (:func:`display_tolerance`: 1 mm at 5 mm voxels, or the print's
-    0.1 mm at print scale when less; the print stage goes on from it to its own tolerance, after
-    the render), each triangle labelled by part from ``lab``
-    (:mod:`~mosculp.sculpture.display`); "parts" (and with a base plate, which belongs to no part):
-    each part's own surface, blurred, marching cubes and simplified within half a voxel (2.5 mm),
-    part by part. ``beside`` (:func:`solid`) runs while the display is made (its seconds in
-    ``seconds["beside_s"]``)."""
-    seconds = {} if seconds is None else seconds
+    None). ``config.display`` "labelled": the union's surface ``world_mesh`` clustered on cubes of
+    :data:`~mosculp.sculpture.display.DISPLAY_CELL` voxels
+    (:func:`~mosculp.sculpture.display.cluster_surface`), each triangle labelled by part from
+    ``lab`` (:mod:`~mosculp.sculpture.display`); "parts" (and with a base plate, which belongs to
+    no part): each part's own surface, blurred, marching cubes and simplified within half a voxel
+    (2.5 mm), part by part."""
     if config.display == "labelled" and not config.base:
         prog.phase("sculpt: display", 1)
-        v, f = world_mesh
-        simplified = None
-        if config.simplify_mm > 0 and len(f):
-            if beside is not None:
-                v, f = simplify_beside(v, f, tol, beside, seconds)
-            else:
-                v, f = simplify(v, f, tol, for_files=False)
-            simplified = (v, f, tol)
-        elif beside is not None:
-            seconds["beside_s"] = _run_beside(beside)
+        v, f = cluster_surface(*world_mesh, grid, DISPLAY_CELL)
         out = labelled_display(v, f, lab, grid)
         prog(1)
         prog.close()
-        return out, simplified
+        return out
     dv, df, dpid = part_surfaces(placed, grid, max(config.smooth, 0.6),
                                  config.detail / 2 if config.simplify_mm > 0 else 0.0, prog)
-    if beside is not None:
-        seconds["beside_s"] = _run_beside(beside)
-    return (dv, df, dpid, None), None
-
-
-def simplify_beside(v: np.ndarray, f: np.ndarray, tol: float, beside: Callable[[], None],
-                    seconds: dict | None = None):
-    """:func:`~mosculp.sculpture.mesh.simplify` of the closed mesh ((n, 3), (m, 3); ``tol`` in its
-    units, ``for_files=False``) in a second process
-    (:func:`~mosculp.sculpture.mesh.simplify_process`) while ``beside()``
-    runs in this one -> the same mesh as in this process (manifold3d is deterministic); made here
-    when that process fails. ``seconds``: gets ``beside_s`` and ``simplify_wait_s`` (the wait
-    for the second process after ``beside``)."""
-    seconds = {} if seconds is None else seconds
-    import tempfile
-
-    from ..child import Child
-    with tempfile.TemporaryDirectory(prefix="mosculp-simplify-") as tmp:
-        out = Path(tmp) / "simplified.npz"
-        child = Child("mosculp.sculpture.mesh", "simplify_process", [str(out)], (v, f, tol))
-        try:
-            seconds["beside_s"] = _run_beside(beside)
-        finally:
-            t0 = time.perf_counter()
-            rc, _ = child.wait()
-            seconds["simplify_wait_s"] = time.perf_counter() - t0
-        if rc == 0:
-            try:
-                with np.load(out) as z:
-                    return z["vertices"], z["faces"]
-            except (OSError, KeyError, ValueError):
-                pass
-    return simplify(v, f, tol, for_files=False)
-
-
-def _run_beside(beside: Callable[[], None]) -> float:
-    """``beside()`` -> its seconds; its failure costs this stage nothing: the stage that needs its
-    results makes them again and reports its own error."""
-    t0 = time.perf_counter()
-    try:
-        beside()
-    except Exception:                                       # noqa: BLE001 (a head start only)
-        pass
-    return time.perf_counter() - t0
+    return dv, df, dpid, None
 
 
 def _view_files(wd: WorkDir, config: SculptConfig, v: np.ndarray, f: np.ndarray, part_id: np.ndarray,
