@@ -367,9 +367,10 @@ def test_labelled_display_lies_on_each_parts_own_surface(tmp_path, body):
 
 def test_the_display_clusters_a_surface_within_a_fraction_of_a_voxel():
     """:func:`~mosculp.sculpture.display.cluster_surface` on the marching cubes of a voxelised
-    ball (r 0.2 m, 5 mm voxels): under a third of the triangles; its vertices as far from the
+    ball (r 0.2 m, 5 mm voxels): under 40 % of the triangles; its vertices as far from the
     true sphere as the marching cubes' own (within 0.05 voxel, the largest and the mean), the
-    enclosed volume within 0.5 % with its sign (the orientation); every vertex used."""
+    enclosed volume within 0.5 % with its sign (the orientation); every vertex used; its normals
+    (the full surface's, averaged) no further from the radial than the marching cubes' own."""
     from mosculp.sculpture.display import cluster_surface
     from mosculp.sculpture.mesh import enclosed_volume
     from mosculp.sculpture.voxel import VoxelGrid, surface
@@ -378,11 +379,15 @@ def test_the_display_clusters_a_surface_within_a_fraction_of_a_voxel():
     x = [grid.origin[k] + h * np.arange(grid.shape[k]) for k in range(3)]
     X, Y, Z = np.meshgrid(*x, indexing="ij")
     v, f = surface(X ** 2 + Y ** 2 + Z ** 2 <= r * r, grid, 0.8)
-    cv, cf = cluster_surface(v, f, grid)
+    cv, cf, cn = cluster_surface(v, f, grid)
     off = lambda p: np.abs(np.linalg.norm(p, axis=1) - r) / h          # noqa: E731
-    assert len(cf) < len(f) / 3
+    assert len(cf) < 0.4 * len(f)
     assert off(cv).max() < off(v).max() + 0.05, (off(v).max(), off(cv).max())
     assert abs(off(cv).mean() - off(v).mean()) < 0.05, (off(v).mean(), off(cv).mean())
     assert enclosed_volume(cv, cf) == pytest.approx(enclosed_volume(v, f), rel=5e-3)
     assert enclosed_volume(cv, cf) > 0
     assert cf.max() == len(cv) - 1 and np.unique(cf).size == len(cv)
+    from mosculp.sculpture.mesh import vertex_normals                   # the normals: the full surface's,
+    turn = lambda p, n: np.degrees(np.arccos(np.clip((n * p).sum(1) / np.linalg.norm(p, axis=1), -1, 1)))  # noqa: E731
+    full = turn(v, vertex_normals(v, f))                                # smoothed (the ball's own staircase)
+    assert turn(cv, cn).max() <= full.max() and turn(cv, cn).mean() < full.mean(), (full.mean(), turn(cv, cn).mean())

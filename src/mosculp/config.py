@@ -365,7 +365,7 @@ class SculptConfig:
     chunk_frames: int = 150
     """the sweep is built this many frames at a time, so memory does not grow with the clip (same result)"""
     display: str = "labelled"
-    """display meshes: labelled (the union's surface, its vertices clustered on 2-voxel cubes, each triangle labelled
+    """display meshes: labelled (the union's surface, its vertices clustered on cubes of 1.5 voxels, each triangle labelled
     by part) or parts (each part's own surface, as before issue 23; always with a base plate)"""
 
     def __post_init__(self):

@@ -617,7 +617,8 @@ def travel_video_mesh(sc: Scene) -> Mesh:
     cells = tol / sol.grid.h
     if cells <= DISPLAY_CELL or len(sol.faces) == 0:
         return full
-    dv, df, pid, dn = labelled_display(*cluster_surface(sol.vertices, sol.faces, sol.grid, cells), sol.labels, sol.grid)
+    v, f, n = cluster_surface(sol.vertices, sol.faces, sol.grid, cells)
+    dv, df, pid, dn = labelled_display(v, f, sol.labels, sol.grid, n)
     cols = None
     if full.colours is not None and len(full.vertices):
         _, near = cKDTree(full.vertices).query(dv, workers=2)

@@ -5,8 +5,8 @@ The renderer draws the sculpture opaque, so what it shows of the parts' overlapp
 their union's outer surface. That surface exists already (the union's marching cubes); here it is
 made lighter for the renderer by clustering its vertices on a lattice of :data:`DISPLAY_CELL`
 voxels, each cluster's vertex placed where its triangles' planes meet best
-(:func:`cluster_surface`: about 4x fewer triangles, no vertex more than a millimetre off, in a
-second where a mesh simplification took 26 s), and each triangle is labelled by one lookup in a
+(:func:`cluster_surface`: about 3x fewer triangles, 99.9 % of the vertices within half a
+millimetre, in a second where a mesh simplification took 26 s), and each triangle is labelled by one lookup in a
 grid that holds, per voxel, a part that fills it, instead of a blur, marching cubes and a
 simplification per part. The print mesh is simplified on its own, once, at print scale.
 Each part's triangles get their own copies of their vertices (the renderer gives each vertex
@@ -21,17 +21,20 @@ from .mesh import vertex_normals
 from .parts import ATOMIC_NAMES
 from .voxel import VoxelGrid
 
-#: the display's clustering cell, voxels: at 2 (1 cm at the default 5 mm voxels) the cartwheel's
-#: 5.1 M marching-cubes triangles become 1.05 M, 99.9 % of the vertices within 0.94 mm of the
-#: surface, and its scene moves 1.1/255 from a manifold3d simplification within 1 mm
-#: (docs/experiments.md, "The display by vertex clustering")
-DISPLAY_CELL = 2
+#: the display's clustering cell, voxels: at 1.5 (7.5 mm at the default 5 mm voxels) the rendered
+#: cartwheel's 5.1 M marching-cubes triangles become 1.79 M in 1.0 s, 99.9 % of the vertices within
+#: 0.5 mm of the surface, and taiji's still moves 0.85/255 from the manifold3d simplification within
+#: 1 mm it replaces (at 2 voxels: 1.07 M, 1.12/255; docs/experiments.md, "The display by vertex
+#: clustering")
+DISPLAY_CELL = 1.5
 
 
 def cluster_surface(v: np.ndarray, f: np.ndarray, grid: VoxelGrid, cells: float = DISPLAY_CELL
-                    ) -> tuple[np.ndarray, np.ndarray]:
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A closed surface on ``grid`` ((n, 3) m vertices, (m, 3) faces, outward; marching cubes of
-    its occupancy) -> a lighter one for display ((k, 3) m, (l, 3) faces, the same orientation):
+    its occupancy) -> a lighter one for display ((k, 3) m, (l, 3) faces, the same orientation,
+    (k, 3) float32 unit normals: the area-weighted mean of the full surface's normals in each
+    cluster, so that it shades as the full surface does):
     vertices clustered on cubes of ``cells`` voxels (offset a quarter voxel from the voxel
     centres, so that no marching-cubes vertex lies on a cube's side), each cluster one vertex at
     the point that minimises the area-weighted squared distances to its triangles' planes (their
@@ -40,42 +43,109 @@ def cluster_surface(v: np.ndarray, f: np.ndarray, grid: VoxelGrid, cells: float 
     repeated ones kept once. The result need not be closed or manifold (a sheet thinner than a
     cube folds onto itself): it is for drawing, not for printing."""
     if len(f) == 0:
-        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.float32)
     f = np.asarray(f, np.int64)
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    n = np.cross(b - a, c - a)
-    area = np.linalg.norm(n, axis=1)
-    n /= np.maximum(area, 1e-300)[:, None]
-    d = -(n * a).sum(1)
-    w = 0.5 * area
     ijk = np.floor(((v - grid.origin) / grid.h - 0.25) / cells).astype(np.int64)
     ijk -= ijk.min(0)
     dims = ijk.max(0) + 1
     uniq, cid = np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], return_inverse=True)
-    k = len(uniq)
-    fc = cid.reshape(-1)[f]                                              # (m, 3) the corners' clusters
-    rows = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-    terms = [w * n[:, i] * n[:, j] for i, j in rows] + [w * n[:, i] * d for i in range(3)]
-    q = np.stack([sum(np.bincount(fc[:, corner], t, minlength=k) for corner in range(3)) for t in terms], 1)
-    count = np.bincount(cid.reshape(-1), minlength=k)
-    mean = np.stack([np.bincount(cid.reshape(-1), v[:, j], minlength=k) for j in range(3)], 1) / count[:, None]
+    k, cid = len(uniq), cid.reshape(-1)
+    q, count, total = cluster_quadrics(v, f, cid, k)
+    mean = total / count[:, None]
     A = np.empty((k, 3, 3))
-    for r, (i, j) in enumerate(rows):
+    for r, (i, j) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
         A[:, i, j] = A[:, j, i] = q[:, r]
     eps = 1e-3 * (q[:, 0] + q[:, 3] + q[:, 5]) + 1e-30
     A += eps[:, None, None] * np.eye(3)
     x = np.linalg.solve(A, (eps[:, None] * mean - q[:, 6:9])[..., None])[..., 0]
     reach = 0.75 * cells * grid.h
     x = mean + np.clip(x - mean, -reach, reach)
+    fc = cid[f]                                                          # (m, 3) the corners' clusters
     fc = fc[(fc[:, 0] != fc[:, 1]) & (fc[:, 1] != fc[:, 2]) & (fc[:, 0] != fc[:, 2])]
     lo = fc.argmin(1)                                                    # each triangle from its lowest corner:
     fc = np.take_along_axis(fc, (lo[:, None] + np.arange(3)) % 3, 1)     # one key per orientation
-    _, first = np.unique((fc[:, 0] * k + fc[:, 1]) * k + fc[:, 2], return_index=True)
+    order = np.lexsort((fc[:, 2], fc[:, 0] * k + fc[:, 1]))
+    s = fc[order]
+    first = order[np.r_[True, (s[1:] != s[:-1]).any(1)]]
     fc = fc[np.sort(first)]
     used = np.zeros(k, bool)
     used[fc.ravel()] = True
     new = np.cumsum(used) - 1
-    return x[used], new[fc]
+    normals = q[used, 9:12]
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    return x[used], new[fc], normals.astype(np.float32)
+
+
+def cluster_quadrics(v: np.ndarray, f: np.ndarray, cid: np.ndarray, k: int
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(n, 3) m vertices, (m, 3) faces, (n,) each vertex's cluster 0..k-1 -> ((k, 12) per cluster
+    the sums over its triangle corners of the area-weighted plane quadric (n n^T as xx, xy, xz,
+    yy, yz, zz; n d as x, y, z; d = -n.a) and of the area-weighted unit normal; (k,) vertices;
+    (k, 3) their coordinates summed). Compiled when numba is installed (no per-triangle arrays:
+    numpy's twelve weights of 5 M triangles cost seconds of fresh memory), else numpy."""
+    try:
+        kernel = _quadric_kernel()
+    except ImportError:
+        return _quadrics_numpy(v, f, cid, k)
+    q, count, total = np.zeros((k, 12)), np.zeros(k), np.zeros((k, 3))
+    kernel(np.ascontiguousarray(v, np.float64), f, cid, q, count, total)
+    return q, count, total
+
+
+def _quadrics_numpy(v, f, cid, k):
+    """:func:`cluster_quadrics` in vectorised numpy."""
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    n = np.cross(b - a, c - a)
+    area = np.linalg.norm(n, axis=1)
+    n /= np.maximum(area, 1e-300)[:, None]
+    d = -(n * a).sum(1)
+    w = 0.5 * area
+    rows = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    terms = [w * n[:, i] * n[:, j] for i, j in rows] + [w * n[:, i] * d for i in range(3)] + [w * n[:, i] for i in range(3)]
+    fc = cid[f]
+    q = np.stack([sum(np.bincount(fc[:, corner], t, minlength=k) for corner in range(3)) for t in terms], 1)
+    count = np.bincount(cid, minlength=k).astype(np.float64)
+    total = np.stack([np.bincount(cid, v[:, j], minlength=k) for j in range(3)], 1)
+    return q, count, total
+
+
+_QUADRIC = None
+
+
+def _quadric_kernel():
+    """The compiled pass of :func:`cluster_quadrics` (ImportError without numba)."""
+    global _QUADRIC
+    if _QUADRIC is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def kernel(v, f, cid, q, count, total):                     # pragma: no cover - compiled
+            row = np.empty(12)
+            for t in range(f.shape[0]):
+                a, b, c = f[t, 0], f[t, 1], f[t, 2]
+                e0, e1, e2 = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1], v[b, 2] - v[a, 2]
+                g0, g1, g2 = v[c, 0] - v[a, 0], v[c, 1] - v[a, 1], v[c, 2] - v[a, 2]
+                n0, n1, n2 = e1 * g2 - e2 * g1, e2 * g0 - e0 * g2, e0 * g1 - e1 * g0
+                area = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+                s = 1.0 / max(area, 1e-300)
+                n0, n1, n2 = n0 * s, n1 * s, n2 * s
+                d = -(n0 * v[a, 0] + n1 * v[a, 1] + n2 * v[a, 2])
+                w = 0.5 * area
+                row[0], row[1], row[2] = w * n0 * n0, w * n0 * n1, w * n0 * n2
+                row[3], row[4], row[5] = w * n1 * n1, w * n1 * n2, w * n2 * n2
+                row[6], row[7], row[8] = w * n0 * d, w * n1 * d, w * n2 * d
+                row[9], row[10], row[11] = w * n0, w * n1, w * n2
+                for corner in range(3):
+                    cc = cid[f[t, corner]]
+                    for r in range(12):
+                        q[cc, r] += row[r]
+            for i in range(v.shape[0]):
+                cc = cid[i]
+                count[cc] += 1.0
+                for j in range(3):
+                    total[cc, j] += v[i, j]
+        _QUADRIC = kernel
+    return _QUADRIC
 
 
 def label_grid(placed: dict, grid: VoxelGrid) -> np.ndarray:
@@ -140,16 +210,18 @@ def _lookup(lab: np.ndarray, q: np.ndarray) -> np.ndarray:
     return out
 
 
-def labelled_display(v: np.ndarray, f: np.ndarray, lab: np.ndarray, grid: VoxelGrid) -> tuple[np.ndarray, ...]:
+def labelled_display(v: np.ndarray, f: np.ndarray, lab: np.ndarray, grid: VoxelGrid,
+                     normals: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
     """The union's surface ((n, 3) m, (m, 3) faces, outward) and the parts' labels on ``grid``
     (:func:`label_grid`) ->
     the display meshes ((k, 3) m vertices, each part's its own; (l, 3) faces; (l,) index of each
-    triangle's part in ``ATOMIC_NAMES``; (k, 3) float32 unit normals of the shared surface).
+    triangle's part in ``ATOMIC_NAMES``; (k, 3) float32 unit normals of the shared surface:
+    ``normals`` (n, 3) when given, as :func:`cluster_surface` gives them, else the surface's own).
     Triangles of no part (a base plate) are left out."""
     if len(f) == 0:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0, np.int64), np.zeros((0, 3), np.float32)
     pid = face_labels(v, f, lab, grid)
-    normals = vertex_normals(v, f)
+    normals = vertex_normals(v, f) if normals is None else normals
     keep = pid >= 0
     f, pid = f[keep], pid[keep]
     order = np.argsort(pid, kind="stable")

@@ -367,8 +367,8 @@ def _display(world_mesh: tuple[np.ndarray, np.ndarray], lab: np.ndarray, placed:
     (2.5 mm), part by part."""
     if config.display == "labelled" and not config.base:
         prog.phase("sculpt: display", 1)
-        v, f = cluster_surface(*world_mesh, grid, DISPLAY_CELL)
-        out = labelled_display(v, f, lab, grid)
+        v, f, n = cluster_surface(*world_mesh, grid, DISPLAY_CELL)
+        out = labelled_display(v, f, lab, grid, n)
         prog(1)
         prog.close()
         return out
