@@ -32,7 +32,7 @@ MOMENT_STRIDE = 4         # every how many body vertices the growing video measu
 GROW_RANGE_FRAMES = 150   # frames of the growing video per Ray task at least (a run on Ray; shorter: none)
 GROW_RANGE_MIN_CPUS = 4   # Ray CPUs from which the video goes as ranges: 2 on 2 cores lost (1200 frames: 310 -> 340 s)
 TRAVEL_TAG_STRIDE = 8     # every how many sample vertices give the display's times under a travelling camera
-TRAVEL_VIDEO_PX = 2.0     # ... its sculpture clustered on cubes of this many video pixels (where coarser than the display's)
+TRAVEL_VIDEO_PX = 4.0     # ... its sculpture clustered on cubes of this many video pixels (where coarser than the display's)
 TRAVEL_SHADOW_FRAMES = 8  # ... and every how many frames its shadows are cast again (3 of a frame's 4 draws)
 REPLAY_SHARE = 0.54       # a frame replayed (drawn, not composited) against one made (taiji: 200 in 24.7 s; 240 in 55 s)
 
