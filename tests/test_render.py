@@ -431,11 +431,14 @@ def test_the_still_from_inputs_read_back_equals_one_made_in_the_render(demo, tmp
     wd = WorkDir(tmp_path / "demo")
     shutil.copytree(demo[0], wd.root, ignore=shutil.ignore_patterns("*.stl", "*.3mf", "*.mp4"))
     before = json.loads(wd.render_json.read_text())
-    assert before["seconds"]["time_tags_s"] > 0 and "still_inputs_read_s" not in before["seconds"]
-    made = cv2.imread(str(wd.output("still")))
-    wd.output("scene").unlink(missing_ok=True)        # (no earlier record kept: render.json's seconds are this render's)
     cfg = RenderConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in before["config"].items()})
-    render.run(wd, dataclasses.replace(cfg, outputs=("still",), materials="wood"))
+    wd.still_inputs.unlink(missing_ok=True)           # (other tests restyle the demo: make them here)
+    wd.output("scene").unlink(missing_ok=True)        # (no earlier record kept: render.json's seconds are this render's)
+    render.run(wd, dataclasses.replace(cfg, outputs=("still",)))
+    first = json.loads(wd.render_json.read_text())
+    assert first["seconds"]["time_tags_s"] > 0 and "still_inputs_read_s" not in first["seconds"]
+    made = cv2.imread(str(wd.output("still")))
+    render.run(wd, dataclasses.replace(cfg, outputs=("still",), materials="metal"))
     after = json.loads(wd.render_json.read_text())
     assert after["seconds"]["still_inputs_read_s"] < 2.0 and after["seconds"]["ahead_time_tags_s"] > 0
     assert "time_tags_s" not in after["seconds"]                    # (the render did not make them)
