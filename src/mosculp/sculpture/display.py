@@ -15,6 +15,8 @@ Coordinates: the fit's world frame (floor at z = 0, Z up, metres).
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .mesh import vertex_normals
@@ -109,43 +111,38 @@ def _quadrics_numpy(v, f, cid, k):
     return q, count, total
 
 
-_QUADRIC = None
-
-
+@functools.cache
 def _quadric_kernel():
     """The compiled pass of :func:`cluster_quadrics` (ImportError without numba)."""
-    global _QUADRIC
-    if _QUADRIC is None:
-        import numba
+    import numba
 
-        @numba.njit(cache=True, nogil=True)
-        def kernel(v, f, cid, q, count, total):                     # pragma: no cover - compiled
-            row = np.empty(12)
-            for t in range(f.shape[0]):
-                a, b, c = f[t, 0], f[t, 1], f[t, 2]
-                e0, e1, e2 = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1], v[b, 2] - v[a, 2]
-                g0, g1, g2 = v[c, 0] - v[a, 0], v[c, 1] - v[a, 1], v[c, 2] - v[a, 2]
-                n0, n1, n2 = e1 * g2 - e2 * g1, e2 * g0 - e0 * g2, e0 * g1 - e1 * g0
-                area = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-                s = 1.0 / max(area, 1e-300)
-                n0, n1, n2 = n0 * s, n1 * s, n2 * s
-                d = -(n0 * v[a, 0] + n1 * v[a, 1] + n2 * v[a, 2])
-                w = 0.5 * area
-                row[0], row[1], row[2] = w * n0 * n0, w * n0 * n1, w * n0 * n2
-                row[3], row[4], row[5] = w * n1 * n1, w * n1 * n2, w * n2 * n2
-                row[6], row[7], row[8] = w * n0 * d, w * n1 * d, w * n2 * d
-                row[9], row[10], row[11] = w * n0, w * n1, w * n2
-                for corner in range(3):
-                    cc = cid[f[t, corner]]
-                    for r in range(12):
-                        q[cc, r] += row[r]
-            for i in range(v.shape[0]):
-                cc = cid[i]
-                count[cc] += 1.0
-                for j in range(3):
-                    total[cc, j] += v[i, j]
-        _QUADRIC = kernel
-    return _QUADRIC
+    @numba.njit(cache=True, nogil=True)
+    def kernel(v, f, cid, q, count, total):                     # pragma: no cover - compiled
+        row = np.empty(12)
+        for t in range(f.shape[0]):
+            a, b, c = f[t, 0], f[t, 1], f[t, 2]
+            e0, e1, e2 = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1], v[b, 2] - v[a, 2]
+            g0, g1, g2 = v[c, 0] - v[a, 0], v[c, 1] - v[a, 1], v[c, 2] - v[a, 2]
+            n0, n1, n2 = e1 * g2 - e2 * g1, e2 * g0 - e0 * g2, e0 * g1 - e1 * g0
+            area = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            s = 1.0 / max(area, 1e-300)
+            n0, n1, n2 = n0 * s, n1 * s, n2 * s
+            d = -(n0 * v[a, 0] + n1 * v[a, 1] + n2 * v[a, 2])
+            w = 0.5 * area
+            row[0], row[1], row[2] = w * n0 * n0, w * n0 * n1, w * n0 * n2
+            row[3], row[4], row[5] = w * n1 * n1, w * n1 * n2, w * n2 * n2
+            row[6], row[7], row[8] = w * n0 * d, w * n1 * d, w * n2 * d
+            row[9], row[10], row[11] = w * n0, w * n1, w * n2
+            for corner in range(3):
+                cc = cid[f[t, corner]]
+                for r in range(12):
+                    q[cc, r] += row[r]
+        for i in range(v.shape[0]):
+            cc = cid[i]
+            count[cc] += 1.0
+            for j in range(3):
+                total[cc, j] += v[i, j]
+    return kernel
 
 
 def label_grid(placed: dict, grid: VoxelGrid) -> np.ndarray:

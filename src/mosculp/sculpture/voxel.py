@@ -10,6 +10,7 @@ occupancy: closed and consistently oriented by construction.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -212,14 +213,9 @@ def outside_compiled(occ: np.ndarray, kernels=None) -> np.ndarray:
     return out.view(bool)
 
 
-_OUTSIDE = None
-
-
+@functools.cache
 def _outside_kernels():
     """The two compiled passes of :func:`outside_compiled` (ImportError without numba)."""
-    global _OUTSIDE
-    if _OUTSIDE is not None:
-        return _OUTSIDE
     import numba
 
     @numba.njit(cache=True, nogil=True)
@@ -310,8 +306,7 @@ def _outside_kernels():
                     stack[top] = r
                     top += 1
 
-    _OUTSIDE = (rays, flood)
-    return _OUTSIDE
+    return rays, flood
 
 
 def merge_box(old: tuple[np.ndarray, np.ndarray] | None, i0: np.ndarray,
@@ -364,21 +359,16 @@ def label_sizes(lab: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
-_COUNT = None
-
-
+@functools.cache
 def _count_kernel():
     """The compiled counter of :func:`label_sizes` (ImportError without numba)."""
-    global _COUNT
-    if _COUNT is None:
-        import numba
+    import numba
 
-        @numba.njit(cache=True, nogil=True)
-        def count(lab, out):                                # pragma: no cover - compiled
-            for q in range(lab.size):
-                out[lab[q]] += 1
-        _COUNT = count
-    return _COUNT
+    @numba.njit(cache=True, nogil=True)
+    def count(lab, out):                                    # pragma: no cover - compiled
+        for q in range(lab.size):
+            out[lab[q]] += 1
+    return count
 
 
 def pieces_of(occ: np.ndarray) -> tuple[np.ndarray, int]:
@@ -659,25 +649,22 @@ def _parity_kernel():
 
 
 _KERNEL = None
-_RUNNING = None
 
 
+@functools.cache
 def _running_kernel():
     """The compiled running sum of :meth:`VoxelUnion.occupancy` (ImportError without numba):
     (columns, nz + 1) int32 differences -> (columns, nz) bool, lines in parallel."""
-    global _RUNNING
-    if _RUNNING is None:
-        import numba
+    import numba
 
-        @numba.njit(parallel=True, cache=True, nogil=True)
-        def running(diff, out):                                     # pragma: no cover - compiled
-            for c in numba.prange(out.shape[0]):
-                acc = 0
-                for k in range(out.shape[1]):
-                    acc += diff[c, k]
-                    out[c, k] = acc > 0
-        _RUNNING = running
-    return _RUNNING
+    @numba.njit(parallel=True, cache=True, nogil=True)
+    def running(diff, out):                                         # pragma: no cover - compiled
+        for c in numba.prange(out.shape[0]):
+            acc = 0
+            for k in range(out.shape[1]):
+                acc += diff[c, k]
+                out[c, k] = acc > 0
+    return running
 
 
 def add_compiled(u: "VoxelUnion", V: np.ndarray, F: np.ndarray) -> None:
