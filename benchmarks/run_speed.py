@@ -6,7 +6,11 @@ command's own "stages run" line), the sculpture's phases (``sculpture.json``, an
 where the print files are a stage of their own), the child's peak memory (its ru_maxrss, from
 wait4: the largest of its processes), the peak of all its processes' memory together (sampled:
 the print runs in a process beside the render) and CPU seconds. Then the ratios, old / new, and the same-result checks: the two stills'
-mean absolute difference (0-255) and the print mesh's checks side by side.
+mean absolute difference (0-255) and the print mesh's checks side by side. The two sides' stills
+also differ by whatever else changed between the two mains (the fit, what the still shows), so
+the still's path alone is measured on the new side's own track and fit: that folder copied, sculpted
+by the old code and its still drawn by this tree's renderer (as ``sculpture_speed.py --still``
+does), against the new side's still (``--no-same-fit`` skips it).
 
 Clips: ``taiji`` (the first 240 frames of ../shared/data/clips/taiji.mp4, 10 s of 720p) and
 ``cartwheel`` (Anny doing a cartwheel, rendered here: the body travels about 2.3 m and turns
@@ -182,6 +186,33 @@ def compare(old: dict, new: dict) -> None:
         print(f"    print {k}: {old['checks'].get(k)} | {new['checks'].get(k)}")
 
 
+def same_fit_still(base_src: Path, new: dict, timeout: float) -> None:
+    """The still's path alone: the new side's work folder without its sculpture and render, sculpted by
+    the old code at ``base_src`` and its still drawn by this tree's renderer -> the mean absolute
+    difference (0-255) from the new side's still: the same track, fit and compositing, only the
+    sculpture's path differs."""
+    import cv2
+    if new.get("rc") != 0:
+        return
+    copy = new["wd"].with_name(new["wd"].name + "_old_sculpt")
+    shutil.rmtree(copy, ignore_errors=True)
+    shutil.copytree(new["wd"], copy, ignore=shutil.ignore_patterns("sculpture", "render"))
+    steps = (("old sculpt", ["sculpt"], base_src), ("this tree's still", ["render", "--outputs", "still"], None))
+    for label, args, src in steps:
+        r = timed([sys.executable, "-m", "mosculp.cli", *args, str(copy), "-q"], src, timeout)
+        if r["rc"] != 0:
+            print(f"  same fit: {label} FAILED (rc {r['rc']}): {r['out'].strip().splitlines()[-1:]}")
+            return
+    a = cv2.imread(str(copy / "render" / "still.png")).astype(np.float64)
+    b = cv2.imread(str(new["wd"] / "render" / "still.png")).astype(np.float64)
+    if a.shape != b.shape:
+        print(f"  same fit: the stills' sizes differ {a.shape} {b.shape}")
+        return
+    d = np.abs(a - b)
+    print(f"  same fit, the old sculpture path against the new: still.png mean |old - new| {d.mean():.3f} / 255 "
+          f"(target <= 1), pixels differing by > 8: {(d.max(-1) > 8).mean() * 100:.2f} %  ({copy})")
+
+
 def cartwheel_clip(out: Path, frames: int) -> Path:
     path = out / f"cartwheel_{frames}.mp4"
     if not path.exists():
@@ -198,6 +229,7 @@ def main() -> None:
     ap.add_argument("--cartwheel-frames", type=int, default=72)
     ap.add_argument("--out", type=Path, default=Path(tempfile.gettempdir()) / "run_speed")
     ap.add_argument("--timeout", type=float, default=2400)
+    ap.add_argument("--no-same-fit", action="store_true", help="skip the still's path on the new side's fit")
     a = ap.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
     base_src = a.base / "src"
@@ -217,6 +249,8 @@ def main() -> None:
         old = one_run("old", base_src, path, end, a.out / f"{clip}_old", a.timeout)
         new = one_run("new", None, path, end, a.out / f"{clip}_new", a.timeout)
         compare(old, new)
+        if not a.no_same_fit:
+            same_fit_still(base_src, new, a.timeout)
 
 
 if __name__ == "__main__":
