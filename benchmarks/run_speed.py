@@ -9,8 +9,10 @@ the print runs in a process beside the render) and CPU seconds. Then the ratios,
 mean absolute difference (0-255) and the print mesh's checks side by side. The two sides' stills
 also differ by whatever else changed between the two mains (the fit, what the still shows), so
 the still's path alone is measured on the new side's own track and fit: that folder copied, sculpted
-by the old code and its still drawn by this tree's renderer (as ``sculpture_speed.py --still``
-does), against the new side's still (``--no-same-fit`` skips it).
+by the old code and by this tree with the voxel terraces left in (``--smooth-rounds 0``, as the old
+path leaves them), each still drawn by this tree's renderer (as ``sculpture_speed.py --still``
+does), and compared; then the old path's still against the new side's, smoothing and all
+(``--no-same-fit`` skips these).
 
 Clips: ``taiji`` (the first 240 frames of ../shared/data/clips/taiji.mp4, 10 s of 720p) and
 ``cartwheel`` (Anny doing a cartwheel, rendered here: the body travels about 2.3 m and turns
@@ -187,30 +189,35 @@ def compare(old: dict, new: dict) -> None:
 
 
 def same_fit_still(base_src: Path, new: dict, timeout: float) -> None:
-    """The still's path alone: the new side's work folder without its sculpture and render, sculpted by
-    the old code at ``base_src`` and its still drawn by this tree's renderer -> the mean absolute
-    difference (0-255) from the new side's still: the same track, fit and compositing, only the
-    sculpture's path differs."""
+    """The still's path alone: the new side's work folder without its sculpture and render, sculpted
+    by the old code at ``base_src``, and again by this tree with the terraces left in
+    (``--smooth-rounds 0``: the surface as the old path made it), each still drawn by this tree's
+    renderer -> the mean absolute differences (0-255) from each other (the speed path alone: the
+    same track, fit and compositing) and of the old path's from the new side's still (the path and
+    the smoothing, a change of what is shown)."""
     import cv2
     if new.get("rc") != 0:
         return
-    copy = new["wd"].with_name(new["wd"].name + "_old_sculpt")
-    shutil.rmtree(copy, ignore_errors=True)
-    shutil.copytree(new["wd"], copy, ignore=shutil.ignore_patterns("sculpture", "render"))
-    steps = (("old sculpt", ["sculpt"], base_src), ("this tree's still", ["render", "--outputs", "still"], None))
-    for label, args, src in steps:
-        r = timed([sys.executable, "-m", "mosculp.cli", *args, str(copy), "-q"], src, timeout)
-        if r["rc"] != 0:
-            print(f"  same fit: {label} FAILED (rc {r['rc']}): {r['out'].strip().splitlines()[-1:]}")
-            return
-    a = cv2.imread(str(copy / "render" / "still.png")).astype(np.float64)
-    b = cv2.imread(str(new["wd"] / "render" / "still.png")).astype(np.float64)
-    if a.shape != b.shape:
-        print(f"  same fit: the stills' sizes differ {a.shape} {b.shape}")
-        return
-    d = np.abs(a - b)
-    print(f"  same fit, the old sculpture path against the new: still.png mean |old - new| {d.mean():.3f} / 255 "
-          f"(target <= 1), pixels differing by > 8: {(d.max(-1) > 8).mean() * 100:.2f} %  ({copy})")
+    stills = {}
+    for label, sculpt_args, src in (("old", [], base_src), ("terraced", ["--smooth-rounds", "0"], None)):
+        copy = new["wd"].with_name(f"{new['wd'].name}_{label}_sculpt")
+        shutil.rmtree(copy, ignore_errors=True)
+        shutil.copytree(new["wd"], copy, ignore=shutil.ignore_patterns("sculpture", "render"))
+        for step, args, code in (("sculpt", ["sculpt", *sculpt_args], src), ("still", ["render", "--outputs", "still"], None)):
+            r = timed([sys.executable, "-m", "mosculp.cli", *args, str(copy), "-q"], code, timeout)
+            if r["rc"] != 0:
+                print(f"  same fit: the {label} {step} FAILED (rc {r['rc']}): {r['out'].strip().splitlines()[-1:]}")
+                return
+        stills[label] = cv2.imread(str(copy / "render" / "still.png")).astype(np.float64)
+    stills["new"] = cv2.imread(str(new["wd"] / "render" / "still.png")).astype(np.float64)
+    for a, b, what in (("old", "terraced", "the speed path alone (both with the terraces)"),
+                       ("old", "new", "the path and the terraces' smoothing")):
+        if stills[a].shape != stills[b].shape:
+            print(f"  same fit, {what}: the stills' sizes differ {stills[a].shape} {stills[b].shape}")
+            continue
+        d = np.abs(stills[a] - stills[b])
+        print(f"  same fit, {what}: still.png mean |{a} - {b}| {d.mean():.3f} / 255, pixels differing by > 8: "
+              f"{(d.max(-1) > 8).mean() * 100:.2f} %")
 
 
 def cartwheel_clip(out: Path, frames: int) -> Path:

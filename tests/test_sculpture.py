@@ -391,3 +391,94 @@ def test_the_display_clusters_a_surface_within_a_fraction_of_a_voxel():
     turn = lambda p, n: np.degrees(np.arccos(np.clip((n * p).sum(1) / np.linalg.norm(p, axis=1), -1, 1)))  # noqa: E731
     full = turn(v, vertex_normals(v, f))                                # smoothed (the ball's own staircase)
     assert turn(cv, cn).max() <= full.max() and turn(cv, cn).mean() < full.mean(), (full.mean(), turn(cv, cn).mean())
+
+
+def _marching_cubes_of(inside, n: int):
+    """The union's surface (blur 0.8 voxel, as the sculpt stage makes it) of the voxels whose
+    centres ``inside((3, n, n, n) voxel coordinates)`` holds, on an n^3 grid of 1 m voxels."""
+    occ = inside(np.indices((n, n, n)).astype(float))
+    return surface(occ, VoxelGrid(np.zeros(3), 1.0, occ.shape), 0.8)
+
+
+def _turn_deg(n: np.ndarray, want: np.ndarray) -> np.ndarray:
+    """Degrees between unit normals (k, 3) and the unit directions ``want`` (k, 3) or (3,)."""
+    return np.degrees(np.arccos(np.clip((n * want).sum(-1), -1, 1)))
+
+
+def test_smoothing_takes_the_voxel_terraces_out_of_a_sloped_sheet_and_keeps_a_thin_arm():
+    """The terraces of a 3-voxel sheet at a slope of 1 in 8 (one-voxel steps 8 voxels apart,
+    barely touched by the blur): the top's normals turn 11 degrees rms from the plane's in the
+    marching cubes; after the surface's Taubin rounds and the display's normal rounds under a
+    third of that, every vertex within half a voxel of where it was. A thin arm (a cylinder of 3
+    voxels' radius) does not shrink: its radius within 0.1 voxel of the marching cubes' and 0.15
+    of the true, less spread; the closed surface stays closed, its volume within 5 % and nearer
+    the true cylinder's (the blur's erosion partly undone)."""
+    from mosculp.sculpture.mesh import enclosed_volume, vertex_normals
+    from mosculp.sculpture.smoothing import smooth_normals, taubin
+    slope = np.array([-0.12, -0.05, 1.0]) / np.linalg.norm([-0.12, -0.05, 1.0])
+
+    def sheet(g):
+        z0 = 40 + 0.12 * g[0] + 0.05 * g[1]
+        return (np.abs(g[2] - z0) < 1.5) & (g[0] > 5) & (g[0] < 74) & (g[1] > 5) & (g[1] < 74)
+    v, f = _marching_cubes_of(sheet, 80)
+    sv = taubin(v, f, 1.0)
+    top = lambda p, n: (n[:, 2] > 0.5) & (np.abs(p[:, :2] - 40).max(1) < 25)     # noqa: E731  away from the rims
+    raw_n, new_n = vertex_normals(v, f), smooth_normals(vertex_normals(sv, f), f)
+    raw = np.sqrt((_turn_deg(raw_n, slope)[top(v, raw_n)] ** 2).mean())
+    new = np.sqrt((_turn_deg(new_n, slope)[top(sv, new_n)] ** 2).mean())
+    assert raw > 9 and new < raw / 3, (raw, new)
+    assert np.linalg.norm(sv - v, axis=1).max() <= 0.5 + 1e-9
+
+    axis = np.array([1.0, 0.3, 0.15]) / np.linalg.norm([1.0, 0.3, 0.15])
+    centre = np.array([30.2, 29.9, 30.1])
+
+    def arm(g):
+        p = np.moveaxis(g, 0, -1) - centre
+        along = p @ axis
+        return (np.linalg.norm(p - along[..., None] * axis, axis=-1) <= 3.0) & (np.abs(along) < 20)
+    v, f = _marching_cubes_of(arm, 60)
+    sv = taubin(v, f, 1.0)
+
+    def radius(p):
+        q = p - centre
+        along = q @ axis
+        return np.linalg.norm(q - along[:, None] * axis, axis=1)[np.abs(along) < 15]
+    assert abs(radius(sv).mean() - radius(v).mean()) < 0.1 and abs(radius(sv).mean() - 3.0) < 0.15
+    assert radius(sv).std() < radius(v).std()
+    m = trimesh.Trimesh(sv, f, process=False)
+    true, raw, new = np.pi * 3.0 ** 2 * 40, enclosed_volume(v, f), enclosed_volume(sv, f)
+    assert m.is_watertight and new == pytest.approx(raw, rel=0.05) and abs(new - true) < abs(raw - true)
+
+
+def test_compiled_neighbour_sums_equal_a_loop_over_the_triangles():
+    """:func:`~mosculp.sculpture.smoothing.neighbour_sums` (numba) against a plain loop over the
+    triangles and against scipy's sparse product, on a random mesh with a vertex in no triangle."""
+    from mosculp.sculpture.smoothing import adjacency, neighbour_counts, neighbour_sums
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(40, 3))
+    f = rng.integers(0, 39, size=(70, 3))
+    want = np.zeros_like(x)
+    for a, b, c in f:
+        want[a] += x[b] + x[c]
+        want[b] += x[a] + x[c]
+        want[c] += x[a] + x[b]
+    assert np.allclose(neighbour_sums(x, f), want) and np.allclose(adjacency(f, len(x)) @ x, want)
+    assert neighbour_counts(f, len(x))[39] == 1 and neighbour_counts(f, len(x))[:39].sum() == 6 * len(f)
+
+
+def test_compiled_taubin_and_normal_rounds_equal_the_sparse_ones():
+    """The compiled rounds of :func:`~mosculp.sculpture.smoothing.taubin` and
+    :func:`~mosculp.sculpture.smoothing.smooth_normals` against scipy's sparse product, on a
+    voxelised ball's surface (each vertex's clamp reached by some)."""
+    from mosculp.sculpture.mesh import vertex_normals
+    from mosculp.sculpture.smoothing import adjacency, neighbour_counts, smooth_normals, taubin, taubin_sparse
+    v, f = _marching_cubes_of(lambda g: np.linalg.norm(np.moveaxis(g, 0, -1) - [20.2, 19.9, 20.1], axis=-1) < 8, 40)
+    inv = 1.0 / neighbour_counts(f, len(v))
+    want = taubin_sparse(v, f, inv, 20, 0.6, -0.63, 0.05)
+    assert np.abs(taubin(v, f, 1.0, 20, 0.6, -0.63, 0.05) - want).max() < 1e-9
+    assert np.isclose(np.linalg.norm(want - v, axis=1).max(), 0.05)
+    n, A = vertex_normals(v, f).astype(np.float64), adjacency(f, len(v))
+    for _ in range(10):
+        n = n + A @ n
+        n /= np.linalg.norm(n, axis=1)[:, None]
+    assert np.abs(smooth_normals(vertex_normals(v, f), f, 10) - n).max() < 1e-6

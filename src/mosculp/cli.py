@@ -143,6 +143,8 @@ SCULPT = (
     Option("--detail", "detail", 0.001, "mm", float, help="voxel size, mm at body scale"),
     Option("--method", "method", choices=("voxel", "manifold")),
     Option("--smooth", "smooth", type=float, unit="voxels"),
+    Option("--smooth-rounds", "smooth_rounds", type=int,
+           help="rounds of smoothing that take the voxel terraces out of the surface (0: off)"),
     Option("--simplify", "simplify_mm", type=float, unit="mm"),
     Option("--printer", "printer", type=str.lower),
     Option("--bed", "bed", unit="mm", help="print volume WxDxH, mm, e.g. 220x220x250 (overrides --printer's)"),

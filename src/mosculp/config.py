@@ -339,6 +339,9 @@ class SculptConfig:
     """union method: voxel or manifold"""
     smooth: float = 0.0
     """extra blur of the occupancy before the surface, voxels"""
+    smooth_rounds: int = 20
+    """rounds of Taubin smoothing of the union's surface, each vertex within half a voxel, and the display's normals
+    averaged: they take the voxel terraces out (0: the surface as marching cubes leaves it)"""
     simplify_mm: float = 0.1
     """the print mesh is simplified while no point moves more than this, mm at print size (0: off)"""
     printer: str = "ender-3"
@@ -382,6 +385,7 @@ class SculptConfig:
             _check(f in PRINT_FORMATS + VIEW_FORMATS,
                    f"unknown format {f!r}; choose from {', '.join(PRINT_FORMATS + VIEW_FORMATS)}")
         _check(self.collection >= 0, f"--collection {self.collection}: give 0 or more")
+        _check(self.smooth_rounds >= 0, f"--smooth-rounds {self.smooth_rounds}: give 0 or more")
         _check(self.chunk_frames >= 2, f"chunk_frames {self.chunk_frames}: give 2 or more")
         _check(self.display in ("labelled", "parts"), f"unknown display mode {self.display!r} (labelled or parts)")
 

@@ -20,6 +20,7 @@ import functools
 import numpy as np
 
 from .mesh import vertex_normals
+from .smoothing import NORMAL_ROUNDS, smooth_normals
 from .parts import ATOMIC_NAMES
 from .voxel import VoxelGrid
 
@@ -31,8 +32,8 @@ from .voxel import VoxelGrid
 DISPLAY_CELL = 1.5
 
 
-def cluster_surface(v: np.ndarray, f: np.ndarray, grid: VoxelGrid, cells: float = DISPLAY_CELL
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def cluster_surface(v: np.ndarray, f: np.ndarray, grid: VoxelGrid, cells: float = DISPLAY_CELL,
+                    normal_rounds: int = NORMAL_ROUNDS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A closed surface on ``grid`` ((n, 3) m vertices, (m, 3) faces, outward; marching cubes of
     its occupancy) -> a lighter one for display ((k, 3) m, (l, 3) faces, the same orientation,
     (k, 3) float32 unit normals: the area-weighted mean of the full surface's normals in each
@@ -42,7 +43,9 @@ def cluster_surface(v: np.ndarray, f: np.ndarray, grid: VoxelGrid, cells: float 
     the point that minimises the area-weighted squared distances to its triangles' planes (their
     quadric, regularised towards the cluster's mean by 1e-3 of its trace, kept within 0.75 cube
     of that mean); triangles whose corners fall in fewer than three clusters are dropped, and
-    repeated ones kept once. The result need not be closed or manifold (a sheet thinner than a
+    repeated ones kept once; then ``normal_rounds`` of
+    :func:`~mosculp.sculpture.smoothing.smooth_normals` on the result (the terraces' longest
+    ripples out of the shading). The result need not be closed or manifold (a sheet thinner than a
     cube folds onto itself): it is for drawing, not for printing."""
     if len(f) == 0:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.float32)
@@ -75,7 +78,7 @@ def cluster_surface(v: np.ndarray, f: np.ndarray, grid: VoxelGrid, cells: float 
     new = np.cumsum(used) - 1
     normals = q[used, 9:12]
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
-    return x[used], new[fc], normals.astype(np.float32)
+    return x[used], new[fc], smooth_normals(normals, new[fc], normal_rounds)
 
 
 def cluster_quadrics(v: np.ndarray, f: np.ndarray, cid: np.ndarray, k: int

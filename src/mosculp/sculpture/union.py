@@ -18,6 +18,7 @@ import numpy as np
 from ..progress import Progress, as_progress
 from .mesh import closed_volumes, simplify, union_manifold
 from .parts import ATOMIC_NAMES, PartMesh, PartSet
+from .smoothing import taubin
 from .sweep import densify, max_steps, thin_steps, time_chunks
 from .voxel import VoxelGrid, VoxelUnion, merge_box, surface
 
@@ -197,9 +198,9 @@ def merge_parts(boxes: dict, lo: np.ndarray, hi: np.ndarray, h: float) -> tuple[
 
 
 def part_surfaces(placed: dict, grid: VoxelGrid, smooth: float, simplify_tol: float = 0.0,
-                  progress: Progress | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  progress: Progress | None = None, rounds: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each part's surface (as :func:`merge_parts` places them on ``grid``; ``smooth`` voxels of blur;
-    simplified within ``simplify_tol`` m when > 0) -> ((n, 3) m vertices, (m, 3) faces, (m,) index
+    ``rounds`` of :func:`~mosculp.sculpture.smoothing.taubin`; simplified within ``simplify_tol`` m when > 0) -> ((n, 3) m vertices, (m, 3) faces, (m,) index
     of each triangle's part in ``ATOMIC_NAMES``). Reports phase ``sculpt: display``, a step per part."""
     prog = as_progress(progress)
     prog.phase("sculpt: display", len(placed))
@@ -207,6 +208,7 @@ def part_surfaces(placed: dict, grid: VoxelGrid, smooth: float, simplify_tol: fl
     def one(item):
         a, (i0, o) = item
         v, f = surface(o, VoxelGrid(grid.origin + i0 * grid.h, grid.h, o.shape), smooth)
+        v = taubin(v, f, grid.h, rounds)
         if simplify_tol > 0 and len(f):
             v, f = simplify(v, f, simplify_tol, for_files=False)
         return a, v, f

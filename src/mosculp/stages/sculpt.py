@@ -39,6 +39,7 @@ from ..sculpture.parts import ATOMIC_NAMES, PartSet, resolve
 from ..sculpture.printable import PART_MM, add_base, base_thickness, print_summary, print_warnings
 from ..sculpture.printer import MARGIN_MM, Bed, Placement, bed_of, fit_on_bed, place_on_bed, plan_print, \
     plate_summary
+from ..sculpture.smoothing import NORMAL_ROUNDS, taubin
 from ..sculpture.union import SweptParts, merge_parts, part_surfaces, sweep_parts
 from ..sculpture.voxel import VoxelGrid, clean_occupancy, pieces_of, surface, thin_spots
 from ..workdir import WorkDir, as_workdir
@@ -280,6 +281,9 @@ def _solid(swept: SweptParts, config: SculptConfig):
     if config.base:
         occ, pieces = add_base(occ, grid, base_m), None
     v, f = surface(occ, grid, max(config.smooth, 0.8))
+    t1 = time.perf_counter()
+    v = taubin(v, f, grid.h, config.smooth_rounds)
+    seconds["surface_smooth_s"] = time.perf_counter() - t1
     seconds["union_s"] = time.perf_counter() - t0 + seconds["union_parts_s"]
     return (grid, placed, occ, v, f, {"islands_dropped": islands, "triangles_swept": swept.triangles}, seconds,
             pieces)
@@ -367,13 +371,13 @@ def _display(world_mesh: tuple[np.ndarray, np.ndarray], lab: np.ndarray, placed:
     (2.5 mm), part by part."""
     if config.display == "labelled" and not config.base:
         prog.phase("sculpt: display", 1)
-        v, f, n = cluster_surface(*world_mesh, grid, DISPLAY_CELL)
+        v, f, n = cluster_surface(*world_mesh, grid, DISPLAY_CELL, NORMAL_ROUNDS if config.smooth_rounds else 0)
         out = labelled_display(v, f, lab, grid, n)
         prog(1)
         prog.close()
         return out
     dv, df, dpid = part_surfaces(placed, grid, max(config.smooth, 0.6),
-                                 config.detail / 2 if config.simplify_mm > 0 else 0.0, prog)
+                                 config.detail / 2 if config.simplify_mm > 0 else 0.0, prog, config.smooth_rounds)
     return dv, df, dpid, None
 
 
