@@ -377,14 +377,17 @@ def test_rerun_with_another_style_only_renders(demo):
 
 def test_the_still_before_the_print_matches_the_print_surfaces(demo, tmp_path):
     """A run draws the still from the union's surface before the print stage simplifies it (issue
-    23); the still from the surface simplified as the print is (within simplify_mm at print scale)
-    differs by under 1/255 on average, and the run listed the still ready before the print files."""
+    23); the still from the surface simplified as the print is (within simplify_mm at print scale),
+    its normals averaged as the display's are, differs by under 1/255 on average (0.55 on the demo;
+    1.46 with the print surface's own normals, whose residual ripples the display's averaging
+    takes out of the shading), and the run listed the still ready before the print files."""
     import shutil
 
     from mosculp.config import RenderConfig
     from mosculp.sculpture.display import labelled_display
     from mosculp.sculpture.export import write_display
-    from mosculp.sculpture.mesh import simplify
+    from mosculp.sculpture.mesh import simplify, vertex_normals
+    from mosculp.sculpture.smoothing import NORMAL_ROUNDS, smooth_normals
     from mosculp.stages import render
     from mosculp.stages.sculpt import SculptResult, Solid
     from mosculp.workdir import WorkDir
@@ -403,8 +406,9 @@ def test_the_still_before_the_print_matches_the_print_surfaces(demo, tmp_path):
         for p in (src.body, src.detections, src.track_json, src.sculpture_json, src.display, *src.plate_cache,
                   *src.keyframes_cache):
             shutil.copy(p, dst.root / p.relative_to(src.root))
-        if mesh is not None:
-            write_display(dst.display, *labelled_display(*mesh, sol.labels, sol.grid))
+        if mesh is not None:                                        # shaded as the display is
+            normals = smooth_normals(vertex_normals(*mesh), mesh[1], NORMAL_ROUNDS)
+            write_display(dst.display, *labelled_display(*mesh, sol.labels, sol.grid, normals))
         render.run(dst, RenderConfig(outputs=("still",)))
         stills.append(cv2.imread(str(dst.output("still"))).astype(np.float64))
     diff = np.abs(stills[0] - stills[1]).mean()
