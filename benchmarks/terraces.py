@@ -9,8 +9,8 @@ true normals are known, then each smoothing variant, and the normals' error agai
 - ``arm r3``: a cylinder of 3 voxels' radius along a slanted axis, away from its ends.
 
 Variants: the marching cubes as they are; the display's normals averaged
-(``smooth_normals``, 10 rounds); the surface's Taubin rounds (``taubin``, 20); both (the sculpt
-stage's default); and plain Laplacian rounds (lambda 0.5, no inflating step) clamped to half a
+(``smooth_normals``, 10 rounds); the surface's Taubin rounds (``taubin``, 10); both (the sculpt
+stage's default), and with 20 Taubin rounds; and plain Laplacian rounds (lambda 0.5, no inflating step) clamped to half a
 voxel, the variant dropped for shrinking.
 
     python benchmarks/terraces.py
@@ -71,12 +71,13 @@ def _rms(n, want) -> float:
 
 def _variants(v, f):
     """{name: (vertices, normals)} of each smoothing of the surface (v, f)."""
-    sv = taubin(v, f, 1.0)
+    sv, sv20 = taubin(v, f, 1.0, rounds=10), taubin(v, f, 1.0, rounds=20)
     lap = taubin(v, f, 1.0, rounds=20, lam=0.5, mu=0.0)
     return {"marching cubes": (v, vertex_normals(v, f)),
             "normals 10": (v, smooth_normals(vertex_normals(v, f), f)),
-            "Taubin 20": (sv, vertex_normals(sv, f)),
-            "Taubin 20 + normals 10 (kept)": (sv, smooth_normals(vertex_normals(sv, f), f)),
+            "Taubin 10": (sv, vertex_normals(sv, f)),
+            "Taubin 10 + normals 10 (kept)": (sv, smooth_normals(vertex_normals(sv, f), f)),
+            "Taubin 20 + normals 10": (sv20, smooth_normals(vertex_normals(sv20, f), f)),
             "Laplacian 20, clamped (dropped)": (lap, vertex_normals(lap, f))}
 
 

@@ -339,7 +339,7 @@ class SculptConfig:
     """union method: voxel or manifold"""
     smooth: float = 0.0
     """extra blur of the occupancy before the surface, voxels"""
-    smooth_rounds: int = 20
+    smooth_rounds: int = 10
     """rounds of Taubin smoothing of the union's surface, each vertex within half a voxel, and the display's normals
     averaged: they take the voxel terraces out (0: the surface as marching cubes leaves it)"""
     simplify_mm: float = 0.1

@@ -27,7 +27,7 @@ import numpy as np
 #: Taubin's two steps (lambda > 0 shrinks, mu < -lambda inflates; pass band k < 1/l + 1/m = 0.07)
 TAUBIN_LAMBDA, TAUBIN_MU = 0.6, -0.63
 #: lambda|mu rounds of the union's surface (:func:`taubin`)
-SURFACE_ROUNDS = 20
+SURFACE_ROUNDS = 10
 #: the farthest a vertex of the union's surface moves, in voxels
 SURFACE_CLAMP = 0.5
 #: rounds of the display's normal averaging (:func:`smooth_normals`)

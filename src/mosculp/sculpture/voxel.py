@@ -142,7 +142,8 @@ def surface(occ: np.ndarray, grid: VoxelGrid, smooth: float = 0.0) -> tuple[np.n
     Blurring can seal a narrow channel to the outside and leave an enclosed void; such voids
     are filled before marching cubes, so the surface is one outer shell per solid piece."""
     from skimage.measure import marching_cubes
-    vol = np.pad(occ.astype(np.float32), 1)
+    vol = np.zeros(tuple(n + 2 for n in occ.shape), np.float32)     # padded by one empty voxel, one allocation
+    vol[1:-1, 1:-1, 1:-1] = occ
     if smooth > 0:
         vol = blur(vol, smooth)
         inside = vol > 0.5
