@@ -9,7 +9,8 @@ the sweep. Two passes take them out:
 - :func:`taubin`: the surface's vertices smoothed by Taubin's lambda|mu filter (a shrinking
   step, then an inflating one: no shrinkage of a smooth shape, so an arm of 3 voxels' radius
   keeps it), each vertex kept within ``clamp`` voxels of where marching cubes put it, so the
-  surface stays within half a voxel of the union and a thin sheet cannot pass through itself.
+  surface stays within half a voxel of the union's, and the two sides of the thinnest sheet
+  marching cubes leaves (about a voxel thick after the blur) can at most meet, not cross.
 - :func:`smooth_normals`: the display's normals averaged over their neighbours (the
   geometry unchanged), which takes the longest ripples out of the shading.
 
@@ -24,7 +25,7 @@ import functools
 
 import numpy as np
 
-#: Taubin's two steps (lambda > 0 shrinks, mu < -lambda inflates; pass band k < 1/l + 1/m = 0.07)
+#: Taubin's two steps (lambda > 0 shrinks, mu < -lambda inflates; pass band k < 1/l + 1/m = 0.08)
 TAUBIN_LAMBDA, TAUBIN_MU = 0.6, -0.63
 #: lambda|mu rounds of the union's surface (:func:`taubin`)
 SURFACE_ROUNDS = 10
