@@ -20,8 +20,8 @@ import functools
 import numpy as np
 
 from .mesh import vertex_normals
-from .smoothing import NORMAL_ROUNDS, smooth_normals
 from .parts import ATOMIC_NAMES
+from .smoothing import NORMAL_ROUNDS, smooth_normals
 from .voxel import VoxelGrid
 
 #: the display's clustering cell, voxels: at 1.5 (7.5 mm at the default 5 mm voxels) the rendered

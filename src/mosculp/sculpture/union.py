@@ -200,8 +200,9 @@ def merge_parts(boxes: dict, lo: np.ndarray, hi: np.ndarray, h: float) -> tuple[
 def part_surfaces(placed: dict, grid: VoxelGrid, smooth: float, simplify_tol: float = 0.0,
                   progress: Progress | None = None, rounds: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each part's surface (as :func:`merge_parts` places them on ``grid``; ``smooth`` voxels of blur;
-    ``rounds`` of :func:`~mosculp.sculpture.smoothing.taubin`; simplified within ``simplify_tol`` m when > 0) -> ((n, 3) m vertices, (m, 3) faces, (m,) index
-    of each triangle's part in ``ATOMIC_NAMES``). Reports phase ``sculpt: display``, a step per part."""
+    ``rounds`` of :func:`~mosculp.sculpture.smoothing.taubin`; simplified within ``simplify_tol`` m
+    when > 0) -> ((n, 3) m vertices, (m, 3) faces, (m,) index of each triangle's part in
+    ``ATOMIC_NAMES``). Reports phase ``sculpt: display``, a step per part."""
     prog = as_progress(progress)
     prog.phase("sculpt: display", len(placed))
 
