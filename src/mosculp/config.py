@@ -19,6 +19,7 @@ import numbers
 from dataclasses import dataclass, field
 
 from .errors import MosculpError
+from .sculpture.smoothing import SURFACE_ROUNDS
 
 OUTPUTS = ("still", "video", "scene", "turntable")
 PRINT_FORMATS = ("stl", "3mf")
@@ -339,7 +340,7 @@ class SculptConfig:
     """union method: voxel or manifold"""
     smooth: float = 0.0
     """extra blur of the occupancy before the surface, voxels"""
-    smooth_rounds: int = 10
+    smooth_rounds: int = SURFACE_ROUNDS
     """rounds of Taubin smoothing of the union's surface, each vertex within half a voxel, and the display's normals
     averaged: they take the voxel terraces out (0: the surface as marching cubes leaves it)"""
     simplify_mm: float = 0.1

@@ -602,11 +602,13 @@ def travel_video_mesh(sc: Scene) -> Mesh:
     video pixels at the person's nearest distance
     (:func:`~mosculp.sculpture.display.cluster_surface`), labelled by part as the display is
     (:func:`~mosculp.sculpture.display.labelled_display`); the display itself when the sculpt
-    stage's solid is not there or its cubes are no smaller than that. Original-texture colours:
+    stage's solid is not there or its cubes are no smaller than that. Its normals are averaged as the
+    display's are (none for a sculpture made with ``--smooth-rounds 0``). Original-texture colours:
     each vertex takes its nearest display vertex's."""
     from scipy.spatial import cKDTree
 
     from ..sculpture.display import DISPLAY_CELL, cluster_surface, labelled_display
+    from ..sculpture.smoothing import SURFACE_ROUNDS, normal_rounds
     from ..stages.sculpt import Solid
     full = sc.sculpture_mesh()
     f_px = float(np.min(sc.video_K[:, 0, 0])) if sc.pano is not None else float(sc.K[0, 0])
@@ -617,7 +619,8 @@ def travel_video_mesh(sc: Scene) -> Mesh:
     cells = tol / sol.grid.h
     if cells <= DISPLAY_CELL or len(sol.faces) == 0:
         return full
-    v, f, n = cluster_surface(sol.vertices, sol.faces, sol.grid, cells)
+    rounds = normal_rounds(int(sc.sculpt.get("config", {}).get("smooth_rounds", SURFACE_ROUNDS)))
+    v, f, n = cluster_surface(sol.vertices, sol.faces, sol.grid, cells, rounds)
     dv, df, pid, dn = labelled_display(v, f, sol.labels, sol.grid, n)
     cols = None
     if full.colours is not None and len(full.vertices):

@@ -35,6 +35,12 @@ SURFACE_CLAMP = 0.5
 NORMAL_ROUNDS = 10
 
 
+def normal_rounds(smooth_rounds: int) -> int:
+    """The display's rounds of :func:`smooth_normals` for a sculpture made with ``smooth_rounds``
+    of :func:`taubin` (``SculptConfig.smooth_rounds``): none when its surface was left unsmoothed."""
+    return NORMAL_ROUNDS if smooth_rounds > 0 else 0
+
+
 #: the most accumulators the compiled passes fill at once (one per thread, each (n, 3) float64)
 MAX_PARTS = 4
 

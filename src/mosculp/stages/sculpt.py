@@ -39,7 +39,7 @@ from ..sculpture.parts import ATOMIC_NAMES, PartSet, resolve
 from ..sculpture.printable import PART_MM, add_base, base_thickness, print_summary, print_warnings
 from ..sculpture.printer import MARGIN_MM, Bed, Placement, bed_of, fit_on_bed, place_on_bed, plan_print, \
     plate_summary
-from ..sculpture.smoothing import NORMAL_ROUNDS, taubin
+from ..sculpture.smoothing import normal_rounds, taubin
 from ..sculpture.union import SweptParts, merge_parts, part_surfaces, sweep_parts
 from ..sculpture.voxel import VoxelGrid, clean_occupancy, pieces_of, surface, thin_spots
 from ..workdir import WorkDir, as_workdir
@@ -371,7 +371,7 @@ def _display(world_mesh: tuple[np.ndarray, np.ndarray], lab: np.ndarray, placed:
     (2.5 mm), part by part."""
     if config.display == "labelled" and not config.base:
         prog.phase("sculpt: display", 1)
-        v, f, n = cluster_surface(*world_mesh, grid, DISPLAY_CELL, NORMAL_ROUNDS if config.smooth_rounds else 0)
+        v, f, n = cluster_surface(*world_mesh, grid, DISPLAY_CELL, normal_rounds(config.smooth_rounds))
         out = labelled_display(v, f, lab, grid, n)
         prog(1)
         prog.close()
