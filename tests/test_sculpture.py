@@ -15,7 +15,7 @@ import trimesh
 from mosculp.body.model import FREE_BONES
 from mosculp.config import SculptConfig
 from mosculp.errors import MosculpError
-from mosculp.sculpture.mesh import closed_volumes
+from mosculp.sculpture.mesh import closed_volumes, vertex_normals
 from mosculp.sculpture.parts import ATOMIC_NAMES, COLOURS, NINE, PartSet
 from mosculp.sculpture.voxel import VoxelGrid, VoxelUnion, surface
 from mosculp.stages import sculpt as sculpt_stage
@@ -41,6 +41,7 @@ def test_three_js_opens_the_body_glb(dance_fit):
     wd, _ = dance_fit
     (m,) = _three_meshes(wd / "body.glb")
     assert m["skinned"] and m["triangles"] == 27420
+    assert m["normals"] and not m["flat"]                 # smooth-shaded: three.js shades a mesh without normals flat
 
 
 @pytest.fixture(scope="module")
@@ -202,6 +203,22 @@ def test_print_size_base_and_formats(tmp_path, body):
         assert len(m.faces) == n_view, fmt
         fc = m.visual.face_colors
         assert len(np.unique(fc[:, :3], axis=0)) == len(ATOMIC_NAMES), fmt
+    # vertex normals in every viewing file (a viewer shades a mesh without them flat), outwards
+    assert _glb_normals(st["files"]["glb"]) == len(ATOMIC_NAMES) and _glb_normals(tmp_path / "sculpture" / "collection.glb") == 3
+    assert "\nvn " in Path(st["files"]["obj"]).read_text() and b"property float nx" in Path(st["files"]["ply"]).read_bytes()
+    for name, g in [*glb.geometry.items(), *col.geometry.items()]:
+        n = np.asarray(g.vertex_normals)
+        assert np.allclose(np.linalg.norm(n, axis=1), 1, atol=1e-3), name
+        assert (n * vertex_normals(np.asarray(g.vertices), np.asarray(g.faces))).sum(1).mean() > 0.9, name
+    if THREE is not None:
+        assert all(m["normals"] and not m["flat"] for m in _three_meshes(st["files"]["glb"]))
+
+
+def _glb_normals(path) -> int:
+    """How many of a GLB's mesh primitives store vertex normals (glTF's NORMAL attribute)."""
+    import pygltflib
+    g = pygltflib.GLTF2().load(str(path))
+    return sum(p.attributes.NORMAL is not None for m in g.meshes for p in m.primitives)
 
 
 def test_simplify_and_smooth_keep_a_closed_volume(tmp_path, body):

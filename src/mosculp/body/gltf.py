@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
+from ..sculpture.mesh import vertex_normals
 from .fit import BodyFit
 from .model import Body
 
@@ -184,6 +185,9 @@ def write_glb(path: str | Path, body: Body, fit: BodyFit) -> dict:
                   "JOINTS_0": buf.add(j4, U16, "VEC4", ARRAY_BUFFER),
                   "WEIGHTS_0": buf.add(w4, F32, "VEC4", ARRAY_BUFFER)}
     faces = body.m.faces.cpu().numpy().astype(np.uint32)
+    # the rest mesh's normals, skinned with it by the viewer: without them three.js shades each triangle flat
+    attributes["NORMAL"] = buf.add(vertex_normals(verts.astype(np.float64), faces.astype(np.int64)), F32, "VEC3",
+                                   ARRAY_BUFFER)
     indices = buf.add(faces.reshape(-1), U32, "SCALAR", ELEMENT_ARRAY_BUFFER)
     ibm = buf.add(np.transpose(np.linalg.inv(rest), (0, 2, 1)).astype(np.float32), F32, "MAT4")   # column-major
     times = buf.add((np.arange(T) / fit.fps).astype(np.float32), F32, "SCALAR", minmax=True)

@@ -54,12 +54,17 @@ def write_display(path: Path, v: np.ndarray, f: np.ndarray, part_id: np.ndarray,
              part_id=part_id.astype(np.int16), part_names=np.array(ATOMIC_NAMES))
 
 
-def part_scene(v: np.ndarray, f: np.ndarray, part_id: np.ndarray, names: tuple[str, ...], pbr: bool):
+def part_scene(v: np.ndarray, f: np.ndarray, part_id: np.ndarray, names: tuple[str, ...], pbr: bool,
+               normals: np.ndarray | None = None):
     """Display meshes ((n, 3) world m, (m, 3) faces, (m,) part index) -> a trimesh Scene in glTF
     axes with one geometry per part of ``names`` (in that order), coloured per face; ``pbr``:
-    a PBR material of the part's colour as well (GLB)."""
+    a PBR material of the part's colour as well (GLB). Each geometry carries vertex normals:
+    ``normals`` (n, 3) world unit vectors when given (the shared surface's, so a part's edge
+    is shaded as its neighbour's), else the area-weighted ones of ``f``. Without them a viewer
+    (three.js's GLTFLoader, Blender) shades every triangle flat."""
     import trimesh
     scene = trimesh.Scene()
+    normals = vertex_normals(v, f) if normals is None else np.asarray(normals, np.float64)
     for a in names:
         sel = part_id == ATOMIC_NAMES.index(a)
         if not sel.any():
@@ -72,16 +77,17 @@ def part_scene(v: np.ndarray, f: np.ndarray, part_id: np.ndarray, names: tuple[s
         if pbr:
             mk.visual = trimesh.visual.TextureVisuals(material=trimesh.visual.material.PBRMaterial(
                 name=a, baseColorFactor=col, metallicFactor=0.0, roughnessFactor=0.6))
+        mk.vertex_normals = to_gltf(normals[used])          # cached on the mesh: the exporters write them
         scene.add_geometry(mk, node_name=a, geom_name=a)
     return scene
 
 
 def write_view_file(path: Path, fmt: str, v: np.ndarray, f: np.ndarray, part_id: np.ndarray,
-                    names: tuple[str, ...]) -> None:
+                    names: tuple[str, ...], normals: np.ndarray | None = None) -> None:
     """The display meshes as a viewing file: glb (a node and material per part), obj or ply (one
-    mesh, a colour per face). Arguments as :func:`part_scene`."""
+    mesh, a colour per face), each with vertex normals. Arguments as :func:`part_scene`."""
     import trimesh
-    scene = part_scene(v, f, part_id, names, pbr=fmt == "glb")
+    scene = part_scene(v, f, part_id, names, pbr=fmt == "glb", normals=normals)
     if fmt == "glb":
         scene.export(path)
     else:
@@ -95,6 +101,8 @@ def write_collection(path: Path, fit, body, part: PartMesh, times: np.ndarray) -
     V = world_vertices(fit, body, *interpolate(fit, body, times), part.vertices)
     scene = trimesh.Scene()
     for i, t in enumerate(times):
-        scene.add_geometry(trimesh.Trimesh(to_gltf(part.close(V[i])), part.faces, process=False),
-                           node_name=f"frame {t:.1f}")
+        vk = to_gltf(part.close(V[i]))
+        mk = trimesh.Trimesh(vk, part.faces, process=False)
+        mk.vertex_normals = vertex_normals(vk, part.faces)             # smooth shading in a viewer
+        scene.add_geometry(mk, node_name=f"frame {t:.1f}")
     scene.export(path)

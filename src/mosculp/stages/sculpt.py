@@ -34,12 +34,12 @@ from ..errors import MosculpError
 from ..progress import Progress, as_progress
 from ..sculpture.display import DISPLAY_CELL, cluster_surface, label_grid, labelled_display
 from ..sculpture.export import write_collection, write_display, write_print_files, write_view_file
-from ..sculpture.mesh import closed_by_position, enclosed_volume, separate_pinches, simplify_closed
+from ..sculpture.mesh import closed_by_position, enclosed_volume, separate_pinches, simplify_closed, vertex_normals
 from ..sculpture.parts import ATOMIC_NAMES, PartSet, resolve
 from ..sculpture.printable import PART_MM, add_base, base_thickness, print_summary, print_warnings
 from ..sculpture.printer import MARGIN_MM, Bed, Placement, bed_of, fit_on_bed, place_on_bed, plan_print, \
     plate_summary
-from ..sculpture.smoothing import normal_rounds, taubin
+from ..sculpture.smoothing import SURFACE_ROUNDS, normal_rounds, smooth_normals, taubin
 from ..sculpture.union import SweptParts, merge_parts, part_surfaces, sweep_parts
 from ..sculpture.voxel import VoxelGrid, clean_occupancy, pieces_of, surface, thin_spots
 from ..workdir import WorkDir, as_workdir
@@ -181,11 +181,15 @@ def printed(workdir: WorkDir, config: SculptConfig = SculptConfig(), progress: P
     prog.close()
     t0 = time.perf_counter()
     if config.display == "labelled" and not config.base:
-        dv, df, dpid, _ = labelled_display(*world_mesh, sol.labels, sol.grid)
+        wv, wf = world_mesh                 # the viewing files shaded as the display is (its normal rounds)
+        rounds = normal_rounds(int(sculpt_stats.get("config", {}).get("smooth_rounds", SURFACE_ROUNDS)))
+        wn = smooth_normals(vertex_normals(wv, wf), wf, rounds)
+        dv, df, dpid, dn = labelled_display(wv, wf, sol.labels, sol.grid, wn)
     else:                                                   # the parts' own surfaces, as the renderer's
         with np.load(wd.display) as d:
-            dv, df, dpid = d["vertices"], d["faces"].astype(np.int64), d["part_id"].astype(np.int64)
-    files.update(_view_files(wd, config, dv, df, dpid, names))
+            dv, df, dpid, dn = (d["vertices"], d["faces"].astype(np.int64), d["part_id"].astype(np.int64),
+                                d["normals"])
+    files.update(_view_files(wd, config, dv, df, dpid, dn, names))
     seconds["view_files_s"] = time.perf_counter() - t0
     if config.collection > 0 and "glb" in config.formats:
         if body is None:
@@ -382,11 +386,12 @@ def _display(world_mesh: tuple[np.ndarray, np.ndarray], lab: np.ndarray, placed:
 
 
 def _view_files(wd: WorkDir, config: SculptConfig, v: np.ndarray, f: np.ndarray, part_id: np.ndarray,
-                names: tuple[str, ...]) -> dict[str, Path]:
-    """Write the viewing files ``config.formats`` asks for -> {format: path}."""
+                normals: np.ndarray, names: tuple[str, ...]) -> dict[str, Path]:
+    """Write the viewing files ``config.formats`` asks for (``normals`` (n, 3): the vertices'
+    unit normals) -> {format: path}."""
     files = {}
     for fmt in VIEW_FORMATS:
         if fmt in config.formats:
-            write_view_file(wd.sculpture_file(fmt), fmt, v, f, part_id, names)
+            write_view_file(wd.sculpture_file(fmt), fmt, v, f, part_id, names, normals)
             files[fmt] = wd.sculpture_file(fmt)
     return files
