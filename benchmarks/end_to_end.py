@@ -20,8 +20,13 @@ video, but the known body saved as the fit (``WORKDIR/CLIP/truth_fit``), then sc
 still rendered and checked the same way. What it lacks to 1 is the compositing's (mask
 refinement, MRF, the display mesh); what the pipeline's figure lacks beyond it is the fit's.
 
+The "perfect 2D" columns (``--perfect-2d``) are the fit's own ceiling: the same folder with the
+track's points replaced by the known body's keypoints projected by the known camera (BlazePose's
+confidences and visibility kept, ``WORKDIR/CLIP/perfect_2d``), fitted, sculpted and checked the
+same way. What the pipeline lacks beyond it is the 2D's; what it lacks to 1 is the monocular fit's.
+
     python benchmarks/end_to_end.py [--clips demo,walk,run,dance,hop] [--frames 90] [--parts arms]
-                                    [--no-truth-fit] [--workdir DIR [--render-only]]
+                                    [--no-truth-fit] [--perfect-2d] [--workdir DIR [--render-only]]
 """
 from __future__ import annotations
 
@@ -148,6 +153,49 @@ def truth_fit_agreement(wd: Path, parts: str, body) -> float:
             "truth_fit_time_aware": time_aware_truth(dst, truth, body)["time_aware"]}
 
 
+def true_track(wd: Path, truth, body):
+    """The work folder's track with its points replaced by the known body's keypoints projected
+    by the known camera (its confidences, visibility and presence kept): perfect 2D."""
+    from mosculp.body.model import BLAZEPOSE_OF_COCO23
+    from mosculp.keypoints.temporal import Track
+    track = Track.load(wd / "keypoints.npz")
+    with torch.no_grad():
+        X = body.forward(torch.as_tensor(truth.pose, dtype=body.dtype),
+                         torch.as_tensor(truth.phenotype[None], dtype=body.dtype).expand(len(truth.pose), -1)
+                         ).keypoints.numpy().astype(np.float64) + truth.translation[:, None]
+    uv = X @ truth.camera.K.T
+    uv = uv[..., :2] / uv[..., 2:]
+    n, cols = min(len(uv), track.num_frames), BLAZEPOSE_OF_COCO23 >= 0
+    kp = track.keypoints.copy()
+    kp[:n, BLAZEPOSE_OF_COCO23[cols]] = uv[:n, cols]
+    track.keypoints = kp.astype(track.keypoints.dtype)
+    return track
+
+
+def perfect_2d_agreement(wd: Path, parts: str, body) -> dict:
+    """The fit's own ceiling: the clip's work folder with perfect 2D (:func:`true_track`) in
+    ``wd / "perfect_2d"``, fitted with the default settings, sculpted, the still rendered and
+    checked as the pipeline's; returns its MPJPE, front/behind and time-aware agreement."""
+    from mosculp.body.fit import BodyFit
+    from mosculp.config import FitConfig, RenderConfig, SculptConfig
+    from mosculp.stages.fit import run as fit
+    from mosculp.stages.render import run as render
+    from mosculp.stages.sculpt import run as sculpt
+    dst = wd / "perfect_2d"
+    dst.mkdir(exist_ok=True)
+    for f in ("detections.npz", "detections.json", "track.json", "camera.npz"):    # what the stages read besides
+        if (wd / f).exists():
+            shutil.copy(wd / f, dst / f)
+    truth = BodyFit.load(wd / "demo_truth.npz")
+    true_track(wd, truth, body).save(dst / "keypoints.npz")
+    fit(dst, FitConfig(device="cpu"), body=body)
+    sculpt(dst, SculptConfig(parts=parts, formats=("glb",), collection=0))
+    render(dst, RenderConfig(outputs=("still",)), progress=False, body=body)
+    row = evaluate("perfect_2d", dst, truth, body)
+    return {"perfect_2d_mpjpe": row["mpjpe"], "perfect_2d": row["agreement"],
+            "perfect_2d_time_aware": time_aware_truth(dst, truth, body)["time_aware"]}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--clips", default="demo,walk,run,dance,hop")
@@ -155,6 +203,8 @@ def main() -> int:
     ap.add_argument("--parts", default="arms")
     ap.add_argument("--workdir", default=None, help="parent folder for the clips' work folders")
     ap.add_argument("--no-truth-fit", action="store_true", help="skip the still made from the known body")
+    ap.add_argument("--perfect-2d", action="store_true",
+                    help="also fit each clip from the known body's projected keypoints (the fit's ceiling)")
     ap.add_argument("--render-only", action="store_true",
                     help="reuse the clips and runs in --workdir, render only the still again")
     a = ap.parse_args()
@@ -189,6 +239,8 @@ def main() -> int:
         row.update(retarget_mm=err, render_s=t1 - t0, run_s=time.perf_counter() - t1, **time_aware_truth(wd, truth, body))
         row.update({"truth_fit": float("nan"), "truth_fit_time_aware": float("nan")} if a.no_truth_fit
                    else truth_fit_agreement(wd, a.parts, body))
+        row.update(perfect_2d_agreement(wd, a.parts, body) if a.perfect_2d else
+                   {"perfect_2d_mpjpe": float("nan"), "perfect_2d": float("nan"), "perfect_2d_time_aware": float("nan")})
         rows.append(row)
         print(f"{name}: clip rendered in {row['render_s']:.0f} s, `mosculp run` {row['run_s']:.0f} s "
               f"(retarget error {err:.0f} mm; {wd}); front/behind {row['agreement']:.3f}, time-aware "
@@ -201,15 +253,17 @@ def main() -> int:
               f"{m['root_depth_mm']:7.0f} mm {m['agreement']:13.3f} {m['truth_fit']:12.3f} {m['pixels']:10d} "
               f"{min(m['sculpture_nearer_shows_sculpture'], m['person_nearer_shows_person']):13.4f}")
     print(f"\n{'clip':6} {'front/behind':>13} {'time-aware':>11} {'truth as fit':>12} {'overlap px':>10} "
-          f"{'own moment':>10} {'shown':>6}")
+          f"{'own moment':>10} {'shown':>6} {'perfect 2D: MPJPE':>17} {'front/behind':>12} {'time-aware':>10}")
     for m in rows:
         print(f"{m['clip']:6} {m['agreement']:13.3f} {m['time_aware']:11.3f} {m['truth_fit_time_aware']:12.3f} "
-              f"{m['time_aware_pixels']:10d} {m['own_share']:10.3f} {m['shown']:6.3f}")
+              f"{m['time_aware_pixels']:10d} {m['own_share']:10.3f} {m['shown']:6.3f} {m['perfect_2d_mpjpe']:14.1f} mm "
+              f"{m['perfect_2d']:12.3f} {m['perfect_2d_time_aware']:10.3f}")
     print("time-aware: share of the overlap pixels whose decision matches the time-aware truth (the known body's"
           " own order: a keyframe person before sculpture of their own moment, else depth; target >= 0.95),"
           " beside today's front/behind (depth only); truth as fit: the same with the known body as the fit;"
           " own moment: share of those pixels that are the person's own moment in the truth; shown: share of"
-          " the keyframe people's pixels the still shows")
+          " the keyframe people's pixels the still shows; perfect 2D (--perfect-2d): the same clip fitted from the"
+          " known body's projected keypoints, what the fit reaches with no 2D error")
     print("MPJPE / PA-MPJPE: mm (pelvis-aligned / similarity-aligned per frame); accel: mm/frame^2; root z err:"
           " mean |depth error| of the pelvis; front/behind: share of the still's overlap pixels whose decision"
           " matches the true order (target >= 0.98); truth as fit: the same with the known body as the fit"
