@@ -246,6 +246,12 @@ def main() -> int:
               f"(retarget error {err:.0f} mm; {wd}); front/behind {row['agreement']:.3f}, time-aware "
               f"{row['time_aware']:.3f} (truth as fit {row['truth_fit']:.3f} / {row['truth_fit_time_aware']:.3f}), "
               f"shown {row['shown']:.3f}", flush=True)
+    print_tables(rows)
+    return 0
+
+
+def print_tables(rows: list[dict]) -> None:
+    """The benchmark's three tables, one row per clip."""
     print(f"\n{'clip':6} {'frames':>6} {'MPJPE':>7} {'PA-MPJPE':>9} {'accel':>7} {'root z err':>10} "
           f"{'front/behind':>13} {'truth as fit':>12} {'overlap px':>10} {'shows nearer':>13}")
     for m in rows:
@@ -279,7 +285,6 @@ def main() -> int:
           " our layers exist; agree there: agreement on those; w/ true person (sculpture): our sculpture"
           " (the true sculpture) against the true person (our person depth); dz: median signed depth error of"
           " our person depth and our sculpture (> 0: too far)")
-    return 0
 
 
 if __name__ == "__main__":

@@ -3,8 +3,8 @@ their own moment; elsewhere depth decides. Small synthetic bodies, rendered at 3
 import numpy as np
 import pytest
 
-from mosculp.render.composite import (front_mrf, give_way, own_moment, own_spans, own_tolerance, part_motion,
-                                      teeth_px, tied, time_aware_front)
+from mosculp.render.composite import (front_mrf, gap_px, give_way, own_moment, own_spans, own_tolerance, part_motion,
+                                      person_gaps, teeth_px, tied, time_aware_front)
 
 W, H = 320, 180
 
@@ -153,3 +153,27 @@ def test_a_sweeps_teeth_give_way_to_the_person_at_the_edge_of_their_own_moment()
     assert (out[40:55, 110:] == front[40:55, 110:]).all()           # far from it, or off the person: kept
     assert out[12:38].all()                                         # the band: kept
     assert not give_way(front, person, own, 1).any() and not give_way(front, person, own & False, 13).any()
+
+
+def test_sculpture_in_narrow_gaps_between_a_persons_slivers_goes_to_the_person():
+    """A hand over its own sweep: the person shown in 6 px slivers with 10 px of sculpture between
+    them (the ribs of the moments beside its own) reads as a comb; the gaps go to the person
+    (33 px at 1280x720). A band of sculpture 40 px wide across the person, a 10 px ribbon with
+    the person on one side only, and sculpture off the person stay in front."""
+    assert gap_px(1280, 720) == 33
+    overlap = np.zeros((200, 300), bool)
+    overlap[:, :200] = True                                         # the person over the sculpture
+    front = np.ones_like(overlap)
+    for x in range(0, 80, 16):
+        front[20:80, x:x + 6] = False                               # the slivers shown
+    front[120:160, :] = True                                        # the band
+    front[100:110, 100:] = True                                     # the ribbon ...
+    front[110:120, 100:] = False                                    # ... the person below it only
+    front[90:100, 100:] = True
+    gaps = person_gaps(front, overlap, 33)
+    out = front & ~gaps
+    assert not out[25:75, 0:70].any()                               # the comb: the person whole
+    assert out[120:160].all() and out[100:110, 100:].all()          # the band and the ribbon kept
+    assert (out[:, 200:] == front[:, 200:]).all()                   # off the person: kept
+    assert not person_gaps(front, overlap, 1).any() and not person_gaps(front, overlap & False, 33).any()
+    assert not (gaps & ~front).any()                                # only sculpture pixels change

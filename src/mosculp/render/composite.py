@@ -216,15 +216,19 @@ def tied(person_depth: np.ndarray, sculpture_depth: np.ndarray, tags: np.ndarray
 
 
 def time_aware_front(sculpture_depth: np.ndarray, person_depth: np.ndarray, own: np.ndarray,
-                     beta: float = 1.5, teeth: int = 0) -> np.ndarray:
+                     beta: float = 1.5, teeth: int = 0, gaps: int = 0) -> np.ndarray:
     """Where the sculpture is shown over the person: (H, W) depths m (inf: absent) and ``own``
     (H, W) bool (:func:`own_moment`) -> (H, W) bool. At ``own`` pixels the person is shown
     (the sculpture there is their own surface); elsewhere :func:`front_mrf` decides by depth,
     with the own pixels as the person's fixed neighbours. ``teeth`` > 0 (px, :func:`teeth_px`):
-    the sweep's teeth at the edge of the own moment give way to the person too (:func:`give_way`)."""
+    the sweep's teeth at the edge of the own moment give way to the person too (:func:`give_way`);
+    ``gaps`` > 0 (px, :func:`gap_px`): so does sculpture in a gap that narrow between the person's
+    shown pixels (:func:`person_gaps`)."""
     front = front_mrf(np.where(own, np.inf, sculpture_depth), person_depth, beta=beta) & ~own
     if teeth:
         front &= ~give_way(front, np.isfinite(person_depth), own, teeth)
+    if gaps:
+        front &= ~person_gaps(front, np.isfinite(person_depth) & np.isfinite(sculpture_depth), gaps)
     return front
 
 
@@ -234,9 +238,38 @@ def time_aware_front(sculpture_depth: np.ndarray, person_depth: np.ndarray, own:
 TEETH_SHARE = 0.009
 
 
-def teeth_px(width: int, height: int) -> int:
-    """The :func:`give_way` width (odd px) for an image of ``width`` x ``height`` px."""
-    return 2 * int(TEETH_SHARE * math.hypot(width, height) / 2) + 1
+#: sculpture over a person in a gap narrower than this share of the image's diagonal between pixels
+#: where the person is shown goes to the person (:func:`person_gaps`): 33 px at 1280x720
+GAP_SHARE = 0.0225
+
+
+def teeth_px(width: int, height: int, share: float = TEETH_SHARE) -> int:
+    """The :func:`give_way` width (odd px) for an image of ``width`` x ``height`` px (another
+    ``share`` of its diagonal: that width)."""
+    return 2 * int(share * math.hypot(width, height) / 2) + 1
+
+
+def gap_px(width: int, height: int) -> int:
+    """The :func:`person_gaps` width (odd px) for an image of ``width`` x ``height`` px."""
+    return teeth_px(width, height, GAP_SHARE)
+
+
+def person_gaps(front: np.ndarray, overlap: np.ndarray, width_px: int) -> np.ndarray:
+    """Where sculpture shown over a person fills a gap between the person's shown pixels: (H, W)
+    bool where the sculpture is shown over the person, where both layers are (``overlap``), a width
+    (odd px) -> (H, W) bool, the pixels of ``front & overlap`` that a morphological closing of
+    that diameter adds to the person's shown pixels there. Where a person's own moment and
+    sculpture of the moments beside it interleave rib by rib (a hand that turns over its own
+    sweep), the still showed the person in slivers, fingers and stripes of the shirt cut by
+    sculpture (taiji's hands); the person now shows whole there, and sculpture wider than the
+    gap, or with no person on both sides, stays in front."""
+    import cv2
+    shown = overlap & ~front
+    if width_px < 3 or not shown.any() or not (front & overlap).any():
+        return np.zeros(front.shape, bool)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (width_px, width_px))
+    closed = cv2.morphologyEx(shown.astype(np.uint8), cv2.MORPH_CLOSE, k).astype(bool)
+    return closed & front & overlap
 
 
 def give_way(front: np.ndarray, person: np.ndarray, own: np.ndarray, width_px: int) -> np.ndarray:

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..sculpture.mesh import vertex_normals
-from .composite import (give_way, iou, mask_box, own_moment, own_spans, own_tolerance, over, part_motion, teeth_px,
-                        tied, time_aware_front, vertex_colours_from_image)
+from .composite import (gap_px, give_way, iou, mask_box, own_moment, own_spans, own_tolerance, over, part_motion,
+                        person_gaps, teeth_px, tied, time_aware_front, vertex_colours_from_image)
 from .gl import MAX_PARTS, Mesh, NearestTags, Renderer
 from .plate import plate_and_keyframes
 from .scene import Scene, part_of_vertex
@@ -59,6 +59,7 @@ def still(sc: Scene, times: dict, progress=None) -> dict:
     person = np.isfinite(person_d)
     front = time_aware_front(s_depth, person_d, own, beta=sc.cfg.mrf_beta)
     teeth = give_way(front, person, own, teeth_px(sc.W, sc.H))          # recorded as the own moment
+    teeth |= person_gaps(front & ~teeth, person & np.isfinite(s_depth), gap_px(sc.W, sc.H))
     front &= ~teeth
     own = own | teeth
     img = ins.plate.astype(np.float32) / 255
@@ -826,7 +827,7 @@ def _growing_frame(sc: Scene, img: np.ndarray, buf, person_d: np.ndarray, own: n
     y0, y1, x0, x1 = mask_box(drawn, 1)
     win = np.s_[y0:y1, x0:x1]
     front = time_aware_front(s_depth[win], person_d[win], own[win], beta=sc.cfg.mrf_beta,
-                             teeth=teeth_px(*img.shape[1::-1]))
+                             teeth=teeth_px(*img.shape[1::-1]), gaps=gap_px(*img.shape[1::-1]))
     sh = shadow[win]
     out = img[win].astype(np.float32) / 255
     no_person = ~np.isfinite(person_d[win])

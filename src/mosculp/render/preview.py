@@ -56,7 +56,7 @@ import numpy as np
 from ..config import RenderConfig, Style
 from ..errors import MosculpError
 from ..sculpture.mesh import vertex_normals
-from .composite import mask_box, over, refine_depth, teeth_px, time_aware_front
+from .composite import gap_px, mask_box, over, refine_depth, teeth_px, time_aware_front
 from .gl import ID_FLOOR, ID_WALL, MAX_PARTS, GBufferRenderer, LightRig
 from .materials import LIGHTS
 from .plate import cached_frames, cached_plate, plate_from_frames, plate_key, plate_times
@@ -472,7 +472,8 @@ class Preview:
         own = self._own_for(s)
         front = self._cached(("front",) + geo_key + ppl_key,
                              lambda: time_aware_front(sculpt["depth"], people[0], own & np.isfinite(sculpt["depth"]),
-                                                      beta=self.cfg.mrf_beta, teeth=teeth_px(*people[0].shape[::-1])))
+                                                      beta=self.cfg.mrf_beta, teeth=teeth_px(*people[0].shape[::-1]),
+                                                      gaps=gap_px(*people[0].shape[::-1])))
         return sculpt, people, front
 
     def _still_own_moment(self) -> tuple[tuple[int, ...], np.ndarray] | None:

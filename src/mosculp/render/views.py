@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from .composite import own_moment, over, teeth_px, tied, time_aware_front, vertex_colours_from_image
+from .composite import gap_px, own_moment, over, teeth_px, tied, time_aware_front, vertex_colours_from_image
 from .framing import (SCENE_ELEVATION, TURNTABLE_ELEVATION, TURNTABLE_FOV, azimuth_elevation, hull_points, int_box,
                       orbit_cameras, pixel_box, scene_camera)
 from .gl import ID_FLOOR, ID_WALL, MAX_PARTS, Buffers, LightRig, Mesh, NearestTags, Renderer
@@ -113,7 +113,8 @@ def bodies_in_their_moment(sc: Scene, main: Buffers, behind: Buffers, bodies: li
     :func:`~mosculp.render.outputs.keyframe_spans`, or no further in front than the part's
     tolerance) the body is shown; elsewhere depth decides (the MRF), as in the still, and the
     sweep's teeth at the edge of a body's own moment give way to it
-    (:func:`~mosculp.render.composite.give_way`)."""
+    (:func:`~mosculp.render.composite.give_way`), as does sculpture in a narrow gap between its
+    shown pixels (:func:`~mosculp.render.composite.person_gaps`)."""
     K, wfc, (W, H) = view
     which = NearestTags(W, H, sc.renderer.ctx)
     which.begin(K, wfc)
@@ -130,7 +131,7 @@ def bodies_in_their_moment(sc: Scene, main: Buffers, behind: Buffers, bodies: li
     s_depth = np.where(sculpt, main.depth, np.inf)
     own = own_moment(person_k, tags, keyframe_spans(sc, ts, tol)) | tied(body_d, s_depth, tags, tol)
     own &= np.isfinite(s_depth)
-    front = time_aware_front(s_depth, body_d, own, beta=sc.cfg.mrf_beta, teeth=teeth_px(W, H))
+    front = time_aware_front(s_depth, body_d, own, beta=sc.cfg.mrf_beta, teeth=teeth_px(W, H), gaps=gap_px(W, H))
     return sculpt & is_body & ~front
 
 
