@@ -94,12 +94,12 @@ def test_read_back_of_drawn_boxes_equals_a_whole_read(renderer):
 
 def test_growing_frame_composited_in_its_box_equals_the_whole_frames():
     """The growing video composites each frame only inside the box of the sculpture and its
-    shadow (grown by the MRF's fixed rim): the same bytes as compositing the whole frame (the
-    reference below), on random sculptures, shadows, people and own-moment pixels; and an empty
-    sculpture gives the video frame itself."""
+    shadow (grown by the MRF's fixed rim and the gaps' width): the same bytes as compositing the
+    whole frame (the reference below, with the same teeth and gaps), on random sculptures, shadows,
+    people and own-moment pixels; and an empty sculpture gives the video frame itself."""
     from types import SimpleNamespace
 
-    from mosculp.render.composite import over, time_aware_front
+    from mosculp.render.composite import gap_px, over, teeth_px, time_aware_front
     from mosculp.render.gl import ID_FLOOR, Buffers
     from mosculp.render.outputs import _growing_frame
     from mosculp.render.scene import Scene
@@ -123,7 +123,7 @@ def test_growing_frame_composited_in_its_box_equals_the_whole_frames():
         person_d = np.where(person, 3 + rng.normal(0, 0.05, blob.shape), np.inf).astype(np.float32)
         own = person & (rng.random(blob.shape) < 0.3)
         s_depth, sh = Scene.split(None, buf)                   # the whole frame, as before the box
-        front = time_aware_front(s_depth, person_d, own, beta=1.5)
+        front = time_aware_front(s_depth, person_d, own, beta=1.5, teeth=teeth_px(120, 90), gaps=gap_px(120, 90))
         out = img.astype(np.float32) / 255
         no_person = ~np.isfinite(person_d)
         out = np.where((sh > 0)[..., None] & no_person[..., None], out * (1 - sh[..., None]), out)
@@ -334,8 +334,10 @@ def test_demo_still_shows_what_is_nearer(demo, body):
     assert ev["sculpture_nearer_pixels"] > 2000 and ev["person_nearer_pixels"] > 2000
     assert ev["sculpture_nearer_shows_sculpture"] >= 0.99
     assert ev["person_nearer_shows_person"] >= 0.99
-    # against the truth: limited by the fit's depth error (about 0.2 m on this clip), see docs/render.md
-    assert ev["agreement"] >= 0.6 and ev["person_depth_error_m"] < 0.35
+    # against the truth: limited by the fit's depth error (about 0.2 m on this clip), see docs/render.md;
+    # 0.594 since sculpture in a person's narrow gaps goes to the person (docs/experiments.md, "Gaps
+    # between a person's slivers"), 0.613 before
+    assert ev["agreement"] >= 0.58 and ev["person_depth_error_m"] < 0.35
 
 
 def test_rendering_one_output_again_keeps_the_others_records(demo, tmp_path):

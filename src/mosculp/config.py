@@ -282,6 +282,10 @@ class FitConfig:
     that segment's depth (upper: the elbow or knee, and what hangs from it; lower: the hand or foot) from the
     automatic choice over those frames; with a fifth item, a move in m, it slides that segment's joint that far away
     from the camera instead (negative: nearer) (mosculp.body.limbdepth; a JSON file on the command line)"""
+    w_flat: float = 0.0
+    """weight of the limb-plane prior in stage 2, per m^2: each limb segment's depth span (elbow or knee
+    against its shoulder or hip, wrist or ankle against its elbow or knee) in units of the body's size,
+    summed over frames (0: off; docs/experiments.md has the figures)"""
     floor_iters: int = 60
     """L-BFGS iterations of the floor pass: after stage 2, when some frame is fitted under the floor found
     from the whole clip, stage 2 goes on with the floor term (0: off)"""

@@ -220,6 +220,50 @@ def height_term(height: torch.Tensor, known: float | None) -> torch.Tensor:
     return ((height - mu) / sd) ** 2
 
 
+#: The limb segments of :func:`flat_term`: (parent, child) COCO-23 keypoint indices.
+SEGMENTS = tuple((KP[c[i]], KP[c[i + 1]]) for c in limbdepth.CHAINS.values() for i in (0, 1))
+#: Left/right pairs of :data:`SEGMENTS` (the chains' order: arm.L, arm.R, leg.L, leg.R; upper, lower).
+PAIRS = ((0, 2), (1, 3), (4, 6), (5, 7))
+
+
+#: :func:`flat_weights`: a segment within this share of its longest image length is taken to lie
+#: near the image plane
+FLAT_SHARE = 0.85
+
+
+def flat_weights(tgt: np.ndarray, w: np.ndarray, depth: np.ndarray, f: float,
+                 share: float = FLAT_SHARE) -> np.ndarray:
+    """Where a limb segment lies near the image plane, on the 2D evidence: (T, 23, 2) px targets,
+    (T, 23) weights, (T, 23) camera depth of the keypoints m (stage 1's), focal px -> (T, S) weights
+    0-1 for :data:`SEGMENTS`. A segment's image length times its depth over f is its length
+    projected on the image plane, m; at most its 3D length, which it reaches only in the plane.
+    Each left/right pair's longest such length over the clip (the 95th percentile, both sides
+    pooled: the two sides are as long) stands for that 3D length; a frame within ``share`` of it
+    weighs 0 rising to 1 at it, so the frames where the limb shows longest are pulled into the
+    plane, and the rest keep the depth the 2D and the priors give them."""
+    out = np.zeros((len(tgt), len(SEGMENTS)), np.float32)
+    r = np.full(out.shape, np.nan)
+    for i, (a, b) in enumerate(SEGMENTS):
+        ok = (w[:, a] > 0) & (w[:, b] > 0)
+        zz = 0.5 * (depth[:, a] + depth[:, b])
+        r[ok, i] = np.linalg.norm(tgt[ok, b] - tgt[ok, a], axis=-1) * zz[ok] / f
+    for left, right in PAIRS:
+        both = r[:, [left, right]]
+        if not np.isfinite(both).any():
+            continue
+        m = np.nanpercentile(both, 95)
+        out[:, [left, right]] = np.nan_to_num(np.clip((both / m - share) / (1 - share), 0, 1))
+    return out
+
+
+def flat_term(X: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """The limb-plane prior: (T, 23, 3) camera-frame keypoints m, (T, S) weights (:func:`flat_weights`)
+    -> (T,) sum over the limb segments (:data:`SEGMENTS`) of weight times their depth span squared, m^2."""
+    a = torch.as_tensor([s[0] for s in SEGMENTS], device=X.device)
+    b = torch.as_tensor([s[1] for s in SEGMENTS], device=X.device)
+    return (weight * (X[:, b, 2] - X[:, a, 2]) ** 2).sum(-1)
+
+
 def global_term(translation: torch.Tensor) -> torch.Tensor:
     """Eq. 11: (T, 3) -> (T-1,) ||T^t - T^t+1||^2."""
     return ((translation[1:] - translation[:-1]) ** 2).sum(-1)
@@ -661,6 +705,13 @@ class _ClipLoss:
         self.floor: torch.Tensor | None = None          # (4,) plane: the floor pass's (set_floor)
         self.holds: tuple | None = None                 # the user's depth moves (set_depth_holds)
         self.offset = p.tensor(CONTACT_OFFSET.astype(np.float32))
+        self.flat: torch.Tensor | None = None           # (T, S) the limb-plane prior's (set_flat)
+
+    def set_flat(self, X1: np.ndarray) -> None:
+        """Turns on :func:`flat_term` (weight ``cfg.w_flat``) with :func:`flat_weights` from the
+        targets and stage 1's (T, 23, 3) keypoints ``X1`` m."""
+        wts = flat_weights(self.p.tgt, self.p.w * self.p.valid[:, None], np.asarray(X1)[..., 2], self.p.cam.f)
+        self.flat = self.p.tensor(wts)
 
     def set_depth_holds(self, rows: np.ndarray, holds: np.ndarray) -> None:
         """Turns on the user's depth moves (:data:`W_MOVE`): ``holds`` (n, 4, 2) m each limb chain's
@@ -704,6 +755,9 @@ class _ClipLoss:
             terms["rotation"] = k_temporal * cfg.lam_rotation * rotation_term(pose).sum()
         if self.depth is not None:
             terms["depth"] = cfg.w_depth * depth_term(frames.X, *self.depth, self.p.cam.f, cfg.depth_sigma_m)
+        if self.flat is not None:
+            unit = self.stature0 / stature                  # in units of the body's size, as the moves
+            terms["flat"] = cfg.w_flat * unit ** 2 * flat_term(frames.X, self.flat).sum()
         if self.floor is not None:
             terms["floor"] = cfg.w_floor * floor_term(frames.X, self.floor, self.offset).sum()
         if self.holds is not None:
@@ -825,6 +879,8 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     loss = _ClipLoss(p, cfg, track, shape_u, phenotype)
     if s1.depth_holds is not None:
         loss.set_depth_holds(s1.idx, s1.depth_holds)
+    if cfg.w_flat > 0:
+        loss.set_flat(s1.X[row])
     if cfg.stage2 and T > 1:
         z, stats["stage2"] = _stage2(loss, z, cfg, progress)
         z = _floor_pass(loss, z, track, cfg, stats, progress)

@@ -819,15 +819,18 @@ def _growing_frame(sc: Scene, img: np.ndarray, buf, person_d: np.ndarray, own: n
     sculpture's buffers (and ``split``: their :meth:`~mosculp.render.scene.Scene.split`, when
     already made), the person's depth (H, W) m and where the sculpture is of their own
     moment (H, W) bool -> (H, W, 3) uint8. Composited only inside the box of the sculpture and
-    its shadow grown by a pixel (the MRF's fixed rim); elsewhere the frame is the video's."""
+    its shadow grown by a pixel (the MRF's fixed rim) and the width of the teeth and gaps
+    (:func:`~mosculp.render.composite.teeth_px`, :func:`~mosculp.render.composite.gap_px`);
+    elsewhere the frame is the video's."""
     s_depth, shadow = sc.split(buf) if split is None else split
     drawn = np.isfinite(s_depth) | (shadow > 0)
     if not drawn.any():
         return img
-    y0, y1, x0, x1 = mask_box(drawn, 1)
+    teeth, gaps = teeth_px(*img.shape[1::-1]), gap_px(*img.shape[1::-1])
+    # the MRF's rim, and the reach of the closing and opening of the teeth and the gaps beyond it
+    y0, y1, x0, x1 = mask_box(drawn, 1 + max(teeth, gaps))
     win = np.s_[y0:y1, x0:x1]
-    front = time_aware_front(s_depth[win], person_d[win], own[win], beta=sc.cfg.mrf_beta,
-                             teeth=teeth_px(*img.shape[1::-1]), gaps=gap_px(*img.shape[1::-1]))
+    front = time_aware_front(s_depth[win], person_d[win], own[win], beta=sc.cfg.mrf_beta, teeth=teeth, gaps=gaps)
     sh = shadow[win]
     out = img[win].astype(np.float32) / 255
     no_person = ~np.isfinite(person_d[win])
