@@ -283,9 +283,10 @@ class FitConfig:
     automatic choice over those frames; with a fifth item, a move in m, it slides that segment's joint that far away
     from the camera instead (negative: nearer) (mosculp.body.limbdepth; a JSON file on the command line)"""
     w_flat: float = 0.0
-    """weight of the limb-plane prior in stage 2, per m^2: each limb segment's depth span (elbow or knee
-    against its shoulder or hip, wrist or ankle against its elbow or knee) in units of the body's size,
-    summed over frames (0: off; docs/experiments.md has the figures)"""
+    """weight of the limb-plane prior in stage 2, per m^2: each limb segment's depth span squared (elbow or
+    knee against its shoulder or hip, wrist or ankle against its elbow or knee) in units of the body's size,
+    in the frames where the 2D shows it near its longest (mosculp.body.fit.flat_weights) (0: off, the
+    default: it helps the demo and hurts other clips, docs/experiments.md)"""
     floor_iters: int = 60
     """L-BFGS iterations of the floor pass: after stage 2, when some frame is fitted under the floor found
     from the whole clip, stage 2 goes on with the floor term (0: off)"""

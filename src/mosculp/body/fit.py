@@ -222,6 +222,7 @@ def height_term(height: torch.Tensor, known: float | None) -> torch.Tensor:
 
 #: The limb segments of :func:`flat_term`: (parent, child) COCO-23 keypoint indices.
 SEGMENTS = tuple((KP[c[i]], KP[c[i + 1]]) for c in limbdepth.CHAINS.values() for i in (0, 1))
+_SEGMENT_ENDS = tuple(np.array(SEGMENTS).T)    # (S,) parents, (S,) children: indices for any device
 #: Left/right pairs of :data:`SEGMENTS` (the chains' order: arm.L, arm.R, leg.L, leg.R; upper, lower).
 PAIRS = ((0, 2), (1, 3), (4, 6), (5, 7))
 
@@ -259,8 +260,7 @@ def flat_weights(tgt: np.ndarray, w: np.ndarray, depth: np.ndarray, f: float,
 def flat_term(X: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
     """The limb-plane prior: (T, 23, 3) camera-frame keypoints m, (T, S) weights (:func:`flat_weights`)
     -> (T,) sum over the limb segments (:data:`SEGMENTS`) of weight times their depth span squared, m^2."""
-    a = torch.as_tensor([s[0] for s in SEGMENTS], device=X.device)
-    b = torch.as_tensor([s[1] for s in SEGMENTS], device=X.device)
+    a, b = _SEGMENT_ENDS
     return (weight * (X[:, b, 2] - X[:, a, 2]) ** 2).sum(-1)
 
 

@@ -225,11 +225,21 @@ def time_aware_front(sculpture_depth: np.ndarray, person_depth: np.ndarray, own:
     ``gaps`` > 0 (px, :func:`gap_px`): so does sculpture in a gap that narrow between the person's
     shown pixels (:func:`person_gaps`)."""
     front = front_mrf(np.where(own, np.inf, sculpture_depth), person_depth, beta=beta) & ~own
-    if teeth:
-        front &= ~give_way(front, np.isfinite(person_depth), own, teeth)
+    return front & ~yielded(front, person_depth, sculpture_depth, own, teeth, gaps)
+
+
+def yielded(front: np.ndarray, person_depth: np.ndarray, sculpture_depth: np.ndarray, own: np.ndarray,
+            teeth: int, gaps: int) -> np.ndarray:
+    """Where sculpture shown over a person gives way to them: (H, W) bool where the depth rule
+    shows the sculpture over the person, both layers' depths m (inf: absent), the own moment,
+    the :func:`teeth_px` and :func:`gap_px` widths (0: off) -> (H, W) bool, the sweep's teeth at
+    the edge of the own moment (:func:`give_way`) and then the sculpture in narrow gaps between
+    the person's shown pixels (:func:`person_gaps`)."""
+    person = np.isfinite(person_depth)
+    out = give_way(front, person, own, teeth) if teeth else np.zeros(front.shape, bool)
     if gaps:
-        front &= ~person_gaps(front, np.isfinite(person_depth) & np.isfinite(sculpture_depth), gaps)
-    return front
+        out |= person_gaps(front & ~out, person & np.isfinite(sculpture_depth), gaps)
+    return out
 
 
 #: sculpture in front of a person, at the edge of their own moment, narrower than this share of the

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..sculpture.mesh import vertex_normals
-from .composite import (gap_px, give_way, iou, mask_box, own_moment, own_spans, own_tolerance, over, part_motion,
-                        person_gaps, teeth_px, tied, time_aware_front, vertex_colours_from_image)
+from .composite import (gap_px, iou, mask_box, own_moment, own_spans, own_tolerance, over, part_motion, teeth_px, tied,
+                        time_aware_front, vertex_colours_from_image, yielded)
 from .gl import MAX_PARTS, Mesh, NearestTags, Renderer
 from .plate import plate_and_keyframes
 from .scene import Scene, part_of_vertex
@@ -58,8 +58,7 @@ def still(sc: Scene, times: dict, progress=None) -> dict:
     own = ins.own | tied(person_d, s_depth, tags, ins.tolerance)
     person = np.isfinite(person_d)
     front = time_aware_front(s_depth, person_d, own, beta=sc.cfg.mrf_beta)
-    teeth = give_way(front, person, own, teeth_px(sc.W, sc.H))          # recorded as the own moment
-    teeth |= person_gaps(front & ~teeth, person & np.isfinite(s_depth), gap_px(sc.W, sc.H))
+    teeth = yielded(front, person_d, s_depth, own, teeth_px(sc.W, sc.H), gap_px(sc.W, sc.H))   # recorded as own
     front &= ~teeth
     own = own | teeth
     img = ins.plate.astype(np.float32) / 255
