@@ -15,6 +15,9 @@ Checks per clip, from the work folder's artifacts, and the bar each must meet:
 - floor roll (the floor normal on the image plane against the image's up), < 10 degrees;
   floor pitch is reported;
 - below floor: share of frames whose lowest keypoint is more than 5 cm under the floor, <= 5 %;
+- on the floor: share of frames whose lowest keypoint is more than 25 cm above the floor,
+  <= 25 % (leaps and flight phases are short; seen: a walker fitted rising up to 1.3 m over a
+  floor fitted level with the camera, which the checks under the floor pass);
 - heads visible: each keyframe's fitted head keypoints (nose, eyes, ears) show the person in
   the still at most of them; enforced on the demo, reported on the real clips;
 - upright: share of frames whose head is above the ankles along the floor normal, >= 95 %
@@ -57,6 +60,8 @@ MAX_ROLL_DEG = 10.0
 MAX_BELOW_SHARE = 0.05     # frames with the body more than BELOW_TOL_M under the floor
 BELOW_TOL_M = 0.05
 MIN_UPRIGHT = 0.95
+MAX_FLOATING_SHARE = 0.25  # frames with the body's lowest point more than FLOATING_M over the floor
+FLOATING_M = 0.25
 MIN_IN_FRAME = 0.95
 MIN_SCULPTURE_SHARE = 0.01   # of the still's pixels
 MIN_FRONT_SHARE = 0.005
@@ -190,6 +195,15 @@ def upright_share(X: np.ndarray, floor: np.ndarray) -> float:
     return float((head[ok] > feet[ok]).mean()) if ok.any() else float("nan")
 
 
+def floating_share(X: np.ndarray, floor: np.ndarray, tol: float = FLOATING_M) -> float:
+    """(T, K, 3) camera-frame points (m), (4,) floor -> the share of frames whose lowest point
+    is more than ``tol`` m above the floor."""
+    f = np.asarray(floor, np.float64)
+    h = ((np.asarray(X, np.float64) @ f[:3] + f[3]) / np.linalg.norm(f[:3])).min(-1)
+    ok = np.isfinite(h)
+    return float((h[ok] > tol).mean()) if ok.any() else float("nan")
+
+
 def in_frame_share(V: np.ndarray, world_from_camera: np.ndarray, K: np.ndarray, size: tuple[int, int]) -> float:
     """(n, 3) world vertices (m), (4, 4) world_from_camera, (3, 3) intrinsics and (W, H) px ->
     share of the vertices in front of the camera and inside the image."""
@@ -207,15 +221,18 @@ def _pct(x: float) -> str:
 
 
 def body_checks(fit) -> list[Check]:
-    """The fit's checks: floor roll and pitch, frames under the floor, upright frames."""
+    """The fit's checks: floor roll and pitch, frames under and far above the floor, upright frames."""
     angles, below = floor_functions()
     roll, pitch = angles(fit.floor)
     share = below(fit.keypoints3d, fit.floor, tol=BELOW_TOL_M)
     up = upright_share(fit.keypoints3d, fit.floor)
+    air = floating_share(fit.keypoints3d, fit.floor)
     return [Check("floor roll", roll, f"{roll:+.1f} deg (bar |roll| < {MAX_ROLL_DEG:g})", abs(roll) < MAX_ROLL_DEG),
             Check("floor pitch", pitch, f"{pitch:+.1f} deg"),
             Check("below floor", share, f"{_pct(share)} of frames > {BELOW_TOL_M * 100:g} cm under "
                   f"(bar <= {MAX_BELOW_SHARE * 100:g} %)", share <= MAX_BELOW_SHARE),
+            Check("on the floor", air, f"{_pct(air)} of frames > {FLOATING_M * 100:g} cm above "
+                  f"(bar <= {MAX_FLOATING_SHARE * 100:g} %)", bool(air <= MAX_FLOATING_SHARE)),
             Check("upright", up, f"{_pct(up)} of frames head above ankles (bar >= {MIN_UPRIGHT * 100:g} %)",
                   bool(up >= MIN_UPRIGHT))]
 

@@ -48,6 +48,18 @@ def test_below_floor_share(gallery):
     assert gallery._below_floor_share(X, floor, tol=0.02) == pytest.approx(4 / 9)
 
 
+def test_floating_share(gallery):
+    floor = np.array([0, -2.0, 0, 2.0])             # y = 1 m, up = -y; not unit length on purpose
+    X = np.zeros((10, 23, 3))
+    X[..., 1] = 0.5                                  # the lowest point 0.5 m above the floor
+    X[:6, :, 1] = 0.9                                # frames 0-5: 10 cm above
+    X[6, :, 1] = 0.74                                # frame 6: 26 cm above
+    X[7, 3, 1] = 1.2                                 # frame 7: one keypoint under: on the floor
+    X[8] = np.nan                                    # a frame without keypoints is left out
+    assert gallery.floating_share(X, floor) == pytest.approx(2 / 9)      # frames 6 and 9
+    assert gallery.floating_share(X, floor, tol=0.05) == pytest.approx(8 / 9)
+
+
 def _layers(H=40, W=60):
     pd = np.full((H, W), np.inf, np.float16)
     sd = np.full((H, W), np.inf, np.float16)
@@ -117,6 +129,10 @@ def test_workdir_checks(gallery, tmp_path):
     assert got["floor pitch"].ok is None
     assert got["below floor"].value == 0.0 and got["below floor"].ok is True
     assert got["upright"].value == 1.0 and got["upright"].ok is True
+    assert got["on the floor"].value == 0.0 and got["on the floor"].ok is True    # ankles about 10 cm over
+    fit.keypoints3d = X - [0, 0.5, 0]                                              # all 60 cm over
+    assert {c.name: c for c in gallery.body_checks(fit)}["on the floor"].ok is False
+    fit.keypoints3d = X
     ab = gallery.absent_check(wd)
     assert ab.value == 2 and ab.ok is None and "2 of 5" in ab.text
     st = {c.name: c for c in gallery.still_checks(_layers(), fit, [0, 4], enforce_heads=True)}
