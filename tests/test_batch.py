@@ -14,7 +14,9 @@ import pytest
 
 pytest.importorskip("ray")
 
-CLIPS = Path(__file__).resolve().parents[2] / "shared" / "data" / "clips"
+from mosculp.testing.data import SHARED_DATA  # noqa: E402
+
+CLIPS = SHARED_DATA / "clips"
 NAMES = ["dance_studio.mp4", "taiji.mp4", "dribble_portrait.mp4", "dance_portrait_cam01.mp4"]
 STAGES = ("track", "fit", "sculpt", "render")
 

@@ -17,10 +17,11 @@ requests = pytest.importorskip("requests")
 pytest.importorskip("fastapi")
 pytest.importorskip("uvicorn")
 
+from mosculp.testing.data import SHARED_DATA  # noqa: E402
 from mosculp.web.process import ServerProcess  # noqa: E402
 
 os.environ.setdefault("ANNY_CACHE_DIR", str(Path.home() / ".cache" / "mosculp" / "anny"))
-CLIPS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "clips"
+CLIPS = SHARED_DATA / "clips"
 CLIP = CLIPS / "dance_studio.mp4"
 SMALL = CLIPS / "dribble_portrait.mp4"
 SPAN = 12  # frames of the clip each job processes: the whole pipeline in about a minute on 2 cores

@@ -16,10 +16,11 @@ import pytest
 pytest.importorskip("fastapi")
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (pip) is not installed")
 
+from mosculp.testing.data import SHARED_DATA  # noqa: E402
 from mosculp.web.process import ServerProcess  # noqa: E402
 
 os.environ.setdefault("ANNY_CACHE_DIR", str(Path.home() / ".cache" / "mosculp" / "anny"))
-CLIP = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "clips" / "dance_studio.mp4"
+CLIP = SHARED_DATA / "clips" / "dance_studio.mp4"
 SPAN = 12
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 BACKGROUND = np.array([0x20, 0x24, 0x28])   # the 3D window's clear colour
