@@ -4,7 +4,9 @@ import pytest
 
 from mosculp.errors import NoPersonError
 from mosculp.keypoints.blazepose import PersonDetection, PersonROI, roi_from_alignment
-from mosculp.keypoints.tracker import _nearest, _pick
+from mosculp.keypoints.tracker import _nearest, _pick, expected, reach
+
+from conftest import shared
 
 
 def _person(x, size):
@@ -27,6 +29,35 @@ def test_redetection_continues_the_same_person():
     people = [_person(100, 200), _person(620, 120)]
     assert _nearest(people, last) is people[1]
     assert _nearest([_person(100, 200)], last) is None  # someone else, far away: not our person
+
+
+def test_a_lost_person_is_looked_for_where_they_were_heading_and_only_as_far_as_they_could_go():
+    fps = 10.0
+    assert reach(0.0) == pytest.approx(0.25) and reach(1 / fps) == pytest.approx(0.40)
+    assert reach(10.0) == pytest.approx(1.0)                          # never wider than before
+    before, last = PersonROI(500, 180, 100, 0.0), PersonROI(530, 180, 100, 0.0)   # 30 px in 3 frames
+    ahead = expected(last, before, 3, 2)
+    assert (ahead.cx, ahead.cy, ahead.size) == pytest.approx((550, 180, 100))
+    assert expected(last, None, 0, 5) is last
+    other = [_person(600, 80)]                                        # 0.5 of a size off where they stood
+    assert _nearest(other, last, reach(1 / fps)) is None              # one frame lost: not them
+    assert _nearest(other, last, reach(0.5)) is other[0]              # half a second: could be
+
+
+def test_a_walker_lost_in_a_group_is_not_continued_by_someone_else(blazepose):
+    """crowd_many_people: the walker stands in a group and is lost for a frame (60-61); the
+    wide search finds a man 120 px off (0.999 of the walker's ROI), who was taken as the
+    walker (a 4-torso jump in one frame at 10 fps) and followed for the rest of the clip."""
+    from mosculp.keypoints.tracker import detect_clip
+    from mosculp.video import iter_frames
+    clip = shared("clips", "crowd_many_people.avi")
+    frames = list(iter_frames(clip, 0, 70))
+    det = detect_clip(frames, (frames[0].shape[1], frames[0].shape[0]), 10.0, model=blazepose)
+    lm = np.asarray(det.landmarks, np.float64)
+    hip, shoulders = (lm[:, 23, :2] + lm[:, 24, :2]) / 2, (lm[:, 11, :2] + lm[:, 12, :2]) / 2
+    jump = np.linalg.norm(np.diff(hip, axis=0), axis=1) / np.linalg.norm(hip - shoulders, axis=1)[:-1]
+    assert det.present[:60].all()
+    assert np.nanmax(jump) < 2.0, f"the track jumps {np.nanmax(jump):.2f} torso lengths at frame {np.nanargmax(jump)}"
 
 
 def test_roi_is_upright_for_a_standing_person():

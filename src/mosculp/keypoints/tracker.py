@@ -28,8 +28,23 @@ def _pick(people: list[PersonDetection], person: int | None) -> PersonDetection:
     return people[person - 1]
 
 
-def _nearest(people: list[PersonDetection], last: PersonROI) -> PersonDetection | None:
-    """The detection that continues the tracked person: near its last centre, of similar size."""
+#: ROI sizes a lost person's centre may be found off where they were heading: the detector's
+#: hip centre against the landmarks' (REACH_BASE), and how far a person moves while lost
+#: (REACH_SPEED sizes a second, about 2 body heights: a brisk run), at most REACH_MAX. Seen: a
+#: walker standing in a group, lost for one frame at 10 fps, was continued by another man
+#: 0.999 of a size away (the gate was a size whatever the time), and the track stayed on him.
+REACH_BASE, REACH_SPEED, REACH_MAX = 0.25, 1.5, 1.0
+PACE_S = 0.3            # s: a lost person's pace is taken over their last this long (not one frame's jitter)
+
+
+def reach(lost_s: float) -> float:
+    """Seconds since the person was last seen -> the ROI sizes :func:`_nearest` accepts."""
+    return min(REACH_MAX, REACH_BASE + REACH_SPEED * max(lost_s, 0.0))
+
+
+def _nearest(people: list[PersonDetection], last: PersonROI, within: float = REACH_MAX) -> PersonDetection | None:
+    """The detection that continues the tracked person: within ``within`` ROI sizes of ``last``
+    (the ROI where they are expected: :func:`expected`), of similar size."""
     best, best_d = None, np.inf
     for p in people:
         c = p.keypoints[0]
@@ -37,7 +52,17 @@ def _nearest(people: list[PersonDetection], last: PersonROI) -> PersonDetection 
         d = np.hypot(c[0] - last.cx, c[1] - last.cy) / max(last.size, 1.0)
         if d < best_d and 0.33 < radius * 1.25 / max(last.size, 1.0) < 3.0:
             best, best_d = p, d
-    return best if best_d < 1.0 else None
+    return best if best_d < within else None
+
+
+def expected(last: PersonROI, before: PersonROI | None, frames_between: int, frames_lost: int) -> PersonROI:
+    """Where a lost person is expected: ``last`` (their last ROI) moved on at the pace from
+    ``before`` (the ROI seen ``frames_between`` frames earlier; None: not moving) for
+    ``frames_lost`` frames."""
+    if before is None or frames_between <= 0:
+        return last
+    k = frames_lost / frames_between
+    return dataclasses.replace(last, cx=last.cx + k * (last.cx - before.cx), cy=last.cy + k * (last.cy - before.cy))
 
 
 def tracked_landmarks(bp: BlazePose, frame: np.ndarray, roi: PersonROI, cfg: DetectorConfig,
@@ -93,10 +118,11 @@ def zoom_windows(width: int, height: int, zoom: float) -> list[tuple[float, floa
     return [(x, y, side) for y in centres(height) for x in centres(width)]
 
 
-def around(last: PersonROI) -> tuple[float, float, float]:
-    """The square the detector looks at to find a lost person again: 3x their last crop, about it
-    (at least :data:`MIN_WINDOW`)."""
-    return (last.cx, last.cy, max(3.0 * last.size, MIN_WINDOW))
+def around(last: PersonROI, times: float = 3.0) -> tuple[float, float, float]:
+    """A square the detector looks at to find a lost person again: ``times`` their last crop,
+    about it (at least :data:`MIN_WINDOW`). The tracker looks at 1.5x, then 3x: a small person
+    in a group is found in the closer square, and the wider one finds someone who moved."""
+    return (last.cx, last.cy, max(times * last.size, MIN_WINDOW))
 
 
 def merge_people(people: list[PersonDetection]) -> list[PersonDetection]:
@@ -111,43 +137,45 @@ def merge_people(people: list[PersonDetection]) -> list[PersonDetection]:
 
 
 def _landmarks_of_pick(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: PersonROI | None,
-                       people: list[PersonDetection], min_score: float | None = None) -> dict | None:
+                       people: list[PersonDetection], min_score: float | None = None,
+                       within: float = REACH_MAX) -> dict | None:
     """The landmarks of the person to follow among ``people`` (None: nobody fits, or their
     landmark flag is under ``min_score``, by default the tracking score)."""
     if not people:
         return None
-    pick = _pick(people, cfg.person) if last is None else _nearest(people, last)
+    pick = _pick(people, cfg.person) if last is None else _nearest(people, last, within)
     return None if pick is None else tracked_landmarks(bp, frame, bp.roi_from_detection(pick), cfg, min_score)
 
 
 def find_person(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: PersonROI | None,
-                tiles: bool = True) -> tuple[dict | None, float]:
+                tiles: bool = True, within: float = REACH_MAX) -> tuple[dict | None, float]:
     """The person detector's pick and its landmarks: (:meth:`BlazePose.landmarks` dict, turn).
 
     The frame is tried upright and then turned by each of ``cfg.turns`` (degrees clockwise)
     until the pick's landmarks pass the tracking score: a person upside down is found by the
     detector turned 180 degrees, and the ROI its keypoints give (in the frame's own px) turns
     the crop so the landmark model sees them upright. When that finds nobody, the detector
-    looks closer (upright): at the square about ``last`` (:func:`around`), then, with
+    looks closer (upright): at squares about ``last`` (:func:`around`), then, with
     ``tiles``, at the frame's squares for each of ``cfg.zooms`` (:func:`zoom_windows`), so that
     a person a few dozen px tall in a wide shot is found; a zoomed find's landmark flag must reach
     ``cfg.zoom_score``. The pick is ``cfg.person`` (or the
-    largest) while ``last`` is None, else the detection that continues ``last``.
+    largest) while ``last`` is None, else the detection that continues ``last`` (where the
+    person is expected), within ``within`` of its sizes (:func:`reach`).
     Returns (None, NaN) when nothing finds them; the turn is 0 for a zoomed find.
     """
     for turn in (0.0, *cfg.turns):
-        out = _landmarks_of_pick(bp, frame, cfg, last, bp.detect_people(frame, turn))
+        out = _landmarks_of_pick(bp, frame, cfg, last, bp.detect_people(frame, turn), within=within)
         if out is not None:
             return out, float(turn)
     if not cfg.zooms:
         return None, float("nan")
     h, w = frame.shape[:2]
-    levels = [[around(last)]] if last is not None else []
+    levels = [[around(last, 1.5)], [around(last)]] if last is not None else []
     if tiles:
         levels += [zoom_windows(w, h, z) for z in cfg.zooms]
     for windows in levels:
         people = merge_people([p for win in windows for p in bp.detect_people(frame, 0.0, window=win)])
-        out = _landmarks_of_pick(bp, frame, cfg, last, people, max(cfg.zoom_score, cfg.min_tracking_score))
+        out = _landmarks_of_pick(bp, frame, cfg, last, people, max(cfg.zoom_score, cfg.min_tracking_score), within)
         if out is not None:
             return out, 0.0
     return None, float("nan")
@@ -193,6 +221,8 @@ def _detect(frames, image_size, fps, cfg, bp, start, progress, store) -> Detecti
     lm, hm, aff, mk, present, score, turns = [], [], [], [], [], [], []
     roi: PersonROI | None = None
     last: PersonROI | None = None
+    seen: list[tuple[int, PersonROI]] = []               # (frame, ROI) of the person's last frames, over ~PACE_S
+    keep = max(2, int(round(PACE_S * fps)) + 1)
     spun = np.nan                                        # radians the crop turned into this frame
     tiled = -cfg.zoom_every                              # frame of the last zoomed search that found nobody
     empty_heat = np.full((HEATMAP_SIZE, HEATMAP_SIZE, NUM_JOINTS), -60000, np.float16)
@@ -203,7 +233,10 @@ def _detect(frames, image_size, fps, cfg, bp, start, progress, store) -> Detecti
             out = tracked_landmarks(bp, frame, roi, cfg)
         if out is None:
             tiles = i - tiled >= cfg.zoom_every
-            out, turn = find_person(bp, frame, cfg, last, tiles)
+            lost = i - seen[-1][0] if seen else 0
+            towards = None if not seen else expected(last, seen[0][1] if len(seen) > 1 else None,
+                                                     seen[-1][0] - seen[0][0], lost)
+            out, turn = find_person(bp, frame, cfg, towards, tiles, reach(lost / max(fps, 1e-6)))
             if out is None and tiles:
                 tiled = i
         turns.append(turn)
@@ -213,10 +246,11 @@ def _detect(frames, image_size, fps, cfg, bp, start, progress, store) -> Detecti
             aff.append(np.full((2, 3), np.nan, np.float32))
             present.append(False); score.append(0.0)
         else:
-            seen = bp.roi_from_landmarks(out["landmarks"])
+            now = bp.roi_from_landmarks(out["landmarks"])
             # followed from the frame before (not found by the detector): lead a spin
-            spin = frame_spin(seen, last) if np.isnan(turn) else np.nan
-            roi, last, spun = lead_spin(seen, spin, spun, cfg.spin_ahead), seen, spin
+            spin = frame_spin(now, last) if np.isnan(turn) else np.nan
+            roi, last, spun = lead_spin(now, spin, spun, cfg.spin_ahead), now, spin
+            seen = [*seen[-(keep - 1):], (i, now)]
             lm.append(out["landmarks"][:NUM_JOINTS]); heat, mask = out["heatmaps"], out["mask"]
             aff.append(out["crop_to_image"]); present.append(True); score.append(out["score"])
         if store is None:
