@@ -2,7 +2,8 @@
 ``end_to_end.py`` folder, or the gallery's ``demo/``, each with ``demo_truth.npz``): each
 setting's fit, sculpture (arms) and still in ``WORKDIR/refit_TAG``, and per folder and setting
 MPJPE and PA-MPJPE, the still's front/behind and time-aware agreement (``end_to_end.py``), the
-keyframe people shown and the keyframe heads shown (``gallery.py``). For trying a fit term on
+keyframe people shown and the keyframe heads shown (``gallery.py``), the root's depth error
+(mm) and its range of depth over the truth's (:func:`depth_range`). For trying a fit term on
 the clips the project can check (docs/experiments.md, "The limb-plane prior").
 
     python benchmarks/refit.py WORKDIR[,WORKDIR...] '{}' '{"w_flat": 10000}' ...
@@ -58,8 +59,20 @@ def refit(wd: Path, fields: dict, body) -> dict:
     with np.load(w.still_layers) as z:
         layers = {k: z[k] for k in z.files}
     heads = gallery.head_visibility(layers, w.load_body().keypoints3d, w.load_json(w.render_json)["still"]["keyframes"])
-    row.update(heads=int((heads > 0.5).sum()), keyframes=len(heads))
+    row.update(heads=int((heads > 0.5).sum()), keyframes=len(heads), depth_range=depth_range(dst, truth, body))
     return row
+
+
+def depth_range(wd: Path, truth, body) -> float:
+    """The fitted root's range of depth (5th to 95th percentile) over the known body's: under 1,
+    a motion towards or away from the camera fitted shorter than it is."""
+    import end_to_end as e2e
+    from mosculp.body.fit import BodyFit
+    fit = BodyFit.load(wd / "body.npz")
+    n = min(len(fit.pose), len(truth.pose))
+    z = [(e2e.joints(b, body)[:n, e2e.L_HIP, 2] + e2e.joints(b, body)[:n, e2e.R_HIP, 2]) / 2 for b in (fit, truth)]
+    span = [np.subtract(*np.percentile(v, [95, 5])) for v in z]
+    return float(span[0] / max(span[1], 1e-9))
 
 
 def main() -> int:
@@ -70,13 +83,13 @@ def main() -> int:
     body = Body("cpu")
     settings = [json.loads(s) for s in sys.argv[2:]]
     print(f"{'folder':10} {'setting':28} {'fit s':>6} {'MPJPE':>6} {'PA':>6} {'f/b':>6} {'time-aware':>10} "
-          f"{'shown':>6} {'heads':>6}")
+          f"{'shown':>6} {'heads':>6} {'root mm':>7} {'z range':>7}")
     for fields in settings:
         for wd in (Path(p) for p in sys.argv[1].split(",")):
             r = refit(wd, fields, body)
             print(f"{wd.name:10} {json.dumps(fields):28} {r['fit_s']:6.0f} {r['mpjpe']:6.1f} {r['pa_mpjpe']:6.1f} "
                   f"{r['agreement']:6.3f} {r['time_aware']:10.3f} {r['shown']:6.3f} "
-                  f"{r['heads']:>3}/{r['keyframes']}", flush=True)
+                  f"{r['heads']:>3}/{r['keyframes']} {r['root_depth_mm']:7.0f} {r['depth_range']:7.2f}", flush=True)
     return 0
 
 

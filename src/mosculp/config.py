@@ -259,6 +259,8 @@ class FitConfig:
     """temporal weight at 30 fps (scaled by (fps/30)^2)"""
     lam_global: float = 1.0
     """eq. 11: smoothness of the root's motion, per m^2"""
+    lam_global_accel: float = 0.0
+    """the root's acceleration, per (m/frame^2)^2 at 30 fps (0: off, as the seed)"""
     lam_local: float = 1.0 / 13718
     """eq. 12: smoothness of the vertices' local motion, per vertex"""
     lam_rotation: float = 0.002

@@ -269,6 +269,12 @@ def global_term(translation: torch.Tensor) -> torch.Tensor:
     return ((translation[1:] - translation[:-1]) ** 2).sum(-1)
 
 
+def global_accel_term(translation: torch.Tensor) -> torch.Tensor:
+    """(T, 3) -> (T-2,) ||T^t-1 - 2 T^t + T^t+1||^2: the root's acceleration (eq. 11 costs its
+    velocity, which pulls a walk towards standing still where only depth sees it)."""
+    return ((translation[2:] - 2 * translation[1:-1] + translation[:-2]) ** 2).sum(-1)
+
+
 def rotation_term(pose: torch.Tensor) -> torch.Tensor:
     """Eq. 13: (T, F, 3) pose parameters -> (T-1,)
     sum ||[cos th^t - cos th^t+1; sin th^t - sin th^t+1]||^2 over all components."""
@@ -693,6 +699,7 @@ class _ClipLoss:
         self.tgt = p.tensor(p.tgt)
         self.nvalid = int(p.valid.sum())
         self.k_temporal = cfg.alpha2 * (track.fps / 30.0) ** 2
+        self.fps_scale2 = (track.fps / 30.0) ** 2       # an acceleration's square goes as fps^-4
         self.moments = p.body.vertex_moments(torch.sigmoid(shape_u))
         self.stature0 = float(p.body.stature(p.mean_body())[0])
         # standing height over the skeleton's head-to-heel span: within 1.5 % of 1.157 over the
@@ -750,6 +757,9 @@ class _ClipLoss:
             # in units of the body's size: a smaller body must not make the motion cheaper
             size2 = (stature / self.stature0) ** 2
             terms["global"] = k_temporal * cfg.lam_global * global_term(trans).sum() / size2
+            if cfg.lam_global_accel > 0 and self.T > 2:
+                terms["global_accel"] = (k_temporal * self.fps_scale2 * cfg.lam_global_accel
+                                         * global_accel_term(trans).sum() / size2)
             terms["local"] = k_temporal * cfg.lam_local / size2 * body.local_vertex_loss(
                 frames.posed, self.moments).sum()
             terms["rotation"] = k_temporal * cfg.lam_rotation * rotation_term(pose).sum()
@@ -993,4 +1003,4 @@ def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None =
 
 
 __all__ = ["Camera", "FitConfig", "BodyFit", "FitTerms", "fit_body", "fit_window", "fit_windows", "fit_floor", "geman_mcclure", "data_term",
-           "shape_prior", "global_term", "rotation_term", "depth_term"]
+           "shape_prior", "global_term", "global_accel_term", "rotation_term", "depth_term"]
