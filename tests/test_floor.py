@@ -210,3 +210,64 @@ def test_floor_term_costs_only_points_under_the_floor():
     cost = floor_term(torch.as_tensor(X), torch.as_tensor(floor), torch.as_tensor(CONTACT_OFFSET))
     assert cost.numpy() == pytest.approx([0.0, 4.0], abs=1e-6)
     assert lowest_under_floor(X, floor) == pytest.approx([-0.5 + CONTACT_OFFSET.max(), 0.02], abs=1e-9)
+
+
+def test_ground_term_costs_a_frame_whose_lowest_point_is_off_the_floor():
+    """The floor pass of a clip fitted floating (issue 21, the crowd's walker): each frame's
+    lowest point (less its contact offset) more than 5 cm above the floor costs
+    (height above 5 cm / 5 cm)^2; a frame touching it, or with a point under it, nothing."""
+    import torch
+
+    from mosculp.body.fit import ground_term
+    floor = np.array([0.0, -1.0, 0.0, 1.0])               # camera frame, y down: the floor 1 m below
+    X = np.zeros((3, 23, 3))
+    X[:, :, 1] = 0.5                                     # everything 0.5 m above the floor ...
+    toe = KP["left_big_toe"]
+    X[0, toe, 1] = 1.0 - CONTACT_OFFSET[toe] - 0.03      # ... but a toe 3 cm above it: touching
+    X[1, toe, 1] = 1.0 - CONTACT_OFFSET[toe] - 0.15      # 15 cm above
+    X[2, toe, 1] = 1.0 - CONTACT_OFFSET[toe] + 0.10      # 10 cm under (the floor term's business)
+    cost = ground_term(torch.as_tensor(X), torch.as_tensor(floor), torch.as_tensor(CONTACT_OFFSET))
+    assert cost.numpy() == pytest.approx([0.0, 4.0, 0.0], abs=1e-6)
+
+
+@pytest.fixture(scope="module")
+def far_walk():
+    """A walker 15-20 m from a camera 6 m up looking down at them (a surveillance view), walking
+    straight away for 4 s at 15 fps: (Track of their 12 mocap joints projected, 1.5 px noise;
+    (T, 12, 3) camera-frame joints; the camera's pitch, deg)."""
+    from mosculp.keypoints.temporal import Track
+    from mosculp.testing.mocap import JOINT, H, W
+    from mosculp.testing.panning import look_from, walk_across
+    fps, T, f = 15.0, 60, 900.0
+    J, names = walk_across(T, fps)
+    P = (J[:, names.index("left_hip")] + J[:, names.index("right_hip")]) / 2
+    eye, target = np.array([P[0, 0] - 14.0, 0.0, 6.0]), np.array([P[-1, 0], 0.0, 0.0])
+    cfw = np.linalg.inv(look_from(eye, target))
+    X = J @ cfw[:3, :3].T + cfw[:3, 3]
+    uv = X[..., :2] / X[..., 2:] * f + [W / 2, H / 2] + np.random.default_rng(0).normal(0, 1.5, (T, len(names), 2))
+    kp, conf = np.full((T, 33, 2), np.nan, np.float32), np.zeros((T, 33), np.float32)
+    for i, n in enumerate(names):
+        kp[:, JOINT[n]], conf[:, JOINT[n]] = uv[:, i], 1.0
+    track = Track(kp, conf, np.ones(T, bool), np.zeros((T, 33), bool), np.zeros((T, 3), bool),
+                  np.full(33, 3.0, np.float32), (W, H), fps)
+    pitch = np.degrees(np.arctan2(eye[2] - target[2], target[0] - eye[0]))
+    return track, X, names, pitch, f
+
+
+def test_a_far_walker_seen_from_above_walks_away_on_the_floor_not_up_into_the_air(body, far_walk):
+    """Issue 21 (the crowd clip's walker): eq. 11's cost on the root's velocity shortens a walk
+    seen only in depth, so a walker going away from a camera that looks down was fitted rising
+    over a floor level with the camera (88 % of the frames more than 25 cm up, the path 0.6 of
+    its length). A clip fitted floating is fitted again with the root's acceleration smoothed."""
+    from mosculp.body.fit import fit_body, floating_share
+    from mosculp.config import FitConfig
+    track, X, names, pitch, f = far_walk
+    fit = fit_body(track, FitConfig(device="cpu", focal_px=f), body=body)
+    assert fit.stats["float_pass"]["floating_before"] > 0.5            # the seed's smoothness floats it ...
+    assert floating_share(fit.keypoints3d, track.fps, 0.25) <= 0.10     # ... fitted again, it walks
+    roll, fitted_pitch = floor_angles(fit.floor)
+    assert abs(roll) < 5 and abs(fitted_pitch - pitch) < 5, (roll, fitted_pitch, pitch)
+    true_z = (X[:, names.index("left_hip"), 2] + X[:, names.index("right_hip"), 2]) / 2
+    z = (fit.keypoints3d[:, KP["left_hip"], 2] + fit.keypoints3d[:, KP["right_hip"], 2]) / 2
+    ratio = (z[-5:].mean() - z[:5].mean()) / (true_z[-5:].mean() - true_z[:5].mean())
+    assert 0.8 < ratio < 1.2, f"walked {ratio:.2f} of the true distance away"

@@ -258,9 +258,12 @@ class FitConfig:
     alpha2: float = 2.0e5
     """temporal weight at 30 fps (scaled by (fps/30)^2)"""
     lam_global: float = 1.0
-    """eq. 11: smoothness of the root's motion, per m^2"""
+    """eq. 11: smoothness of the root's motion (its velocity), per m^2"""
     lam_global_accel: float = 0.0
-    """the root's acceleration, per (m/frame^2)^2 at 30 fps (0: off, as the seed)"""
+    """the root's acceleration, per (m/frame^2)^2 at 30 fps (0: off, as the seed). Eq. 11 costs steady
+    motion too: it shortened a run towards the camera, seen only in depth, to a third of its length, but
+    trading most of it for this lost depth order on a hop and on the real 4-camera take
+    (docs/experiments.md, "The root's smoothness"); the floor pass of a clip fitted floating uses it"""
     lam_local: float = 1.0 / 13718
     """eq. 12: smoothness of the vertices' local motion, per vertex"""
     lam_rotation: float = 0.002
@@ -296,6 +299,19 @@ class FitConfig:
     """weight of the floor term: a keypoint 1 cm under the floor (less its contact offset) costs this"""
     floor_tol_m: float = 0.02
     """the floor pass runs when a frame's lowest point is more than this under the floor, m"""
+    w_ground: float = 20.0
+    """weight of the ground term in the floor pass of a clip fitted floating: a frame whose lowest point
+    is 10 cm above the floor costs this (0: off)"""
+    float_m: float = 0.25
+    """a frame whose lowest point is more than this above the floor floats, m"""
+    float_share: float = 0.25
+    """the floor pass holds every frame on the floor when more than this share of the frames float
+    (a leap or a flight phase is short)"""
+    ground_smoothing: tuple[float, float] = (0.1, 30.0)
+    """(lam_global, lam_global_accel) of stage 2 fitted again for a clip fitted floating, before that
+    floor pass: eq. 11 had shortened its walk away from the camera into a rise"""
+    ground_iters: int = 200
+    """L-BFGS iterations of that second stage 2"""
     window: int = 300
     """longer clips are fitted in windows of this many frames"""
     overlap: int = 30
@@ -323,6 +339,11 @@ class FitConfig:
                    f"depth correction {c!r}: give (chain of {', '.join(LIMB_CHAINS)}, first frame, last frame, "
                    f"upper or lower[, move in m, 0 < |move| <= {MAX_MOVE_M:g}])")
         _check(self.floor_iters >= 0 and self.w_floor >= 0, "the floor pass needs floor_iters and w_floor >= 0")
+        _check(self.w_ground >= 0 and self.float_m > 0 and 0 <= self.float_share <= 1 and self.ground_iters >= 0
+               and min(self.ground_smoothing) >= 0,
+               f"the ground pass needs w_ground, ground_iters and ground_smoothing >= 0, float_m > 0 and float_share "
+               f"in 0..1, got {self.w_ground}, {self.ground_iters}, {self.ground_smoothing}, {self.float_m}, "
+               f"{self.float_share}")
         _check(self.window > 2 * self.overlap >= 0, f"fit window {self.window} must exceed 2 x overlap {self.overlap}")
 
 

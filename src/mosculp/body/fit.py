@@ -290,6 +290,15 @@ def floor_term(X: torch.Tensor, floor: torch.Tensor, offset: torch.Tensor, unit:
     return ((torch.relu(-h) / unit) ** 2).sum(-1)
 
 
+def ground_term(X: torch.Tensor, floor: torch.Tensor, offset: torch.Tensor, tol: float = 0.05,
+                unit: float = 0.05) -> torch.Tensor:
+    """(T, 23, 3) keypoints m, (4,) floor, (23,) contact offsets m -> (T,) (how far the frame's
+    lowest point is more than ``tol`` m above the floor / ``unit``)^2: 0 for a body that touches
+    it. Used only for a clip fitted floating (:func:`_floor_pass`)."""
+    h = (X @ floor[:3] + floor[3] - offset).min(-1).values
+    return (torch.relu(h - tol) / unit) ** 2
+
+
 def depth_term(X: torch.Tensor, depth_px: torch.Tensor, weight: torch.Tensor, f: float,
                sigma: float) -> torch.Tensor:
     """Agreement with BlazePose's own relative depth: (T, 23, 3) camera-frame keypoints (m),
@@ -710,6 +719,7 @@ class _ClipLoss:
                else None)
         self.depth = None if dtg is None else (p.tensor(dtg[0]), p.tensor(dtg[1]))
         self.floor: torch.Tensor | None = None          # (4,) plane: the floor pass's (set_floor)
+        self.ground = False                             # with ground_term (set_floor)
         self.holds: tuple | None = None                 # the user's depth moves (set_depth_holds)
         self.offset = p.tensor(CONTACT_OFFSET.astype(np.float32))
         self.flat: torch.Tensor | None = None           # (T, S) the limb-plane prior's (set_flat)
@@ -730,9 +740,11 @@ class _ClipLoss:
         self.holds = (torch.as_tensor(np.asarray(rows)[r]), torch.as_tensor(joint), torch.as_tensor(root),
                       self.p.tensor(holds[r, c, k].astype(np.float32)))
 
-    def set_floor(self, floor: np.ndarray) -> None:
-        """Turns on :func:`floor_term` (weight ``cfg.w_floor``) for the (4,) plane ``floor``."""
+    def set_floor(self, floor: np.ndarray, ground: bool = False) -> None:
+        """Turns on :func:`floor_term` (weight ``cfg.w_floor``) for the (4,) plane ``floor``, and
+        with ``ground`` :func:`ground_term` too (weight ``cfg.w_ground``)."""
         self.floor = self.p.tensor(np.asarray(floor, np.float32))
+        self.ground = ground
 
     def motion(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """z -> ((T, F, 3) pose, (T, 3) translation m)."""
@@ -770,6 +782,8 @@ class _ClipLoss:
             terms["flat"] = cfg.w_flat * unit ** 2 * flat_term(frames.X, self.flat).sum()
         if self.floor is not None:
             terms["floor"] = cfg.w_floor * floor_term(frames.X, self.floor, self.offset).sum()
+            if self.ground:
+                terms["ground"] = cfg.w_ground * ground_term(frames.X, self.floor, self.offset).sum()
         if self.holds is not None:
             f, j, r, want = self.holds
             # in units of the body's size, as the temporal terms: a bigger body must not be the way
@@ -813,12 +827,52 @@ def lowest_under_floor(X: np.ndarray, floor: np.ndarray) -> np.ndarray:
     return -(np.asarray(X, np.float64) @ floor[:3] + floor[3] - CONTACT_OFFSET).min(1)
 
 
+def floating_share(X: np.ndarray, fps: float, float_m: float) -> float:
+    """(T, 23, 3) keypoints m (NaN rows: no data) -> the share of the frames with data whose lowest
+    point (less its contact offset) is more than ``float_m`` above the floor fitted to them."""
+    ok = np.isfinite(X).all((1, 2))
+    if not ok.any():
+        return 0.0
+    floor, _, _ = fit_floor(X, fps)
+    return float((lowest_under_floor(X[ok], floor) < -float_m).mean())
+
+
+def _float_pass(loss: _ClipLoss, z: torch.Tensor, z0: torch.Tensor, track: Track, cfg: FitConfig, stats: dict,
+                progress=None) -> torch.Tensor:
+    """Stage 2 again from its start ``z0`` (stage 1's result; from stage 2's own result ``z`` it
+    stays near it), with the root's smoothness ``cfg.ground_smoothing`` (its acceleration
+    rather than eq. 11's velocity) for ``cfg.ground_iters``, when more than ``cfg.float_share``
+    of the frames are fitted more than ``cfg.float_m`` above the floor: eq. 11 costs steady
+    motion, and a far walker's walk away from the camera, seen only in depth, was shortened into
+    a rise over a floor fitted level with a camera that looks down. The loss keeps that
+    smoothness for the floor pass. ``stats`` gains ``float_pass`` (the share before and after)."""
+    if cfg.w_ground == 0 or cfg.ground_iters == 0:
+        return z
+    with torch.no_grad():
+        X = loss(z).X.cpu().numpy().astype(np.float64)
+    before = floating_share(X, track.fps, cfg.float_m)
+    if before <= cfg.float_share:
+        return z
+    lam, accel = cfg.ground_smoothing
+    loss.cfg = dataclasses.replace(loss.cfg, lam_global=lam, lam_global_accel=accel)
+    z, st = _stage2(loss, z0, dataclasses.replace(cfg, stage2_iters=cfg.ground_iters), progress, "fit the walk in depth")
+    with torch.no_grad():
+        X = loss(z).X.cpu().numpy().astype(np.float64)
+    st.update(floating_before=before, floating_after=floating_share(X, track.fps, cfg.float_m))
+    stats["float_pass"] = st
+    return z
+
+
 def _floor_pass(loss: _ClipLoss, z: torch.Tensor, track: Track, cfg: FitConfig, stats: dict,
                 progress=None) -> torch.Tensor:
     """Stage 2 continued with :func:`floor_term` for the floor of the fitted motion
     (:func:`fit_floor`), when some frame lies more than ``cfg.floor_tol_m`` under it: the body
     is on or above the floor in every frame (a monocular fit cannot see the depth, the floor
-    can). ``stats`` gains ``floor_pass`` (its stats, the frames under before and after)."""
+    can). When more than ``cfg.float_share`` of the frames are fitted more than ``cfg.float_m``
+    above it (a far walker whose walk away from the camera was fitted as a rise: the depth is
+    weak there, the floor is not), :func:`ground_term` too: each frame touches the floor, so the
+    body moves along its rays onto it (after :func:`_float_pass`). ``stats`` gains ``floor_pass`` (its stats, the frames
+    under and floating before and after)."""
     if cfg.floor_iters == 0 or cfg.w_floor == 0:
         return z
     with torch.no_grad():
@@ -828,14 +882,17 @@ def _floor_pass(loss: _ClipLoss, z: torch.Tensor, track: Track, cfg: FitConfig, 
         return z
     floor, _, _ = fit_floor(X, track.fps)
     under = lowest_under_floor(X[ok], floor)
-    if not (under > cfg.floor_tol_m).any():
+    floating = float((under < -cfg.float_m).mean())
+    ground = cfg.w_ground > 0 and floating > cfg.float_share
+    if not ((under > cfg.floor_tol_m).any() or ground):
         return z
-    loss.set_floor(floor)
+    loss.set_floor(floor, ground)
     z, st = _stage2(loss, z, dataclasses.replace(cfg, stage2_iters=cfg.floor_iters), progress, "fit on the floor")
     with torch.no_grad():
         after = lowest_under_floor(loss(z).X.cpu().numpy()[ok], floor)
     st.update(frames_under_before=int((under > cfg.floor_tol_m).sum()), frames_under_after=int(
-        (after > cfg.floor_tol_m).sum()), most_under_before_m=float(under.max()), most_under_after_m=float(after.max()))
+        (after > cfg.floor_tol_m).sum()), most_under_before_m=float(under.max()), most_under_after_m=float(after.max()),
+        floating_before=floating, floating_after=float((after < -cfg.float_m).mean()), ground=ground)
     stats["floor_pass"] = st
     loss.floor = None
     return z
@@ -892,7 +949,9 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     if cfg.w_flat > 0:
         loss.set_flat(s1.X[row])
     if cfg.stage2 and T > 1:
+        z0 = z.clone()
         z, stats["stage2"] = _stage2(loss, z, cfg, progress)
+        z = _float_pass(loss, z, z0, track, cfg, stats, progress)
         z = _floor_pass(loss, z, track, cfg, stats, progress)
     fit = _body_fit(loss, z, track, stats, t0)
     fit.stage1_keypoints3d = s1.X[row]
@@ -1003,4 +1062,4 @@ def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None =
 
 
 __all__ = ["Camera", "FitConfig", "BodyFit", "FitTerms", "fit_body", "fit_window", "fit_windows", "fit_floor", "geman_mcclure", "data_term",
-           "shape_prior", "global_term", "global_accel_term", "rotation_term", "depth_term"]
+           "shape_prior", "global_term", "global_accel_term", "ground_term", "rotation_term", "depth_term"]
