@@ -257,8 +257,8 @@ def far_walk():
 def test_a_far_walker_seen_from_above_walks_away_on_the_floor_not_up_into_the_air(body, far_walk):
     """Issue 21 (the crowd clip's walker): eq. 11's cost on the root's velocity shortens a walk
     seen only in depth, so a walker going away from a camera that looks down was fitted rising
-    over a floor level with the camera (88 % of the frames more than 25 cm up, the path 0.6 of
-    its length). A clip fitted floating is fitted again with the root's acceleration smoothed."""
+    over a floor level with the camera (88 % of the frames more than 25 cm up, the path away an
+    eighth of its length). A clip fitted floating is fitted again with the root's acceleration smoothed."""
     from mosculp.body.fit import fit_body, floating_share
     from mosculp.config import FitConfig
     track, X, names, pitch, f = far_walk
