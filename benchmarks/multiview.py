@@ -9,7 +9,8 @@ synchronised, calibrated cameras (``../shared/data/multiview/pose2sim_single``).
    triangulated joints in cam01's camera frame: MPJPE and PA-MPJPE, per-joint depth error
    relative to the pelvis, the ordinal depth accuracy of the limb pairs that decide
    occlusion (each wrist, elbow, knee and ankle against the torso and against each other), and
-   the body's size against the reference's (its limb and trunk segments summed: the height prior).
+   the body's size against the reference's (its limb and trunk segments summed: the height prior),
+   and the fitted floor's roll and pitch against the calibrated camera's.
 
 The calibration (Qualisys ``.qca.txt``): per camera a rotation r11..r33 and a position x, y, z in
 mm, intrinsics in sensor sub-pixel units (1/64 px) and radial/tangential distortion. Which way
@@ -261,7 +262,20 @@ def main() -> int:
           f"limb joint vs torso {d['ordinal_vs_torso']:.3f}, limb joint vs limb joint {d['ordinal_limb_limb']:.3f}")
     print("depth error relative to the pelvis, rms mm: "
           + ", ".join(f"{n} {v:.0f}" for n, v in d["depth_rms_mm"].items() if n in LIMBS or n == "nose"))
+    print(floor_report(fit.floor, c1))
     return 0
+
+
+def floor_report(floor: np.ndarray, view: View) -> str:
+    """The fitted floor's roll and pitch (cam01's frame) against the calibration's: the
+    calibration's world Z is up (the four cameras stand 1.7-2.1 m above Z = 0 and look down
+    18-25 deg); its height is not compared (the man stands on a raised platform)."""
+    from mosculp.body.floor import floor_angles
+    up = view.R @ np.array([0.0, 0.0, 1.0])
+    (r0, p0), (r1, p1) = floor_angles(np.array([*up, 0.0])), floor_angles(np.asarray(floor, np.float64))
+    tilt = np.degrees(np.arccos(np.clip(up @ np.asarray(floor[:3], np.float64), -1, 1)))
+    return (f"floor: fitted roll {r1:+.1f} / pitch {p1:+.1f} deg, calibrated {r0:+.1f} / {p0:+.1f}; "
+            f"the normals {tilt:.1f} deg apart")
 
 
 if __name__ == "__main__":
