@@ -160,24 +160,29 @@ def find_person(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: Per
     a person a few dozen px tall in a wide shot is found; a zoomed find's landmark flag must reach
     ``cfg.zoom_score``. The pick is ``cfg.person`` (or the
     largest) while ``last`` is None, else the detection that continues ``last`` (where the
-    person is expected), within ``within`` of its sizes (:func:`reach`).
+    person is expected), within ``within`` of its sizes (:func:`reach`) at any of those; only
+    when none is, the nearest within :data:`REACH_MAX` (the same detections again: a camera that
+    pans moves a person across the image faster than they can run).
     Returns (None, NaN) when nothing finds them; the turn is 0 for a zoomed find.
     """
-    for turn in (0.0, *cfg.turns):
-        out = _landmarks_of_pick(bp, frame, cfg, last, bp.detect_people(frame, turn), within=within)
-        if out is not None:
-            return out, float(turn)
-    if not cfg.zooms:
-        return None, float("nan")
     h, w = frame.shape[:2]
-    levels = [[around(last, 1.5)], [around(last)]] if last is not None else []
-    if tiles:
-        levels += [zoom_windows(w, h, z) for z in cfg.zooms]
-    for windows in levels:
-        people = merge_people([p for win in windows for p in bp.detect_people(frame, 0.0, window=win)])
-        out = _landmarks_of_pick(bp, frame, cfg, last, people, max(cfg.zoom_score, cfg.min_tracking_score), within)
-        if out is not None:
-            return out, 0.0
+    levels: list[tuple[float, Callable[[], list[PersonDetection]], float | None]] = [
+        (float(turn), lambda turn=turn: bp.detect_people(frame, turn), None) for turn in (0.0, *cfg.turns)]
+    if cfg.zooms:
+        squares = [[around(last, 1.5)], [around(last)]] if last is not None else []
+        if tiles:
+            squares += [zoom_windows(w, h, z) for z in cfg.zooms]
+        levels += [(0.0, lambda ws=ws: merge_people([p for win in ws for p in bp.detect_people(frame, 0.0, window=win)]),
+                    max(cfg.zoom_score, cfg.min_tracking_score)) for ws in squares]
+    found: dict[int, list[PersonDetection]] = {}                 # each level's detections, made once
+    gates = (within, REACH_MAX) if last is not None and within < REACH_MAX else (within,)
+    for gate in gates:
+        for k, (turn, detect, min_score) in enumerate(levels):
+            if k not in found:
+                found[k] = detect()
+            out = _landmarks_of_pick(bp, frame, cfg, last, found[k], min_score, gate)
+            if out is not None:
+                return out, turn
     return None, float("nan")
 
 
