@@ -70,9 +70,14 @@ def test_batch_of_four_clips_survives_a_killed_worker_and_resumes(tmp_path):
     assert all(r["status"] == "done" for r in rows), rows
     assert all(int(r["frames"]) == 12 for r in rows), rows
     first = {r["name"]: r for r in rows}
-    for r in rows:                                   # every stage ran: seconds, not "cached"
+    # every stage ran: seconds, not "cached", but for the one whose worker was killed, which may
+    # have written its outputs before the kill: its retry then finds them (seen once in a clone)
+    cached = [(r["name"], s) for r in rows for s in STAGES if r[f"{s}_s"] == "cached"]
+    assert len(cached) <= 1, rows
+    for r in rows:
         for s in STAGES:
-            float(r[f"{s}_s"])
+            if (r["name"], s) not in cached:
+                float(r[f"{s}_s"])
     for name in first:                               # each clip's outputs are there
         assert (out / name / "render" / "still.png").exists()
         assert (out / name / "sculpture" / "sculpture.stl").exists()
