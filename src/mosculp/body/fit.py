@@ -871,8 +871,8 @@ def _floor_pass(loss: _ClipLoss, z: torch.Tensor, track: Track, cfg: FitConfig, 
     can). When more than ``cfg.float_share`` of the frames are fitted more than ``cfg.float_m``
     above it (a far walker whose walk away from the camera was fitted as a rise: the depth is
     weak there, the floor is not), :func:`ground_term` too: each frame touches the floor, so the
-    body moves along its rays onto it (after :func:`_float_pass`). ``stats`` gains ``floor_pass`` (its stats, the frames
-    under and floating before and after)."""
+    body moves along its rays onto it (after :func:`_float_pass`). ``stats`` gains
+    ``floor_pass`` (its stats, the frames under and floating before and after)."""
     if cfg.floor_iters == 0 or cfg.w_floor == 0:
         return z
     with torch.no_grad():

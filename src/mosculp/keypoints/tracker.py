@@ -136,17 +136,6 @@ def merge_people(people: list[PersonDetection]) -> list[PersonDetection]:
     return sorted(kept, key=lambda p: p.keypoints[0, 0])
 
 
-def _landmarks_of_pick(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: PersonROI | None,
-                       people: list[PersonDetection], min_score: float | None = None,
-                       within: float = REACH_MAX) -> dict | None:
-    """The landmarks of the person to follow among ``people`` (None: nobody fits, or their
-    landmark flag is under ``min_score``, by default the tracking score)."""
-    if not people:
-        return None
-    pick = _pick(people, cfg.person) if last is None else _nearest(people, last, within)
-    return None if pick is None else tracked_landmarks(bp, frame, bp.roi_from_detection(pick), cfg, min_score)
-
-
 def find_person(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: PersonROI | None,
                 tiles: bool = True, within: float = REACH_MAX) -> tuple[dict | None, float]:
     """The person detector's pick and its landmarks: (:meth:`BlazePose.landmarks` dict, turn).
@@ -175,14 +164,21 @@ def find_person(bp: BlazePose, frame: np.ndarray, cfg: DetectorConfig, last: Per
         levels += [(0.0, lambda ws=ws: merge_people([p for win in ws for p in bp.detect_people(frame, 0.0, window=win)]),
                     max(cfg.zoom_score, cfg.min_tracking_score)) for ws in squares]
     found: dict[int, list[PersonDetection]] = {}                 # each level's detections, made once
+    tried: set[tuple[int, int]] = set()                          # (level, pick) whose landmarks failed
     gates = (within, REACH_MAX) if last is not None and within < REACH_MAX else (within,)
     for gate in gates:
         for k, (turn, detect, min_score) in enumerate(levels):
             if k not in found:
                 found[k] = detect()
-            out = _landmarks_of_pick(bp, frame, cfg, last, found[k], min_score, gate)
+            if not found[k]:
+                continue
+            pick = _pick(found[k], cfg.person) if last is None else _nearest(found[k], last, gate)
+            if pick is None or (k, id(pick)) in tried:
+                continue
+            out = tracked_landmarks(bp, frame, bp.roi_from_detection(pick), cfg, min_score)
             if out is not None:
                 return out, turn
+            tried.add((k, id(pick)))
     return None, float("nan")
 
 
