@@ -168,11 +168,7 @@ def cartwheel_run(body, tmp_path_factory):
     return wd, BodyFit.load(d / "demo_truth.npz")
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="measured on this clip (2026-12-24): roll -5.8 deg (true -6.0), pitch 17.0 "
-                   "(true 20.1), 3.1 deg off, within the bar; but the true floor under the body is 12.1 cm off "
-                   "(7.8 cm with the fit's depth scaled to the truth's, 0.987), over the 5 cm bar")
-def test_rendered_cartwheel_floor_within_5_degrees_and_5_cm(cartwheel_run):
+def _cartwheel_floor(cartwheel_run):
     from mosculp.body.fit import BodyFit
     wd, truth = cartwheel_run
     fit = BodyFit.load(wd / "body.npz")
@@ -180,8 +176,25 @@ def test_rendered_cartwheel_floor_within_5_degrees_and_5_cm(cartwheel_run):
     angle, dist = floor_error(fit.floor, truth.floor, truth.keypoints3d.astype(np.float64).mean((0, 1)))
     print(f"cartwheel floor: {angle:.2f} deg, {dist * 100:.1f} cm off; roll/pitch {floor_angles(fit.floor)} "
           f"(true {floor_angles(truth.floor)}); lowest point > 5 cm under it in {below_floor_share(X, fit.floor):.1%}")
-    assert angle < 5.0 and abs(dist) < 0.05
-    assert below_floor_share(X, fit.floor) < 0.05
+    return angle, dist, below_floor_share(X, fit.floor)
+
+
+@pytest.mark.slow
+def test_rendered_cartwheel_floor_within_5_degrees(cartwheel_run):
+    """The room's lines give the up (mosculp.camera.lines): 0.4 deg off (3.1 with the body alone)."""
+    angle, _, below = _cartwheel_floor(cartwheel_run)
+    assert angle < 2.0
+    assert below < 0.05
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=False, reason="measured on this clip (2026-12-25): 0.39 deg off with the room's lines, "
+                   "but the true floor under the body 18.6 cm off (12.1 with the body alone, 3.1 deg off): the fitted "
+                   "body is 1.81 m tall against the truth's 1.68 and stands 2.4 % too far, 10 m from the camera, so "
+                   "the floor under it is too low; a monocular fit's scale, over the 5 cm bar")
+def test_rendered_cartwheel_floor_within_5_cm(cartwheel_run):
+    _, dist, _ = _cartwheel_floor(cartwheel_run)
+    assert abs(dist) < 0.05
 
 
 @pytest.mark.slow

@@ -312,6 +312,10 @@ class FitConfig:
     floor pass: eq. 11 had shortened its walk away from the camera into a rise"""
     ground_iters: int = 200
     """L-BFGS iterations of that second stage 2"""
+    scene_lines: bool = True
+    """read the scene's straight lines (the vanishing points of verticals and of floor and wall edges) from
+    the video of a camera that stands still, as evidence for the floor's up beside the body's contacts
+    (mosculp.camera.lines); False: the body alone"""
     window: int = 300
     """longer clips are fitted in windows of this many frames"""
     overlap: int = 30

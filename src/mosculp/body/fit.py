@@ -827,18 +827,19 @@ def lowest_under_floor(X: np.ndarray, floor: np.ndarray) -> np.ndarray:
     return -(np.asarray(X, np.float64) @ floor[:3] + floor[3] - CONTACT_OFFSET).min(1)
 
 
-def floating_share(X: np.ndarray, fps: float, float_m: float) -> float:
+def floating_share(X: np.ndarray, fps: float, float_m: float, lines=None) -> float:
     """(T, 23, 3) keypoints m (NaN rows: no data) -> the share of the frames with data whose lowest
-    point (less its contact offset) is more than ``float_m`` above the floor fitted to them."""
+    point (less its contact offset) is more than ``float_m`` above the floor fitted to them (with
+    the scene's ``lines``, :func:`fit_floor`)."""
     ok = np.isfinite(X).all((1, 2))
     if not ok.any():
         return 0.0
-    floor, _, _ = fit_floor(X, fps)
+    floor, _, _ = fit_floor(X, fps, lines=lines)
     return float((lowest_under_floor(X[ok], floor) < -float_m).mean())
 
 
 def _float_pass(loss: _ClipLoss, z: torch.Tensor, z0: torch.Tensor, track: Track, cfg: FitConfig, stats: dict,
-                progress=None) -> torch.Tensor:
+                progress=None, lines=None) -> torch.Tensor:
     """Stage 2 again from its start ``z0`` (stage 1's result; from stage 2's own result ``z`` it
     stays near it), with the root's smoothness ``cfg.ground_smoothing`` (its acceleration
     rather than eq. 11's velocity) for ``cfg.ground_iters``, when more than ``cfg.float_share``
@@ -850,7 +851,7 @@ def _float_pass(loss: _ClipLoss, z: torch.Tensor, z0: torch.Tensor, track: Track
         return z
     with torch.no_grad():
         X = loss(z).X.cpu().numpy().astype(np.float64)
-    before = floating_share(X, track.fps, cfg.float_m)
+    before = floating_share(X, track.fps, cfg.float_m, lines)
     if before <= cfg.float_share:
         return z
     lam, accel = cfg.ground_smoothing
@@ -858,13 +859,13 @@ def _float_pass(loss: _ClipLoss, z: torch.Tensor, z0: torch.Tensor, track: Track
     z, st = _stage2(loss, z0, dataclasses.replace(cfg, stage2_iters=cfg.ground_iters), progress, "fit the walk in depth")
     with torch.no_grad():
         X = loss(z).X.cpu().numpy().astype(np.float64)
-    st.update(floating_before=before, floating_after=floating_share(X, track.fps, cfg.float_m))
+    st.update(floating_before=before, floating_after=floating_share(X, track.fps, cfg.float_m, lines))
     stats["float_pass"] = st
     return z
 
 
 def _floor_pass(loss: _ClipLoss, z: torch.Tensor, track: Track, cfg: FitConfig, stats: dict,
-                progress=None) -> torch.Tensor:
+                progress=None, lines=None) -> torch.Tensor:
     """Stage 2 continued with :func:`floor_term` for the floor of the fitted motion
     (:func:`fit_floor`), when some frame lies more than ``cfg.floor_tol_m`` under it: the body
     is on or above the floor in every frame (a monocular fit cannot see the depth, the floor
@@ -880,7 +881,7 @@ def _floor_pass(loss: _ClipLoss, z: torch.Tensor, track: Track, cfg: FitConfig, 
     ok = np.isfinite(X).all((1, 2))
     if not ok.any():
         return z
-    floor, _, _ = fit_floor(X, track.fps)
+    floor, _, _ = fit_floor(X, track.fps, lines=lines)
     under = lowest_under_floor(X[ok], floor)
     floating = float((under < -cfg.float_m).mean())
     ground = cfg.w_ground > 0 and floating > cfg.float_share
@@ -898,7 +899,7 @@ def _floor_pass(loss: _ClipLoss, z: torch.Tensor, track: Track, cfg: FitConfig, 
     return z
 
 
-def _body_fit(loss: _ClipLoss, z: torch.Tensor, track: Track, stats: dict, t0: float) -> BodyFit:
+def _body_fit(loss: _ClipLoss, z: torch.Tensor, track: Track, stats: dict, t0: float, lines=None) -> BodyFit:
     """The :class:`BodyFit` of the clip's parameters z (1, T NP + 6), with its floor; ``stats``
     gains the height, the contact frames and the seconds since ``t0``."""
     p = loss.p
@@ -912,7 +913,7 @@ def _body_fit(loss: _ClipLoss, z: torch.Tensor, track: Track, stats: dict, t0: f
         ph = ph[0].cpu().numpy()
     reproj = np.full((p.num_frames, 33, 2), np.nan, np.float32)
     reproj[:, BLAZEPOSE_OF_COCO23[FIT_KP]] = proj[:, FIT_KP]
-    floor, wfc, contact = fit_floor(X, track.fps)
+    floor, wfc, contact = fit_floor(X, track.fps, lines=lines)
     stats["contact_frames"] = int(contact.any(-1).sum())
     stats["seconds"] = time.perf_counter() - t0
     return BodyFit(ph.astype(np.float32), pose.astype(np.float32), trans.astype(np.float32), X.astype(np.float32),
@@ -920,7 +921,8 @@ def _body_fit(loss: _ClipLoss, z: torch.Tensor, track: Track, stats: dict, t0: f
 
 
 def fit_body(track: Track, config: FitConfig | None = None, progress=None, body: Body | None = None,
-             phenotype: np.ndarray | None = None, visibility: np.ndarray | None = None, map_windows=None) -> BodyFit:
+             phenotype: np.ndarray | None = None, visibility: np.ndarray | None = None, map_windows=None,
+             lines=None) -> BodyFit:
     """Track (2D keypoints over time) -> :class:`BodyFit` (stage 1, then stage 2).
 
     ``progress``: an object with ``phase(name, total) -> callable(i)`` and ``close()``
@@ -928,12 +930,13 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     (not fitted). ``visibility`` (T, 33): BlazePose's landmark visibility (the detections'), for
     the limb depth choice's occlusion cues (``config.limb_depth``). A clip longer than
     ``config.window`` frames is fitted window by window (:func:`fit_windows`), so memory does not
-    grow with its length; ``map_windows`` as there.
+    grow with its length; ``map_windows`` as there. ``lines``: the scene's straight lines
+    (:class:`~mosculp.camera.lines.SceneLines`), evidence for the floor's up (None: none).
     """
     cfg = config or FitConfig()
     body = body or Body(resolve_device(cfg.device))
     if track.num_frames > cfg.window:
-        return fit_windows(track, cfg, progress, body, visibility, map_windows)
+        return fit_windows(track, cfg, progress, body, visibility, map_windows, lines)
     p = _problem(track, cfg, body)
     T = p.num_frames
     stats: dict = {"frames": int(T), "frames_with_data": int(p.valid.sum()), "camera_f_px": p.cam.f}
@@ -951,9 +954,9 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
     if cfg.stage2 and T > 1:
         z0 = z.clone()
         z, stats["stage2"] = _stage2(loss, z, cfg, progress)
-        z = _float_pass(loss, z, z0, track, cfg, stats, progress)
-        z = _floor_pass(loss, z, track, cfg, stats, progress)
-    fit = _body_fit(loss, z, track, stats, t0)
+        z = _float_pass(loss, z, z0, track, cfg, stats, progress, lines)
+        z = _floor_pass(loss, z, track, cfg, stats, progress, lines)
+    fit = _body_fit(loss, z, track, stats, t0, lines)
     fit.stage1_keypoints3d = s1.X[row]
     fit.flips = s1.flips
     return fit
@@ -982,13 +985,13 @@ def _track_slice(track: Track, a: int, b: int) -> Track:
 
 
 def fit_window(track: Track, cfg: FitConfig, phenotype: np.ndarray | None, visibility: np.ndarray | None,
-               body: Body | None = None, progress=None) -> BodyFit | None:
+               lines=None, body: Body | None = None, progress=None) -> BodyFit | None:
     """One window of :func:`fit_windows` (its frames as a track of their own; ``phenotype``: the
     first window's body shape, None for the first) -> its :class:`BodyFit`, or None when it has
     nobody to fit. Runs anywhere: a Ray task builds its own body model."""
     body = body if body is not None else shared_body(resolve_device(cfg.device))
     try:
-        return fit_body(track, cfg, progress, body, phenotype=phenotype, visibility=visibility)
+        return fit_body(track, cfg, progress, body, phenotype=phenotype, visibility=visibility, lines=lines)
     except MosculpError:
         if phenotype is None or not track.present.any():
             raise
@@ -996,7 +999,7 @@ def fit_window(track: Track, cfg: FitConfig, phenotype: np.ndarray | None, visib
 
 
 def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None = None,
-                visibility: np.ndarray | None = None, map_windows=None) -> BodyFit:
+                visibility: np.ndarray | None = None, map_windows=None, lines=None) -> BodyFit:
     """A long clip fitted in overlapping windows of ``cfg.window`` frames (each the two stages of
     :func:`fit_body`), one body shape for all (the first window's), joined smoothly: across each
     overlap the poses are slerped and the translations and keypoints interpolated linearly
@@ -1006,7 +1009,7 @@ def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None =
     The first window is fitted here; the others, which then depend only on its body shape, go
     through ``map_windows(fn, [args, ...]) -> [fn(*args), ...]`` in order (None: one after the
     other in this process; :func:`mosculp.cluster.task_mapper`: as Ray tasks), each
-    ``fit_window(track slice, cfg, phenotype, visibility slice)``."""
+    ``fit_window(track slice, cfg, phenotype, visibility slice, lines)``."""
     from scipy.spatial.transform import Rotation
 
     T = track.num_frames
@@ -1021,7 +1024,7 @@ def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None =
     t0 = time.perf_counter()
 
     def args(a, b, phen):
-        return (_track_slice(track, a, b), sub_cfg, phen, None if visibility is None else visibility[a:b])
+        return (_track_slice(track, a, b), sub_cfg, phen, None if visibility is None else visibility[a:b], lines)
 
     first = fit_window(*args(*spans[0], None), body=body, progress=progress)
     phen = first.phenotype
@@ -1052,7 +1055,7 @@ def fit_windows(track: Track, cfg: FitConfig, progress=None, body: Body | None =
         stats_w.append({"span": [a + track.start, b + track.start], "stage1": f.stats.get("stage1"),
                         "stage2": f.stats.get("stage2"), "seconds": f.stats.get("seconds")})
         cam = f.camera
-    floor, wfc, contact = fit_floor(X.astype(np.float64), track.fps)
+    floor, wfc, contact = fit_floor(X.astype(np.float64), track.fps, lines=lines)
     stats = {"frames": int(T), "frames_with_data": int(valid.sum()), "camera_f_px": cam.f, "windows": stats_w,
              "window": cfg.window, "overlap": cfg.overlap, "height_m": float(height_of(body, torch.as_tensor(
                  phen[None], dtype=body.dtype, device=body.device))),

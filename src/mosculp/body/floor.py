@@ -14,6 +14,8 @@ The estimate (:func:`estimate_floor`) is a search over up directions of a cost w
   (one badly fitted frame cannot pull the floor down);
 - **balance**: in the frames where the person is nearly still, the pelvis stands over the
   points that carry it (gravity), so the pelvis's offset from them across ``n`` costs;
+- **lines**: where the camera stands still and the scene has straight edges, the up that their
+  vanishing points support (:mod:`mosculp.camera.lines`); strong lines relax the roll prior;
 - **prior**: the camera's roll near zero (10 deg), its pitch broad (40 deg looking down, 15 deg
   looking up), its height above the floor free up to 5 m (higher costs; under the floor:
   excluded).
@@ -114,15 +116,19 @@ def _levels_grid(m: np.ndarray, x: np.ndarray, count: int = 32) -> np.ndarray:
 
 
 def floor_cost(X: np.ndarray, pelvis: np.ndarray, still: np.ndarray, roll: np.ndarray, pitch: np.ndarray,
-               chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    """The cost of N candidate up directions (the module docstring's four parts).
+               chunk: int = 64, lines=None) -> tuple[np.ndarray, np.ndarray]:
+    """The cost of N candidate up directions (the module docstring's parts).
 
     (T, 23, 3) keypoints, (T, 3) pelvis (m, camera frame), (T,) stillness weights in [0, 1],
-    (N,) roll and pitch (deg) -> ((N,) cost, (N,) floor level f (m): the plane n . x = f)."""
+    (N,) roll and pitch (deg), ``lines`` a :class:`~mosculp.camera.lines.SceneLines` or None ->
+    ((N,) cost, (N,) floor level f (m): the plane n . x = f)."""
     T = len(X)
     n_all = normal_of_angles(roll, pitch)
     roll, pitch = np.asarray(roll, np.float64), np.asarray(pitch, np.float64)
-    prior = T * ((roll / ROLL_SIGMA) ** 2 + (pitch / np.where(pitch < 0, PITCH_UP_SIGMA, PITCH_SIGMA)) ** 2)
+    prior = T * (roll_prior_share(lines) * (roll / ROLL_SIGMA) ** 2
+                 + (pitch / np.where(pitch < 0, PITCH_UP_SIGMA, PITCH_SIGMA)) ** 2)
+    if lines is not None:
+        prior = prior + T * lines.cost(n_all)
     cost, level = np.empty(len(n_all)), np.empty(len(n_all))
     L = min(LOWEST, X.shape[1])
     for a in range(0, len(n_all), chunk):
@@ -142,6 +148,13 @@ def floor_cost(X: np.ndarray, pelvis: np.ndarray, still: np.ndarray, roll: np.nd
         bal = np.minimum(across / BALANCE_SIGMA ** 2, CAP) * (still[None] * sup.any(2))
         cost[a:a + chunk], level[a:a + chunk] = c + bal.sum(1) + T * height_prior(-f), f
     return cost + prior, level
+
+
+def roll_prior_share(lines) -> float:
+    """How much of the roll prior stands (1: all) given the scene's lines: the prior says a camera
+    is held level when nothing says otherwise; lines of full strength
+    (:attr:`~mosculp.camera.lines.SceneLines.strength`) say otherwise, and keep a quarter of it."""
+    return 1.0 if lines is None else 1.0 - 0.75 * float(lines.strength)
 
 
 def height_prior(h: np.ndarray) -> np.ndarray:
@@ -164,12 +177,12 @@ def stillness(pelvis: np.ndarray, fps: float, speed: float = 0.4) -> np.ndarray:
     return np.exp(-(v / speed) ** 2)
 
 
-def search_up(X: np.ndarray, pelvis: np.ndarray, still: np.ndarray) -> tuple[float, float]:
-    """(T, 23, 3) keypoints, (T, 3) pelvis, (T,) stillness -> the (roll, pitch) in deg of the
+def search_up(X: np.ndarray, pelvis: np.ndarray, still: np.ndarray, lines=None) -> tuple[float, float]:
+    """(T, 23, 3) keypoints, (T, 3) pelvis, (T,) stillness, the scene's lines (or None) -> the (roll, pitch) in deg of the
     least :func:`floor_cost`: a 4 deg grid over roll -44..44 and pitch -76..88 (a camera at floor
     level up to one looking almost straight down), then 1 and 0.2 deg grids around each of the 3 best."""
     r, p = np.meshgrid(np.arange(-44.0, 44.01, 4.0), np.arange(-76.0, 88.01, 4.0), indexing="ij")
-    cost, _ = floor_cost(X, pelvis, still, r.ravel(), p.ravel())
+    cost, _ = floor_cost(X, pelvis, still, r.ravel(), p.ravel(), lines=lines)
     starts = [(float(a), float(b)) for a, b in zip(r.ravel()[np.argsort(cost)[:3]], p.ravel()[np.argsort(cost)[:3]])]
     best, best_cost = starts[0], np.inf
     for start in starts:                               # the cost is rugged: refine the 3 best
@@ -178,7 +191,7 @@ def search_up(X: np.ndarray, pelvis: np.ndarray, still: np.ndarray) -> tuple[flo
             off = np.arange(-span, span + step / 2, step)
             dr, dp = np.meshgrid(off, off, indexing="ij")
             rr, pp = at[0] + dr.ravel(), np.clip(at[1] + dp.ravel(), -89.0, 89.0)
-            c, _ = floor_cost(X, pelvis, still, rr, pp)
+            c, _ = floor_cost(X, pelvis, still, rr, pp, lines=lines)
             k = int(np.argmin(c))
             at = (float(rr[k]), float(pp[k]))
         if c[k] < best_cost:
@@ -218,8 +231,9 @@ def foot_contacts(X: np.ndarray, floor: np.ndarray, fps: float, height: float = 
     return out
 
 
-def fit_floor(X: np.ndarray, fps: float, max_frames: int = 400) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(T, 23, 3) camera-frame keypoints (m) of the whole clip, frame rate (frames/s) ->
+def fit_floor(X: np.ndarray, fps: float, max_frames: int = 400, lines=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(T, 23, 3) camera-frame keypoints (m) of the whole clip, frame rate (frames/s), the scene's
+    straight lines (:class:`~mosculp.camera.lines.SceneLines`, None: none) ->
     floor plane (4,) (n up, n . x + d = 0), world_from_camera (4, 4) (floor at z = 0 under the
     first frame's pelvis, Z up), contact (T, 2) bool (left/right foot resting).
 
@@ -235,8 +249,8 @@ def fit_floor(X: np.ndarray, fps: float, max_frames: int = 400) -> tuple[np.ndar
     pelvis = (Xo[:, KP["left_hip"]] + Xo[:, KP["right_hip"]]) / 2
     still = stillness(pelvis, fps)
     sub = np.unique(np.linspace(0, len(Xo) - 1, min(len(Xo), max_frames)).round().astype(int))
-    roll, pitch = search_up(Xo[sub], pelvis[sub], still[sub])
-    _, f0 = floor_cost(Xo[sub], pelvis[sub], still[sub], np.array([roll]), np.array([pitch]))
+    roll, pitch = search_up(Xo[sub], pelvis[sub], still[sub], lines)
+    _, f0 = floor_cost(Xo[sub], pelvis[sub], still[sub], np.array([roll]), np.array([pitch]), lines=lines)
     n = normal_of_angles(roll, pitch)
     H = Xo @ n - CONTACT_OFFSET
     x = np.take_along_axis(H, np.argsort(H, 1)[:, :LOWEST], 1).reshape(1, -1)

@@ -41,13 +41,16 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
     # CPU seconds beside the wall-clock ones: on a shared machine the wall clock alone cannot tell a slow fit
     # from a busy machine (issue 21: a 94-frame fit took 326 s of wall clock and 20 s of CPU under load)
     c0 = time.process_time()
-    result = fit_in_camera(workdir, trk, motion, cfg, progress, body, cluster)
+    lines, lines_note = scene_lines_of(workdir, trk, cfg) if motion is None else (None, "the camera moves")
+    result = fit_in_camera(workdir, trk, motion, cfg, progress, body, cluster, lines)
+    result.stats["scene_lines"] = lines.summary() if lines is not None else {"skipped": lines_note}
     if motion is not None and motion.kind == "moving" and motion.background is not None:
         # is the estimated turn a turn, or the travel's parallax? fit with the travel alone too, keep the one
         # whose cameras explain the background better
         from ..camera.turns import turn_or_travel
         straight = dataclasses.replace(motion, rotation=np.repeat(np.eye(3)[None], motion.num_frames, 0))
         other = fit_in_camera(workdir, trk, straight, cfg, progress, body, cluster)
+        other.stats["scene_lines"] = result.stats["scene_lines"]
         keep, turns = turn_or_travel(motion.background, motion.rotation, result.camera_centre,
                                      other.camera_centre, motion.focal, motion.principal)
         seconds = (float(result.stats["seconds"]), float(other.stats["seconds"]))
@@ -66,10 +69,11 @@ def run(workdir: WorkDir, config: FitConfig, progress: Progress | None = None, b
     return result
 
 
-def fit_in_camera(workdir: WorkDir, track, motion, cfg: FitConfig, progress, body, cluster):
+def fit_in_camera(workdir: WorkDir, track, motion, cfg: FitConfig, progress, body, cluster, lines=None):
     """:func:`~mosculp.body.fit.fit_body` of ``track`` seen by ``motion``'s cameras (None: the
     one camera): a camera that turns is fitted in the reference camera's frame, its keypoints
-    moved there, then each frame's camera is recorded (:func:`with_camera_motion`)."""
+    moved there, then each frame's camera is recorded (:func:`with_camera_motion`). ``lines``:
+    the scene's straight lines for the floor (:func:`scene_lines_of`)."""
     from ..body.fit import fit_body
     from ..cluster import task_mapper
     if motion is not None:                   # a camera that turns: fit in the reference camera's frame
@@ -81,12 +85,66 @@ def fit_in_camera(workdir: WorkDir, track, motion, cfg: FitConfig, progress, bod
     mapper = task_mapper(cluster) if track.num_frames > cfg.window else None
     try:
         result = fit_body(track, cfg, progress=prog, body=body, visibility=limb_visibility(workdir, track, cfg),
-                          map_windows=mapper)
+                          map_windows=mapper, lines=lines)
     finally:
         prog.close()
         if mapper is not None:
             mapper.close()
     return result if motion is None else with_camera_motion(result, motion)
+
+
+#: frames read for the scene's lines: this many, spread over at most LINE_SPAN frames of the track
+LINE_FRAMES, LINE_SPAN = 9, 600
+
+
+def scene_lines_of(workdir: WorkDir, track, cfg: FitConfig):
+    """The scene's straight lines (:func:`mosculp.camera.lines.scene_lines`) from the video of a
+    camera that stands still: the median of :data:`LINE_FRAMES` of the track's frames, the
+    person's boxes left out, seen by the camera the fit assumes -> (SceneLines or None, why none)."""
+    from ..body.fit import Camera
+    from ..camera.lines import person_boxes, scene_lines
+    from ..video import iter_frames
+    if not cfg.scene_lines:
+        return None, "off"
+    meta = workdir.load_json(workdir.track_json) if workdir.track_json.exists() else {}
+    video = meta.get("video")
+    if not video:
+        return None, "no video recorded in track.json"
+    T = min(track.num_frames, LINE_SPAN)
+    pick = set(np.unique(np.linspace(0, T - 1, min(T, LINE_FRAMES)).round().astype(int)).tolist())
+    frames = []
+    try:
+        for i, img in enumerate(iter_frames(video, int(track.start), int(track.start) + T)):
+            if i in pick:
+                frames.append(img)
+    except Exception as e:                     # a moved or damaged video: the body alone decides the floor
+        return None, f"the video could not be read ({type(e).__name__})"
+    W, H = (int(v) for v in track.image_size)
+    frames = [f for f in frames if f.shape[:2] == (H, W)]
+    if not frames:
+        return None, "the video's frames are not the track's size"
+    idx = sorted(pick)[:len(frames)]
+    person = person_masks_of(workdir, track, idx)
+    if person is None:
+        person = person_boxes(np.where(track.present[idx, None, None], track.keypoints[idx], np.nan), (W, H))
+    return scene_lines(np.stack(frames), person, Camera.default(W, H, cfg.focal_px).K), ""
+
+
+def person_masks_of(workdir: WorkDir, track, frames: list[int]):
+    """(F, H, W) bool: the detections' person masks of the track's ``frames``, grown by 2 % of the
+    image's diagonal (hair, loose clothes, the mask's soft edge); None without detections of the
+    track's frames."""
+    import cv2
+
+    from ..keypoints.detections import Detections
+    if not workdir.detections.exists():
+        return None
+    det = Detections.load(workdir.detections)
+    if len(det.present) != track.num_frames or tuple(det.image_size) != tuple(int(v) for v in track.image_size):
+        return None
+    grow = 2 * int(0.01 * np.hypot(*det.image_size)) + 1
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (grow, grow))
+    return np.stack([cv2.dilate(det.person_mask(t).astype(np.uint8), k).astype(bool) for t in frames])
 
 
 def limb_visibility(workdir: WorkDir, track, cfg: FitConfig):
