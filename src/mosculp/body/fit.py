@@ -36,7 +36,7 @@ from ..config import DEPTH_NAMES, FitConfig
 from ..errors import MosculpError
 from ..keypoints.temporal import Track
 from . import limbdepth
-from .floor import CONTACT_OFFSET, fit_floor
+from .floor import CONTACT_OFFSET, fit_floor, on_floor
 from .model import BLAZEPOSE_OF_COCO23, FREE_BONES, KP, Body, PoseOut, height_of, shared_body
 from .optim import lbfgs
 
@@ -865,30 +865,33 @@ def _float_pass(loss: _ClipLoss, z: torch.Tensor, z0: torch.Tensor, track: Track
 
 
 def _floor_pass(loss: _ClipLoss, z: torch.Tensor, track: Track, cfg: FitConfig, stats: dict,
-                progress=None, lines=None) -> torch.Tensor:
+                progress=None, lines=None) -> tuple[torch.Tensor, np.ndarray | None]:
     """Stage 2 continued with :func:`floor_term` for the floor of the fitted motion
     (:func:`fit_floor`), when some frame lies more than ``cfg.floor_tol_m`` under it: the body
     is on or above the floor in every frame (a monocular fit cannot see the depth, the floor
     can). When more than ``cfg.float_share`` of the frames are fitted more than ``cfg.float_m``
     above it (a far walker whose walk away from the camera was fitted as a rise: the depth is
     weak there, the floor is not), :func:`ground_term` too: each frame touches the floor, so the
-    body moves along its rays onto it (after :func:`_float_pass`). ``stats`` gains
-    ``floor_pass`` (its stats, the frames under and floating before and after)."""
+    body moves along its rays onto it (after :func:`_float_pass`). The floor is fitted with the
+    scene's ``lines``. ``stats`` gains ``floor_pass`` (its stats, the frames under and floating
+    before and after). Returns z and the floor the body was held to (None: no pass needed)."""
     if cfg.floor_iters == 0 or cfg.w_floor == 0:
-        return z
+        return z, None
     with torch.no_grad():
         X = loss(z).X.cpu().numpy().astype(np.float64)
     ok = np.isfinite(X).all((1, 2))
     if not ok.any():
-        return z
+        return z, None
     floor, _, _ = fit_floor(X, track.fps, lines=lines)
     under = lowest_under_floor(X[ok], floor)
     floating = float((under < -cfg.float_m).mean())
     ground = cfg.w_ground > 0 and floating > cfg.float_share
     if not ((under > cfg.floor_tol_m).any() or ground):
-        return z
+        return z, None
     loss.set_floor(floor, ground)
-    z, st = _stage2(loss, z, dataclasses.replace(cfg, stage2_iters=cfg.floor_iters), progress, "fit on the floor")
+    # a clip held onto the floor moves along its rays, further than frames lifted out of it: a longer pass
+    iters = max(cfg.floor_iters, cfg.ground_iters) if ground else cfg.floor_iters
+    z, st = _stage2(loss, z, dataclasses.replace(cfg, stage2_iters=iters), progress, "fit on the floor")
     with torch.no_grad():
         after = lowest_under_floor(loss(z).X.cpu().numpy()[ok], floor)
     st.update(frames_under_before=int((under > cfg.floor_tol_m).sum()), frames_under_after=int(
@@ -896,12 +899,14 @@ def _floor_pass(loss: _ClipLoss, z: torch.Tensor, track: Track, cfg: FitConfig, 
         floating_before=floating, floating_after=float((after < -cfg.float_m).mean()), ground=ground)
     stats["floor_pass"] = st
     loss.floor = None
-    return z
+    return z, floor
 
 
-def _body_fit(loss: _ClipLoss, z: torch.Tensor, track: Track, stats: dict, t0: float, lines=None) -> BodyFit:
-    """The :class:`BodyFit` of the clip's parameters z (1, T NP + 6), with its floor; ``stats``
-    gains the height, the contact frames and the seconds since ``t0``."""
+def _body_fit(loss: _ClipLoss, z: torch.Tensor, track: Track, stats: dict, t0: float, lines=None,
+              floor: np.ndarray | None = None) -> BodyFit:
+    """The :class:`BodyFit` of the clip's parameters z (1, T NP + 6), with its floor (``floor``:
+    that one, the floor passes'; None: fitted with the scene's ``lines``); ``stats`` gains the
+    height, the contact frames and the seconds since ``t0``."""
     p = loss.p
     with torch.no_grad():
         fin = loss(z)
@@ -913,7 +918,7 @@ def _body_fit(loss: _ClipLoss, z: torch.Tensor, track: Track, stats: dict, t0: f
         ph = ph[0].cpu().numpy()
     reproj = np.full((p.num_frames, 33, 2), np.nan, np.float32)
     reproj[:, BLAZEPOSE_OF_COCO23[FIT_KP]] = proj[:, FIT_KP]
-    floor, wfc, contact = fit_floor(X, track.fps, lines=lines)
+    floor, wfc, contact = fit_floor(X, track.fps, lines=lines) if floor is None else on_floor(X, track.fps, floor)
     stats["contact_frames"] = int(contact.any(-1).sum())
     stats["seconds"] = time.perf_counter() - t0
     return BodyFit(ph.astype(np.float32), pose.astype(np.float32), trans.astype(np.float32), X.astype(np.float32),
@@ -951,12 +956,18 @@ def fit_body(track: Track, config: FitConfig | None = None, progress=None, body:
         loss.set_depth_holds(s1.idx, s1.depth_holds)
     if cfg.w_flat > 0:
         loss.set_flat(s1.X[row])
+    pass_floor = None
     if cfg.stage2 and T > 1:
         z0 = z.clone()
         z, stats["stage2"] = _stage2(loss, z, cfg, progress)
         z = _float_pass(loss, z, z0, track, cfg, stats, progress, lines)
-        z = _floor_pass(loss, z, track, cfg, stats, progress, lines)
-    fit = _body_fit(loss, z, track, stats, t0, lines)
+        z, pass_floor = _floor_pass(loss, z, track, cfg, stats, progress, lines)
+        # with the scene's lines the floor's cost can have near-equal minima (a ridge along one family of
+        # lines): searched again on the result, the floor can move to another, under which the frames the pass
+        # just lifted lie again; the floor the body was held to stays the clip's then. Without lines the floor
+        # is fitted again on the result, where the resting feet now are.
+        pass_floor = pass_floor if lines is not None and lines.strength > 0 else None
+    fit = _body_fit(loss, z, track, stats, t0, lines, pass_floor)
     fit.stage1_keypoints3d = s1.X[row]
     fit.flips = s1.flips
     return fit

@@ -255,10 +255,21 @@ def fit_floor(X: np.ndarray, fps: float, max_frames: int = 400, lines=None) -> t
     H = Xo @ n - CONTACT_OFFSET
     x = np.take_along_axis(H, np.argsort(H, 1)[:, :LOWEST], 1).reshape(1, -1)
     f = float(solve_level(x, f0)[0])
-    floor = np.array([*n, -f])
+    return on_floor(X, fps, np.array([*n, -f]))
+
+
+def on_floor(X: np.ndarray, fps: float, floor: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(T, 23, 3) camera-frame keypoints (m; NaN rows: no data), frame rate, (4,) a floor ->
+    (floor, world_from_camera, contact) as :func:`fit_floor` returns them for that floor."""
+    X = np.asarray(X, np.float64)
+    ok = np.isfinite(X).all((1, 2))
+    if not ok.any():
+        raise MosculpError("fit_floor: no frame has finite keypoints")
+    pelvis = (X[ok][0, KP["left_hip"]] + X[ok][0, KP["right_hip"]]) / 2
     Xf = np.where(ok[:, None, None], X, X[ok][np.clip(np.cumsum(ok) - 1, 0, None)])    # gaps: the last good frame
-    return floor, world_from_floor(floor, pelvis[0]), foot_contacts(Xf, floor, fps)
+    floor = np.asarray(floor, np.float64)
+    return floor, world_from_floor(floor, pelvis), foot_contacts(Xf, floor, fps)
 
 
-__all__ = ["fit_floor", "floor_angles", "below_floor_share", "normal_of_angles", "floor_cost", "search_up",
+__all__ = ["fit_floor", "on_floor", "floor_angles", "below_floor_share", "normal_of_angles", "floor_cost", "search_up",
            "world_from_floor", "foot_contacts", "CONTACT_OFFSET"]
