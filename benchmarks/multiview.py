@@ -165,12 +165,22 @@ def best_reading(kps, conf, gate_px: float, frames: np.ndarray) -> tuple[dict[st
     return table[0][2], table
 
 
-def monocular_fit(work: Path) -> "object":
-    """cam01's fit by the monocular pipeline (``mosculp fit`` on its track, cached)."""
+def monocular_fit(work: Path, *flags: str) -> "object":
+    """cam01's fit by the monocular pipeline (``mosculp fit`` on its track, cached; ``flags``:
+    more of the command's options, fitted in a folder of its own beside cam01's)."""
+    import shutil
+
     from mosculp.workdir import WorkDir
     wd = WorkDir(work / "cam01")
+    if flags:
+        alt = WorkDir(work / ("cam01" + "".join(f.replace("-", "_") for f in flags)))
+        alt.make()
+        for f in ("detections.npz", "detections.json", "track.json", "keypoints.npz", "camera.npz"):
+            if (wd.root / f).exists() and not (alt.root / f).exists():
+                shutil.copy(wd.root / f, alt.root / f)
+        wd = alt
     if not wd.body.exists():
-        subprocess.run([sys.executable, "-m", "mosculp.cli", "fit", str(wd.root), "-q"], check=True)
+        subprocess.run([sys.executable, "-m", "mosculp.cli", "fit", str(wd.root), "-q", *flags], check=True)
     return wd.load_body()
 
 
@@ -263,6 +273,10 @@ def main() -> int:
     print("depth error relative to the pelvis, rms mm: "
           + ", ".join(f"{n} {v:.0f}" for n, v in d["depth_rms_mm"].items() if n in LIMBS or n == "nose"))
     print(floor_report(fit.floor, c1))
+    alone = monocular_fit(a.work, "--no-scene-lines")
+    P = alone.keypoints3d[:T, [KP[n] for n in NAMES]].astype(np.float64)
+    print(f"the same fit with the floor from the body alone (--no-scene-lines): MPJPE {pose_scores(P, G)['mpjpe_mm']:.1f} "
+          f"mm; {floor_report(alone.floor, c1)}")
     return 0
 
 

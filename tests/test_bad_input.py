@@ -295,3 +295,12 @@ def test_api_errors_are_mosculp_errors_with_the_cli_words(tmp_path):
 
 if __name__ == "__main__":
     sys.exit(subprocess.call([sys.executable, "-m", "pytest", "-q", __file__]))
+
+
+def test_a_print_process_killed_for_memory_says_so_in_one_line():
+    """Seen in the gallery: the crowd's long walk (15.7 M surface triangles) took the print process over
+    22 GB and the kernel killed it; the message was "ended with code -9"."""
+    from mosculp.pipeline import print_exit_message
+    msg = print_exit_message(-9)
+    assert "\n" not in msg and "out of memory" in msg and "--detail" in msg
+    assert print_exit_message(3) == "the print process ended with code 3"

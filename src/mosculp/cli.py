@@ -134,7 +134,9 @@ FIT = (Option("--device", "device", help="fit device: cpu, cuda or auto (cuda wh
                    "sculpture's size in metres are then the true ones (default: an adult's, 165 cm, held loosely)"),
        Option("--iters1", "stage1_iters", type=int),
        Option("--iters2", "stage2_iters", type=int, help="stage 2 iterations (0: skip stage 2)"),
-       Option("--limb-depth", "limb_depth"), DEPTH_CORRECTIONS)
+       Option("--limb-depth", "limb_depth"), DEPTH_CORRECTIONS,
+       Option("--no-scene-lines", "scene_lines", negate=True,
+              help="the floor's up from the body alone, not the scene's straight lines too"))
 SCULPT = (
     Option("--parts", "parts"),
     Option("--from", "start", type=_span, help="start of the span: frame number or seconds (e.g. 2.5s)"),

@@ -166,7 +166,7 @@ class _PrintBeside:
         rc, said = self.child.wait()
         if rc != 0:
             if raise_error:
-                raise MosculpError(said[-1] if said else f"the print process ended with code {rc}")
+                raise MosculpError(said[-1] if said else print_exit_message(rc))
             return None
         result = SculptResult.load(self.wd.sculpture_json)
         prog(1)
@@ -176,6 +176,16 @@ class _PrintBeside:
             if fmt in result.files:
                 prog.ready(name, result.files[fmt])
         return StageEvent("print", "done", time.perf_counter() - self.t0, result)
+
+
+def print_exit_message(rc: int) -> str:
+    """The one line for a print process that ended with ``rc`` and said nothing: killed by signal 9
+    is what the kernel does when memory runs out (seen: a 15.7 M triangle surface took over 22 GB)."""
+    if rc == -9:
+        return ("the print process was killed (signal 9: most likely out of memory; the sculpture's surface is "
+                "large): the still, the videos and the scene are made; try `mosculp sculpt` with a coarser "
+                "--detail for the print files")
+    return f"the print process ended with code {rc}"
 
 
 def print_process() -> None:
