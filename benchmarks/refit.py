@@ -3,7 +3,8 @@
 setting's fit, sculpture (arms) and still in ``WORKDIR/refit_TAG``, and per folder and setting
 MPJPE and PA-MPJPE, the still's front/behind and time-aware agreement (``end_to_end.py``), the
 keyframe people shown and the keyframe heads shown (``gallery.py``), the root's depth error
-(mm) and its range of depth over the truth's (:func:`depth_range`). For trying a fit term on
+(mm) and its range of depth over the truth's (:func:`depth_range`), and the fitted floor's angle to the
+truth's (deg). For trying a fit term on
 the clips the project can check (docs/experiments.md, "The limb-plane prior").
 
     python benchmarks/refit.py WORKDIR[,WORKDIR...] '{}' '{"w_flat": 10000}' ...
@@ -60,6 +61,8 @@ def refit(wd: Path, fields: dict, body) -> dict:
         layers = {k: z[k] for k in z.files}
     heads = gallery.head_visibility(layers, w.load_body().keypoints3d, w.load_json(w.render_json)["still"]["keyframes"])
     row.update(heads=int((heads > 0.5).sum()), keyframes=len(heads), depth_range=depth_range(dst, truth, body))
+    fit_floor = w.load_body().floor
+    row["floor_deg"] = float(np.degrees(np.arccos(np.clip(np.dot(fit_floor[:3], truth.floor[:3]), -1.0, 1.0))))
     return row
 
 
@@ -83,13 +86,14 @@ def main() -> int:
     body = Body("cpu")
     settings = [json.loads(s) for s in sys.argv[2:]]
     print(f"{'folder':10} {'setting':28} {'fit s':>6} {'MPJPE':>6} {'PA':>6} {'f/b':>6} {'time-aware':>10} "
-          f"{'shown':>6} {'heads':>6} {'root mm':>7} {'z range':>7}")
+          f"{'shown':>6} {'heads':>6} {'root mm':>7} {'z range':>7} {'floor deg':>9}")
     for fields in settings:
         for wd in (Path(p) for p in sys.argv[1].split(",")):
             r = refit(wd, fields, body)
             print(f"{wd.name:10} {json.dumps(fields):28} {r['fit_s']:6.0f} {r['mpjpe']:6.1f} {r['pa_mpjpe']:6.1f} "
                   f"{r['agreement']:6.3f} {r['time_aware']:10.3f} {r['shown']:6.3f} "
-                  f"{r['heads']:>3}/{r['keyframes']} {r['root_depth_mm']:7.0f} {r['depth_range']:7.2f}", flush=True)
+                  f"{r['heads']:>3}/{r['keyframes']} {r['root_depth_mm']:7.0f} {r['depth_range']:7.2f} {r['floor_deg']:9.2f}",
+                  flush=True)
     return 0
 
 
