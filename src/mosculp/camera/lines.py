@@ -210,16 +210,20 @@ def person_boxes(keypoints: np.ndarray, size: tuple[int, int], pad: float = 0.15
 
 def scene_lines(frames: np.ndarray, person: np.ndarray, K: np.ndarray) -> SceneLines:
     """(F, H, W, 3) uint8 frames of a camera that stands still, (F, H, W) bool the person's pixels
-    (or boxes, :func:`person_boxes`), (3, 3) intrinsics -> :class:`SceneLines` of their median
-    (a person who moves leaves it), less where the person stays in more than a third of them."""
+    (or boxes, :func:`person_boxes`), (3, 3) intrinsics -> :class:`SceneLines` of the frames'
+    median where the person is absent (:func:`~mosculp.render.composite.masked_median`, as the
+    still's clean plate), less the pixels the person never leaves and 3 px around them."""
     import cv2
+
+    from ..render.composite import masked_median
     frames = np.asarray(frames)
     F, H, W = frames.shape[:3]
-    med = np.median(frames, axis=0).astype(np.uint8) if F > 1 else frames[0]
-    busy = np.asarray(person, bool).reshape(F, H, W).mean(0) > 1 / 3
-    free = ~busy
-    gray = cv2.cvtColor(med, cv2.COLOR_RGB2GRAY) if med.ndim == 3 else med
-    return SceneLines(detect_segments(gray, free), np.asarray(K, np.float64), float(math.hypot(W, H)))
+    free = ~np.asarray(person, bool).reshape(F, H, W)
+    plate = np.nan_to_num(masked_median(frames.reshape(F, H, W, -1), free)).astype(np.uint8)
+    gray = cv2.cvtColor(plate, cv2.COLOR_RGB2GRAY) if plate.shape[-1] == 3 else plate[..., 0]
+    # (the never-free pixels are black in the plate: no segment along their edge either)
+    seen = cv2.erode(free.any(0).astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    return SceneLines(detect_segments(gray, seen), np.asarray(K, np.float64), float(math.hypot(W, H)))
 
 
 __all__ = ["SceneLines", "detect_segments", "support", "person_boxes", "scene_lines"]
