@@ -181,15 +181,15 @@ def _cartwheel_floor(cartwheel_run):
 
 @pytest.mark.slow
 def test_rendered_cartwheel_floor_within_5_degrees(cartwheel_run):
-    """The room's lines give the up (mosculp.camera.lines): 0.4 deg off (3.1 with the body alone)."""
+    """The room's lines give the up (mosculp.camera.lines): 0.2 deg off (3.1 with the body alone)."""
     angle, _, below = _cartwheel_floor(cartwheel_run)
     assert angle < 2.0
     assert below < 0.05
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="measured on this clip (2026-12-25): 0.39 deg off with the room's lines, "
-                   "but the true floor under the body 18.6 cm off (12.1 with the body alone, 3.1 deg off): the fitted "
+@pytest.mark.xfail(strict=False, reason="measured on this clip (2026-12-25, a5a7e9f): 0.21 deg off with the room's lines, "
+                   "but the true floor under the body 32.7 cm off (12.1 with the body alone, 3.1 deg off): the fitted "
                    "body is 1.81 m tall against the truth's 1.68 and stands 2.4 % too far, 10 m from the camera, so "
                    "the floor under it is too low; a monocular fit's scale, over the 5 cm bar")
 def test_rendered_cartwheel_floor_within_5_cm(cartwheel_run):
